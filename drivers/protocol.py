@@ -63,7 +63,9 @@ _PAYLOAD_SIZE: Final[dict[int, int]] = {
     **{kind: REQUEST_ID.size for kind in REQUEST_KINDS},
 }
 #: Messages a board sends; the rest are sent by hosts.
-BOARD_TO_HOST: Final = frozenset({MsgType.TELEMETRY, MsgType.CONFIG, MsgType.ACK, MsgType.BOARD_INFO})
+BOARD_TO_HOST: Final = frozenset(
+    {MsgType.TELEMETRY, MsgType.CONFIG, MsgType.ACK, MsgType.BOARD_INFO}
+)
 _KNOWN_FAULTS: Final = int(
     Fault.OVERCURRENT
     | Fault.OVERTEMP
@@ -101,7 +103,9 @@ _TYPE_OF: Final[dict[type, MsgType]] = {
 def _payload(message: Message) -> bytes:
     if isinstance(message, Telemetry):
         if not math.isfinite(message.temp_c):
-            raise ProtocolError(ProtocolReason.BAD_VALUE, f"temp_c must be finite, got {message.temp_c}")
+            raise ProtocolError(
+                ProtocolReason.BAD_VALUE, f"temp_c must be finite, got {message.temp_c}"
+            )
         return TELEMETRY.pack(*_TELEMETRY_VALUES(message))
     if isinstance(message, (ConfigReport, ConfigWrite)):
         return CONFIG_WITH_ID.pack(message.request_id, *_CONFIG_VALUES(message.config))
@@ -110,17 +114,23 @@ def _payload(message: Message) -> bytes:
             raise ProtocolError(
                 ProtocolReason.BAD_VALUE, f"torque_nm must be finite, got {message.torque_nm}"
             )
-        return COMMAND.pack(message.mode, 0, message.pwm_offset, message.position, message.torque_nm)
+        return COMMAND.pack(
+            message.mode, 0, message.pwm_offset, message.position, message.torque_nm
+        )
     if isinstance(message, (ConfigRequest, Request)):
         return REQUEST_ID.pack(message.request_id)
     if isinstance(message, Ack):
-        return ACK.pack(message.request_id, message.for_type, message.status, message.field_index, 0)
+        return ACK.pack(
+            message.request_id, message.for_type, message.status, message.field_index, 0
+        )
     if isinstance(message, Heartbeat):
         return b""
     if isinstance(message, BoardInfo):
         name = message.name.encode("ascii")
         if len(name) > 16:
-            raise ProtocolError(ProtocolReason.BAD_VALUE, f"board name {message.name!r} exceeds 16 bytes")
+            raise ProtocolError(
+                ProtocolReason.BAD_VALUE, f"board name {message.name!r} exceeds 16 bytes"
+            )
         return BOARD_INFO.pack(
             message.request_id, name, message.firmware_version, message.counts_per_rad
         )
@@ -152,18 +162,21 @@ def decode(data: bytes, *, from_board: bool | None = None) -> Packet:
     n = len(data)
     if n < OVERHEAD:
         raise ProtocolError(
-            ProtocolReason.TOO_SHORT, f"datagram of {n} bytes is shorter than the {OVERHEAD}-byte minimum"
+            ProtocolReason.TOO_SHORT,
+            f"datagram of {n} bytes is shorter than the {OVERHEAD}-byte minimum",
         )
     if n > MAX_DATAGRAM:
         raise ProtocolError(
-            ProtocolReason.BAD_LENGTH, f"datagram of {n} bytes exceeds the {MAX_DATAGRAM}-byte maximum"
+            ProtocolReason.BAD_LENGTH,
+            f"datagram of {n} bytes exceeds the {MAX_DATAGRAM}-byte maximum",
         )
     magic, version, kind, board_id, flags, length, seq, ts = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise ProtocolError(ProtocolReason.BAD_MAGIC, f"magic {magic!r} is not {MAGIC!r}")
     if version != VERSION:
         raise ProtocolError(
-            ProtocolReason.BAD_VERSION, f"protocol version {version} is not supported (only {VERSION})"
+            ProtocolReason.BAD_VERSION,
+            f"protocol version {version} is not supported (only {VERSION})",
         )
     if length != n - OVERHEAD:
         raise ProtocolError(
@@ -207,8 +220,8 @@ def _decode_payload(kind: int, data: bytes, at: int) -> Message:
             )
         return tel
     if kind in (MsgType.CONFIG, MsgType.CONFIG_WRITE):
-        request_id, *values = CONFIG_WITH_ID.unpack_from(data, at)
-        config = BoardConfig(*values)
+        values = CONFIG_WITH_ID.unpack_from(data, at)
+        request_id, config = values[0], BoardConfig(*values[1:])
         if kind == MsgType.CONFIG:
             return ConfigReport(request_id, config)
         return ConfigWrite(request_id, config)
@@ -216,7 +229,8 @@ def _decode_payload(kind: int, data: bytes, at: int) -> Message:
         mode, flags, pwm, position, torque = COMMAND.unpack_from(data, at)
         if mode not in _MODES:
             raise ProtocolError(
-                ProtocolReason.BAD_VALUE, f"command mode {mode} is undefined (allowed {sorted(_MODES)})"
+                ProtocolReason.BAD_VALUE,
+                f"command mode {mode} is undefined (allowed {sorted(_MODES)})",
             )
         if flags != 0:
             raise ProtocolError(ProtocolReason.BAD_FLAGS, f"command flags must be 0, got {flags}")
@@ -228,7 +242,9 @@ def _decode_payload(kind: int, data: bytes, at: int) -> Message:
     if kind == MsgType.ACK:
         request_id, for_type, status, field_index, reserved = ACK.unpack_from(data, at)
         if reserved != 0:
-            raise ProtocolError(ProtocolReason.BAD_FLAGS, f"ACK reserved byte must be 0, got {reserved}")
+            raise ProtocolError(
+                ProtocolReason.BAD_FLAGS, f"ACK reserved byte must be 0, got {reserved}"
+            )
         return Ack(request_id, for_type, status, field_index)
     if kind == MsgType.HEARTBEAT:
         return Heartbeat()

@@ -1,0 +1,522 @@
+"""The asyncio board client: one UDP socket (``BoardNetwork``) serving any number of boards.
+
+``BoardNetwork`` only moves bytes and routes datagrams by source address; each
+``BoardClient`` owns one board's state: the latest telemetry frame, the request/answer
+bookkeeping with retry and timeout, the heartbeat while it holds the board, and counters.
+No datagram, however malformed, raises out of the receive path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import socket
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+
+from drivers.counters import ClientCounters, LatencyStats, RejectCounter, SequenceTracker
+from drivers.errors import BoardRefused, BoardTimeout, DriverError, ProtocolError
+from drivers.messages import (
+    Ack,
+    BoardConfig,
+    BoardInfo,
+    Command,
+    ConfigReport,
+    ConfigRequest,
+    ConfigWrite,
+    ErrorCode,
+    Heartbeat,
+    InputMode,
+    Message,
+    MsgType,
+    Packet,
+    Request,
+    Telemetry,
+)
+from drivers.protocol import U32, decode, encode
+
+Address = tuple[str, int]
+#: A clock returning microseconds; the default is the host's monotonic clock.
+Clock = Callable[[], int]
+
+
+def _next_u32(counter: itertools.count[int]) -> int:
+    """The next non-zero u32 of a counter (0 means "none" on the wire)."""
+    value = next(counter) & U32
+    return value or next(counter) & U32
+
+
+def resolve_host(host: str) -> str:
+    """An IPv4 literal for host, as datagrams report their source (so routing matches)."""
+    try:
+        return socket.gethostbyname(host)
+    except OSError as err:
+        raise DriverError(f"cannot resolve board host {host!r}: {err}") from err
+
+
+def monotonic_us() -> int:
+    """The host's monotonic clock in microseconds (shared by processes on one machine)."""
+    return time.monotonic_ns() // 1000
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryFrame:
+    """One telemetry frame as it arrived: the board's values and both clocks."""
+
+    board: str
+    """Name the client knows the board by."""
+    seq: int
+    board_time_us: int
+    """The board's timestamp from the header."""
+    host_time_us: int
+    """Host monotonic time at arrival."""
+    telemetry: Telemetry
+
+
+@dataclass(frozen=True, slots=True)
+class ClientOptions:
+    """Timing of a board client."""
+
+    request_timeout_s: float = 0.1
+    """Wait this long for an answer before re-sending."""
+    retries: int = 3
+    """Re-sends after the first try."""
+    listen_heartbeat_s: float = 0.5
+    """Heartbeat period while only listening (keeps the telemetry subscription alive)."""
+    hold_heartbeat_fraction: float = 0.2
+    """While holding, heartbeat every this fraction of the board's watchdog timeout."""
+    stream_queue: int = 256
+    """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
+
+    def __post_init__(self) -> None:
+        if not self.request_timeout_s > 0:
+            raise DriverError(f"request_timeout_s must be > 0, got {self.request_timeout_s}")
+        if not 0 <= self.retries <= 20:
+            raise DriverError(f"retries must be in [0, 20], got {self.retries}")
+        if not self.listen_heartbeat_s > 0:
+            raise DriverError(f"listen_heartbeat_s must be > 0, got {self.listen_heartbeat_s}")
+        if not 0 < self.hold_heartbeat_fraction <= 0.5:
+            raise DriverError(
+                f"hold_heartbeat_fraction must be in (0, 0.5], got {self.hold_heartbeat_fraction}"
+            )
+        if self.stream_queue < 1:
+            raise DriverError(f"stream_queue must be >= 1, got {self.stream_queue}")
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    """Frames bytes only: hands every datagram with its arrival time to the network."""
+
+    def __init__(self, network: BoardNetwork) -> None:
+        self._network = network
+
+    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        self._network._datagram(data, (str(addr[0]), int(str(addr[1]))))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable and the like: the board may be rebooting; keep going.
+        self._network.socket_errors += 1
+
+
+class BoardNetwork:
+    """One UDP socket shared by the clients of many boards."""
+
+    def __init__(self, clock: Clock = monotonic_us) -> None:
+        self._clock = clock
+        self._clients: dict[Address, BoardClient] = {}
+        self._transport: asyncio.DatagramTransport | None = None
+        self.unknown_source = 0
+        """Datagrams from addresses no client was made for."""
+        self.socket_errors = 0
+        """Errors the socket reported (e.g. ICMP unreachable)."""
+
+    @classmethod
+    async def open(
+        cls, local_host: str = "0.0.0.0", local_port: int = 0, clock: Clock = monotonic_us
+    ) -> BoardNetwork:
+        """Bind the socket and start receiving."""
+        network = cls(clock)
+        loop = asyncio.get_running_loop()
+        try:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Protocol(network), local_addr=(local_host, local_port)
+            )
+        except OSError as err:
+            raise DriverError(f"cannot bind UDP {local_host}:{local_port}: {err}") from err
+        network._transport = transport
+        return network
+
+    @property
+    def local_address(self) -> Address:
+        """Where the socket is bound."""
+        if self._transport is None:
+            raise DriverError("the network is closed")
+        host, port = self._transport.get_extra_info("sockname")[:2]
+        return str(host), int(port)
+
+    def board(
+        self, host: str, port: int, *, name: str | None = None, options: ClientOptions | None = None
+    ) -> BoardClient:
+        """The client of the board at host:port (made on first use)."""
+        if not 0 < port < 65536:
+            raise DriverError(f"board port must be in 1..65535, got {port}")
+        addr = (resolve_host(host), port)
+        client = self._clients.get(addr)
+        if client is None:
+            client = BoardClient(self, addr, name or f"{host}:{port}", options or ClientOptions())
+            self._clients[addr] = client
+        return client
+
+    @property
+    def clients(self) -> tuple[BoardClient, ...]:
+        """Every board client of this network."""
+        return tuple(self._clients.values())
+
+    def now_us(self) -> int:
+        """The network's clock."""
+        return self._clock()
+
+    def send(self, data: bytes, addr: Address) -> None:
+        """Send one datagram; a closed socket is an error, a full buffer is dropped by the OS."""
+        if self._transport is None or self._transport.is_closing():
+            raise DriverError("the network is closed")
+        self._transport.sendto(data, addr)
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        arrival = self._clock()
+        client = self._clients.get(addr)
+        if client is None:
+            self.unknown_source += 1
+            return
+        client._receive(data, arrival)
+
+    async def close(self) -> None:
+        """Stop every client's heartbeat and close the socket."""
+        for client in self._clients.values():
+            await client.close()
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    async def __aenter__(self) -> BoardNetwork:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+class FrameStream:
+    """An async iterator of one client's telemetry frames with a bounded latest-wins buffer."""
+
+    def __init__(self, client: BoardClient, size: int) -> None:
+        self._client = client
+        self._queue: asyncio.Queue[TelemetryFrame] = asyncio.Queue(size)
+
+    def __aiter__(self) -> FrameStream:
+        return self
+
+    async def __anext__(self) -> TelemetryFrame:
+        return await self._queue.get()
+
+    async def aclose(self) -> None:
+        """Stop receiving frames."""
+        with contextlib.suppress(ValueError):
+            self._client._streams.remove(self._queue)
+
+    async def __aenter__(self) -> FrameStream:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+
+class BoardClient:
+    """Everything the console knows about one board and every way to talk to it."""
+
+    def __init__(
+        self, network: BoardNetwork, addr: Address, name: str, options: ClientOptions
+    ) -> None:
+        self.network = network
+        self.address = addr
+        self.name = name
+        self.options = options
+        self.latest: TelemetryFrame | None = None
+        """The newest telemetry frame (None until the first arrives)."""
+        self.config: BoardConfig | None = None
+        """The config the board last reported or acknowledged."""
+        self.info: BoardInfo | None = None
+        """The board's identity, once requested."""
+        self._board_id = 0
+        self._seq = itertools.count(1)
+        self._request_ids = itertools.count(1)
+        self._pending: dict[int, asyncio.Future[Message]] = {}
+        self._streams: list[asyncio.Queue[TelemetryFrame]] = []
+        self._tracker = SequenceTracker()
+        self._rejects = RejectCounter()
+        self._rtt: deque[float] = deque(maxlen=1024)
+        self._heartbeat: asyncio.Task[None] | None = None
+        self._holding = False
+        self._frames = 0
+        self._requests = 0
+        self._retries = 0
+        self._timeouts = 0
+        self._refused = 0
+        self._unexpected = 0
+        self._commands = 0
+        self._last_command_seq = 0
+        self._stream_drops = 0
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def _receive(self, data: bytes, arrival_us: int) -> None:
+        try:
+            packet = decode(data, from_board=True)
+        except ProtocolError as err:
+            self._rejects.add(err.reason)
+            return
+        self._board_id = packet.board_id
+        message = packet.message
+        if isinstance(message, Telemetry):
+            self._on_telemetry(packet, message, arrival_us)
+            return
+        if isinstance(message, ConfigReport):
+            self.config = message.config
+        elif isinstance(message, BoardInfo):
+            self.info = message
+        request_id = getattr(message, "request_id", 0)
+        future = self._pending.pop(request_id, None)
+        if future is None or future.done():
+            self._unexpected += 1
+            return
+        future.set_result(message)
+
+    def _on_telemetry(self, packet: Packet, telemetry: Telemetry, arrival_us: int) -> None:
+        if not self._tracker.accept(packet.seq):
+            return
+        self._frames += 1
+        frame = TelemetryFrame(self.name, packet.seq, packet.timestamp_us, arrival_us, telemetry)
+        self.latest = frame
+        for queue in self._streams:
+            if queue.full():
+                queue.get_nowait()
+                self._stream_drops += 1
+            queue.put_nowait(frame)
+
+    def frames(self) -> FrameStream:
+        """Every telemetry frame from this call on; a slow consumer skips the oldest (counted).
+
+        The stream is registered at once, so no frame between this call and the first
+        ``anext`` is missed. Close it (``aclose`` or ``async with``) when done.
+        """
+        stream = FrameStream(self, self.options.stream_queue)
+        self._streams.append(stream._queue)
+        return stream
+
+    async def next_frame(self, timeout_s: float = 1.0) -> TelemetryFrame:
+        """Wait for the next telemetry frame."""
+        async with self.frames() as stream:
+            try:
+                return await asyncio.wait_for(anext(stream), timeout_s)
+            except TimeoutError as err:
+                raise BoardTimeout(f"no telemetry from {self.name} within {timeout_s} s") from err
+
+    # -- sending ---------------------------------------------------------------------------
+
+    def _send(self, message: Message) -> int:
+        seq = _next_u32(self._seq)
+        packet = Packet(self._board_id, seq, self.network.now_us(), message)
+        self.network.send(encode(packet), self.address)
+        return seq
+
+    async def _request(self, make: Callable[[int], Message], what: str, copies: int = 1) -> Message:
+        request_id = _next_u32(self._request_ids)
+        message = make(request_id)
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[Message] = loop.create_future()
+        self._pending[request_id] = future
+        self._requests += 1
+        try:
+            for attempt in range(self.options.retries + 1):
+                if attempt:
+                    self._retries += 1
+                sent = time.perf_counter()
+                for _ in range(copies if attempt == 0 else 1):
+                    self._send(message)
+                try:
+                    answer = await asyncio.wait_for(
+                        asyncio.shield(future), self.options.request_timeout_s
+                    )
+                except TimeoutError:
+                    continue
+                self._rtt.append((time.perf_counter() - sent) * 1e6)
+                return answer
+        finally:
+            self._pending.pop(request_id, None)
+            if not future.done():
+                future.cancel()
+        self._timeouts += 1
+        tries = self.options.retries + 1
+        raise BoardTimeout(
+            f"{what} to {self.name}: no answer after {tries} tries "
+            f"of {self.options.request_timeout_s * 1000:.0f} ms"
+        )
+
+    async def _acked(self, make: Callable[[int], Message], what: str, copies: int = 1) -> Ack:
+        answer = await self._request(make, what, copies)
+        if not isinstance(answer, Ack):
+            raise DriverError(f"{what}: expected ACK, got {type(answer).__name__}")
+        if answer.status != ErrorCode.OK:
+            self._refused += 1
+            try:
+                detail = ErrorCode(answer.status).describe()
+            except ValueError:
+                detail = f"unknown error code {answer.status}"
+            raise BoardRefused(what, answer.status, answer.field_name, detail)
+        return answer
+
+    async def request_config(self) -> BoardConfig:
+        """Ask the board for its config and return it (also kept as ``config``)."""
+        answer = await self._request(ConfigRequest, "config request")
+        if not isinstance(answer, ConfigReport):
+            raise DriverError(f"config request: expected CONFIG, got {type(answer).__name__}")
+        return answer.config
+
+    async def write_config(self, config: BoardConfig) -> None:
+        """Write the whole config; raises BoardRefused (config unchanged on the board)."""
+        await self._acked(lambda rid: ConfigWrite(rid, config), "config write")
+        self.config = config
+
+    async def request_info(self) -> BoardInfo:
+        """Ask the board for its name and firmware version."""
+        answer = await self._request(lambda rid: Request(MsgType.INFO_REQUEST, rid), "info request")
+        if not isinstance(answer, BoardInfo):
+            raise DriverError(f"info request: expected BOARD_INFO, got {type(answer).__name__}")
+        return answer
+
+    async def move(self) -> None:
+        """Arm the board and become its holder; heartbeats keep its watchdog fed from now on."""
+        await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
+        self._holding = True
+
+    async def stop(self) -> None:
+        """Emergency stop: two copies at once, then retried until acknowledged."""
+        self._holding = False
+        # Two copies up front: on a lossy link the first may be the one lost.
+        await self._acked(lambda rid: Request(MsgType.STOP, rid), "STOP", copies=2)
+
+    async def clear_faults(self) -> None:
+        """Clear latched faults (refused while a cause persists)."""
+        await self._acked(lambda rid: Request(MsgType.CLEAR_FAULTS, rid), "clear faults")
+
+    async def save_flash(self) -> None:
+        """Make the board store its config in flash."""
+        await self._acked(lambda rid: Request(MsgType.SAVE_FLASH, rid), "save to flash")
+
+    async def load_flash(self) -> None:
+        """Make the board reload its config from flash."""
+        await self._acked(lambda rid: Request(MsgType.LOAD_FLASH, rid), "load from flash")
+        self.config = None
+
+    def command(
+        self,
+        mode: InputMode,
+        *,
+        position: int = 0,
+        torque_nm: float = 0.0,
+        pwm_offset: int = 0,
+    ) -> int:
+        """Send a setpoint (no answer; telemetry's last_cmd_seq tells when it was applied).
+
+        Returns the command's sequence number.
+        """
+        seq = self._send(Command(int(mode), position, torque_nm, pwm_offset))
+        self._commands += 1
+        self._last_command_seq = seq
+        return seq
+
+    def heartbeat(self) -> None:
+        """Send one heartbeat now."""
+        self._send(Heartbeat())
+
+    # -- lifetime --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Subscribe to telemetry and keep heartbeats going until ``close``."""
+        if self._heartbeat is None or self._heartbeat.done():
+            self._heartbeat = asyncio.get_running_loop().create_task(
+                self._heartbeats(), name=f"heartbeat {self.name}"
+            )
+
+    def release(self) -> None:
+        """Stop feeding the watchdog faster than the listening rate (the board will time out)."""
+        self._holding = False
+
+    @property
+    def holding(self) -> bool:
+        """True after a MOVE until STOP or release."""
+        return self._holding
+
+    async def _heartbeats(self) -> None:
+        while True:
+            try:
+                self.heartbeat()
+            except DriverError:
+                return
+            period = self.options.listen_heartbeat_s
+            if self._holding:
+                watchdog_ms = self.config.watchdog_ms if self.config else 100
+                period = min(period, watchdog_ms / 1000 * self.options.hold_heartbeat_fraction)
+            await asyncio.sleep(period)
+
+    async def close(self) -> None:
+        """Stop the heartbeat task and fail pending requests."""
+        task, self._heartbeat = self._heartbeat, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        for future in self._pending.values():
+            if not future.done():
+                future.cancel()
+        self._pending.clear()
+
+    def counters(self) -> ClientCounters:
+        """A snapshot of this link's counters."""
+        tracker = self._tracker
+        latest = self.latest
+        return ClientCounters(
+            frames=self._frames,
+            lost=tracker.lost,
+            duplicates=tracker.duplicates,
+            reordered=tracker.reordered,
+            resets=tracker.resets,
+            malformed=self._rejects.total,
+            malformed_by_reason=self._rejects.items(),
+            requests=self._requests,
+            retries=self._retries,
+            timeouts=self._timeouts,
+            refused=self._refused,
+            unexpected=self._unexpected,
+            commands_sent=self._commands,
+            last_command_seq=self._last_command_seq,
+            last_command_applied=latest.telemetry.last_cmd_seq if latest else 0,
+            stream_drops=self._stream_drops,
+            rtt_us=LatencyStats.of(self._rtt),
+        )
+
+
+@contextlib.asynccontextmanager
+async def connect(
+    host: str, port: int, *, name: str | None = None, options: ClientOptions | None = None
+) -> AsyncIterator[BoardClient]:
+    """A client of one board on a network of its own, listening until the block ends."""
+    local = "127.0.0.1" if resolve_host(host).startswith("127.") else "0.0.0.0"
+    network = await BoardNetwork.open(local)
+    try:
+        client = network.board(host, port, name=name, options=options)
+        client.start()
+        yield client
+    finally:
+        await network.close()

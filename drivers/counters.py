@@ -1,0 +1,158 @@
+"""Per-board link accounting: sequence tracking and the counters a client reports."""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from dataclasses import dataclass
+
+from drivers.errors import ProtocolReason
+from drivers.protocol import U32
+
+#: A backward jump larger than this is a board reboot, not a late frame.
+RESET_JUMP = 10_000
+#: How many recent sequence numbers are remembered to tell duplicates from late frames.
+WINDOW = 256
+
+
+@dataclass(frozen=True, slots=True)
+class LatencyStats:
+    """Summary of a set of durations [us]."""
+
+    last: float
+    p50: float
+    p99: float
+    max: float
+    count: int
+
+    @staticmethod
+    def of(samples: deque[float] | list[float]) -> LatencyStats:
+        """Summarise samples (all zero when there are none)."""
+        if not samples:
+            return LatencyStats(0.0, 0.0, 0.0, 0.0, 0)
+        ordered = sorted(samples)
+        n = len(ordered)
+        return LatencyStats(
+            last=samples[-1],
+            p50=ordered[n // 2],
+            p99=ordered[min(n - 1, (n * 99) // 100)],
+            max=ordered[-1],
+            count=n,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ClientCounters:
+    """A snapshot of one board link's counters."""
+
+    frames: int
+    """Telemetry frames accepted."""
+    lost: int
+    """Telemetry frames missing by sequence number (late arrivals are subtracted again)."""
+    duplicates: int
+    """Telemetry frames seen before, dropped."""
+    reordered: int
+    """Telemetry frames that arrived after a newer one, dropped (not made the latest)."""
+    resets: int
+    """Board restarts detected by a large backward jump of the sequence number."""
+    malformed: int
+    """Datagrams rejected by the decoder, all reasons."""
+    malformed_by_reason: tuple[tuple[str, int], ...]
+    """Rejections per ``ProtocolReason`` value."""
+    requests: int
+    """Requests sent (config, MOVE, STOP, ...), retries not counted."""
+    retries: int
+    """Request re-sends after a timeout."""
+    timeouts: int
+    """Requests that got no answer after every retry."""
+    refused: int
+    """Requests the board answered with an error code."""
+    unexpected: int
+    """Valid replies nobody was waiting for (late answers to retried requests)."""
+    commands_sent: int
+    """COMMAND datagrams sent."""
+    last_command_seq: int
+    """Sequence number of the newest COMMAND sent (0 when none)."""
+    last_command_applied: int
+    """Newest COMMAND the board reports applied (telemetry last_cmd_seq)."""
+    stream_drops: int
+    """Frames a slow ``frames()`` consumer skipped (latest wins)."""
+    rtt_us: LatencyStats
+    """Round-trip time of requests, from the last send to the answer."""
+
+    @property
+    def total_rejected(self) -> int:
+        """Everything received and not used as the latest telemetry."""
+        return self.malformed + self.duplicates + self.reordered
+
+
+class SequenceTracker:
+    """Classifies incoming telemetry sequence numbers as new, lost, late or duplicate."""
+
+    __slots__ = ("_last", "_recent", "duplicates", "lost", "reordered", "resets")
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._recent: set[int] = set()
+        self.lost = 0
+        self.duplicates = 0
+        self.reordered = 0
+        self.resets = 0
+
+    def accept(self, seq: int) -> bool:
+        """Record ``seq``; True when it is the newest frame so far (to be used as latest)."""
+        last = self._last
+        if last is None:
+            self._start(seq)
+            return True
+        diff = (seq - last) & U32
+        if diff == 0 or seq in self._recent:
+            self.duplicates += 1
+            return False
+        if diff < 0x80000000:
+            self.lost += diff - 1
+            self._last = seq
+            self._remember(seq)
+            return True
+        behind = (last - seq) & U32
+        if behind > RESET_JUMP:
+            self.resets += 1
+            self._start(seq)
+            return True
+        if behind < WINDOW:
+            # A late frame fills a gap counted as lost when the newer one arrived.
+            self.lost = max(0, self.lost - 1)
+            self._remember(seq)
+        self.reordered += 1
+        return False
+
+    def _start(self, seq: int) -> None:
+        self._last = seq
+        self._recent = {seq}
+
+    def _remember(self, seq: int) -> None:
+        self._recent.add(seq)
+        if len(self._recent) > 2 * WINDOW:
+            last = self._last if self._last is not None else seq
+            self._recent = {s for s in self._recent if (last - s) & U32 < WINDOW}
+
+
+class RejectCounter:
+    """Counts decoder rejections by reason."""
+
+    __slots__ = ("_by_reason",)
+
+    def __init__(self) -> None:
+        self._by_reason: Counter[str] = Counter()
+
+    def add(self, reason: ProtocolReason) -> None:
+        """Count one rejection."""
+        self._by_reason[reason.value] += 1
+
+    @property
+    def total(self) -> int:
+        """All rejections."""
+        return sum(self._by_reason.values())
+
+    def items(self) -> tuple[tuple[str, int], ...]:
+        """Per-reason counts, sorted by reason."""
+        return tuple(sorted(self._by_reason.items()))
