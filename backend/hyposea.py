@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+
 class ModelError(ValueError):
     """A physical parameter set is invalid (names the parameter and the allowed range)."""
 

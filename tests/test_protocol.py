@@ -221,6 +221,7 @@ def test_direction_is_checked_when_asked() -> None:
 def test_random_bytes_never_raise_anything_but_protocol_error() -> None:
     rng = random.Random(1)
     seeds = [_valid(m) for m in (ConfigWrite(3, BoardConfig()), Heartbeat(), Ack(1, 7, 0, 255))]
+    rejected = 0
     for _ in range(20_000):
         if rng.random() < 0.5:
             data = rng.randbytes(rng.randrange(0, 200))
@@ -232,7 +233,9 @@ def test_random_bytes_never_raise_anything_but_protocol_error() -> None:
         try:
             protocol.decode(data)
         except ProtocolError:
-            pass
+            rejected += 1
+    # A mutation that rewrites a byte with its own value leaves a valid datagram.
+    assert rejected > 19_000
 
 
 def test_config_validation_names_the_field_and_range() -> None:
