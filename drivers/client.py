@@ -17,7 +17,13 @@ from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
-from drivers.counters import ClientCounters, LatencyStats, RejectCounter, SequenceTracker
+from drivers.counters import (
+    Arrival,
+    ClientCounters,
+    LatencyStats,
+    RejectCounter,
+    SequenceTracker,
+)
 from drivers.errors import BoardRefused, BoardTimeout, DriverError, ProtocolError
 from drivers.messages import (
     Ack,
@@ -257,6 +263,7 @@ class BoardClient:
         self._rejects = RejectCounter()
         self._rtt: deque[float] = deque(maxlen=1024)
         self._heartbeat: asyncio.Task[None] | None = None
+        self._wake = asyncio.Event()
         self._holding = False
         self._frames = 0
         self._requests = 0
@@ -276,10 +283,15 @@ class BoardClient:
         except ProtocolError as err:
             self._rejects.add(err.reason)
             return
+        arrival = self._tracker.accept(packet.seq)
+        if arrival is Arrival.DUPLICATE:
+            return
         self._board_id = packet.board_id
         message = packet.message
         if isinstance(message, Telemetry):
-            self._on_telemetry(packet, message, arrival_us)
+            # Only the newest frame may become the latest; a late one is counted and dropped.
+            if arrival is Arrival.NEW:
+                self._on_telemetry(packet, message, arrival_us)
             return
         if isinstance(message, ConfigReport):
             self.config = message.config
@@ -293,8 +305,6 @@ class BoardClient:
         future.set_result(message)
 
     def _on_telemetry(self, packet: Packet, telemetry: Telemetry, arrival_us: int) -> None:
-        if not self._tracker.accept(packet.seq):
-            return
         self._frames += 1
         frame = TelemetryFrame(self.name, packet.seq, packet.timestamp_us, arrival_us, telemetry)
         self.latest = frame
@@ -399,6 +409,8 @@ class BoardClient:
         """Arm the board and become its holder; heartbeats keep its watchdog fed from now on."""
         await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
         self._holding = True
+        # The heartbeat loop may be asleep for a listening period longer than the watchdog.
+        self._wake.set()
 
     async def stop(self) -> None:
         """Emergency stop: two copies at once, then retried until acknowledged."""
@@ -468,7 +480,9 @@ class BoardClient:
             if self._holding:
                 watchdog_ms = self.config.watchdog_ms if self.config else 100
                 period = min(period, watchdog_ms / 1000 * self.options.hold_heartbeat_fraction)
-            await asyncio.sleep(period)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), period)
+            self._wake.clear()
 
     async def close(self) -> None:
         """Stop the heartbeat task and fail pending requests."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter, deque
 from dataclasses import dataclass
+from enum import Enum
 
 from drivers.errors import ProtocolReason
 from drivers.protocol import U32
@@ -47,11 +48,11 @@ class ClientCounters:
     frames: int
     """Telemetry frames accepted."""
     lost: int
-    """Telemetry frames missing by sequence number (late arrivals are subtracted again)."""
+    """Board datagrams missing by sequence number (late arrivals are subtracted again)."""
     duplicates: int
-    """Telemetry frames seen before, dropped."""
+    """Board datagrams seen before, dropped."""
     reordered: int
-    """Telemetry frames that arrived after a newer one, dropped (not made the latest)."""
+    """Board datagrams that arrived after a newer one (late telemetry is not made latest)."""
     resets: int
     """Board restarts detected by a large backward jump of the sequence number."""
     malformed: int
@@ -85,8 +86,19 @@ class ClientCounters:
         return self.malformed + self.duplicates + self.reordered
 
 
+class Arrival(Enum):
+    """How a board datagram's sequence number relates to those seen before."""
+
+    NEW = "new"
+    """Newer than every datagram so far (gaps before it are counted lost)."""
+    LATE = "late"
+    """Older than the newest but not seen before: reordered on the way."""
+    DUPLICATE = "duplicate"
+    """Seen before."""
+
+
 class SequenceTracker:
-    """Classifies incoming telemetry sequence numbers as new, lost, late or duplicate."""
+    """Classifies a board's sequence numbers (one counter per host, over every datagram)."""
 
     __slots__ = ("_last", "_recent", "duplicates", "lost", "reordered", "resets")
 
@@ -98,32 +110,32 @@ class SequenceTracker:
         self.reordered = 0
         self.resets = 0
 
-    def accept(self, seq: int) -> bool:
-        """Record ``seq``; True when it is the newest frame so far (to be used as latest)."""
+    def accept(self, seq: int) -> Arrival:
+        """Record ``seq`` and classify it."""
         last = self._last
         if last is None:
             self._start(seq)
-            return True
+            return Arrival.NEW
         diff = (seq - last) & U32
         if diff == 0 or seq in self._recent:
             self.duplicates += 1
-            return False
+            return Arrival.DUPLICATE
         if diff < 0x80000000:
             self.lost += diff - 1
             self._last = seq
             self._remember(seq)
-            return True
+            return Arrival.NEW
         behind = (last - seq) & U32
         if behind > RESET_JUMP:
             self.resets += 1
             self._start(seq)
-            return True
+            return Arrival.NEW
         if behind < WINDOW:
-            # A late frame fills a gap counted as lost when the newer one arrived.
+            # A late datagram fills a gap counted as lost when the newer one arrived.
             self.lost = max(0, self.lost - 1)
             self._remember(seq)
         self.reordered += 1
-        return False
+        return Arrival.LATE
 
     def _start(self, seq: int) -> None:
         self._last = seq

@@ -47,9 +47,9 @@ class ScriptedBoard(asyncio.DatagramProtocol):
     def send(self, message: Message, seq: int | None = None) -> None:
         """Send a message to the last host heard from."""
         assert self.transport is not None and self.host is not None
-        if seq is None:
-            self.seq += 1
-            seq = self.seq
+        # One counter for every datagram to the host, as a board keeps per subscriber.
+        self.seq = self.seq + 1 if seq is None else seq
+        seq = self.seq
         self.send_raw(protocol.encode(Packet(self.board_id, seq, 0, message)))
 
     def send_raw(self, data: bytes) -> None:

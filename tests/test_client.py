@@ -153,6 +153,7 @@ async def test_malformed_datagrams_are_counted_and_harmless(network: BoardNetwor
     board.send_raw(good[:-1] + bytes([good[-1] ^ 1]))
     board.send_raw(protocol.encode(Packet(3, 1, 0, Heartbeat())))  # host-only type
     board.send_raw(good)
+    board.seq = 1
     await asyncio.sleep(0.05)
     counters = client.counters()
     reasons = dict(counters.malformed_by_reason)

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers import protocol
-from drivers.counters import SequenceTracker
+from drivers.counters import Arrival, SequenceTracker
 from drivers.errors import ProtocolError, ProtocolReason
 from drivers.messages import (
     CONFIG_LIMITS,
@@ -261,18 +261,18 @@ def test_seq_newer_wraps() -> None:
 
 
 def test_sequence_tracker_counts_loss_duplicates_reorder_and_reset() -> None:
+    new, late, dup = Arrival.NEW, Arrival.LATE, Arrival.DUPLICATE
     tracker = SequenceTracker()
     accepted = [tracker.accept(s) for s in (50_000, 50_001, 50_003, 50_003, 50_002, 50_004, 3)]
-    assert accepted == [True, True, True, False, False, True, True]
+    assert accepted == [new, new, new, dup, late, new, new]
     assert tracker.duplicates == 1
     assert tracker.reordered == 1
     assert tracker.lost == 0  # 50_002 was late, not lost
     assert tracker.resets == 1  # 3 after 50_004: the board restarted
-    assert tracker.accept(8) and tracker.lost == 4
+    assert tracker.accept(8) is new and tracker.lost == 4
     wrapping = SequenceTracker()
-    assert wrapping.accept(2**32 - 2) and wrapping.accept(2**32 - 1)
-    assert wrapping.accept(0) and wrapping.accept(1)
-    assert not wrapping.accept(2**32 - 1)
+    assert [wrapping.accept(s) for s in (2**32 - 2, 2**32 - 1, 0, 1)] == [new] * 4
+    assert wrapping.accept(2**32 - 1) is dup
     assert (wrapping.lost, wrapping.duplicates, wrapping.resets) == (0, 1, 0)
 
 
