@@ -1,0 +1,69 @@
+<mujoco model="stand">
+  <compiler angle="radian" autolimits="true" inertiafromgeom="false" />
+  <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="10" />
+  <default>
+    <default class="jimi">
+      <joint type="hinge" axis="0 1 0" />
+      <geom contype="1" conaffinity="0" condim="3" group="2" />
+      <site group="4" size="0.01" rgba="1 0.5 0 1" />
+      <motor ctrllimited="true" />
+      <default class="base">
+        <joint armature="0" damping="0" limited="false" />
+      </default>
+      <default class="foot">
+        <geom friction="1.0 0.005 0.0001" solref="0.005 1" rgba="0.1 0.1 0.1 1" />
+      </default>
+    </default>
+  </default>
+  <worldbody>
+    <body name="body" pos="0.0 0.0 0.559242624277372" childclass="jimi">
+      <inertial pos="0.0 -0.06707487309644669 0.05405245346869713" mass="4.728000000000001" fullinertia="0.06395218848646363 0.05178244765820643 0.02150160016159053 0.0 0.0 -0.017141654568527922" />
+      <geom name="body_shell" pos="0.0 0.0 0.155" rgba="0.15 0.15 0.17 1.0" type="box" size="0.06 0.05 0.255" />
+      <geom name="hip_actuator" pos="0.0 -0.11 0.0" rgba="0.7 0.72 0.75 1.0" type="cylinder" size="0.062 0.045" zaxis="0 1 0" />
+      <geom name="electronics" pos="0.0 0.0 0.12" rgba="0.2 0.5 0.25 1.0" type="box" size="0.05 0.04 0.06" />
+      <site name="imu" pos="0.0 0.0 0.2" />
+      <site name="hip" pos="0.0 0.0 0.0" />
+      <body name="thigh" pos="0.0 0.0 0.0">
+        <joint name="hip" range="-1.6 1.6" armature="0.0072250000000000005" damping="0.057800000000000004" />
+        <inertial pos="0.0 0.1578153484269333 -0.03046162893266687" mass="3.401" fullinertia="0.03206676461472116 0.03011988457590905 0.007703839372145449 0.0 0.0 -0.007025670097030287" />
+        <geom name="thigh_beam" pos="0.0 0.09 -0.2" rgba="0.15 0.15 0.17 1.0" type="box" size="0.025 0.02 0.2" />
+        <geom name="knee_actuator" pos="0.0 0.17 0.0" rgba="0.7 0.72 0.75 1.0" type="cylinder" size="0.062 0.045" zaxis="0 1 0" />
+        <body name="shank" pos="0.0 0.0 -0.4">
+          <joint name="knee" range="0.0 2.6" armature="0.0072250000000000005" damping="0.057800000000000004" />
+          <inertial pos="0.0 0.09 -0.135" mass="0.171" fullinertia="0.00104844375 0.00104844375 1.92375e-05 0.0 0.0 0.0" />
+          <geom name="shank_tube" pos="0.0 0.09 -0.135" rgba="0.15 0.15 0.17 1.0" type="cylinder" size="0.015 0.135" />
+          <site name="knee" pos="0 0 0" />
+          <geom name="foot" class="foot" type="sphere" size="0.02" pos="0.0 0.09 -0.27" />
+          <site name="foot" type="sphere" size="0.022000000000000002" pos="0.0 0.09 -0.27" />
+        </body>
+      </body>
+    </body>
+    <geom name="stand_post" type="box" contype="0" conaffinity="0" group="1" size="0.02 0.02 0.279621312138686" pos="-0.12 0.0 0.279621312138686" rgba="0.5 0.5 0.5 1" />
+    <body name="force_plate" pos="0.0 0.09 0.01">
+      <geom name="force_plate" type="box" size="0.15 0.08 0.01" rgba="0.8 0.6 0.2 1" />
+      <site name="force_plate" pos="0.0 0.0 0.01" group="4" size="0.01" />
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="hip" joint="hip" class="jimi" ctrlrange="-65.0 65.0" />
+    <motor name="knee" joint="knee" class="jimi" ctrlrange="-65.0 65.0" />
+  </actuator>
+  <sensor>
+    <jointpos name="hip_pos" joint="hip" />
+    <jointvel name="hip_vel" joint="hip" />
+    <actuatorfrc name="hip_torque" actuator="hip" />
+    <jointpos name="knee_pos" joint="knee" />
+    <jointvel name="knee_vel" joint="knee" />
+    <actuatorfrc name="knee_torque" actuator="knee" />
+    <gyro name="imu_gyro" site="imu" />
+    <accelerometer name="imu_acc" site="imu" />
+    <framequat name="imu_quat" objtype="site" objname="imu" />
+    <framepos name="foot_pos" objtype="site" objname="foot" />
+    <touch name="foot_touch" site="foot" />
+    <force name="plate_force" site="force_plate" />
+    <torque name="plate_torque" site="force_plate" />
+  </sensor>
+  <keyframe>
+    <key name="home" qpos="-0.5380030426621236 1.4" ctrl="0 0" />
+  </keyframe>
+</mujoco>
