@@ -112,55 +112,69 @@ class ClientOptions:
             raise DriverError(f"stream_queue must be >= 1, got {self.stream_queue}")
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    """Frames bytes only: hands every datagram with its arrival time to the network."""
-
-    def __init__(self, network: BoardNetwork) -> None:
-        self._network = network
-
-    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
-        self._network._datagram(data, (str(addr[0]), int(str(addr[1]))))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable and the like: the board may be rebooting; keep going.
-        self._network.socket_errors += 1
+#: Datagrams read per wake-up before yielding to the loop (bounds one board's share).
+_READ_BATCH = 64
+_RECV_BYTES = 2048
+#: Room for bursts from many boards at kHz rates (the OS may cap it lower).
+_RCVBUF_BYTES = 4 << 20
 
 
 class BoardNetwork:
-    """One UDP socket shared by the clients of many boards."""
+    """One UDP socket shared by the clients of many boards.
 
-    def __init__(self, clock: Clock = monotonic_us) -> None:
+    The socket is read directly from the event loop's reader callback, draining every
+    datagram that is waiting per wake-up: asyncio's datagram transport reads one per loop
+    iteration, which costs a loop round trip per telemetry frame.
+    """
+
+    def __init__(self, sock: socket.socket, clock: Clock = monotonic_us) -> None:
+        self._sock: socket.socket | None = sock
         self._clock = clock
         self._clients: dict[Address, BoardClient] = {}
-        self._transport: asyncio.DatagramTransport | None = None
+        self._loop = asyncio.get_running_loop()
         self.unknown_source = 0
         """Datagrams from addresses no client was made for."""
         self.socket_errors = 0
-        """Errors the socket reported (e.g. ICMP unreachable)."""
+        """Send or receive errors the socket reported (each datagram lost alone)."""
+        self._loop.add_reader(sock.fileno(), self._readable)
 
     @classmethod
     async def open(
         cls, local_host: str = "0.0.0.0", local_port: int = 0, clock: Clock = monotonic_us
     ) -> BoardNetwork:
         """Bind the socket and start receiving."""
-        network = cls(clock)
-        loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(network), local_addr=(local_host, local_port)
-            )
+            sock.setblocking(False)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+            sock.bind((local_host, local_port))
         except OSError as err:
+            sock.close()
             raise DriverError(f"cannot bind UDP {local_host}:{local_port}: {err}") from err
-        network._transport = transport
-        return network
+        return cls(sock, clock)
 
     @property
     def local_address(self) -> Address:
         """Where the socket is bound."""
-        if self._transport is None:
+        if self._sock is None:
             raise DriverError("the network is closed")
-        host, port = self._transport.get_extra_info("sockname")[:2]
+        host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
+
+    def _readable(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(_READ_BATCH):
+            try:
+                data, addr = sock.recvfrom(_RECV_BYTES)
+            except BlockingIOError:
+                return
+            except OSError:
+                # e.g. an ICMP error queued on the socket: that datagram is gone, go on.
+                self.socket_errors += 1
+                continue
+            self._datagram(data, addr)
 
     def board(
         self, host: str, port: int, *, name: str | None = None, options: ClientOptions | None = None
@@ -184,11 +198,19 @@ class BoardNetwork:
         """The network's clock."""
         return self._clock()
 
-    def send(self, data: bytes, addr: Address) -> None:
-        """Send one datagram; a closed socket is an error, a full buffer is dropped by the OS."""
-        if self._transport is None or self._transport.is_closing():
+    def send(self, data: bytes, addr: Address) -> bool:
+        """Send one datagram; False when the OS refused it (counted, as a lost datagram).
+
+        Raises DriverError only when the network is closed.
+        """
+        if self._sock is None:
             raise DriverError("the network is closed")
-        self._transport.sendto(data, addr)
+        try:
+            self._sock.sendto(data, addr)
+        except OSError:
+            self.socket_errors += 1
+            return False
+        return True
 
     def _datagram(self, data: bytes, addr: Address) -> None:
         arrival = self._clock()
@@ -202,9 +224,10 @@ class BoardNetwork:
         """Stop every client's heartbeat and close the socket."""
         for client in self._clients.values():
             await client.close()
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            self._loop.remove_reader(sock.fileno())
+            sock.close()
 
     async def __aenter__(self) -> BoardNetwork:
         return self
@@ -259,6 +282,8 @@ class BoardClient:
         self._request_ids = itertools.count(1)
         self._pending: dict[int, asyncio.Future[Message]] = {}
         self._streams: list[asyncio.Queue[TelemetryFrame]] = []
+        self._callbacks: list[Callable[[TelemetryFrame], object]] = []
+        self._callback_errors = 0
         self._tracker = SequenceTracker()
         self._rejects = RejectCounter()
         self._rtt: deque[float] = deque(maxlen=1024)
@@ -308,11 +333,30 @@ class BoardClient:
         self._frames += 1
         frame = TelemetryFrame(self.name, packet.seq, packet.timestamp_us, arrival_us, telemetry)
         self.latest = frame
+        for callback in self._callbacks:
+            try:
+                callback(frame)
+            except Exception:  # a consumer's bug must not stop the link
+                self._callback_errors += 1
         for queue in self._streams:
             if queue.full():
                 queue.get_nowait()
                 self._stream_drops += 1
             queue.put_nowait(frame)
+
+    def subscribe(self, callback: Callable[[TelemetryFrame], object]) -> Callable[[], None]:
+        """Call ``callback(frame)`` in the receive path for every new frame (the low-latency
+        path: no task switch). A callback that raises is counted and skipped, never fatal.
+
+        Returns a function that unsubscribes.
+        """
+        self._callbacks.append(callback)
+
+        def unsubscribe() -> None:
+            with contextlib.suppress(ValueError):
+                self._callbacks.remove(callback)
+
+        return unsubscribe
 
     def frames(self) -> FrameStream:
         """Every telemetry frame from this call on; a slow consumer skips the oldest (counted).
@@ -517,6 +561,7 @@ class BoardClient:
             last_command_seq=self._last_command_seq,
             last_command_applied=latest.telemetry.last_cmd_seq if latest else 0,
             stream_drops=self._stream_drops,
+            callback_errors=self._callback_errors,
             rtt_us=LatencyStats.of(self._rtt),
         )
 

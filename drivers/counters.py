@@ -77,6 +77,8 @@ class ClientCounters:
     """Newest COMMAND the board reports applied (telemetry last_cmd_seq)."""
     stream_drops: int
     """Frames a slow ``frames()`` consumer skipped (latest wins)."""
+    callback_errors: int
+    """Exceptions raised by ``subscribe`` callbacks (each skipped)."""
     rtt_us: LatencyStats
     """Round-trip time of requests, from the last send to the answer."""
 
