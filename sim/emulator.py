@@ -1,0 +1,128 @@
+"""Boards and plant stepped together, without sockets: the core of the UDP server and of fast
+headless runs.
+
+Each physics step, every board samples its actuator, runs its control tick and sets the
+motor voltage; then the plant advances all actuators by one dt in a single ``mj_step``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from sim.actuator import Plant
+from sim.clock import Clock, ManualClock
+from sim.control import FirmwareConstants
+from sim.errors import ScenarioError
+from sim.firmware import Address, Firmware, Send
+from sim.flash import FlashStore
+from sim.params import TrueParams
+from sim.scenarios import get_scenario
+
+
+class Emulator:
+    """A scenario's plant with one emulated board per actuator.
+
+    ``clock`` None gives the boards a simulated clock that advances with every step (so
+    watchdogs and timestamps follow simulated time). ``senders`` None collects each board's
+    outgoing datagrams in ``outbox(name)``.
+    """
+
+    def __init__(
+        self,
+        scenario: str = "bench",
+        *,
+        count: int = 1,
+        params: TrueParams | None = None,
+        flash_dir: Path | None = None,
+        physics_hz: float = 2000.0,
+        clock: Clock | None = None,
+        senders: Sequence[Send] | None = None,
+        constants: FirmwareConstants | None = None,
+    ) -> None:
+        spec = get_scenario(scenario)
+        self.scenario = spec.name
+        self.params = params or TrueParams()
+        self.names = spec.board_names(count)
+        """Board names, in actuator order."""
+        for name in self.names:
+            if not name.isascii() or len(name) > 16:
+                raise ScenarioError(f"board name {name!r} must be ASCII of at most 16 bytes")
+        self.plant: Plant = spec.build(self.params, count, physics_hz)
+        if self.plant.actuator_count != len(self.names):
+            raise ScenarioError(
+                f"scenario {scenario!r} built {self.plant.actuator_count} actuators "
+                f"for {len(self.names)} boards"
+            )
+        self.dt_ns = round(self.plant.dt * 1e9)
+        """The physics (and control) step [ns]."""
+        self._sim_clock: ManualClock | None = None
+        if clock is None:
+            self._sim_clock = clock = ManualClock()
+        self.clock: Clock = clock
+        """The boards' clock (simulated unless one was given)."""
+        if senders is not None and len(senders) != len(self.names):
+            raise ScenarioError(f"{len(senders)} senders for {len(self.names)} boards")
+        self._outboxes: dict[str, list[tuple[bytes, Address]]] = {n: [] for n in self.names}
+        self.firmwares: tuple[Firmware, ...] = tuple(
+            Firmware(
+                name,
+                k + 1,
+                dt_s=self.plant.dt,
+                clock=self.clock,
+                send=senders[k] if senders is not None else self._collector(name),
+                flash=FlashStore(flash_dir, name) if flash_dir is not None else None,
+                constants=constants,
+                seed=k,
+            )
+            for k, name in enumerate(self.names)
+        )
+        self._by_name = {fw.name: fw for fw in self.firmwares}
+        for k, fw in enumerate(self.firmwares):
+            fw.measure(self.plant.sense(k))
+        self.steps = 0
+        """Physics steps taken."""
+
+    def _collector(self, name: str) -> Send:
+        box = self._outboxes[name]
+
+        def collect(data: bytes, addr: Address) -> None:
+            box.append((data, addr))
+
+        return collect
+
+    def firmware(self, name: str) -> Firmware:
+        """The board called ``name``."""
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise ScenarioError(f"no board {name!r}; boards: {list(self.names)}") from None
+
+    def outbox(self, name: str) -> list[tuple[bytes, Address]]:
+        """Take the datagrams board ``name`` sent since the last call (no senders given)."""
+        box = self._outboxes[name]
+        taken = box[:]
+        box.clear()
+        return taken
+
+    def receive(self, index: int, data: bytes, addr: Address) -> None:
+        """Deliver a datagram to board ``index``; a board that disarms opens its bridge at once."""
+        fw = self.firmwares[index]
+        fw.receive(data, addr)
+        if not fw.bridge_on:
+            self.plant.drive(index, None)
+
+    def step(self) -> None:
+        """One control tick on every board, then one physics step."""
+        plant = self.plant
+        for k, fw in enumerate(self.firmwares):
+            plant.drive(k, fw.tick(plant.sense(k)))
+        plant.step()
+        self.steps += 1
+        if self._sim_clock is not None:
+            self._sim_clock.advance(self.dt_ns)
+
+    def run_for(self, seconds: float) -> None:
+        """Step as fast as possible through ``seconds`` of simulated time."""
+        for _ in range(round(seconds * 1e9 / self.dt_ns)):
+            self.step()

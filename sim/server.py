@@ -1,0 +1,279 @@
+"""The emulator on the wire: one UDP socket per board and a real-time loop thread.
+
+Board ``i`` listens on ``port + i`` (or on its own ephemeral port when ``port`` is 0). One
+thread runs every board's control tick and the physics step at ``physics_hz``, locked to
+the host's monotonic clock by deadlines (``next += dt``): it waits for the next deadline in
+``select`` on all sockets, so a datagram - above all a STOP - is handled the moment it
+arrives rather than at the next tick. A loop more than 50 ms behind resyncs and counts an
+overrun instead of racing to catch up forever.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Final
+
+from drivers.protocol import MAX_DATAGRAM
+from sim.clock import MonotonicClock
+from sim.control import FirmwareConstants
+from sim.emulator import Emulator
+from sim.errors import SimError
+from sim.firmware import Address, Firmware
+from sim.params import TrueParams
+
+#: Resync instead of catching up when the loop is this far behind [ns].
+MAX_LAG_NS: Final = 50_000_000
+#: Datagrams read from one socket per wake-up, so a flood cannot starve the physics.
+_DRAIN_MAX: Final = 256
+_RECV_BYTES: Final = 4 * MAX_DATAGRAM
+_RCVBUF_BYTES: Final = 1 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    """How well the loop keeps real time (a snapshot)."""
+
+    steps: int
+    """Physics steps taken."""
+    elapsed_s: float
+    """Wall time since start."""
+    dt_us: float
+    """The step period."""
+    step_mean_us: float
+    """Mean compute time of one step (every board's tick, telemetry, physics)."""
+    step_max_us: float
+    late_mean_us: float
+    """Mean delay of a step's start after its deadline."""
+    late_max_us: float
+    overruns: int
+    """Times the loop fell more than 50 ms behind and resynced."""
+    rx_datagrams: int
+    rx_errors: int
+    tx_errors: int
+    loop_errors: int
+    """Exceptions caught around a step (the loop kept running)."""
+    last_loop_error: str
+
+    @property
+    def load(self) -> float:
+        """Fraction of each period spent computing (1.0: no margin left)."""
+        return self.step_mean_us / self.dt_us if self.dt_us else 0.0
+
+
+class _SocketSender:
+    """A board's ``send``: sendto on its socket, errors counted, never raised."""
+
+    __slots__ = ("errors", "sock")
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.errors = 0
+
+    def __call__(self, data: bytes, addr: Address) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            # A full buffer or an unreachable host loses this datagram only, as UDP does.
+            self.errors += 1
+
+
+class EmulatorServer:
+    """Emulated boards of a scenario, served over UDP on IPv4 (a context manager).
+
+    ``realtime=False`` steps as fast as the CPU allows on a simulated clock: watchdogs and
+    timestamps then follow simulated time, for throughput runs rather than live hosts.
+    """
+
+    def __init__(
+        self,
+        scenario: str = "bench",
+        host: str = "127.0.0.1",
+        port: int = 17000,
+        count: int = 1,
+        params: TrueParams | None = None,
+        flash_dir: Path | None = Path(".jimi") / "flash",
+        physics_hz: float = 2000.0,
+        realtime: bool = True,
+        constants: FirmwareConstants | None = None,
+    ) -> None:
+        if not 0 <= port <= 65535 or (port and port + count - 1 > 65535):
+            raise SimError(f"ports {port}..{port + count - 1} do not fit in 0..65535")
+        self.host = host
+        self.realtime = realtime
+        self._sockets: list[socket.socket] = []
+        try:
+            for k in range(count):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._sockets.append(sock)
+                # Room for a burst of commands, so a STOP behind them is not dropped.
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+                sock.bind((host, port + k if port else 0))
+                sock.setblocking(False)
+        except OSError as err:
+            self._close_sockets()
+            raise SimError(
+                f"cannot bind UDP {host}:{port + len(self._sockets) - 1}: {err}"
+            ) from err
+        self._senders = [_SocketSender(s) for s in self._sockets]
+        try:
+            self.emulator = Emulator(
+                scenario,
+                count=count,
+                params=params,
+                flash_dir=flash_dir,
+                physics_hz=physics_hz,
+                # Real time: boards stamp datagrams with the host's monotonic clock.
+                clock=MonotonicClock() if realtime else None,
+                senders=self._senders,
+                constants=constants,
+            )
+        except BaseException:
+            self._close_sockets()
+            raise
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self._started_ns = 0
+        self._steps = 0
+        self._step_ns = 0
+        self._step_max_ns = 0
+        self._late_ns = 0
+        self._late_max_ns = 0
+        self._overruns = 0
+        self._rx = 0
+        self._rx_errors = 0
+        self._loop_errors = 0
+        self._last_error = ""
+
+    # ------------------------------------------------------------------ public surface
+    @property
+    def endpoints(self) -> list[tuple[str, str, int]]:
+        """(board name, host, port) of every board, with the ports actually bound."""
+        return [
+            (name, self.host, sock.getsockname()[1])
+            for name, sock in zip(self.emulator.names, self._sockets, strict=True)
+        ]
+
+    @property
+    def running(self) -> bool:
+        """True while the loop thread runs (False before start, after stop or if it died)."""
+        return self._thread is not None and self._thread.is_alive() and not self._stopping
+
+    def firmware(self, name: str) -> Firmware:
+        """The emulated board ``name`` (reading its state and counters is thread-safe)."""
+        return self.emulator.firmware(name)
+
+    def start(self) -> None:
+        """Start the loop thread."""
+        if self._thread is not None:
+            raise SimError("the emulator server was already started; build a new one")
+        if not self._sockets or self._sockets[0].fileno() < 0:
+            raise SimError("the emulator server is closed")
+        self._started_ns = time.monotonic_ns()
+        self._thread = threading.Thread(target=self._run, name="jimi-emulator", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop, wait for it and close the sockets (idempotent)."""
+        self._stopping = True
+        if self._thread is not None:
+            self._thread.join()
+        self._close_sockets()
+
+    def __enter__(self) -> EmulatorServer:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    def stats(self) -> LoopStats:
+        """Real-time statistics of the loop so far."""
+        steps = self._steps
+        elapsed = (time.monotonic_ns() - self._started_ns) / 1e9 if self._started_ns else 0.0
+        return LoopStats(
+            steps=steps,
+            elapsed_s=elapsed,
+            dt_us=self.emulator.dt_ns / 1000.0,
+            step_mean_us=self._step_ns / steps / 1000.0 if steps else 0.0,
+            step_max_us=self._step_max_ns / 1000.0,
+            late_mean_us=self._late_ns / steps / 1000.0 if steps else 0.0,
+            late_max_us=self._late_max_ns / 1000.0,
+            overruns=self._overruns,
+            rx_datagrams=self._rx,
+            rx_errors=self._rx_errors,
+            tx_errors=sum(s.errors for s in self._senders),
+            loop_errors=self._loop_errors,
+            last_loop_error=self._last_error,
+        )
+
+    # ----------------------------------------------------------------------- the loop
+    def _close_sockets(self) -> None:
+        for sock in self._sockets:
+            sock.close()
+
+    def _run(self) -> None:
+        emulator = self.emulator
+        sockets = self._sockets
+        board_of = {sock.fileno(): k for k, sock in enumerate(sockets)}
+        dt_ns = emulator.dt_ns
+        clock = time.monotonic_ns
+        wait = select.select
+        realtime = self.realtime
+        next_ns = clock() + dt_ns
+        while not self._stopping:
+            now = clock()
+            timeout = (next_ns - now) / 1e9 if realtime and next_ns > now else 0.0
+            try:
+                readable, _, _ = wait(sockets, [], [], timeout)
+            except (OSError, ValueError) as err:  # a socket closed under us: stop cleanly
+                self._loop_errors += 1
+                self._last_error = f"select: {err}"
+                return
+            for sock in readable:
+                self._drain(sock, board_of[sock.fileno()])
+            start = clock()
+            if realtime and start < next_ns:
+                continue
+            try:
+                emulator.step()
+            except Exception as err:  # a bug in one step must not stop the boards
+                self._loop_errors += 1
+                self._last_error = f"{type(err).__name__}: {err}"
+            end = clock()
+            spent = end - start
+            late = start - next_ns if realtime else 0
+            self._steps += 1
+            self._step_ns += spent
+            self._late_ns += late
+            if spent > self._step_max_ns:
+                self._step_max_ns = spent
+            if late > self._late_max_ns:
+                self._late_max_ns = late
+            next_ns += dt_ns
+            if end - next_ns > MAX_LAG_NS:
+                self._overruns += 1
+                next_ns = end + dt_ns
+
+    def _drain(self, sock: socket.socket, board: int) -> None:
+        receive = self.emulator.receive
+        for _ in range(_DRAIN_MAX):
+            try:
+                data, addr = sock.recvfrom(_RECV_BYTES)
+            except BlockingIOError:
+                return
+            except OSError:
+                self._rx_errors += 1
+                return
+            self._rx += 1
+            receive(board, data, addr)

@@ -1,0 +1,167 @@
+"""The MuJoCo bench plant and the headless emulator: forces, energy, stops, supply, scenarios."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import pytest
+
+from backend.hyposea import HypoSeaParams, deflection, spring_energy, spring_torque
+from drivers.messages import Command, ConfigWrite, InputMode, MsgType, Packet, Request
+from drivers.protocol import encode
+from sim.actuator import DEFLECTION_STOP_NM_PER_RAD, HypoSeaDrive
+from sim.bench import BenchPlant, bench_xml
+from sim.emulator import Emulator
+from sim.errors import ScenarioError
+from sim.params import BenchParams, TrueParams
+from sim.scenarios import SCENARIOS, get_scenario
+
+HOST = ("10.0.0.1", 5000)
+
+
+def test_applied_forces_are_the_shared_formulas() -> None:
+    plant = BenchPlant(TrueParams())
+    p = plant.params.hyposea
+    plant.place(0, q_r_rad=17 * 0.5, q_l_rad=0.2)
+    plant.drive(0, 6.0)
+    plant.step()
+    q_e = deflection(17 * 0.5, 0.2, p.gear_ratio)
+    tau_e = spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
+    i = plant.actuator(0).current_a
+    assert i > 0
+    rotor, link = plant.data.qfrc_applied.tolist()
+    assert link == pytest.approx(tau_e)
+    assert rotor == pytest.approx(p.k_t_nm_per_a * i - tau_e / p.gear_ratio)
+
+
+def test_the_spring_end_stop_engages_beyond_max_deflection() -> None:
+    drive = HypoSeaDrive(HypoSeaParams())
+    p = drive.params
+    q_e = p.max_deflection_rad + 0.01
+    plain = spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
+    assert drive.spring_torque_nm(17 * q_e, 0.0, 0.0, 0.0) == pytest.approx(
+        plain + DEFLECTION_STOP_NM_PER_RAD * 0.01
+    )
+    assert drive.spring_torque_nm(-17 * q_e, 0.0, 0.0, 0.0) == pytest.approx(-plain - 20.0)
+
+
+def test_a_free_swing_keeps_its_energy() -> None:
+    # No friction anywhere and the bridge open: pendulum, spring and rotor trade energy.
+    lossless = TrueParams(
+        hyposea=HypoSeaParams(b_rotor_nms=0.0), bench=BenchParams(link_damping_nms=0.0)
+    )
+    plant = BenchPlant(lossless)
+    m, d = plant.model, plant.data
+    m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
+    p = lossless.hyposea
+    plant.place(0, q_r_rad=17 * 1.0, q_l_rad=1.0)
+
+    def energy() -> float:
+        q_r, q_l = d.qpos.tolist()
+        q_e = deflection(q_r, q_l, p.gear_ratio)
+        mujoco.mj_energyPos(m, d)
+        mujoco.mj_energyVel(m, d)
+        return float(sum(d.energy)) + spring_energy(
+            q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
+        )
+
+    start = energy()
+    lowest = highest = start
+    for _ in range(4000):  # 2 s, more than one swing
+        plant.drive(0, None)
+        plant.step()
+        e = energy()
+        lowest, highest = min(lowest, e), max(highest, e)
+    swing = 2.2 * 9.81 * 0.3  # the scale of the energies exchanged
+    assert (highest - lowest) / swing < 0.02
+    assert plant.warnings() == 0
+
+
+def test_the_link_rests_on_its_hard_stop() -> None:
+    plant = BenchPlant(TrueParams())
+    plant.place(0, q_r_rad=17 * 2.5, q_l_rad=2.5)
+    for _ in range(2000):
+        plant.drive(0, 3.0)  # the motor winds the spring, which pushes the link outwards
+        plant.step()
+    state = plant.sense(0)
+    assert 2.58 < state.q_l_rad < 2.62
+    assert state.current_a > 0.5  # still winding the spring against the stop
+
+
+def test_benches_in_one_model_are_independent() -> None:
+    plant = BenchPlant(TrueParams(), count=3)
+    assert plant.actuator_count == 3
+    for _ in range(200):
+        for k in range(3):
+            plant.drive(k, 5.0 if k == 1 else None)
+        plant.step()
+    still, moved, other = (plant.sense(k) for k in range(3))
+    assert moved.q_r_rad > 1.0
+    assert still == other
+    assert still.q_r_rad == still.q_l_rad == 0.0
+
+
+def test_braking_at_half_duty_regenerates_into_the_supply() -> None:
+    emulator = Emulator()
+    seq = iter(range(1, 100))
+
+    def send(message: object) -> None:
+        emulator.receive(0, encode(Packet(0, next(seq), 0, message)), HOST)  # type: ignore[arg-type]
+
+    send(Request(MsgType.MOVE, 1))
+    send(Command(InputMode.PWM, 0, 0.0, 10_000))
+    emulator.run_for(0.05)
+    motoring = emulator.plant.sense(0).v_bus_v
+    send(Command(InputMode.PWM, 0, 0.0, 5000))
+    peak = 0.0
+    for _ in range(100):
+        emulator.step()
+        peak = max(peak, emulator.plant.sense(0).v_bus_v)
+    nominal = HypoSeaParams().supply_v
+    assert motoring < nominal < peak
+
+
+def test_headless_runs_follow_simulated_time() -> None:
+    emulator = Emulator(physics_hz=1000.0)
+    start = emulator.clock.monotonic_ns()
+    emulator.run_for(0.25)
+    assert emulator.steps == 250
+    assert emulator.clock.monotonic_ns() - start == 250_000_000
+    assert emulator.plant.time_s == pytest.approx(0.25)
+
+
+def test_a_config_write_reaches_the_board_headless() -> None:
+    emulator = Emulator(count=2)
+    board = emulator.firmware("Bench2")
+    config = board.config
+    emulator.receive(1, encode(Packet(0, 1, 0, ConfigWrite(5, config))), HOST)
+    (reply,) = emulator.outbox("Bench2")
+    assert reply[1] == HOST
+    assert emulator.outbox("Bench1") == []
+    with pytest.raises(ScenarioError, match="Bench1"):
+        emulator.firmware("Hip")
+
+
+def test_generated_xml_names_and_timestep() -> None:
+    xml = bench_xml(TrueParams(), 2, 4000.0)
+    model = mujoco.MjModel.from_xml_string(xml)
+    assert model.opt.timestep == pytest.approx(1 / 4000)
+    names = {model.joint(j).name for j in range(model.njnt)}
+    assert names == {"rotor1", "link1", "rotor2", "link2"}
+    assert model.jnt_range[model.joint("link1").id].tolist() == pytest.approx([-2.6, 2.6])
+    assert model.dof_armature[model.joint("rotor1").dofadr[0]] == pytest.approx(2.5e-5)
+
+
+@pytest.mark.parametrize(("count", "hz"), [(0, 2000.0), (1, 10.0), (1, math.inf)])
+def test_bad_bench_shapes_are_refused(count: int, hz: float) -> None:
+    with pytest.raises(ScenarioError):
+        bench_xml(TrueParams(), count, hz)
+
+
+def test_scenario_registry() -> None:
+    assert "bench" in SCENARIOS
+    assert get_scenario("bench").board_names(1) == ("Bench",)
+    assert get_scenario("bench").board_names(3) == ("Bench1", "Bench2", "Bench3")
+    with pytest.raises(ScenarioError, match="known"):
+        get_scenario("moonbase")
