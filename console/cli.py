@@ -1,0 +1,255 @@
+"""The ``jimi`` command line: one sub-command per task, each printing JSON where asked."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from drivers.client import BoardClient, connect
+from drivers.errors import DriverError, JimiError
+
+
+class UsageError(JimiError):
+    """A command-line argument is malformed."""
+
+
+def parse_endpoint(text: str) -> tuple[str, int]:
+    """Parse HOST:PORT (the port in 1..65535)."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host:
+        raise UsageError(f"expected HOST:PORT, got {text!r}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise UsageError(f"port of {text!r} is not a number") from None
+    if not 0 < port < 65536:
+        raise UsageError(f"port of {text!r} must be in 1..65535")
+    return host, port
+
+
+def default_flash_dir() -> Path:
+    """Where emulated boards keep their flash when no --flash-dir is given."""
+    return Path(".jimi") / "flash"
+
+
+# -- jimi emulate ---------------------------------------------------------------------------
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    """Serve emulated boards until interrupted; one JSON line per board at start."""
+    from sim.params import load_params
+    from sim.server import EmulatorServer
+
+    params = load_params(Path(args.params)) if args.params else None
+    server = EmulatorServer(
+        scenario=args.scenario,
+        host=args.host,
+        port=args.port,
+        count=args.count,
+        params=params,
+        flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+        physics_hz=args.physics_hz,
+    )
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    with server:
+        for name, host, port in server.endpoints:
+            print(json.dumps({"board": name, "host": host, "port": port}), flush=True)
+        while not done.wait(0.5):
+            if not server.running:
+                print("emulator loop stopped unexpectedly", file=sys.stderr)
+                return 1
+    return 0
+
+
+# -- jimi probe -----------------------------------------------------------------------------
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "__dataclass_fields__"):
+        return {k: _jsonable(v) for k, v in asdict(value).items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+async def probe(host: str, port: int, seconds: float) -> dict[str, Any]:
+    """Ask a board for its identity and config, listen, and report what was seen."""
+    async with connect(host, port) as client:
+        info = await client.request_info()
+        config = await client.request_config()
+        start_frames = client.counters().frames
+        await asyncio.sleep(seconds)
+        counters = client.counters()
+        return {
+            "board": info.name,
+            "firmware_version": info.firmware_version,
+            "config": _jsonable(config),
+            "telemetry_hz": (counters.frames - start_frames) / seconds,
+            "counters": _jsonable(counters),
+            "last_frame": _frame_json(client),
+        }
+
+
+def _frame_json(client: BoardClient) -> dict[str, Any] | None:
+    frame = client.latest
+    if frame is None:
+        return None
+    telemetry = _jsonable(frame.telemetry)
+    telemetry["fault_names"] = [f.name for f in frame.telemetry.fault_set if f.name]
+    telemetry["mode_name"] = frame.telemetry.mode.name
+    return {
+        "seq": frame.seq,
+        "board_time_us": frame.board_time_us,
+        "host_time_us": frame.host_time_us,
+        "telemetry": telemetry,
+    }
+
+
+def cmd_probe(args: argparse.Namespace) -> int:
+    """Print a board's config, telemetry rate, counters and last frame."""
+    host, port = parse_endpoint(args.endpoint)
+    if not args.seconds > 0:
+        raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+    report = asyncio.run(probe(host, port, args.seconds))
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"board {report['board']} (firmware {report['firmware_version']}) at {host}:{port}")
+    print(f"telemetry: {report['telemetry_hz']:.1f} Hz")
+    print("config:")
+    for key, value in report["config"].items():
+        print(f"  {key:18} {value}")
+    print("counters:")
+    for key, value in report["counters"].items():
+        print(f"  {key:22} {value}")
+    last = report["last_frame"]
+    if last:
+        print("last frame:")
+        for key, value in last["telemetry"].items():
+            print(f"  {key:18} {value}")
+    return 0
+
+
+# -- jimi bench -----------------------------------------------------------------------------
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run a benchmark and print its JSON."""
+    if args.what == "wire":
+        from bench.wire import run_wire_bench
+
+        result = run_wire_bench(
+            boards=args.boards, rate_hz=args.rate, seconds=args.seconds, host=args.host
+        )
+    else:  # argparse restricts the choices
+        raise UsageError(f"unknown benchmark {args.what!r}")
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+# -- jimi console ---------------------------------------------------------------------------
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    """Serve the web console; without --boards, on an in-process emulator of a scenario."""
+    from console.auth import new_token
+    from console.boards import BoardEndpoint
+    from console.runtime import ConsoleSettings
+    from console.serve import ConsoleServer
+
+    with contextlib.ExitStack() as stack:
+        if args.boards:
+            endpoints = tuple(BoardEndpoint(*parse_endpoint(text)) for text in args.boards)
+            description = "boards: " + ", ".join(args.boards)
+        else:
+            from sim.server import EmulatorServer
+
+            # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
+            emulator = EmulatorServer(
+                scenario=args.scenario,
+                host="127.0.0.1",
+                port=0,
+                flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+            )
+            stack.enter_context(emulator)
+            endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
+            description = f"emulator: {args.scenario}"
+        settings = ConsoleSettings(endpoints, new_token(), description=description)
+        server = ConsoleServer(settings, host=args.host, port=args.port)
+        print(f"JIMI console ({description}); open:", flush=True)
+        print(server.url, flush=True)
+        server.run()
+    return 0
+
+
+# -- parser ---------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every sub-command."""
+    parser = argparse.ArgumentParser(prog="jimi", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    emulate = sub.add_parser("emulate", help="serve emulated HypoSEA boards over UDP")
+    emulate.add_argument("--scenario", default="bench", help="plant scenario (default bench)")
+    emulate.add_argument("--host", default="127.0.0.1")
+    emulate.add_argument("--port", type=int, default=17000, help="board i listens on port + i")
+    emulate.add_argument("--count", type=int, default=1, help="number of benches (bench only)")
+    emulate.add_argument("--params", help="TOML file overriding the plant's true parameters")
+    emulate.add_argument("--flash-dir", help="where boards keep their flash (default .jimi/flash)")
+    emulate.add_argument("--physics-hz", type=int, default=2000)
+    emulate.set_defaults(run=cmd_emulate)
+
+    probe_p = sub.add_parser("probe", help="request a board's config and listen to it")
+    probe_p.add_argument("endpoint", metavar="HOST:PORT")
+    probe_p.add_argument("--seconds", type=float, default=1.0)
+    probe_p.add_argument("--json", action="store_true")
+    probe_p.set_defaults(run=cmd_probe)
+
+    bench = sub.add_parser("bench", help="measure speed; prints JSON")
+    bench.add_argument("what", choices=["wire"])
+    bench.add_argument("--boards", type=int, default=2)
+    bench.add_argument("--rate", type=float, default=2000.0, help="telemetry rate per board [Hz]")
+    bench.add_argument("--seconds", type=float, default=5.0)
+    bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
+    bench.set_defaults(run=cmd_bench)
+
+    console = sub.add_parser("console", help="serve the web console (default: on the emulator)")
+    console.add_argument(
+        "--boards", nargs="+", metavar="HOST:PORT", help="real boards instead of the emulator"
+    )
+    console.add_argument("--scenario", default="bench", help="emulator scenario (default bench)")
+    console.add_argument("--host", default="127.0.0.1", help="HTTP address (default 127.0.0.1)")
+    console.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
+    console.add_argument("--flash-dir", help="emulated boards' flash (default .jimi/flash)")
+    console.set_defaults(run=cmd_console)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``jimi`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.run(args)
+    except (JimiError, OSError) as err:
+        label = "driver error" if isinstance(err, DriverError) else "error"
+        print(f"jimi {args.command}: {label}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
