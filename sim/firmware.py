@@ -135,7 +135,10 @@ class Firmware:
         self.torque_nm = 0.0
         self.pwm_offset = 0
         self.last_cmd_seq = 0
-        self._have_cmd_seq = False
+        self._cmd_floor = 0
+        """Commands must be newer than this: the last applied one, or the arming MOVE."""
+        self._feed_seq = 0
+        """Newest datagram seq from the holder that fed the watchdog."""
         self._armed_by = 0
         self._last_feed_ns = 0
         self._mode_start_ns = 0
@@ -212,7 +215,11 @@ class Firmware:
         message = packet.message
         if isinstance(message, Command):
             if self.armed and addr == self.holder:
-                self._last_feed_ns = now
+                self._feed(packet.seq, now)
+                if not seq_newer(packet.seq, self._cmd_floor):
+                    # Older than the last applied command or than the MOVE that armed us.
+                    self._rx_stale += 1
+                    return
                 if len(self._queue) >= self.constants.command_queue:
                     self._queue.popleft()
                     self._overflow += 1
@@ -221,22 +228,29 @@ class Firmware:
                 self._rx_ignored += 1
         elif isinstance(message, Heartbeat):
             if self.armed and addr == self.holder:
-                self._last_feed_ns = now
+                self._feed(packet.seq, now)
         elif isinstance(message, Request):
-            self._request(message, addr, now)
+            self._request(message, addr, now, packet.seq)
         elif isinstance(message, ConfigRequest):
             self._reply(addr, ConfigReport(message.request_id, self.config), now)
         elif isinstance(message, ConfigWrite):
             self._config_write(message, addr, now)
 
-    def _request(self, req: Request, addr: Address, now: int) -> None:
+    def _feed(self, seq: int, now: int) -> None:
+        # Only a datagram newer than any before feeds the watchdog: a duplicate or a late
+        # one proves the host was alive once, not that it is now.
+        if seq_newer(seq, self._feed_seq):
+            self._feed_seq = seq
+            self._last_feed_ns = now
+
+    def _request(self, req: Request, addr: Address, now: int, seq: int) -> None:
         kind = req.kind
         if kind == MsgType.STOP:
             # Safety first, from anyone: drop what is queued and open the bridge now.
             self.latch(Fault.EMERGENCY_STOP)
             self._ack(addr, req, ErrorCode.OK, now)
         elif kind == MsgType.MOVE:
-            self._ack(addr, req, self._move(addr, req.request_id, now), now)
+            self._ack(addr, req, self._move(addr, req.request_id, now, seq), now)
         elif kind == MsgType.CLEAR_FAULTS:
             self.faults &= self.loop.persisting_faults(self.config)
             self._ack(addr, req, ErrorCode.FAULT_LATCHED if self.faults else ErrorCode.OK, now)
@@ -250,14 +264,14 @@ class Firmware:
             )
             self._reply(addr, info, now)
 
-    def _move(self, addr: Address, request_id: int, now: int) -> ErrorCode:
+    def _move(self, addr: Address, request_id: int, now: int, seq: int) -> ErrorCode:
         if self.faults:
             return ErrorCode.FAULT_LATCHED
         if self.armed and addr != self.holder:
             return ErrorCode.NOT_HOLDER
         if self.armed and request_id == self._armed_by:
             # A re-sent MOVE (its ACK was lost): idempotent, keep what commands did since.
-            self._last_feed_ns = now
+            self._feed(seq, now)
             return ErrorCode.OK
         self._armed_by = request_id
         self._purge()
@@ -269,7 +283,10 @@ class Firmware:
         self.torque_nm = 0.0
         self.pwm_offset = self.config.pwm_offset
         self.last_cmd_seq = 0
-        self._have_cmd_seq = False
+        # Commands sent before this MOVE (delayed or duplicated on the way) never apply:
+        # re-arming must not resume stale motion.
+        self._cmd_floor = seq
+        self._feed_seq = seq
         self._last_feed_ns = now
         self._mode_start_ns = self._ticks * self._dt_ns
         self.loop.reset()
@@ -401,10 +418,10 @@ class Firmware:
         return voltage
 
     def _apply_command(self, cmd: Command, seq: int, t_ns: int) -> None:
-        if self._have_cmd_seq and not seq_newer(seq, self.last_cmd_seq):
+        if not seq_newer(seq, self._cmd_floor):  # reordered within the queue
             self._rx_stale += 1
             return
-        self._have_cmd_seq = True
+        self._cmd_floor = seq
         self.last_cmd_seq = seq
         if cmd.mode != self.mode:
             self.loop.reset()

@@ -242,6 +242,7 @@ def test_move_is_refused_while_a_fault_is_latched() -> None:
 
 def test_only_newer_commands_apply_with_wraparound() -> None:
     board = Board()
+    board.seq[HOST] = 0xFFFF_FFE0  # the host's counter is about to wrap
     move(board)
     board.send(Command(InputMode.POSITION, 100, 0.0, 0), seq=0xFFFF_FFFE)
     board.tick()
@@ -256,6 +257,33 @@ def test_only_newer_commands_apply_with_wraparound() -> None:
     assert board.fw.req_target == 400
     assert frame.last_cmd_seq == 1
     assert frame.rx_stale == 2
+
+
+def test_commands_sent_before_move_never_apply_after_it() -> None:
+    board = Board()
+    move(board)
+    board.send(Command(InputMode.POSITION, 5_000, 0.0, 0))  # the one that applies
+    delayed_seq = board.seq[HOST] + 1
+    board.send(Request(MsgType.STOP, 10))
+    board.send(Request(MsgType.CLEAR_FAULTS, 11))
+    move(board)
+    # A command from before the STOP turns up late (or twice): it must not resume motion.
+    board.send(Command(InputMode.PWM, 0, 0.0, 9_000), seq=delayed_seq)
+    board.tick()
+    assert board.fw.mode != InputMode.PWM
+    assert board.telemetry().rx_stale == 1
+
+
+def test_late_or_repeated_heartbeats_do_not_feed_the_watchdog() -> None:
+    board = Board()
+    board.configure(watchdog_ms=20)
+    move(board)
+    old = board.seq[HOST]
+    board.clock.advance(15_000_000)
+    board.send(Heartbeat(), seq=old)  # a duplicate of the MOVE's number
+    board.clock.advance(10_000_000)
+    board.tick()
+    assert board.fw.faults & Fault.WATCHDOG
 
 
 # ---------------------------------------------------------------------------- watchdog
