@@ -1,0 +1,296 @@
+"""The real-time HypoSEA observer: one filter per measured channel, telemetry in, Estimate out.
+
+Every channel (rotor angle, deflection, link angle, motor current, supply voltage and the
+applied motor voltage) has a kinematic state ``[x, dx, ddx]`` with ``x`` measured, and every
+channel runs the same linear filter (``ObserverTuning.method``):
+
+- ``"consistent"`` (default): a critically damped third-order state-variable filter whose rate
+  and acceleration are exact differences of its value, outputs centred on the middle of the
+  last interval;
+- ``"kalman"``: the steady-state Kalman filter of the white-jerk model. Each channel's process
+  noise is its sensor variance times one factor, so all channels share one gain.
+
+One and the same filter on every channel is what makes the power balance a test of the model
+rather than of the filter: it commutes with the model's linear relations, so
+``L di/dt + R i + K_T w = v`` holds between the estimates when it holds between the signals,
+at one common lag, and a wrong R or K_T shows as a power error. Rates and accelerations come
+from the data, never from the model (a model-based filter would close the balances by
+construction, whatever the parameters). The Kalman filter's rate and acceleration lag
+differently from its value, which alone leaves 3-9 % in the bench's Rotor and Link balances;
+hence the default. See docs/power-balance.md.
+
+Derived values use ``backend.hyposea`` (deflection convention, spring torque) and the
+observer parameters; ``t_ext`` is the link's torque residual, low-passed (a random-walk
+state, whose steady-state filter is first order) with ``ObserverTuning.ext_time_constant_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from backend.hyposea import spring_torque
+from backend.observer.errors import ObserverError
+from backend.observer.params import GRAVITY_M_S2, ObserverParams
+from drivers.messages import COUNTS_PER_RAD, PWM_FULL_SCALE
+
+
+class TelemetryLike(Protocol):
+    """The telemetry fields the observer reads (``drivers.messages.Telemetry`` has them)."""
+
+    @property
+    def position(self) -> int: ...
+    @property
+    def deflection(self) -> int: ...
+    @property
+    def twin_pos(self) -> int: ...
+    @property
+    def real_current_ma(self) -> int: ...
+    @property
+    def v_supply_mv(self) -> int: ...
+    @property
+    def pwm(self) -> int: ...
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverTuning:
+    """How the filter trades noise for delay (not a physical parameter)."""
+
+    bandwidth_hz: float = 25.0
+    """Bandwidth of every channel's filter: the triple pole of the "consistent" filter at
+    2 pi bandwidth rad/s; for "kalman", the jerk density ``(2 pi bandwidth)^6 * r * dt`` for
+    a sensor variance r per sample. 25 Hz balances lag and quantisation noise on the bench
+    at 2 kHz (the balances close to about 1 %; 60 Hz is better for "kalman")."""
+    ext_time_constant_s: float = 0.2
+    """Time constant of the external-torque estimate: faster link residuals stay in the
+    Link balance error, slower ones are booked as ``t_ext``."""
+    settle_s: float = 0.05
+    """Time after the first frame during which ``Estimate.settled`` is False."""
+    method: str = "consistent"
+    """"consistent": every channel is a critically damped third-order state-variable filter
+    whose rate and acceleration are exact differences of its value (the power balances
+    then hold between estimates at one common lag). "kalman": the steady-state Kalman filter
+    of the white-jerk model (lower noise for the same delay, but its rate and acceleration
+    lag differently from its value, which alone leaves 1-14 % in the balances)."""
+    link_from_deflection: bool = True
+    """True: the link angle follows from rotor and deflection, ``q_l = (q_e - q_r/g1)/g2``
+    (the Spring balance then closes by construction). False: it is the link encoder
+    (``twin_pos``, no offset), and the Spring balance checks the two sensors against each other."""
+
+    def __post_init__(self) -> None:
+        if self.method not in ("consistent", "kalman"):
+            raise ObserverError(
+                f"tuning method must be 'consistent' or 'kalman', got {self.method!r}"
+            )
+        if not isinstance(self.link_from_deflection, bool):
+            raise ObserverError("tuning link_from_deflection must be True or False")
+        for name in ("bandwidth_hz", "ext_time_constant_s", "settle_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ObserverError(f"tuning {name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0 or (value == 0 and name != "settle_s"):
+                raise ObserverError(f"tuning {name} must be finite and > 0, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The panel's ESTIMATED VALUES of one HypoSEA at one instant (SI units)."""
+
+    time_s: float
+    """Sum of the dt given to the observer since its first frame."""
+    q_r: float
+    """Rotor (motor shaft) angle [rad]."""
+    dq_r: float
+    """Rotor speed [rad/s]."""
+    ddq_r: float
+    """Rotor acceleration [rad/s^2]."""
+    q_l: float
+    """Link angle, 0 hanging down [rad]."""
+    dq_l: float
+    """Link speed [rad/s]."""
+    ddq_l: float
+    """Link acceleration [rad/s^2]."""
+    q_e: float
+    """Spring deflection [rad]."""
+    dq_e: float
+    """Deflection rate [rad/s]."""
+    t_e: float
+    """Spring torque tau_e(q_e) [Nm] (on the link: -g2 * t_e; on the rotor: -t_e / g1)."""
+    t_g: float
+    """Gravity torque m_l g l_l sin(q_l) [Nm], the torque the link needs to hold still."""
+    t_ext: float
+    """External torque on the link (positive speeds it up) [Nm], low-passed residual."""
+    v_s: float
+    """Supply voltage [V]."""
+    v_a: float
+    """Applied motor voltage duty * v_s [V], centred on the sample instant."""
+    i_m: float
+    """Motor current [A]."""
+    di_m: float
+    """Motor current rate [A/s]."""
+    settled: bool
+    """False while the filter is still converging after its first frame."""
+
+
+def steady_gain(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
+    """Steady-state Kalman gain of the white-jerk model ``[x, dx, ddx]`` measuring x.
+
+    The measurement variance is normalised to 1, so the gain is the same for every channel
+    whose process noise is scaled by its own sensor variance.
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
+    f = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    s = (2 * math.pi * bandwidth_hz) ** 6 * dt
+    q = s * np.array(
+        [
+            [dt**5 / 20, dt**4 / 8, dt**3 / 6],
+            [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+            [dt**3 / 6, dt**2 / 2, dt],
+        ]
+    )
+    p = np.eye(3)
+    gain = np.zeros(3)
+    for _ in range(5000):
+        pp = f @ p @ f.T + q
+        new_gain = pp[:, 0] / (pp[0, 0] + 1.0)
+        p = pp - np.outer(new_gain, pp[0, :])
+        if np.allclose(new_gain, gain, rtol=1e-12, atol=0.0):
+            break
+        gain = new_gain
+    return float(gain[0]), float(gain[1]), float(gain[2])
+
+
+class _Channel:
+    """One kinematic filter: value, rate and acceleration of one signal."""
+
+    __slots__ = ("ddx", "ddx_prev", "dx", "x")
+
+    def __init__(self, x: float) -> None:
+        self.x = x
+        self.dx = 0.0
+        self.ddx = 0.0
+        self.ddx_prev = 0.0
+
+    def kalman(self, z: float, dt: float, k0: float, k1: float, k2: float) -> None:
+        """Predict by dt (constant acceleration), then correct with measurement z."""
+        ddx = self.ddx
+        dx = self.dx + dt * ddx
+        x = self.x + dt * (self.dx + 0.5 * dt * ddx)
+        e = z - x
+        self.x = x + k0 * e
+        self.dx = dx + k1 * e
+        self.ddx = ddx + k2 * e
+
+    def consistent(self, z: float, dt: float, c0: float, c1: float, c2: float) -> None:
+        """One step of d3x/dt3 = c0 (z - x) - c1 dx - c2 ddx as a chain of exact differences.
+
+        After the step, ``dx`` is (x_k - x_{k-1}) / dt and ``ddx`` is (dx_k - dx_{k-1}) / dt.
+        """
+        self.ddx_prev = self.ddx
+        self.ddx += dt * (c0 * (z - self.x) - c1 * self.dx - c2 * self.ddx)
+        self.dx += dt * self.ddx
+        self.x += dt * self.dx
+
+
+class HypoSeaObserver:
+    """The real-time observer of one HypoSEA board: telemetry frames in, ``Estimate`` out."""
+
+    def __init__(self, params: ObserverParams, tuning: ObserverTuning | None = None) -> None:
+        self.params = params
+        self.tuning = tuning or ObserverTuning()
+        self._gain_dt = -1.0
+        self._gain = (0.0, 0.0, 0.0)
+        self._channels: tuple[_Channel, ...] = ()
+        self._v_prev = 0.0
+        self._t_ext = 0.0
+        self._time = 0.0
+        self.estimate: Estimate | None = None
+        """The latest estimate (None before the first frame)."""
+
+    def reset(self) -> None:
+        """Forget the state: the next frame starts the filter again."""
+        self._channels = ()
+        self._t_ext = 0.0
+        self._time = 0.0
+        self.estimate = None
+
+    def update(self, frame: TelemetryLike, dt: float) -> Estimate:
+        """Take one telemetry frame, ``dt`` seconds after the previous one; the new estimate.
+
+        ``frame.pwm`` is the duty the board applies from this sample on; the voltage at the
+        sample instant is the mean of it and the previous duty (the voltage steps there).
+        """
+        p = self.params
+        q_r = (frame.position - p.position_offset) / COUNTS_PER_RAD
+        q_e = (frame.deflection - p.deflection_offset) / COUNTS_PER_RAD
+        if self.tuning.link_from_deflection:
+            q_l = (q_e - q_r / p.g1_reduction) / p.g2_reduction
+        else:
+            q_l = frame.twin_pos / COUNTS_PER_RAD
+        i_m = frame.real_current_ma * 1e-3
+        v_s = frame.v_supply_mv * 1e-3
+        v_now = frame.pwm / PWM_FULL_SCALE * v_s
+        channels = self._channels
+        if not channels:
+            self._v_prev = v_now
+            channels = self._channels = tuple(_Channel(z) for z in (q_r, q_e, q_l, i_m, v_s, v_now))
+        else:
+            if not (math.isfinite(dt) and dt > 0):
+                raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
+            v_a = 0.5 * (v_now + self._v_prev)
+            self._v_prev = v_now
+            measured = (q_r, q_e, q_l, i_m, v_s, v_a)
+            if self.tuning.method == "kalman":
+                if dt != self._gain_dt:
+                    self._gain = steady_gain(dt, self.tuning.bandwidth_hz)
+                    self._gain_dt = dt
+                k0, k1, k2 = self._gain
+                for channel, z in zip(channels, measured, strict=True):
+                    channel.kalman(z, dt, k0, k1, k2)
+            else:
+                w = 2 * math.pi * self.tuning.bandwidth_hz
+                c0, c1, c2 = w * w * w, 3 * w * w, 3 * w
+                for channel, z in zip(channels, measured, strict=True):
+                    channel.consistent(z, dt, c0, c1, c2)
+            self._time += dt
+        if self.tuning.method == "kalman":
+            values = [(c.x, c.dx, c.ddx) for c in channels]
+        else:
+            # Centre every output on the middle of the last interval, where the difference
+            # dx is exact; ddx (centred one sample back) is averaged with its predecessor.
+            h = 0.5 * dt if self._time > 0.0 else 0.0
+            values = [(c.x - h * c.dx, c.dx, 0.5 * (c.ddx + c.ddx_prev)) for c in channels]
+        rotor, defl, link, current, supply, voltage = values
+        q_e_f, dq_e_f = defl[0], defl[1]
+        t_e = spring_torque(q_e_f, p.k_e, p.r, p.p)
+        t_g = p.m_l * GRAVITY_M_S2 * p.l_l * math.sin(link[0])
+        if self._time > 0.0:
+            # Link residual: what the model cannot explain of J_l ddq_l.
+            residual = p.j_l * link[2] + p.b_l * link[1] + t_g + p.g2_reduction * t_e
+            a = 1.0 - math.exp(-dt / self.tuning.ext_time_constant_s)
+            self._t_ext += a * (residual - self._t_ext)
+        est = Estimate(
+            self._time,
+            rotor[0],
+            rotor[1],
+            rotor[2],
+            link[0],
+            link[1],
+            link[2],
+            q_e_f,
+            dq_e_f,
+            t_e,
+            t_g,
+            self._t_ext,
+            supply[0],
+            voltage[0],
+            current[0],
+            current[1],
+            self._time >= self.tuning.settle_s,
+        )
+        self.estimate = est
+        return est
