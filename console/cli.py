@@ -46,14 +46,17 @@ def default_flash_dir() -> Path:
 
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve emulated boards until interrupted; one JSON line per board at start."""
+    from sim.link import LinkSpec, LossyLink
     from sim.params import load_params
     from sim.server import EmulatorServer
 
     params = load_params(Path(args.params)) if args.params else None
+    link_spec = LinkSpec.parse(args.link) if args.link else None
     server = EmulatorServer(
         scenario=args.scenario,
         host=args.host,
-        port=args.port,
+        # Behind a link the boards sit on ephemeral ports and the link takes the given ones.
+        port=0 if link_spec else args.port,
         count=args.count,
         params=params,
         flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
@@ -62,9 +65,20 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
-    with server:
-        for name, host, port in server.endpoints:
-            print(json.dumps({"board": name, "host": host, "port": port}), flush=True)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(server)
+        boards = server.endpoints
+        fronts = [(host, port) for _, host, port in boards]
+        if link_spec is not None:
+            link = LossyLink(link_spec, fronts, host=args.host, port=args.port)
+            stack.enter_context(link)
+            fronts = link.endpoints
+        for (name, _, board_port), (host, port) in zip(boards, fronts, strict=True):
+            record: dict[str, Any] = {"board": name, "host": host, "port": port}
+            if link_spec is not None:
+                record["link"] = args.link
+                record["board_port"] = board_port
+            print(json.dumps(record), flush=True)
         while not done.wait(0.5):
             if not server.running:
                 print("emulator loop stopped unexpectedly", file=sys.stderr)
@@ -189,7 +203,9 @@ def cmd_console(args: argparse.Namespace) -> int:
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
         print(server.url, flush=True)
-        server.run()
+        if not server.run():
+            print("jimi console: the console failed to start", file=sys.stderr)
+            return 1
     return 0
 
 
@@ -209,6 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--params", help="TOML file overriding the plant's true parameters")
     emulate.add_argument("--flash-dir", help="where boards keep their flash (default .jimi/flash)")
     emulate.add_argument("--physics-hz", type=int, default=2000)
+    emulate.add_argument(
+        "--link",
+        metavar="SPEC",
+        help='put a lossy link in front, e.g. "loss=5%%,delay=20ms±10ms,dup=1%%,reorder=1%%"',
+    )
     emulate.set_defaults(run=cmd_emulate)
 
     probe_p = sub.add_parser("probe", help="request a board's config and listen to it")

@@ -1,0 +1,97 @@
+"""What each websocket request does, and who may do it.
+
+Viewers may read (configs) and STOP; everything that moves a board or changes its config
+needs control. Each handler returns the reply's ``result`` or raises ``ConsoleError``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from console.config_json import config_to_json
+from console.errors import ConsoleError
+from console.messages import (
+    ClearFaults,
+    ClientMessage,
+    LoadFlash,
+    Move,
+    Ping,
+    ReleaseControl,
+    RequestConfig,
+    SaveFlash,
+    SendCommand,
+    Stop,
+    TakeControl,
+    WriteConfig,
+)
+from console.runtime import ConsoleRuntime, Session
+from drivers.messages import BoardConfig, InputMode
+
+
+async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) -> dict[str, Any]:
+    """Carry out one parsed request for ``session``."""
+    hub, control, sid = runtime.hub, runtime.control, session.id
+    match msg:
+        case Ping():
+            return {}
+        case TakeControl(force=force):
+            control.take(sid, force=force)
+            return {"operator": control.operator}
+        case ReleaseControl():
+            control.release(sid)
+            return {"operator": control.operator}
+        case Stop(board=None):
+            return {"stopped": await _stop_all(runtime)}
+        case Stop(board=str(board)):
+            await hub.stop(board)
+            return {"stopped": [board]}
+        case RequestConfig(board=board):
+            return _config_result(runtime, board, await hub.request_config(board))
+    # Everything below changes a board: the operator only.
+    hub.client(getattr(msg, "board", None))  # an unknown board is reported as such first
+    match msg:
+        case WriteConfig(board=board, config=config):
+            control.require(sid, "Send Config")
+            return _config_result(runtime, board, await hub.write_config(board, config))
+        case Move(board=board):
+            control.require(sid, "MOVE")
+            await hub.move(board)
+            if not control.is_operator(sid):
+                # Control changed while MOVE was in flight: do not hold for a gone operator.
+                hub.client(board).release()
+                raise ConsoleError("NOT_OPERATOR", "control changed during MOVE; board released")
+            return {}
+        case ClearFaults(board=board):
+            control.require(sid, "Clear faults")
+            await hub.clear_faults(board)
+            return {}
+        case SaveFlash(board=board):
+            control.require(sid, "Save to flash")
+            await hub.save_flash(board)
+            return {}
+        case LoadFlash(board=board):
+            control.require(sid, "Load from flash")
+            return _config_result(runtime, board, await hub.load_flash(board))
+        case SendCommand(board=board, mode=mode, position=pos, torque_nm=tau, pwm_offset=pwm):
+            control.require(sid, "Command")
+            return {"seq": hub.command(board, InputMode[mode], pos, tau, pwm)}
+    raise ConsoleError("UNKNOWN_TYPE", f"no handler for {type(msg).__name__}")
+
+
+def _config_result(runtime: ConsoleRuntime, board: str, config: BoardConfig) -> dict[str, Any]:
+    """The config as a reply result, also broadcast so every viewer sees what the board holds."""
+    as_json = config_to_json(config)
+    runtime.broadcast({"type": "config", "board": board, "config": as_json})
+    return {"board": board, "config": as_json}
+
+
+async def _stop_all(runtime: ConsoleRuntime) -> list[str]:
+    """STOP every board at once; a board that fails does not delay the others."""
+    names = runtime.hub.names
+    results = await asyncio.gather(*(runtime.hub.stop(n) for n in names), return_exceptions=True)
+    failed = [(n, r) for n, r in zip(names, results, strict=True) if isinstance(r, BaseException)]
+    if failed:
+        detail = "; ".join(f"{n}: {r}" for n, r in failed)
+        raise ConsoleError("STOP_FAILED", f"STOP not acknowledged by every board: {detail}")
+    return names

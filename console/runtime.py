@@ -1,0 +1,240 @@
+"""The running console: boards, dataflow graph, operator seat and browser sessions.
+
+``ConsoleRuntime`` is built by ``create_app`` and lives for the app's lifespan. Frames go
+from each board client into the graph at full rate; one broadcaster task samples the latest
+state at ``telemetry_hz`` and hands the same JSON text to every session, so a hundred
+viewers cost one serialisation per tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from backend.dataflow import Graph
+from console.boards import BoardEndpoint, BoardHub
+from console.control import ControlChange, OperatorControl
+from console.errors import ConsoleError
+from console.flows import ConsoleFlows
+from console.messages import control_message, notice_message
+from drivers.client import ClientOptions
+
+_log = logging.getLogger(__name__)
+
+#: Where the page's files live (the repository's web_assets folder).
+DEFAULT_ASSETS = Path(__file__).resolve().parent.parent / "web_assets"
+#: Messages waiting for a slow browser before telemetry for it is skipped.
+_TELEMETRY_BACKLOG = 4
+_OUTBOX_SIZE = 256
+
+
+@dataclass(frozen=True, slots=True)
+class ConsoleSettings:
+    """How to run one console."""
+
+    endpoints: tuple[BoardEndpoint, ...]
+    """The boards to talk to."""
+    token: str
+    """The access token of this start."""
+    telemetry_hz: float = 25.0
+    """Rate of telemetry pushed to browsers (the server keeps every frame)."""
+    flows_hz: float = 2.0
+    """Rate of the flows panel's statistics."""
+    assets_dir: Path = DEFAULT_ASSETS
+    client_options: ClientOptions = field(default_factory=ClientOptions)
+    description: str = ""
+    """What the boards are, for the page's title bar (e.g. ``emulator: bench``)."""
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.telemetry_hz <= 100.0:
+            raise ConsoleError(
+                "BAD_SETTING", f"telemetry_hz must be in [1, 100], got {self.telemetry_hz}"
+            )
+        if not 0.1 <= self.flows_hz <= 20.0:
+            raise ConsoleError("BAD_SETTING", f"flows_hz must be in [0.1, 20], got {self.flows_hz}")
+
+
+class Session:
+    """One browser websocket: its id and its outgoing queue."""
+
+    def __init__(self, session_id: str) -> None:
+        self.id = session_id
+        self.outbox: asyncio.Queue[str] = asyncio.Queue(_OUTBOX_SIZE)
+        self.skipped_telemetry = 0
+        """Telemetry ticks not sent because the browser was behind (latest wins)."""
+        self.closed = False
+
+    def offer(self, message: dict[str, Any] | str, *, droppable: bool = False) -> None:
+        """Queue a message; telemetry is skipped rather than queued behind a slow browser."""
+        if self.closed:
+            return
+        if droppable and self.outbox.qsize() >= _TELEMETRY_BACKLOG:
+            self.skipped_telemetry += 1
+            return
+        text = message if isinstance(message, str) else json.dumps(message)
+        try:
+            self.outbox.put_nowait(text)
+        except asyncio.QueueFull:
+            # A browser this far behind has stopped reading: stop queueing for it.
+            self.closed = True
+
+
+class ConsoleRuntime:
+    """Everything the app's routes and websocket handler share."""
+
+    def __init__(self, settings: ConsoleSettings) -> None:
+        self.settings = settings
+        self.hub = BoardHub(list(settings.endpoints), settings.client_options)
+        self.control = OperatorControl(self._control_changed)
+        self.sessions: dict[str, Session] = {}
+        self.flows: ConsoleFlows | None = None
+        self._graph: Graph | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._background: set[asyncio.Task[Any]] = set()
+
+    # -- lifetime ------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Find the boards, build the graph, start feeding and broadcasting."""
+        await self.hub.start()
+        self._graph = Graph()
+        self._graph.start()
+        self.flows = ConsoleFlows(self._graph, self.hub.names)
+        loop = asyncio.get_running_loop()
+        for name in self.hub.names:
+            self._tasks.append(loop.create_task(self._feed(name), name=f"feed {name}"))
+        self._tasks.append(loop.create_task(self._broadcast(), name="broadcast"))
+
+    async def stop(self) -> None:
+        """Release the boards, stop the tasks, close graph and socket."""
+        self.hub.release_all()
+        for task in (*self._tasks, *self._background):
+            task.cancel()
+        for task in (*self._tasks, *self._background):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        if self._graph is not None:
+            await self._graph.close()
+        await self.hub.close()
+
+    def spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
+        """Run ``coro`` in the background, keeping a reference until it ends."""
+        task = asyncio.get_running_loop().create_task(coro, name=name)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+        return task
+
+    # -- sessions ------------------------------------------------------------------------------
+
+    def open_session(self) -> Session:
+        """A new browser session (a viewer until it takes control)."""
+        session = Session(f"s-{secrets.token_hex(3)}")
+        self.sessions[session.id] = session
+        return session
+
+    def close_session(self, session: Session) -> None:
+        """The browser went away: if it was the operator, the boards are released."""
+        session.closed = True
+        self.sessions.pop(session.id, None)
+        self.control.release(session.id, f"operator {session.id} disconnected")
+
+    def broadcast(self, message: dict[str, Any], *, droppable: bool = False) -> None:
+        """Send ``message`` to every session."""
+        text = json.dumps(message)
+        for session in list(self.sessions.values()):
+            session.offer(text, droppable=droppable)
+
+    def _control_changed(self, change: ControlChange) -> None:
+        # Whoever armed a board is no longer the operator: stop holding it, so that the
+        # board's watchdog disarms it unless the new operator presses MOVE.
+        released = self.hub.release_all()
+        for name in released:
+            self.spawn(self._ensure_disarmed(name), f"disarm {name}")
+        for session in list(self.sessions.values()):
+            session.offer(control_message(change.current, session.id, change.reason))
+        if released:
+            self.broadcast(
+                notice_message(
+                    "warning",
+                    f"{change.reason}: released {', '.join(released)}; "
+                    "the board watchdog disarms it (clear faults and MOVE to run again)",
+                )
+            )
+
+    async def _ensure_disarmed(self, name: str) -> None:
+        """STOP a released board that is still armed after its watchdog should have fired.
+
+        Listening heartbeats (every 0.5 s) come from the same address as the holder's, so a
+        board whose watchdog_ms is longer than that would stay armed on them alone.
+        """
+        client = self.hub.client(name)
+        watchdog_s = (client.config.watchdog_ms if client.config else 100) / 1000
+        await asyncio.sleep(watchdog_s * 1.5 + 0.2)
+        latest = client.latest
+        if client.holding or latest is None or not latest.telemetry.armed:
+            return
+        _log.warning("%s still armed after release: sending STOP", name)
+        try:
+            await self.hub.stop(name)
+        except ConsoleError as err:
+            _log.error("STOP of released board %s failed: %s", name, err)
+        self.broadcast(notice_message("warning", f"{name} stayed armed after release: STOP sent"))
+
+    # -- data ----------------------------------------------------------------------------------
+
+    async def _feed(self, name: str) -> None:
+        """Every frame of board ``name`` into the graph (full rate)."""
+        assert self.flows is not None
+        flows = self.flows
+        async with self.hub.client(name).frames() as stream:
+            async for frame in stream:
+                flows.push(name, frame)
+
+    def telemetry_message(self) -> dict[str, Any]:
+        """The latest state of every board, as pushed to the page."""
+        assert self.flows is not None
+        boards: dict[str, Any] = {}
+        for name in self.hub.names:
+            client = self.hub.client(name)
+            latest = client.latest
+            age_ms = (
+                None if latest is None else (client.network.now_us() - latest.host_time_us) / 1e3
+            )
+            boards[name] = {
+                "frame": self.hub.frame_json(name),
+                "derived": self.flows.derived_json(name),
+                "counters": {
+                    **self.hub.counters_json(name),
+                    "telemetry_hz": self.flows.telemetry_hz(name),
+                },
+                "holding": client.holding,
+                "age_ms": None if age_ms is None else round(age_ms, 1),
+            }
+        return {"type": "telemetry", "boards": boards}
+
+    async def _broadcast(self) -> None:
+        """Push telemetry at ``telemetry_hz`` and flow statistics at ``flows_hz``."""
+        assert self.flows is not None
+        period = 1.0 / self.settings.telemetry_hz
+        flows_every = max(1, round(self.settings.telemetry_hz / self.settings.flows_hz))
+        tick = 0
+        while True:
+            await asyncio.sleep(period)
+            if not self.sessions:
+                continue
+            try:
+                self.broadcast(self.telemetry_message(), droppable=True)
+                if tick % flows_every == 0:
+                    self.broadcast(
+                        {"type": "flows", "flows": self.flows.flows_json()}, droppable=True
+                    )
+            except Exception:  # one bad tick must not end the page's updates
+                _log.exception("telemetry broadcast failed")
+            tick += 1

@@ -1,0 +1,95 @@
+"""Serving the app with uvicorn, in the foreground (``jimi console``) or in a thread (tests).
+
+The listening socket is bound before uvicorn starts, so port 0 works and the URL (with the
+token) is known, and printable, before the first request.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from types import TracebackType
+
+import uvicorn
+
+from console.app import create_app
+from console.errors import ConsoleError
+from console.runtime import ConsoleSettings
+
+
+class ConsoleServer:
+    """The console on host:port; ``url`` carries the access token."""
+
+    def __init__(self, settings: ConsoleSettings, host: str = "127.0.0.1", port: int = 8000):
+        self.settings = settings
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self._sock.bind((host, port))
+        except OSError as err:
+            self._sock.close()
+            raise ConsoleError("BIND_FAILED", f"cannot listen on {host}:{port}: {err}") from err
+        self.host, self.port = self._sock.getsockname()[:2]
+        config = uvicorn.Config(
+            create_app(settings),
+            log_level="warning",
+            ws="websockets-sansio",
+            # Larger frames close the socket (1009); console/messages.py refuses > 16 kB.
+            ws_max_size=256 * 1024,
+            lifespan="on",
+        )
+        self._server = uvicorn.Server(config)
+        self._thread: threading.Thread | None = None
+
+    @property
+    def base_url(self) -> str:
+        """``http://host:port`` without the token."""
+        return f"http://{self.host}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        """The page's URL with the access token: what an operator opens."""
+        return f"{self.base_url}/?token={self.settings.token}"
+
+    def run(self) -> bool:
+        """Serve in this thread until interrupted (Ctrl-C stops uvicorn cleanly).
+
+        Returns False when the app failed to start (uvicorn has logged why).
+        """
+        self._server.run(sockets=[self._sock])
+        return bool(self._server.started)
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Serve in a background thread; return once the app has started."""
+        self._thread = threading.Thread(
+            target=self._server.run,
+            kwargs={"sockets": [self._sock]},
+            name="jimi-console",
+            daemon=True,
+        )
+        self._thread.start()
+        deadline = time.monotonic() + timeout_s
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise ConsoleError("START_FAILED", "the console server did not start")
+            time.sleep(0.02)
+
+    def stop(self) -> None:
+        """Stop serving and wait for the app's shutdown (boards released)."""
+        self._server.should_exit = True
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+        self._sock.close()
+
+    def __enter__(self) -> ConsoleServer:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()

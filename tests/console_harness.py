@@ -1,0 +1,125 @@
+"""Shared by the console tests: a real emulator and a real console server on loopback.
+
+Each test gets its own emulator (ephemeral UDP ports, flash in tmp_path) and its own
+uvicorn on 127.0.0.1:0; both stop when the test ends. ``WsClient`` is a blocking websocket
+client whose every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from websockets.sync.client import connect
+
+from console.boards import BoardEndpoint
+from console.runtime import ConsoleSettings
+from console.serve import ConsoleServer
+from drivers.messages import Message, MsgType, Packet, Request
+from drivers.protocol import decode, encode
+from sim.server import EmulatorServer
+
+TOKEN = "test-token-0123456789"
+
+
+@contextmanager
+def running_console(
+    flash_dir: Path, **settings: Any
+) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
+    """An emulated bench board and a console serving it, stopped on exit."""
+    with EmulatorServer(scenario="bench", host="127.0.0.1", port=0, flash_dir=flash_dir) as emu:
+        endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
+        with ConsoleServer(ConsoleSettings(endpoints, TOKEN, **settings), port=0) as server:
+            yield server, emu
+
+
+class WsClient:
+    """A browser stand-in on the console's websocket."""
+
+    def __init__(self, server: ConsoleServer, token: str = TOKEN) -> None:
+        self.ws = connect(
+            f"ws://{server.host}:{server.port}/ws?token={token}", proxy=None, open_timeout=5
+        )
+        self._next_id = 0
+        self.welcome = self.wait(lambda m: m["type"] == "welcome")
+        self.session: str = self.welcome["session"]
+
+    def close(self) -> None:
+        """Close the socket (the server sees the browser leave)."""
+        self.ws.close()
+
+    def send_raw(self, data: str | bytes) -> None:
+        """Send a frame as is."""
+        self.ws.send(data)
+
+    def wait(
+        self, predicate: Callable[[dict[str, Any]], bool], timeout: float = 3.0
+    ) -> dict[str, Any]:
+        """The next message matching ``predicate`` (others are skipped); fails after timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError("no matching websocket message in time")
+            try:
+                text = self.ws.recv(timeout=left)
+            except TimeoutError:
+                continue
+            msg: dict[str, Any] = json.loads(text)
+            if predicate(msg):
+                return msg
+
+    def request(self, kind: str, timeout: float = 3.0, **fields: Any) -> dict[str, Any]:
+        """Send a request and return its reply."""
+        self._next_id += 1
+        rid = self._next_id
+        self.ws.send(json.dumps({"type": kind, "id": rid, **fields}))
+        return self.wait(lambda m: m["type"] == "reply" and m["id"] == rid, timeout)
+
+    def board_state(
+        self,
+        predicate: Callable[[dict[str, Any]], bool],
+        board: str = "Bench",
+        timeout: float = 3.0,
+    ) -> dict[str, Any]:
+        """The first pushed telemetry of ``board`` whose state matches ``predicate``."""
+        msg = self.wait(
+            lambda m: (
+                m["type"] == "telemetry"
+                and m["boards"][board]["frame"] is not None
+                and predicate(m["boards"][board])
+            ),
+            timeout,
+        )
+        state: dict[str, Any] = msg["boards"][board]
+        return state
+
+
+class RawHost:
+    """Another host on the lab network: arms the board behind the console's back."""
+
+    def __init__(self, emu: EmulatorServer) -> None:
+        _, host, port = emu.endpoints[0]
+        self.board = (host, port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(1.0)
+        self.seq = 0
+
+    def request(self, kind: MsgType) -> Message:
+        """Send MOVE / STOP and return the board's ACK."""
+        self.seq += 1
+        self.sock.sendto(encode(Packet(0, self.seq, 0, Request(kind, self.seq))), self.board)
+        while True:
+            packet = decode(self.sock.recv(1024), from_board=True)
+            if getattr(packet.message, "request_id", None) == self.seq:
+                return packet.message
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()

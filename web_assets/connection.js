@@ -1,0 +1,72 @@
+// The websocket to the console (schema: console/messages.py). Requests get an id and a
+// promise of their reply; pushed messages go to the handler. Reconnects with backoff.
+
+export class Connection {
+  constructor(onMessage, onState) {
+    this.onMessage = onMessage;
+    this.onState = onState;
+    this.nextId = 1;
+    this.pending = new Map();
+    this.ws = null;
+    this.backoffMs = 250;
+    this.open();
+  }
+
+  open() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const token = new URLSearchParams(location.search).get("token");
+    const query = token ? `?token=${encodeURIComponent(token)}` : "";
+    const ws = new WebSocket(`${scheme}://${location.host}/ws${query}`);
+    this.ws = ws;
+    ws.onopen = () => {
+      this.backoffMs = 250;
+      this.onState("open", "");
+    };
+    ws.onmessage = (event) => this.receive(event.data);
+    ws.onclose = (event) => {
+      for (const { reject } of this.pending.values()) reject(new Error("connection closed"));
+      this.pending.clear();
+      if (event.code === 4401) {
+        // Wrong token: retrying cannot help; say why.
+        this.onState("refused", event.reason || "access token refused");
+        return;
+      }
+      this.onState("closed", `reconnecting (${event.code})`);
+      setTimeout(() => this.open(), this.backoffMs);
+      this.backoffMs = Math.min(this.backoffMs * 2, 5000);
+    };
+  }
+
+  receive(text) {
+    let msg;
+    try {
+      msg = JSON.parse(text);
+    } catch {
+      return;
+    }
+    if (msg.type === "reply" && msg.id !== null && this.pending.has(msg.id)) {
+      const { resolve } = this.pending.get(msg.id);
+      this.pending.delete(msg.id);
+      resolve(msg);
+      return;
+    }
+    this.onMessage(msg);
+  }
+
+  /** Send a request; resolves with the reply ({ok, result} or {ok: false, error}). */
+  request(type, fields = {}) {
+    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) {
+      return Promise.resolve({
+        ok: false,
+        error: { code: "DISCONNECTED", message: "not connected to the console", field: null },
+      });
+    }
+    const id = this.nextId++;
+    const promise = new Promise((resolve, reject) => this.pending.set(id, { resolve, reject }));
+    this.ws.send(JSON.stringify({ type, id, ...fields }));
+    return promise.catch((err) => ({
+      ok: false,
+      error: { code: "DISCONNECTED", message: String(err.message || err), field: null },
+    }));
+  }
+}
