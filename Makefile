@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/jimi emulate --scenario bench
+	$(BIN)/jimi console
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check .
@@ -27,7 +27,8 @@ unit: $(STAMP)
 
 test: lint typecheck unit
 
-emulate: run
+emulate: $(STAMP)
+	$(BIN)/jimi emulate --scenario bench
 
 bench: $(STAMP)
 	$(BIN)/jimi bench wire --boards 2 --rate 2000 --seconds 5
