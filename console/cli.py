@@ -12,10 +12,13 @@ import threading
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.client import BoardClient, connect
 from drivers.errors import DriverError, JimiError
+
+if TYPE_CHECKING:
+    from backend.observer import ObserverParams
 
 
 class UsageError(JimiError):
@@ -155,6 +158,55 @@ def cmd_probe(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- jimi record / identify / view ----------------------------------------------------------
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record boards to an .rrd file."""
+    from console.recording import record
+
+    endpoints = [parse_endpoint(text) for text in args.endpoints]
+    summary = asyncio.run(record(endpoints, args.seconds, args.excite, Path(args.output)))
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Identify observer parameters from a recording."""
+    from console.recording import identify_recording
+
+    result = identify_recording(Path(args.recording), board=args.board)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"board {result['board']}: {result['samples']} samples, dt {result['dt_s'] * 1e3:.2f} ms")
+    for name, item in result["parameters"].items():
+        low, high = item["ci95"]
+        print(f"  {name:10} {item['value']:12.6g}   95 % [{low:.6g}, {high:.6g}]")
+    before, after = result["residual_before_w"], result["residual_after_w"]
+    print(f"mean |Total error|: {before:.4g} W before, {after:.4g} W after")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """Serve rerun's web viewer (shipped in its wheel, works offline) on a recording."""
+    import rerun as rr
+
+    path = Path(args.recording)
+    if not path.is_file():
+        raise UsageError(f"no recording at {path}")
+    stream = rr.RecordingStream("jimi-view")
+    uri = rr.serve_grpc(grpc_port=args.grpc_port, recording=stream)
+    stream.log_file_from_path(path)
+    rr.serve_web_viewer(web_port=args.port, open_browser=not args.no_browser, connect_to=uri)
+    print(f"http://127.0.0.1:{args.port}/?url={uri}", flush=True)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    done.wait()
+    return 0
+
+
 # -- jimi bench -----------------------------------------------------------------------------
 
 
@@ -179,10 +231,12 @@ def cmd_console(args: argparse.Namespace) -> int:
     """Serve the web console; without --boards, on an in-process emulator of a scenario."""
     from console.auth import new_token
     from console.boards import BoardEndpoint
+    from console.observer import emulator_truth
     from console.runtime import ConsoleSettings
     from console.serve import ConsoleServer
 
     with contextlib.ExitStack() as stack:
+        truth: tuple[ObserverParams, ...] = ()
         if args.boards:
             endpoints = tuple(BoardEndpoint(*parse_endpoint(text)) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
@@ -199,7 +253,10 @@ def cmd_console(args: argparse.Namespace) -> int:
             stack.enter_context(emulator)
             endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
             description = f"emulator: {args.scenario}"
-        settings = ConsoleSettings(endpoints, new_token(), description=description)
+            truth = emulator_truth(emulator)
+        settings = ConsoleSettings(
+            endpoints, new_token(), description=description, observer_truth=truth
+        )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
         print(server.url, flush=True)
@@ -237,6 +294,26 @@ def build_parser() -> argparse.ArgumentParser:
     probe_p.add_argument("--seconds", type=float, default=1.0)
     probe_p.add_argument("--json", action="store_true")
     probe_p.set_defaults(run=cmd_probe)
+
+    rec = sub.add_parser("record", help="record boards' telemetry to an .rrd file")
+    rec.add_argument("endpoints", nargs="+", metavar="HOST:PORT")
+    rec.add_argument("--seconds", type=float, default=10.0)
+    rec.add_argument("--excite", choices=["none", "sine", "chirp"], default="none")
+    rec.add_argument("-o", "--output", required=True, metavar="FILE.rrd")
+    rec.set_defaults(run=cmd_record)
+
+    ident = sub.add_parser("identify", help="identify observer parameters from a recording")
+    ident.add_argument("recording", metavar="FILE.rrd")
+    ident.add_argument("--board", help="which board, when the recording holds several")
+    ident.add_argument("--json", action="store_true")
+    ident.set_defaults(run=cmd_identify)
+
+    view = sub.add_parser("view", help="open a recording in rerun's web viewer")
+    view.add_argument("recording", metavar="FILE.rrd")
+    view.add_argument("--port", type=int, default=9090, help="web viewer port")
+    view.add_argument("--grpc-port", type=int, default=9876)
+    view.add_argument("--no-browser", action="store_true")
+    view.set_defaults(run=cmd_view)
 
     bench = sub.add_parser("bench", help="measure speed; prints JSON")
     bench.add_argument("what", choices=["wire"])

@@ -1,0 +1,128 @@
+"""Recording to .rrd and reading back: every frame, exactly, and replay through the observer."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from backend.observer import HypoSeaObserver, ObserverParams
+from console.cli import main as jimi
+from console.recorder import Recorder, RecordingError, read_recording
+from console.recording import identify_recording, record
+from drivers.client import BoardNetwork, TelemetryFrame
+from drivers.messages import BoardConfig, Heartbeat, InputMode, Telemetry
+from sim.emulator import Emulator
+from sim.server import EmulatorServer
+from tests.test_observer_bench import Host
+
+
+def _frame(i: int) -> TelemetryFrame:
+    telemetry = Telemetry(
+        i, -i, 3, 4, 5, 6, 25.5 + i * 1e-3, 25_600, 1, 2, 3, -7, 8, 0x201, 9, 10, 11, 12,
+        13, 14, -15, i, 2**32 - 1, 0,
+    )  # fmt: skip
+    return TelemetryFrame("Hip", i + 1, 4_000_000_000 + 500 * i, 4_000_000_123 + 500 * i, telemetry)
+
+
+def test_frames_read_back_exactly(tmp_path: Path) -> None:
+    frames = [_frame(i) for i in range(3000)]
+    with Recorder(tmp_path / "run.rrd") as recorder:
+        for frame in frames:
+            recorder.add_frame(frame)
+    assert recorder.flushes >= 2
+    series = read_recording(tmp_path / "run.rrd")
+    assert list(series) == [("Hip", "telemetry")]
+    assert series[("Hip", "telemetry")].frames() == frames
+
+
+def test_bad_paths_and_files_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"\.rrd"):
+        Recorder(tmp_path / "run.txt")
+    with pytest.raises(RecordingError, match="no recording"):
+        read_recording(tmp_path / "missing.rrd")
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording at all" * 10)
+    with pytest.raises(RecordingError, match="not a readable"):
+        read_recording(junk)
+
+
+async def test_two_boards_at_2khz_lose_nothing_and_replay_identically(tmp_path: Path) -> None:
+    path = tmp_path / "two.rrd"
+    with EmulatorServer("bench", port=0, count=2, flash_dir=tmp_path) as server:
+        network = await BoardNetwork.open("127.0.0.1")
+        try:
+            clients = [network.board(h, p, name=n) for n, h, p in server.endpoints]
+            for client in clients:
+                client.start()
+                config = await client.request_config()
+                await client.write_config(
+                    replace(config, bcast_period=1, input_mode=InputMode.SINE_BOUNCE)
+                )
+                await client.move()
+            live: dict[str, list[TelemetryFrame]] = {c.name: [] for c in clients}
+            with Recorder(path) as recorder:
+                for client in clients:
+                    client.subscribe(recorder.add_frame)
+                    client.subscribe(live[client.name].append)
+                await asyncio.sleep(3.0)
+                for client in clients:
+                    client.release()
+            counters = [c.counters() for c in clients]
+            for client in clients:
+                await client.stop()
+        finally:
+            await network.close()
+    assert all(c.lost == 0 for c in counters)
+    series = read_recording(path)
+    for name, frames in live.items():
+        replayed = series[(name, "telemetry")].frames()
+        assert len(replayed) > 5000  # 2 kHz for 3 s
+        assert frames[: len(replayed)] == replayed  # (live went on until STOP)
+        seqs = [f.seq for f in replayed]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none missing
+        # The same flows on the replay give the same outputs.
+        a, b = HypoSeaObserver(ObserverParams()), HypoSeaObserver(ObserverParams())
+        for x, y in zip(frames[:2000], replayed[:2000], strict=True):
+            assert a.update(x.telemetry, 5e-4) == b.update(y.telemetry, 5e-4)
+
+
+def test_identify_from_a_recording(tmp_path: Path) -> None:
+    emulator = Emulator()
+    host = Host(emulator)
+    host.arm(BoardConfig(input_mode=InputMode.SINE_BOUNCE, sine_amplitude=300_000))
+    firmware = emulator.firmwares[0]
+    path = tmp_path / "bench.rrd"
+    with Recorder(path) as recorder:
+        for k in range(round(8.0 / emulator.plant.dt)):
+            if k % 100 == 0:
+                host.send(Heartbeat())
+            emulator.step()
+            t_us = k * 500
+            recorder.add_frame(TelemetryFrame("Bench", k + 1, t_us, t_us, firmware.telemetry()))
+    result = identify_recording(path)
+    assert result["board"] == "Bench" and result["dt_s"] == pytest.approx(5e-4)
+    assert set(result["parameters"]) >= {"r_m", "k_t", "l_m", "b_r"}
+    for item in result["parameters"].values():
+        low, high = item["ci95"]
+        assert low <= item["value"] <= high
+    # The panel's belief (R_m 2.64) is far from the bench (1.2): identification closes it.
+    assert result["residual_after_w"] < 0.5 * result["residual_before_w"]
+    assert jimi(["identify", str(path), "--json"]) == 0
+
+
+async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    with EmulatorServer("bench", port=0, flash_dir=tmp_path) as server:
+        _, host, port = server.endpoints[0]
+        summary = await record([(host, port)], 1.0, "chirp", tmp_path / "chirp.rrd")
+        firmware = server.firmware("Bench")
+        assert not firmware.armed  # an excited run ends with STOP
+    board = summary["boards"]["Bench"]
+    assert board["frames"] > 800 and board["lost_frames"] == 0
+    frames = read_recording(tmp_path / "chirp.rrd")[("Bench", "telemetry")].frames()
+    positions = [f.telemetry.req_targ_pos for f in frames]
+    assert max(positions) - min(positions) > 300_000  # the chirp moved the setpoint
+    json.dumps(summary)
