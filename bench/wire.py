@@ -27,7 +27,7 @@ HALF_MS_PER_S = 2000
 WARMUP_S = 0.5
 
 
-def _cpu_seconds(pid: int) -> float | None:
+def cpu_seconds(pid: int) -> float | None:
     """User + system CPU time of a process from /proc (None where there is no /proc)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -38,7 +38,7 @@ def _cpu_seconds(pid: int) -> float | None:
     return (int(parts[11]) + int(parts[12])) / ticks
 
 
-def _start_emulator(
+def start_emulator(
     boards: int, physics_hz: int, host: str, flash_dir: str
 ) -> tuple[subprocess.Popen[str], list[tuple[str, str, int]]]:
     cmd = [
@@ -122,12 +122,12 @@ def run_wire_bench(
     # The physics must tick at least as fast as the telemetry; 1 kHz suffices below 2 kHz.
     physics_hz = 2000 if period == 1 else 1000
     with tempfile.TemporaryDirectory() as flash_dir:
-        proc, endpoints = _start_emulator(boards, physics_hz, host, flash_dir)
+        proc, endpoints = start_emulator(boards, physics_hz, host, flash_dir)
         try:
-            cpu_before = _cpu_seconds(proc.pid)
+            cpu_before = cpu_seconds(proc.pid)
             wall_before = time.perf_counter()
             result = asyncio.run(_measure(endpoints, period, seconds, host))
-            cpu_after = _cpu_seconds(proc.pid)
+            cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall_before
         finally:
             proc.terminate()

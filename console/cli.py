@@ -207,6 +207,38 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_power(args: argparse.Namespace) -> int:
+    """Report how well the power balance closes on an emulator run."""
+    from console.power_run import power_closure
+
+    overrides = {}
+    for item in args.observer or []:
+        name, sep, value = item.partition("=")
+        try:
+            overrides[name] = float(value)
+        except ValueError:
+            raise UsageError(f"--observer {item!r}: expected NAME=NUMBER") from None
+        if not sep:
+            raise UsageError(f"--observer {item!r}: expected NAME=NUMBER")
+    result = power_closure(
+        args.scenario,
+        args.input,
+        args.seconds,
+        Path(args.params) if args.params else None,
+        overrides,
+    )
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(
+        f"{args.scenario}, {args.input}, {args.seconds} s: mean |P_s| {result['mean_p_s_w']:.3f} W"
+    )
+    print(f"  Total error      {100 * result['total_error_ratio']:7.3f} % of P_s")
+    for group, ratio in result["group_error_ratio"].items():
+        print(f"  {group:16} {100 * ratio:7.3f} %")
+    return 0
+
+
 # -- jimi bench -----------------------------------------------------------------------------
 
 
@@ -217,6 +249,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         result = run_wire_bench(
             boards=args.boards, rate_hz=args.rate, seconds=args.seconds, host=args.host
+        )
+    elif args.what == "flow":
+        from bench.flow import run_flow_bench
+
+        result = run_flow_bench(
+            boards=args.boards, seconds=args.seconds, record=not args.no_record, host=args.host
         )
     else:  # argparse restricts the choices
         raise UsageError(f"unknown benchmark {args.what!r}")
@@ -315,12 +353,24 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--no-browser", action="store_true")
     view.set_defaults(run=cmd_view)
 
+    power = sub.add_parser("power", help="power-balance closure on an emulator run")
+    power.add_argument("--scenario", default="bench")
+    power.add_argument("--input", choices=["sine", "hold"], default="sine")
+    power.add_argument("--seconds", type=float, default=5.0)
+    power.add_argument("--params", help="TOML file of the plant's true parameters")
+    power.add_argument(
+        "--observer", action="append", metavar="NAME=VALUE", help="belief away from the truth"
+    )
+    power.add_argument("--json", action="store_true")
+    power.set_defaults(run=cmd_power)
+
     bench = sub.add_parser("bench", help="measure speed; prints JSON")
-    bench.add_argument("what", choices=["wire"])
+    bench.add_argument("what", choices=["wire", "flow"])
     bench.add_argument("--boards", type=int, default=2)
     bench.add_argument("--rate", type=float, default=2000.0, help="telemetry rate per board [Hz]")
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
+    bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
     bench.set_defaults(run=cmd_bench)
 
     console = sub.add_parser("console", help="serve the web console (default: on the emulator)")

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import mujoco
+import numpy as np
 
 from sim.actuator import ActuatorState, HypoSeaDrive
 from sim.errors import ScenarioError
@@ -129,6 +130,18 @@ class BenchPlant:
     def data(self) -> Any:
         """The MuJoCo data (read it, do not change it while running)."""
         return self._data
+
+    def link_inertia_kgm2(self, index: int) -> float:
+        """The link's inertia about its hinge, as MuJoCo has it (rod, tip sphere and all):
+        the exact value an observer needs to close the link power balance."""
+        # Scratch data of our own: the running loop owns self.data (and the inertia of one
+        # body about a fixed hinge does not depend on the pose).
+        scratch = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, scratch)
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, scratch, full)
+        dof = self._lv[index]
+        return float(full[dof, dof])
 
     def actuator(self, index: int) -> HypoSeaDrive:
         """The electrical state of bench ``index`` (current, temperature, bus)."""

@@ -10,10 +10,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from drivers.messages import BoardConfig, ConfigWrite, Message, MsgType, Packet, Request
+from drivers.protocol import encode
 from sim.actuator import Plant
 from sim.clock import Clock, ManualClock
 from sim.control import FirmwareConstants
-from sim.errors import ScenarioError
+from sim.errors import ScenarioError, SimError
 from sim.firmware import Address, Firmware, Send
 from sim.flash import FlashStore
 from sim.params import TrueParams
@@ -126,3 +128,35 @@ class Emulator:
         """Step as fast as possible through ``seconds`` of simulated time."""
         for _ in range(round(seconds * 1e9 / self.dt_ns)):
             self.step()
+
+
+#: The address a ``LocalHost`` speaks from (never bound: no socket is involved).
+LOCAL_HOST: Address = ("127.0.0.1", 40_000)
+
+
+class LocalHost:
+    """A host talking to a headless ``Emulator``: numbered, encoded datagrams straight into
+    ``Emulator.receive``, so the boards see exactly what they would see over UDP."""
+
+    __slots__ = ("address", "emulator", "seq")
+
+    def __init__(self, emulator: Emulator, address: Address = LOCAL_HOST) -> None:
+        self.emulator = emulator
+        self.address = address
+        self.seq = 0
+
+    def send(self, board: int, message: Message) -> None:
+        """Deliver one message to board ``board`` (its index)."""
+        self.seq += 1
+        self.emulator.receive(board, encode(Packet(0, self.seq, 0, message)), self.address)
+
+    def arm(self, board: int, config: BoardConfig) -> None:
+        """Write ``config`` and MOVE; raises SimError if the board refuses to arm."""
+        self.send(board, ConfigWrite(self.seq + 1, config))
+        self.send(board, Request(MsgType.MOVE, self.seq + 1))
+        firmware = self.emulator.firmwares[board]
+        if not firmware.armed:
+            raise SimError(
+                f"{firmware.name} did not arm (faults 0x{firmware.faults:02x}, config "
+                f"{config.validate()[2]})"
+            )

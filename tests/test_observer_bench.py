@@ -6,26 +6,25 @@ telemetry is either decoded from the outbox or taken from ``Firmware.telemetry()
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import mujoco
-import numpy as np
 import pytest
 
-from backend.observer import HypoSeaObserver, ObserverParams, PowerTerms, power_terms
+from backend.observer import (
+    Closure,
+    HypoSeaObserver,
+    ObserverParams,
+    PowerTerms,
+    balance_closure,
+    power_terms,
+)
 from drivers.messages import (
     BoardConfig,
-    ConfigWrite,
     Heartbeat,
     InputMode,
     Message,
-    MsgType,
-    Packet,
-    Request,
     Telemetry,
 )
-from drivers.protocol import decode, encode
-from sim.emulator import Emulator
+from drivers.protocol import decode
+from sim.emulator import Emulator, LocalHost
 
 HOST = ("127.0.0.1", 40_000)
 #: A livelier bounce than the default (2 rad rotor at 1 Hz): 3 rad at 1.25 Hz, 1.6 W mean.
@@ -39,59 +38,25 @@ SINE = BoardConfig(
 
 
 class Host:
-    """Talks to board 0 of an emulator through encoded datagrams."""
+    """Talks to board 0 of an emulator (the observer tests use one bench)."""
 
     def __init__(self, emulator: Emulator) -> None:
         self.emulator = emulator
-        self.seq = 0
+        self._host = LocalHost(emulator)
 
     def send(self, message: Message) -> None:
-        self.seq += 1
-        self.emulator.receive(0, encode(Packet(0, self.seq, 0, message)), HOST)
+        self._host.send(0, message)
 
     def arm(self, config: BoardConfig) -> None:
-        self.send(ConfigWrite(1, config))
-        self.send(Request(MsgType.MOVE, 2))
-        assert self.emulator.firmwares[0].armed
+        self._host.arm(0, config)
 
 
 def true_params(emulator: Emulator) -> ObserverParams:
     """The emulator's truth, with the link inertia read from the MuJoCo model itself."""
-    model, data = emulator.plant.model, emulator.plant.data  # type: ignore[attr-defined]
-    mujoco.mj_forward(model, data)
-    inertia = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, inertia)
-    link_dof = int(model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "link1")])
     return ObserverParams.from_true(
         emulator.params,
         deflection_offset=emulator.firmwares[0].constants.deflection_offset,
-        link_inertia_kgm2=float(inertia[link_dof, link_dof]),
-    )
-
-
-@dataclass(frozen=True, slots=True)
-class Closure:
-    """Mean absolute errors over mean absolute flows of one run."""
-
-    total: float
-    electrical: float
-    rotor: float
-    spring: float
-    link: float
-    mean_p_s: float
-
-
-def closure(terms: list[PowerTerms]) -> Closure:
-    def mean(name: str) -> float:
-        return float(np.mean([abs(getattr(t, name)) for t in terms]))
-
-    return Closure(
-        total=mean("total") / mean("p_s"),
-        electrical=mean("electrical") / mean("p_s"),
-        rotor=mean("rotor") / mean("p_m"),
-        spring=mean("spring") / mean("p_er"),
-        link=mean("link") / mean("p_el"),
-        mean_p_s=mean("p_s"),
+        link_inertia_kgm2=emulator.plant.link_inertia_kgm2(0),  # type: ignore[attr-defined]
     )
 
 
@@ -117,7 +82,7 @@ def bench_run() -> tuple[Closure, Closure]:
             if est.time_s > 1.0:
                 out.append(power_terms(est, observer.params))
     assert firmware.faults == 0 and firmware.armed
-    return closure(terms[0]), closure(terms[1])
+    return balance_closure(terms[0]), balance_closure(terms[1])
 
 
 def test_balances_close_with_the_truth(bench_run: tuple[Closure, Closure]) -> None:

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from backend.observer import ObserverError, power_terms
+from backend.observer import ObserverError, balance_closure, power_terms
 from backend.observer.smoother import (
     FixedLagSmoother,
     central_difference_matrix,
@@ -19,7 +19,7 @@ from backend.observer.smoother import (
 )
 from drivers.messages import Heartbeat, Telemetry
 from sim.emulator import Emulator
-from tests.test_observer_bench import SINE, Host, closure, true_params
+from tests.test_observer_bench import SINE, Host, true_params
 
 H = 0.0005
 
@@ -75,7 +75,7 @@ def test_bench_balances_close_on_smoothed_estimates() -> None:
         emulator.step()
         frames.append(emulator.firmwares[0].telemetry())
     estimates = smooth_run(frames, emulator.plant.dt, truth)
-    result = closure([power_terms(e, truth) for e in estimates if e.time_s > 1.0])
+    result = balance_closure([power_terms(e, truth) for e in estimates if e.time_s > 1.0])
     assert result.mean_p_s > 1.0
     assert result.electrical < 0.02
     assert result.rotor < 0.02

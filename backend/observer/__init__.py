@@ -15,10 +15,11 @@ from backend.observer.errors import ObserverError
 from backend.observer.identify import Identification, Identified, identify, identify_run
 from backend.observer.kalman import Estimate, HypoSeaObserver, ObserverTuning
 from backend.observer.params import ObserverParams
-from backend.observer.power import PowerTerms, power_terms
+from backend.observer.power import Closure, PowerTerms, balance_closure, power_terms
 from backend.observer.smoother import FixedLagSmoother, smooth_run
 
 __all__ = [
+    "Closure",
     "Estimate",
     "FixedLagSmoother",
     "HypoSeaObserver",
@@ -28,6 +29,7 @@ __all__ = [
     "ObserverParams",
     "ObserverTuning",
     "PowerTerms",
+    "balance_closure",
     "identify",
     "identify_run",
     "power_terms",

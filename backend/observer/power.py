@@ -15,6 +15,8 @@ P_g + P_e + P_ext)``, the supply power not accounted for anywhere.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from backend.observer.kalman import Estimate
@@ -110,4 +112,42 @@ def power_terms(est: Estimate, params: ObserverParams) -> PowerTerms:
         spring,
         link,
         electrical + rotor + spring + link,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Closure:
+    """How well a run's balances close: mean |error| over mean |power through the group|."""
+
+    total: float
+    """Total error over the supply power P_s."""
+    electrical: float
+    """Electrical error over P_s."""
+    rotor: float
+    """Rotor error over the EMF work P_m."""
+    spring: float
+    """Spring error over the rotor elastic power P_er."""
+    link: float
+    """Link error over the link elastic power P_el."""
+    mean_p_s: float
+    """Mean |P_s| [W]: how much the run excited the actuator."""
+
+
+def balance_closure(terms: Sequence[PowerTerms]) -> Closure:
+    """The closure ratios of a run (NaN where a group carried no power)."""
+
+    def mean(name: str) -> float:
+        return sum(abs(getattr(t, name)) for t in terms) / len(terms) if terms else math.nan
+
+    def ratio(error: str, through: str) -> float:
+        flow = mean(through)
+        return mean(error) / flow if flow > 0 else math.nan
+
+    return Closure(
+        total=ratio("total", "p_s"),
+        electrical=ratio("electrical", "p_s"),
+        rotor=ratio("rotor", "p_m"),
+        spring=ratio("spring", "p_er"),
+        link=ratio("link", "p_el"),
+        mean_p_s=mean("p_s"),
     )

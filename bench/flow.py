@@ -1,0 +1,147 @@
+"""``jimi bench flow``: latency from datagram arrival to the observer's power terms.
+
+Two emulated boards (another process) broadcast at 2 kHz while sine-bouncing; each frame
+enters a dataflow graph as a source, runs through the observer and the power balance as
+inline flows, and is recorded to an .rrd file with its power terms. Latency is the driver's
+arrival timestamp to the moment the power terms are out; the longest pause is the worst
+lateness of a 1 ms ticker on the same event loop (garbage collection, recorder writes).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import tempfile
+import time
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+from backend.dataflow import Graph
+from backend.observer import HypoSeaObserver, ObserverParams, PowerTerms, power_terms
+from bench.wire import cpu_seconds, start_emulator
+from console.recorder import Recorder
+from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
+from drivers.counters import LatencyStats
+from drivers.errors import DriverError
+from drivers.messages import InputMode
+
+POWER_FIELDS = tuple(f.name for f in fields(PowerTerms))
+#: Telemetry period at 2 kHz.
+DT_S = 5e-4
+TICK_S = 0.001
+
+
+async def _measure(
+    endpoints: list[tuple[str, str, int]], seconds: float, record_to: Path | None
+) -> dict[str, Any]:
+    network = await BoardNetwork.open("127.0.0.1")
+    latencies: list[float] = []
+    worst_pause = 0.0
+    recorder = Recorder(record_to) if record_to else None
+    try:
+        async with Graph() as graph:
+            clients = []
+            for name, host, port in endpoints:
+                client = network.board(host, port, name=name)
+                client.start()
+                config = await client.request_config()
+                await client.write_config(
+                    replace(config, bcast_period=1, input_mode=InputMode.SINE_BOUNCE)
+                )
+                await client.move()
+                clients.append(client)
+                source = graph.source(f"{name}.telemetry")
+                observer = HypoSeaObserver(ObserverParams())
+
+                def estimate(frame: TelemetryFrame, observer: HypoSeaObserver = observer) -> Any:
+                    return observer.update(frame.telemetry, DT_S)
+
+                est = graph.flow(estimate, inputs=[source], name=f"{name}.estimate")
+                power = graph.flow(
+                    lambda e, p=observer.params: power_terms(e, p),
+                    inputs=[est],
+                    name=f"{name}.power",
+                )
+
+                def done(terms: PowerTerms, source: Any = source, name: str = name) -> None:
+                    frame: TelemetryFrame = source.value
+                    latencies.append(float(monotonic_us() - frame.host_time_us))
+                    if recorder is not None:
+                        values = [getattr(terms, f) for f in POWER_FIELDS]
+                        recorder.add(
+                            name, "power", POWER_FIELDS, frame.board_time_us, frame.seq,
+                            frame.host_time_us, values,
+                        )  # fmt: skip
+
+                graph.subscribe(power, done)
+                client.subscribe(source.push)
+                if recorder is not None:
+                    client.subscribe(recorder.add_frame)
+            await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
+            latencies.clear()
+            before = [c.counters() for c in clients]
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            end = wall0 + seconds
+            while (now := time.perf_counter()) < end:
+                await asyncio.sleep(TICK_S)
+                worst_pause = max(worst_pause, time.perf_counter() - now - TICK_S)
+            cpu1, wall1 = time.process_time(), time.perf_counter()
+            after = [c.counters() for c in clients]
+            stats = graph.stats()
+            for client in clients:
+                await client.stop()
+    finally:
+        await network.close()
+        if recorder is not None:
+            recorder.close()
+    lat = LatencyStats.of(latencies)
+    elapsed = wall1 - wall0
+    return {
+        "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
+        "longest_pause_ms": worst_pause * 1e3,
+        "power_terms_hz": lat.count / elapsed,
+        "lost_frames": sum(a.lost - b.lost for a, b in zip(after, before, strict=True)),
+        "faulted_flows": [f.name for f in stats.flows if f.faulted],
+        "cpu_percent": 100.0 * (cpu1 - cpu0) / elapsed,
+        "recorder": {
+            "frames": recorder.frames,
+            "write_s": recorder.flush_s_total,
+        }
+        if recorder is not None
+        else None,
+    }
+
+
+def run_flow_bench(
+    boards: int = 2, seconds: float = 5.0, record: bool = True, host: str = "127.0.0.1"
+) -> dict[str, Any]:
+    """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path."""
+    if not 1 <= boards <= 16:
+        raise DriverError(f"--boards must be in 1..16, got {boards}")
+    if not 0 < seconds <= 600:
+        raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
+    with tempfile.TemporaryDirectory() as scratch:
+        proc, endpoints = start_emulator(boards, 2000, host, scratch)
+        try:
+            cpu_before = cpu_seconds(proc.pid)
+            wall = time.perf_counter()
+            rrd = Path(scratch) / "bench.rrd" if record else None
+            result = asyncio.run(_measure(endpoints, seconds, rrd))
+            cpu_after = cpu_seconds(proc.pid)
+            wall = time.perf_counter() - wall
+        finally:
+            proc.terminate()
+            proc.wait(5)
+    emulator_cpu = (
+        100.0 * (cpu_after - cpu_before) / wall
+        if cpu_before is not None and cpu_after is not None
+        else None
+    )
+    return {
+        "boards": boards,
+        "rate_hz": 2000.0,
+        "seconds": seconds,
+        "recording": record,
+        **result,
+        "emulator_cpu_percent": emulator_cpu,
+    }
