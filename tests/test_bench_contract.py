@@ -1,0 +1,44 @@
+"""The benchmarks' JSON keys are a contract for scripts outside the project (not timings)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench.flow import run_flow_bench
+from bench.wire import run_wire_bench
+from console.cli import main as jimi
+from drivers.errors import DriverError
+
+
+def test_wire_bench_reports_its_keys() -> None:
+    result = run_wire_bench(boards=2, rate_hz=1000, seconds=0.5)
+    assert {"received_hz", "lost_frames", "malformed", "latency_us", "cpu_percent"} <= set(result)
+    assert set(result["latency_us"]) == {"p50", "p99", "max"}
+    assert result["received_hz"] > 0 and result["malformed"] == 0
+    json.dumps(result)
+
+
+def test_flow_bench_reports_its_keys() -> None:
+    result = run_flow_bench(boards=1, seconds=0.5)
+    assert {"latency_us", "longest_pause_ms"} <= set(result)
+    assert set(result["latency_us"]) == {"p50", "p99", "max"}
+    assert result["power_terms_hz"] > 0 and result["faulted_flows"] == []
+    assert result["recorder"]["frames"] > 0
+    json.dumps(result)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"boards": 0}, {"seconds": 0}, {"rate_hz": 3000}, {"host": "10.0.0.1"}],
+)
+def test_wire_bench_refuses_what_it_cannot_measure(kwargs: dict[str, object]) -> None:
+    args: dict[str, object] = {"boards": 1, "rate_hz": 1000, "seconds": 1, **kwargs}
+    with pytest.raises(DriverError):
+        run_wire_bench(**args)  # type: ignore[arg-type]
+
+
+def test_cli_bench_refuses_a_non_loopback_host(capsys) -> None:  # type: ignore[no-untyped-def]
+    assert jimi(["bench", "wire", "--host", "192.0.2.1", "--seconds", "1"]) == 2
+    assert "loopback" in capsys.readouterr().err
