@@ -16,7 +16,7 @@ from backend.observer.identify import identify_run
 from console.recorder import Recorder, RecordingError, read_recording
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.discovery import discover
-from drivers.messages import Telemetry
+from drivers.messages import InputMode, Telemetry
 
 EXCITATIONS = ("none", "sine", "chirp")
 #: Excitation: amplitude on the rotor [counts] (0.2 rad of rotor is ~0.7 deg of link).
@@ -25,21 +25,31 @@ CHIRP_HZ = (0.3, 3.0)
 COMMAND_HZ = 200.0
 
 
-async def _excite_sine(client: BoardClient) -> None:
-    from drivers.messages import InputMode
+#: Watchdog while exciting: a recording host is no real-time program, and a board that
+#: disarms mid-run leaves a recording without excitation.
+EXCITE_WATCHDOG_MS = 250
 
+
+async def _excite_sine(client: BoardClient) -> None:
     config = await client.request_config()
     await client.write_config(
-        replace(config, input_mode=InputMode.SINE_BOUNCE, sine_amplitude=EXCITE_AMPLITUDE)
+        replace(
+            config,
+            input_mode=InputMode.SINE_BOUNCE,
+            sine_amplitude=EXCITE_AMPLITUDE,
+            watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS),
+        )
     )
     await client.move()
 
 
 async def _excite_chirp(clients: Sequence[BoardClient], seconds: float) -> None:
-    from drivers.messages import InputMode
-
     centres = {}
     for client in clients:
+        config = await client.request_config()
+        await client.write_config(
+            replace(config, watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS))
+        )
         await client.move()
         frame = client.latest or await client.next_frame()
         centres[client.name] = frame.telemetry.position
@@ -87,6 +97,8 @@ async def record(
                     await _excite_chirp(clients, seconds)
                 else:
                     await asyncio.sleep(seconds)
+                # What the boards were doing at the end: an excitation cut short shows here.
+                ended = {c.name: c.latest.telemetry if c.latest else None for c in clients}
             finally:
                 if excite != "none":
                     for client in clients:
@@ -94,10 +106,13 @@ async def record(
         boards = {}
         for client in clients:
             now, was = client.counters(), before[client.name]
+            last = ended[client.name]
             boards[client.name] = {
                 "frames": now.frames - was.frames,
                 "lost_frames": now.lost - was.lost,
                 "malformed": now.malformed - was.malformed,
+                "armed_at_end": bool(last and last.armed),
+                "faults_at_end": [f.name for f in last.fault_set if f.name] if last else [],
             }
         return {"path": str(out), "seconds": seconds, "excite": excite, "boards": boards}
     finally:

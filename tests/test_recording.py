@@ -122,6 +122,7 @@ async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:
         assert not firmware.armed  # an excited run ends with STOP
     board = summary["boards"]["Bench"]
     assert board["frames"] > 800 and board["lost_frames"] == 0
+    assert board["armed_at_end"] and board["faults_at_end"] == []
     frames = read_recording(tmp_path / "chirp.rrd")[("Bench", "telemetry")].frames()
     positions = [f.telemetry.req_targ_pos for f in frames]
     assert max(positions) - min(positions) > 300_000  # the chirp moved the setpoint
