@@ -113,6 +113,38 @@ def spring_stiffness(q_e: float, spring_k: float, r: float, p: float) -> float:
     return 2.0 * r * spring_k * ((s + p) * math.cos(q_e) + 2.0 * r * math.sin(q_e) ** 2)
 
 
+def spring_peak_deflection(r: float, p: float) -> float:
+    """Deflection where tau_e peaks (d tau_e / d q_e = 0), in (pi/2, 2 pi/3] [rad].
+
+    With c = cos q_e the stiffness vanishes where 4 r c^2 - (2 r + p) c - 2 r = 0; the peak is
+    the root with c < 0 (120 degrees at p = 0, closer to 90 degrees as p grows).
+    """
+    b = 2.0 * r + p
+    c = (b - math.sqrt(b * b + 32.0 * r * r)) / (8.0 * r)
+    return math.acos(c)
+
+
+def spring_deflection(tau_nm: float, spring_k: float, r: float, p: float) -> float:
+    """The deflection below the peak whose spring torque is ``tau_nm`` (inverse of tau_e) [rad].
+
+    tau_e rises monotonically from 0 to its peak, so the inverse exists only up to the peak
+    torque; beyond it ModelError is raised. Odd: a negative torque gives a negative deflection.
+    """
+    q_peak = spring_peak_deflection(r, p)
+    target = abs(tau_nm)
+    if not math.isfinite(target) or target > spring_torque(q_peak, spring_k, r, p):
+        raise ModelError(f"spring torque {tau_nm!r} Nm is beyond the hypocycloid's peak")
+    lo, hi = 0.0, q_peak
+    # Bisection: robust where the stiffness vanishes (q_e = 0 with p = 0, and at the peak).
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        if spring_torque(mid, spring_k, r, p) < target:
+            lo = mid
+        else:
+            hi = mid
+    return math.copysign(0.5 * (lo + hi), tau_nm)
+
+
 def deflection(q_r: float, q_l: float, gear_ratio: float) -> float:
     """Spring deflection q_e = q_r / N - q_l [rad]."""
     return q_r / gear_ratio - q_l

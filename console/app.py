@@ -43,6 +43,7 @@ from console.messages import (
     reply_message,
     request_id_of,
 )
+from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 
 _log = logging.getLogger(__name__)
@@ -95,6 +96,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
         return {
             **schema_json(),
             "derived": derived_schema(),
+            "observer": observer_schema(),
             "ws_schema_version": SCHEMA_VERSION,
             "description": settings.description,
         }

@@ -16,6 +16,8 @@ from console.messages import (
     ClientMessage,
     LoadFlash,
     Move,
+    ObserverMode,
+    ObserverParamsRequest,
     Ping,
     ReleaseControl,
     RequestConfig,
@@ -23,7 +25,15 @@ from console.messages import (
     SendCommand,
     Stop,
     TakeControl,
+    UseEmulatorTruth,
     WriteConfig,
+    WriteObserverParams,
+)
+from console.observer_actions import (
+    observer_mode,
+    observer_params_result,
+    use_truth,
+    write_params,
 )
 from console.runtime import ConsoleRuntime, Session
 from drivers.messages import BoardConfig, InputMode
@@ -42,12 +52,17 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             control.release(sid)
             return {"operator": control.operator}
         case Stop(board=None):
+            _end_servos(runtime, hub.names)
             return {"stopped": await _stop_all(runtime)}
         case Stop(board=str(board)):
+            _end_servos(runtime, [board])
             await hub.stop(board)
             return {"stopped": [board]}
         case RequestConfig(board=board):
             return _config_result(runtime, board, await hub.request_config(board))
+        case ObserverParamsRequest(board=board):
+            hub.client(board)
+            return observer_params_result(runtime, board, broadcast=False)
     # Everything below changes a board: the operator only.
     hub.client(getattr(msg, "board", None))  # an unknown board is reported as such first
     match msg:
@@ -56,6 +71,7 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return _config_result(runtime, board, await hub.write_config(board, config))
         case Move(board=board):
             control.require(sid, "MOVE")
+            _end_servos(runtime, [board])  # a new MOVE never resumes an old torque Mode
             await hub.move(board)
             if not control.is_operator(sid):
                 # Control changed while MOVE was in flight: do not hold for a gone operator.
@@ -75,7 +91,17 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return _config_result(runtime, board, await hub.load_flash(board))
         case SendCommand(board=board, mode=mode, position=pos, torque_nm=tau, pwm_offset=pwm):
             control.require(sid, "Command")
+            _end_servos(runtime, [board])
             return {"seq": hub.command(board, InputMode[mode], pos, tau, pwm)}
+        case WriteObserverParams(board=board, params=params):
+            control.require(sid, "Apply observer parameters")
+            return write_params(runtime, board, params)
+        case UseEmulatorTruth(board=board):
+            control.require(sid, "Use emulator truth")
+            return use_truth(runtime, board)
+        case ObserverMode(board=board, mode=mode, q_e=q_e, torque_nm=tau):
+            control.require(sid, "Observer mode")
+            return observer_mode(runtime, board, mode, q_e=q_e, torque_nm=tau)
     raise ConsoleError("UNKNOWN_TYPE", f"no handler for {type(msg).__name__}")
 
 
@@ -84,6 +110,13 @@ def _config_result(runtime: ConsoleRuntime, board: str, config: BoardConfig) -> 
     as_json = config_to_json(config)
     runtime.broadcast({"type": "config", "board": board, "config": as_json})
     return {"board": board, "config": as_json}
+
+
+def _end_servos(runtime: ConsoleRuntime, boards: list[str]) -> None:
+    """End the observer panel's torque Mode on ``boards`` (other setpoints take over)."""
+    if runtime.flows is not None:
+        for board in boards:
+            runtime.flows.set_goal(board, None)
 
 
 async def _stop_all(runtime: ConsoleRuntime) -> list[str]:

@@ -6,7 +6,8 @@ dataclasses below or raises ``MessageError``; the connection loop answers that e
 ``reply`` of ``ok: false`` and carries on, so a bad message changes nothing.
 
 Server to browser (built by the ``*_message`` functions so their shape lives here too):
-``welcome``, ``control``, ``reply``, ``config``, ``telemetry``, ``flows``, ``notice``.
+``welcome``, ``control``, ``reply``, ``config``, ``observer_params``, ``telemetry``, ``flows``,
+``notice``.
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ import json
 import math
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from types import MappingProxyType
 from typing import Any, Final
 
 from console.config_json import config_from_json
 from console.errors import ConsoleError, MessageError
+from console.observer import MODES as OBSERVER_MODES
 from drivers.messages import BoardConfig, InputMode
 
 #: Bumped when a message changes shape.
@@ -127,6 +130,53 @@ class SendCommand:
     id: RequestId = None
 
 
+@dataclass(frozen=True, slots=True)
+class ObserverParamsRequest:
+    """Read the observer's belief of ``board`` (anyone)."""
+
+    board: str
+    id: RequestId = None
+
+
+@dataclass(frozen=True, slots=True)
+class WriteObserverParams:
+    """Replace some or all observer parameters of ``board`` (operator only).
+
+    ``params`` maps ``ObserverParams`` names to numbers; names left out keep their value.
+    The result is validated as a whole: a bad value is refused naming it and changes nothing.
+    """
+
+    board: str
+    params: Mapping[str, Any]
+    id: RequestId = None
+
+
+@dataclass(frozen=True, slots=True)
+class UseEmulatorTruth:
+    """Set the observer's belief of ``board`` to the embedded emulator's truth (operator only)."""
+
+    board: str
+    id: RequestId = None
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverMode:
+    """The observer panel's Mode (operator only; the board must be held, MOVE first).
+
+    ``mode``: ``hold`` (POSITION at the present rotor position), ``sine_bounce`` (SINE_BOUNCE
+    about it), ``torque`` (the spring held at the deflection of ``torque_nm`` through the
+    inverse of the hypocycloid curve, or at ``q_e`` when no torque is given: POSITION setpoints
+    at 100 Hz that follow the link, until another mode, command, MOVE or STOP). ``joystick`` is
+    refused: it arrives with the jog step.
+    """
+
+    board: str
+    mode: str
+    q_e: float | None = None
+    torque_nm: float | None = None
+    id: RequestId = None
+
+
 ClientMessage = (
     Ping
     | TakeControl
@@ -139,6 +189,10 @@ ClientMessage = (
     | SaveFlash
     | LoadFlash
     | SendCommand
+    | ObserverParamsRequest
+    | WriteObserverParams
+    | UseEmulatorTruth
+    | ObserverMode
 )
 
 #: The ``type`` string of each browser message.
@@ -155,6 +209,10 @@ CLIENT_TYPES: Final[MappingProxyType[str, type[Any]]] = MappingProxyType(
         "save_flash": SaveFlash,
         "load_flash": LoadFlash,
         "command": SendCommand,
+        "observer_params": ObserverParamsRequest,
+        "write_observer_params": WriteObserverParams,
+        "use_emulator_truth": UseEmulatorTruth,
+        "observer_mode": ObserverMode,
     }
 )
 TYPE_OF: Final = MappingProxyType({cls: name for name, cls in CLIENT_TYPES.items()})
@@ -190,7 +248,13 @@ def parse_client_message(text: str | bytes) -> ClientMessage:
             values[f.name] = _check(str(kind), f.name, obj[f.name], hints[f.name])
         elif f.default is MISSING and f.default_factory is MISSING:
             raise MessageError(f"{kind}: missing key {f.name!r}", field=f.name)
-    if "mode" in values and values["mode"] not in InputMode.__members__:
+    if cls is ObserverMode:
+        if values["mode"] not in OBSERVER_MODES:
+            raise MessageError(
+                f"{kind}: mode {values['mode']!r} is not one of {', '.join(OBSERVER_MODES)}",
+                field="mode",
+            )
+    elif "mode" in values and values["mode"] not in InputMode.__members__:
         raise MessageError(
             f"{kind}: mode {values['mode']!r} is not one of {', '.join(InputMode.__members__)}",
             field="mode",
@@ -228,6 +292,8 @@ def _check(kind: str, name: str, value: Any, hint: Any) -> Any:
             return value
         if option is BoardConfig:
             return config_from_json(value)
+        if typing.get_origin(option) is Mapping and isinstance(value, dict):
+            return MappingProxyType(dict(value))  # checked by its handler (names, values)
     wanted = " or ".join(getattr(o, "__name__", str(o)) for o in options)
     raise MessageError(f"{kind}: {name!r} must be {wanted}, got {type(value).__name__}", field=name)
 

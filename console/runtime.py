@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.dataflow import Graph
+from backend.observer import ObserverParams
 from console.boards import BoardEndpoint, BoardHub
 from console.control import ControlChange, OperatorControl
 from console.errors import ConsoleError
@@ -50,11 +51,19 @@ class ConsoleSettings:
     client_options: ClientOptions = field(default_factory=ClientOptions)
     description: str = ""
     """What the boards are, for the page's title bar (e.g. ``emulator: bench``)."""
+    observer_truth: tuple[ObserverParams, ...] = ()
+    """The embedded emulator's truth as observer parameters, one per endpoint (same order);
+    empty for real boards. Enables the observer panel's "use emulator truth"."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:
             raise ConsoleError(
                 "BAD_SETTING", f"telemetry_hz must be in [1, 100], got {self.telemetry_hz}"
+            )
+        if self.observer_truth and len(self.observer_truth) != len(self.endpoints):
+            raise ConsoleError(
+                "BAD_SETTING",
+                f"{len(self.observer_truth)} observer truths for {len(self.endpoints)} boards",
             )
         if not 0.1 <= self.flows_hz <= 20.0:
             raise ConsoleError("BAD_SETTING", f"flows_hz must be in [0.1, 20], got {self.flows_hz}")
@@ -94,6 +103,8 @@ class ConsoleRuntime:
         self.control = OperatorControl(self._control_changed)
         self.sessions: dict[str, Session] = {}
         self.flows: ConsoleFlows | None = None
+        self.truth: dict[str, ObserverParams] = {}
+        """The emulator's truth per board name (empty for real boards)."""
         self._graph: Graph | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[Any]] = set()
@@ -105,7 +116,9 @@ class ConsoleRuntime:
         await self.hub.start()
         self._graph = Graph()
         self._graph.start()
-        self.flows = ConsoleFlows(self._graph, self.hub.names)
+        if self.settings.observer_truth:
+            self.truth = dict(zip(self.hub.names, self.settings.observer_truth, strict=True))
+        self.flows = ConsoleFlows(self._graph, self.hub.names, hub=self.hub)
         loop = asyncio.get_running_loop()
         for name in self.hub.names:
             self._tasks.append(loop.create_task(self._feed(name), name=f"feed {name}"))
@@ -210,6 +223,7 @@ class ConsoleRuntime:
             boards[name] = {
                 "frame": self.hub.frame_json(name),
                 "derived": self.flows.derived_json(name),
+                "observer": self.flows.observer_json(name),
                 "counters": {
                     **self.hub.counters_json(name),
                     "telemetry_hz": self.flows.telemetry_hz(name),

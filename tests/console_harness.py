@@ -18,6 +18,7 @@ from typing import Any
 from websockets.sync.client import connect
 
 from console.boards import BoardEndpoint
+from console.observer import emulator_truth
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from drivers.messages import Message, MsgType, Packet, Request
@@ -34,6 +35,7 @@ def running_console(
     """An emulated bench board and a console serving it, stopped on exit."""
     with EmulatorServer(scenario="bench", host="127.0.0.1", port=0, flash_dir=flash_dir) as emu:
         endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
+        settings.setdefault("observer_truth", emulator_truth(emu))
         with ConsoleServer(ConsoleSettings(endpoints, TOKEN, **settings), port=0) as server:
             yield server, emu
 

@@ -15,7 +15,7 @@ import pytest
 from playwright.async_api import Browser, FilePayload, Locator, Page, async_playwright, expect
 
 from console.serve import ConsoleServer
-from tests.console_harness import TOKEN, running_console
+from tests.console_harness import TOKEN, WsClient, running_console
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.skipif(
@@ -59,7 +59,7 @@ def button(page: Page, name: str) -> Locator:
 async def upload(page: Page, name: str, content: bytes) -> None:
     """Choose a file in the panel's Load Config dialog."""
     payload = FilePayload(name=name, mimeType="application/json", buffer=content)
-    await page.set_input_files(f"{PANEL} input[type=file]", files=[payload])
+    await page.set_input_files(f"{PANEL} section.config input[type=file]", files=[payload])
 
 
 def cell(page: Page, field: str) -> Locator:
@@ -174,3 +174,75 @@ async def test_takeover_tells_the_previous_operator(browser: Browser, tmp_path: 
         refused = await (await bare.new_page()).goto(server.base_url + "/")
         assert refused is not None and refused.status == 401
         await bare.close()
+
+
+async def test_observer_panel_is_live(browser: Browser, tmp_path: Path) -> None:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        # A watchdog long enough that a loaded machine (Chromium, emulator, console on a few
+        # cores) does not disarm the board mid-test.
+        setup = WsClient(server)
+        config = {**board_config(server), "watchdog_ms": 1000}
+        assert setup.request("take_control")["ok"]
+        assert setup.request("write_config", board="Bench", config=config)["ok"]
+        setup.close()
+        page = await open_console(browser, server)
+        observer = page.locator(f"{PANEL} section.observer")
+        status = page.locator(f"{PANEL} .status")
+        # The belief arrives: the panel's defaults, editable.
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("2.64")
+        await expect(observer.locator('tr[data-estimate="v_s"] td.num')).not_to_have_text("—")
+        await expect(observer.locator(".estimates")).to_contain_text("rad/s")
+
+        # Operator: the emulator's truth, MOVE, sine bounce from the Mode.
+        await page.click("#take-control")
+        await button(page, "Use emulator truth").click()
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("1.2")
+        await button(page, "MOVE").click()
+        await expect(page.locator(f"{PANEL} .chips")).to_contain_text("ARMED")
+        await page.select_option(f"{PANEL} select.obs-mode", "sine_bounce")
+        await expect(
+            page.locator(f"{PANEL} select.obs-mode option[value=joystick]")
+        ).to_be_disabled()
+        await button(page, "Send mode").click()
+        await expect(status).to_have_text("Mode sine bounce: ok")
+
+        # The bars move: the supply bar's width changes between two looks.
+        bar = observer.locator('tr[data-term="p_s"] .fill')
+        widths = set()
+        for _ in range(30):  # at most 3 s on a loaded machine; 0.3 s when it is not
+            widths.add(await bar.evaluate("el => el.style.width"))
+            if len(widths) > 2:
+                break
+            await page.wait_for_timeout(100)
+        assert len(widths) > 2, widths
+        await expect(observer.locator('tr[data-term="total"] td.num')).not_to_have_text("—")
+
+        # A bad parameter is refused by the console naming the field; nothing changes.
+        await page.fill("#Bench-obs-k_e", "-5")
+        await button(page, "Apply").click()
+        await expect(status).to_contain_text("field k_e")
+        await expect(page.locator("#Bench-obs-k_e")).to_have_class("edited invalid")
+        await expect(page.locator(f'{PANEL} li[data-fault="WATCHDOG"] .lamp')).to_have_text("0")
+
+        # Save Cfg downloads the editor; Load Cfg refuses a bad file and fills a good one.
+        await page.fill("#Bench-obs-k_e", "30820")
+        async with page.expect_download() as download_info:
+            await button(page, "Save Cfg").click()
+        saved = json.loads(Path(await (await download_info.value).path()).read_text())
+        assert saved["format"] == "jimi-observer-params" and saved["params"]["r_m"] == 1.2
+        files = f"{PANEL} section.observer input[type=file]"
+        bad = json.dumps({"r_m": 2.0, "spring": 1}).encode()
+        await page.set_input_files(
+            files, files=[FilePayload(name="bad.json", mimeType="application/json", buffer=bad)]
+        )
+        await expect(status).to_contain_text("unknown parameter(s) spring")
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("1.2")
+        good = json.dumps({**saved, "params": {**saved["params"], "r_m": 2.0}}).encode()
+        await page.set_input_files(
+            files, files=[FilePayload(name="good.json", mimeType="application/json", buffer=good)]
+        )
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("2")
+        # The sticky top bar would cover the panel's first rows in an element screenshot.
+        await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
+        await observer.screenshot(path=str(tmp_path / "observer.png"))
+        await page.close()

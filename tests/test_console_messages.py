@@ -36,6 +36,10 @@ def test_every_message_type_parses() -> None:
         "save_flash": {"board": "Hip"},
         "load_flash": {"board": "Hip"},
         "command": {"board": "Hip", "mode": "TORQUE", "torque_nm": 2},
+        "observer_params": {"board": "Hip"},
+        "write_observer_params": {"board": "Hip", "params": {"r_m": 1.2}},
+        "use_emulator_truth": {"board": "Hip"},
+        "observer_mode": {"board": "Hip", "mode": "torque", "torque_nm": 1},
     }
     assert set(samples) == set(CLIENT_TYPES)
     for kind, fields in samples.items():
@@ -64,6 +68,9 @@ def test_every_message_type_parses() -> None:
         '{"type": "command", "board": "Hip", "mode": "PWM", "torque_nm": NaN}',
         '{"type": "command", "board": "Hip", "mode": "PWM", "pwm_offset": true}',
         '{"type": "take_control", "force": 1}',
+        '{"type": "write_observer_params", "board": "Hip", "params": [1]}',
+        '{"type": "observer_mode", "board": "Hip", "mode": "POSITION"}',
+        '{"type": "observer_mode", "board": "Hip", "mode": "torque", "q_e": "x"}',
     ],
 )
 def test_malformed_messages_raise_message_error(text: str) -> None:

@@ -65,6 +65,10 @@ class ConsoleApp {
       case "welcome":
         this.session = msg.session;
         for (const b of msg.boards) if (b.config) this.panels.get(b.name)?.setConfig(b.config);
+        this.loadObserverParams();
+        break;
+      case "observer_params":
+        this.panels.get(msg.board)?.observer.setParams(msg);
         break;
       case "control":
         this.setControl(msg);
@@ -84,6 +88,14 @@ class ConsoleApp {
       case "reply":
         if (!msg.ok) this.notice("error", describeError(msg.request ?? "message", msg.error));
         break;
+    }
+  }
+
+  /** The observer's belief of every board (after each connect: it may have changed). */
+  async loadObserverParams() {
+    for (const [name, panel] of this.panels) {
+      const reply = await this.conn.request("observer_params", { board: name });
+      if (reply.ok) panel.observer.setParams(reply.result);
     }
   }
 

@@ -1,8 +1,10 @@
 // One board's panel, after the seed's "Motor Board Viewer": identity, MOVE/STOP, config
-// editor with file and flash actions, live telemetry, derived flows, faults, link counters.
+// editor with file and flash actions, live telemetry, derived flows, faults, link counters,
+// and the HypoSEA observer (observer_panel.js).
 
 import { h, setText, fmtInt, fmtFloat, labelWithUnit } from "./dom.js";
 import { ConfigForm } from "./config_form.js";
+import { ObserverPanel } from "./observer_panel.js";
 
 const COUNTERS = [
   ["telemetry_hz", "Telemetry", "Hz", (v) => fmtFloat(v, 1)],
@@ -65,10 +67,12 @@ export class BoardPanel {
       this.status,
       h("div", { class: "board-body" },
         this.buildConfig(board), this.buildTelemetry(), this.buildSide()),
-      // Reserved for the HypoSEA observer panel (estimated values and power balance).
-      h("section", { class: "observer-slot", dataset: { board: this.name } },
-        h("h3", {}, "HypoSEA Observer"),
-        h("p", { class: "muted" }, "observer parameters, estimated values and power balance: not yet in this console")));
+      this.buildObserver());
+  }
+
+  buildObserver() {
+    this.observer = new ObserverPanel(this.schema, this.name, this);
+    return this.observer.el;
   }
 
   buildConfig(board) {
@@ -187,6 +191,7 @@ export class BoardPanel {
       setText(cell, key === "latency_us" ? fmtFloat(value, 0) : fmtFloat(value, 5));
     }
     for (const [key, , , fmt] of COUNTERS) setText(this.counterCells.get(key), fmt(state.counters[key]));
+    this.observer.update(state);
   }
 
   renderChips(frame, state) {
