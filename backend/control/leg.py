@@ -1,0 +1,172 @@
+"""The leg on the test stand as a 2-link arm: the model terms every controller here uses.
+
+With the body clamped (``Mount.STAND``) the generalized coordinates are exactly (hip, knee),
+so M, C v and g are 2 x 2 and 2-vectors, and the foot's task space is its world (x, z): the
+rows x and z of the model's own foot Jacobian (y is the fixed leg plane).
+
+The model also carries the joints' viscous friction F(qd) = b qd (the description's
+``damping_nms``, the rotor's b_r N^2, which MuJoCo applies as joint damping and pinocchio's
+RNEA leaves out): the notes' tau = M qdd + V + G + F.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from backend.control.errors import ControlError
+from backend.robot.description import JimiDescription, Link, jimi_description
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.scenario import Mount, Scenario
+
+FloatArray = npt.NDArray[np.float64]
+#: Rows of the world foot position/Jacobian that span the leg plane: x and z.
+TASK_ROWS = (0, 2)
+
+
+def frozen(a: npt.ArrayLike) -> FloatArray:
+    """A float64 copy that cannot be written to."""
+    out = np.array(a, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+def scaled_description(desc: JimiDescription, factor: float) -> JimiDescription:
+    """The same robot with every mass, inertia and armature multiplied by ``factor``.
+
+    Geometry is unchanged: each part keeps its shape, so scaling its mass scales its inertia
+    tensor by the same factor. This is how a model error is made: a second ``JimiDynamics``
+    is built from the scaled description (M, C and g all scale by ``factor`` exactly).
+    """
+    if not (math.isfinite(factor) and factor > 0.0):
+        raise ControlError(f"model error factor must be a finite number > 0, got {factor!r}")
+
+    def link(lk: Link) -> Link:
+        return replace(lk, parts=tuple(replace(p, mass_kg=p.mass_kg * factor) for p in lk.parts))
+
+    return replace(
+        desc,
+        body=link(desc.body),
+        thigh=link(desc.thigh),
+        shank=link(desc.shank),
+        hip=replace(desc.hip, armature_kgm2=desc.hip.armature_kgm2 * factor),
+        knee=replace(desc.knee, armature_kgm2=desc.knee.armature_kgm2 * factor),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LegTerms:
+    """Model terms of the stand leg at one state (all in (hip, knee) / world (x, z))."""
+
+    mass_matrix: FloatArray
+    """M(q), 2 x 2."""
+    coriolis_v: FloatArray
+    """C(q, v) v."""
+    gravity: FloatArray
+    """g(q)."""
+    friction: FloatArray
+    """F(qd) = b qd, viscous joint friction."""
+    foot: FloatArray
+    """Foot centre (x, z) in world."""
+    jacobian: FloatArray
+    """J(q): d(foot x, z)/d(hip, knee), 2 x 2."""
+    jdot_v: FloatArray
+    """dJ/dt v: the foot's acceleration when qdd = 0."""
+    foot_velocity: FloatArray
+    """J v."""
+
+
+class StandLeg:
+    """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
+
+    __slots__ = ("_data", "damping", "dynamics")
+
+    def __init__(self, dynamics: JimiDynamics) -> None:
+        if dynamics.scenario.mount is not Mount.STAND:
+            raise ControlError(
+                f"the leg controllers need the body clamped (Mount.STAND), "
+                f"got {dynamics.scenario.mount.value!r}"
+            )
+        self.dynamics = dynamics
+        self._data: Any = dynamics.create_data()
+        desc = dynamics.description
+        self.damping: FloatArray = frozen([desc.hip.damping_nms, desc.knee.damping_nms])
+        """b: viscous friction of (hip, knee) [Nm s/rad]."""
+
+    @classmethod
+    def build(
+        cls,
+        description: JimiDescription | None = None,
+        scenario: Scenario | None = None,
+        *,
+        model_error: float = 1.0,
+    ) -> StandLeg:
+        """A leg model, optionally with every mass and inertia off by ``model_error``.
+
+        The model error scales masses, inertias and armature (``scaled_description``), not
+        the friction.
+        """
+        desc = jimi_description() if description is None else description
+        if model_error != 1.0:
+            desc = scaled_description(desc, model_error)
+        return cls(JimiDynamics(desc, Scenario(Mount.STAND) if scenario is None else scenario))
+
+    def mass_matrix(self, q: npt.ArrayLike) -> FloatArray:
+        """M(q)."""
+        return self.dynamics.mass_matrix(self._data, q)
+
+    def coriolis_v(self, q: npt.ArrayLike, v: npt.ArrayLike) -> FloatArray:
+        """C(q, v) v."""
+        return self.dynamics.coriolis_v(self._data, q, v)
+
+    def gravity(self, q: npt.ArrayLike) -> FloatArray:
+        """g(q)."""
+        return self.dynamics.gravity(self._data, q)
+
+    def friction(self, v: npt.ArrayLike) -> FloatArray:
+        """F(qd) = b qd."""
+        return frozen(self.damping * np.asarray(v, dtype=np.float64))
+
+    def inverse_dynamics(
+        self, q: npt.ArrayLike, v: npt.ArrayLike, qdd: npt.ArrayLike
+    ) -> FloatArray:
+        """M(q) qdd + C(q, v) v + g(q) + F(v): the joint torque that gives qdd."""
+        rnea = self.dynamics.inverse_dynamics(self._data, q, v, qdd)
+        return frozen(rnea + self.friction(v))
+
+    def foot(self, q: npt.ArrayLike) -> FloatArray:
+        """Foot centre (x, z) in world."""
+        return frozen(self.dynamics.world_p_foot(self._data, q)[list(TASK_ROWS)])
+
+    def jacobian(self, q: npt.ArrayLike) -> FloatArray:
+        """J(q), 2 x 2: rows x and z of the model's world foot Jacobian."""
+        return frozen(self.dynamics.world_J_foot(self._data, q)[list(TASK_ROWS)])
+
+    def jdot_v(self, q: npt.ArrayLike, v: npt.ArrayLike) -> FloatArray:
+        """dJ/dt v (x, z)."""
+        return frozen(self.dynamics.world_Jdot_v_foot(self._data, q, v)[list(TASK_ROWS)])
+
+    def terms(self, q: npt.ArrayLike, v: npt.ArrayLike) -> LegTerms:
+        """Everything at one state."""
+        jac = self.jacobian(q)
+        return LegTerms(
+            self.mass_matrix(q),
+            self.coriolis_v(q, v),
+            self.gravity(q),
+            self.friction(v),
+            self.foot(q),
+            jac,
+            self.jdot_v(q, v),
+            frozen(jac @ np.asarray(v, dtype=np.float64)),
+        )
+
+    def manipulability(self, q: npt.ArrayLike) -> float:
+        """|det J| / (l1 l2) = |sin(knee)|: 1 with the knee at a right angle, 0 leg straight."""
+        desc = self.dynamics.description
+        return abs(float(np.linalg.det(self.jacobian(q)))) / (
+            desc.thigh_length_m * desc.shank_length_m
+        )

@@ -1,0 +1,156 @@
+"""The HypoSEA torque loop under the joint controllers: joint torque -> rotor setpoint.
+
+A desired joint torque becomes a desired spring deflection through the inverse of the
+hypocycloid torque curve, then a rotor position setpoint q_r = N (q_l + q_e) for the motor
+board, in counts of 1e-5 rad. The curve rises from zero to a peak (about 116-120 degrees of
+deflection) and falls after it, so the inverse exists only below the peak torque; the peak is
+found numerically here from ``spring_stiffness`` (bisection on its sign change).
+
+Beyond what the spring can give the request is refused (ControlError) unless ``saturate`` is
+set, in which case the torque is clamped just below the largest one reachable and the result
+says so. What is reachable is the lower of the peak torque and the torque at the mechanical
+deflection limit (``max_deflection_rad``, pi/2 on the HypoSEA-v2, which comes first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from backend.control.errors import ControlError
+from backend.hyposea import HypoSeaParams, spring_stiffness, spring_torque
+
+#: Rotor position resolution of the motor board's setpoint.
+RAD_PER_COUNT = 1e-5
+#: Saturated requests are clamped to this fraction of the reachable torque (keeps the
+#: inverse well conditioned: the stiffness vanishes at the peak).
+SATURATION_FRACTION = 0.999
+
+
+@dataclass(frozen=True, slots=True)
+class SpringPeak:
+    """Where the hypocycloid torque curve peaks."""
+
+    deflection_rad: float
+    """q_e at the peak."""
+    torque_nm: float
+    """tau_e at the peak: the largest spring torque."""
+
+
+def spring_peak(params: HypoSeaParams) -> SpringPeak:
+    """The peak of tau_e(q_e) on (0, pi): the root of d tau_e / d q_e, by bisection.
+
+    The stiffness is positive at small deflection (p > 0; at p = 0 it is zero at 0 but
+    positive just after) and negative at pi, with one sign change in between.
+    """
+    k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
+    lo, hi = 1e-6, math.pi - 1e-9
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if spring_stiffness(mid, k, r, p) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-15:
+            break
+    q = 0.5 * (lo + hi)
+    return SpringPeak(q, spring_torque(q, k, r, p))
+
+
+@dataclass(frozen=True, slots=True)
+class DeflectionCommand:
+    """A desired spring deflection for a desired joint torque."""
+
+    torque_nm: float
+    """Torque the deflection gives (the request, or its clamped value when saturated)."""
+    deflection_rad: float
+    """q_e with tau_e(q_e) = torque_nm."""
+    saturated: bool
+    """The request exceeded what the spring can give and was clamped."""
+
+
+def reachable_torque_nm(params: HypoSeaParams) -> float:
+    """Largest |torque| the spring can give: peak or mechanical limit, whichever is lower."""
+    peak = spring_peak(params)
+    q_max = min(peak.deflection_rad, params.max_deflection_rad)
+    return spring_torque(q_max, params.spring_k_n_per_m, params.spring_r_m, params.pretension_m)
+
+
+def deflection_for_torque(
+    tau_nm: float, params: HypoSeaParams, *, saturate: bool = False
+) -> DeflectionCommand:
+    """Invert tau_e below the peak: safeguarded Newton (bisection fallback) on spring_torque.
+
+    Odd in the torque. Refuses (ControlError) beyond the reachable torque, or clamps with
+    ``saturate``.
+    """
+    if not math.isfinite(tau_nm):
+        raise ControlError(f"desired torque must be finite, got {tau_nm!r}")
+    k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
+    peak = spring_peak(params)
+    q_max = min(peak.deflection_rad, params.max_deflection_rad)
+    tau_max = spring_torque(q_max, k, r, p)
+    target = abs(tau_nm)
+    saturated = False
+    if target > tau_max:
+        if not saturate:
+            limit = "peak" if q_max == peak.deflection_rad else "deflection limit"
+            raise ControlError(
+                f"torque {tau_nm:.6g} Nm is beyond the spring's {limit}: |tau| <= "
+                f"{tau_max:.6g} Nm (peak {peak.torque_nm:.6g} Nm at "
+                f"{math.degrees(peak.deflection_rad):.2f} deg)"
+            )
+        target, saturated = SATURATION_FRACTION * tau_max, True
+    lo, hi = 0.0, q_max
+    q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair first guess
+    for _ in range(100):
+        f = spring_torque(q, k, r, p) - target
+        if abs(f) <= 1e-12 * max(tau_max, 1.0):
+            break
+        if f < 0.0:
+            lo = q
+        else:
+            hi = q
+        slope = spring_stiffness(q, k, r, p)
+        step = q - f / slope if slope > 0.0 else math.nan
+        # Newton when it stays inside the bracket, else bisect (the slope vanishes at the
+        # peak and, without pretension, at zero).
+        q = step if lo < step < hi else 0.5 * (lo + hi)
+    return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
+
+
+@dataclass(frozen=True, slots=True)
+class RotorSetpoint:
+    """What the motor board is sent for one joint."""
+
+    deflection: DeflectionCommand
+    """The spring deflection behind it."""
+    rotor_rad: float
+    """q_r = N (q_l + q_e)."""
+    counts: int
+    """q_r in board counts (1e-5 rad), rounded to the nearest."""
+
+
+def rotor_setpoint(
+    tau_nm: float, link_rad: float, params: HypoSeaParams, *, saturate: bool = False
+) -> RotorSetpoint:
+    """Desired joint torque at link angle q_l -> rotor setpoint for the board."""
+    if not math.isfinite(link_rad):
+        raise ControlError(f"link angle must be finite, got {link_rad!r}")
+    d = deflection_for_torque(tau_nm, params, saturate=saturate)
+    q_r = params.gear_ratio * (link_rad + d.deflection_rad)
+    return RotorSetpoint(d, q_r, round(q_r / RAD_PER_COUNT))
+
+
+def leg_rotor_setpoints(
+    tau_nm: tuple[float, float],
+    link_rad: tuple[float, float],
+    params: HypoSeaParams,
+    *,
+    saturate: bool = False,
+) -> tuple[RotorSetpoint, RotorSetpoint]:
+    """(hip, knee) torques and link angles -> (hip, knee) rotor setpoints."""
+    return (
+        rotor_setpoint(tau_nm[0], link_rad[0], params, saturate=saturate),
+        rotor_setpoint(tau_nm[1], link_rad[1], params, saturate=saturate),
+    )

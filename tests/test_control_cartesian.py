@@ -1,0 +1,149 @@
+"""Cartesian control of the foot on the stand: convergence, operational-space dynamics and the
+straight-leg singularity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from backend.control import ControlError, StandLeg, quintic
+from backend.control.cartesian import (
+    damped_inverse,
+    inverse_jacobian_control,
+    inverse_kinematics,
+    joint_reference,
+    operational_space,
+    operational_space_control,
+    resolved_acceleration,
+    resolved_rate,
+    transpose_jacobian_control,
+)
+from backend.control.joint import PdGains
+from backend.control.trajectory import TrajectorySample
+from backend.robot import Mount, Scenario
+
+SCENARIO = Scenario(Mount.STAND, stand_hip_height_m=1.0)
+DT_S = 1e-3
+
+
+@pytest.fixture(scope="module")
+def leg() -> StandLeg:
+    return StandLeg.build(scenario=SCENARIO)
+
+
+def _hold(x: np.ndarray) -> TrajectorySample:
+    return TrajectorySample(0.0, x, np.zeros(2), np.zeros(2))
+
+
+def _simulate(leg: StandLeg, law, q0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    q, v = np.array(q0), np.zeros(2)
+    for k in range(steps):
+        v = v + pin.aba(model, data, q, v, law(k * DT_S, q, v) - leg.damping * v) * DT_S
+        q = q + v * DT_S
+    return q, v
+
+
+def test_resolved_rate_converges_to_a_foot_target(leg: StandLeg) -> None:
+    q = np.array(leg.dynamics.home())
+    target = leg.foot(q) + np.array([0.12, 0.08])
+    ref = _hold(target)
+    for _ in range(1500):
+        cmd = resolved_rate(leg, 5.0, ref, q)
+        assert not cmd.near_singular
+        q = q + cmd.joint_velocity * DT_S
+    assert np.linalg.norm(leg.foot(q) - target) < 1e-4
+
+
+def test_transpose_and_inverse_jacobian_schemes_converge(leg: StandLeg) -> None:
+    q0 = np.array(leg.dynamics.home())
+    target = leg.foot(q0) + np.array([-0.10, 0.06])
+    ref = _hold(target)
+    q, v = _simulate(
+        leg, lambda t, q, v: transpose_jacobian_control(leg, 800.0, 40.0, ref, q, v), q0, 2000
+    )
+    assert np.linalg.norm(leg.foot(q) - target) < 1e-4 and np.abs(v).max() < 1e-2
+    gains = PdGains.make([40.0, 10.0], [2.0, 0.5])
+    q, v = _simulate(leg, lambda t, q, v: inverse_jacobian_control(leg, gains, ref, q, v), q0, 2000)
+    assert np.linalg.norm(leg.foot(q) - target) < 1e-4
+
+
+def test_resolved_acceleration_and_operational_space_track_a_cartesian_quintic(
+    leg: StandLeg,
+) -> None:
+    q0 = np.array(leg.dynamics.home())
+    x0 = leg.foot(q0)
+    path = quintic(x0, x0 + np.array([0.15, 0.10]), 0.6)
+    for law in (resolved_acceleration, operational_space_control):
+        worst = 0.0
+        model, data = leg.dynamics.model, leg.dynamics.create_data()
+        q, v = q0.copy(), np.zeros(2)
+        for k in range(800):
+            tau = law(leg, 900.0, 60.0, path.sample(k * DT_S), q, v)
+            v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
+            q = q + v * DT_S
+            worst = max(
+                worst, float(np.linalg.norm(leg.foot(q) - path.sample((k + 1) * DT_S).position))
+            )
+        assert worst < 2e-4, law.__name__
+
+
+def test_operational_space_dynamics(leg: StandLeg) -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = np.array([rng.uniform(-1.2, 1.2), rng.uniform(0.3, 2.4)])
+        v = rng.normal(size=2)
+        ops = operational_space(leg, q, v)
+        m_x = ops.mass_matrix
+        np.testing.assert_allclose(m_x, m_x.T, atol=1e-12)
+        assert np.linalg.eigvalsh(m_x).min() > 0.0
+        jac, mass = leg.jacobian(q), leg.mass_matrix(q)
+        np.testing.assert_allclose(
+            m_x, np.linalg.inv(jac @ np.linalg.solve(mass, jac.T)), rtol=1e-9
+        )
+        jinv = np.linalg.inv(jac)
+        np.testing.assert_allclose(m_x, jinv.T @ mass @ jinv, rtol=1e-9)
+        # F = M_x xdd + V_x + G_x is J^-T (M qdd + C v + g) for any qdd, xdd = J qdd + Jdot v.
+        qdd = rng.normal(size=2)
+        xdd = jac @ qdd + leg.jdot_v(q, v)
+        force = m_x @ xdd + ops.velocity_forces + ops.gravity
+        np.testing.assert_allclose(jac.T @ force, leg.inverse_dynamics(q, v, qdd), atol=1e-9)
+
+
+def test_cartesian_reference_converts_to_joints(leg: StandLeg) -> None:
+    q0 = np.array(leg.dynamics.home())
+    x0 = leg.foot(q0)
+    path = quintic(x0, x0 + np.array([0.1, -0.05]), 0.5)
+    ref = path.sample(0.2)
+    joint = joint_reference(leg, ref, q0)
+    np.testing.assert_allclose(leg.foot(joint.position), ref.position, atol=1e-9)
+    np.testing.assert_allclose(
+        leg.jacobian(joint.position) @ joint.velocity, ref.velocity, atol=1e-9
+    )
+    xdd = leg.jacobian(joint.position) @ joint.acceleration + leg.jdot_v(
+        joint.position, joint.velocity
+    )
+    np.testing.assert_allclose(xdd, ref.acceleration, atol=1e-9)
+    with pytest.raises(ControlError, match="not reached"):
+        inverse_kinematics(leg, x0 + np.array([0.0, -2.0]), q0)
+
+
+def test_straight_leg_is_flagged_damped_or_refused(leg: StandLeg) -> None:
+    straight = np.array([0.1, 1e-4])
+    inv = damped_inverse(leg, straight)
+    assert inv.near_singular and inv.damping_m2 > 0.0
+    assert np.isfinite(inv.inverse).all() and np.abs(inv.inverse).max() < 1e3
+    with pytest.raises(ControlError, match="singular"):
+        damped_inverse(leg, straight, strict=True)
+    assert resolved_rate(leg, 1.0, _hold(leg.foot(straight) + 0.01), straight).near_singular
+    assert operational_space(leg, straight, np.zeros(2)).near_singular
+    bent = damped_inverse(leg, np.array([0.1, 1.0]))
+    assert not bent.near_singular
+    np.testing.assert_allclose(bent.inverse, np.linalg.inv(leg.jacobian([0.1, 1.0])), atol=1e-12)
+    # The transpose scheme needs no inverse: defined at the singularity too.
+    assert np.isfinite(
+        transpose_jacobian_control(
+            leg, 100.0, 5.0, _hold(leg.foot(straight)), straight, np.zeros(2)
+        )
+    ).all()

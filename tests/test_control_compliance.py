@@ -1,0 +1,201 @@
+"""Compliance and force control of the foot: stiffness, impedance, explicit force control
+against a spring environment, and hybrid position/force control on MuJoCo's stand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from backend.control import ControlError, StandLeg, quintic
+from backend.control.compliance import (
+    ConstraintFrame,
+    ForceGains,
+    ForceState,
+    HybridGains,
+    Impedance,
+    StiffnessEstimate,
+    contact_jacobian,
+    explicit_force_control,
+    hybrid_control,
+    impedance_control,
+    stiffness_control,
+)
+from backend.control.trajectory import TrajectorySample
+from backend.robot import Mount, Scenario
+from sim.jimi_plant import JimiPlant
+
+FREE = Scenario(Mount.STAND, stand_hip_height_m=1.0)
+DT_S = 1e-3
+
+
+@pytest.fixture(scope="module")
+def leg() -> StandLeg:
+    return StandLeg.build(scenario=FREE)
+
+
+def _hold(x: np.ndarray) -> TrajectorySample:
+    return TrajectorySample(0.0, np.asarray(x), np.zeros(2), np.zeros(2))
+
+
+def test_active_stiffness_makes_the_foot_a_spring(leg: StandLeg) -> None:
+    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    q, v = np.array(leg.dynamics.home()), np.zeros(2)
+    target = leg.foot(q)
+    stiffness = np.diag([2000.0, 4000.0])
+    push = np.array([10.0, -20.0])  # external force on the foot
+    for _ in range(3000):
+        tau = stiffness_control(leg, stiffness, 60.0, target, q, v) + leg.jacobian(q).T @ push
+        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
+        q = q + v * DT_S
+    np.testing.assert_allclose(leg.foot(q) - target, np.linalg.solve(stiffness, push), atol=2e-5)
+
+
+def test_impedance_control_imposes_the_desired_dynamics(leg: StandLeg) -> None:
+    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    imp = Impedance.make(2.0, [80.0, 60.0], [3000.0, 1500.0])
+    q, v = np.array([-0.4, 1.3]), np.array([0.5, -0.8])
+    ref = _hold(leg.foot(q) + np.array([0.01, -0.02]))
+    push = np.array([5.0, 12.0])
+    tau = impedance_control(leg, imp, ref, push, q, v) + leg.jacobian(q).T @ push
+    qdd = pin.aba(model, data, q, v, tau - leg.damping * v)
+    xdd = leg.jacobian(q) @ qdd + leg.jdot_v(q, v)
+    e, ed = leg.foot(q) - ref.position, leg.jacobian(q) @ v
+    # M_d e'' + B_d e' + K_d e = f exactly, the model being exact.
+    np.testing.assert_allclose(
+        imp.mass @ xdd + imp.damping @ ed + imp.stiffness @ e, push, atol=1e-8
+    )
+    with pytest.raises(ControlError, match="invertible"):
+        Impedance.make(0.0, 1.0, 1.0)
+
+
+def test_stiffness_estimate_converges_online() -> None:
+    est = StiffnessEstimate(1e4)
+    k_true, surface = 6e4, 0.0
+    for k in range(200):
+        x = -1e-3 * (1.0 + np.sin(0.05 * k))  # pressing in and out
+        est = est.update(k_true * (surface - x) + 3.0, x)
+    assert est.stiffness_n_per_m == pytest.approx(k_true, rel=1e-3)
+
+
+def test_explicit_force_control_against_a_spring_environment(leg: StandLeg) -> None:
+    """The foot presses a spring plate (k_e = 5e4 N/m, lightly damped) under the hip.
+
+    The controller starts with a stiffness guess five times too low and learns it online.
+    """
+    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    q, v = np.array(leg.dynamics.home()), np.zeros(2)
+    surface_z, k_e, b_e = float(leg.foot(q)[1]), 5e4, 50.0
+    gains = ForceGains(kp_per_s2=10000.0, ki_per_s3=300000.0, kv_per_s=200.0)
+    state = ForceState.start(1e4)
+    desired = np.array([0.0, 40.0])
+    history = []
+    for _ in range(1500):
+        x, xd = leg.foot(q), leg.jacobian(q) @ v
+        depth = surface_z - x[1]
+        fz = max(k_e * depth - b_e * xd[1], 0.0) if depth > 0.0 else 0.0
+        force = np.array([0.0, fz])  # frictionless plate
+        out = explicit_force_control(leg, gains, desired, force, state, q, v, DT_S)
+        state = out.state
+        tau = out.tau_nm + leg.jacobian(q).T @ force
+        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
+        q = q + v * DT_S
+        history.append(fz)
+    assert abs(history[-1] - 40.0) < 0.4  # within 1 %
+    assert np.abs(np.array(history[-500:]) - 40.0).max() < 0.4
+    # The plate's damping leaks into the force increments the estimate fits (df = -k dx only
+    # for a pure spring): it lands within a quarter, enough for the gain it scales.
+    assert state.estimates[1].stiffness_n_per_m == pytest.approx(k_e, rel=0.25)
+
+
+def test_explicit_force_control_on_the_mujoco_force_plate() -> None:
+    """Both axes force-controlled on MuJoCo's plate: 60 N down, then a step to (5, 90) N."""
+    scenario = Scenario(Mount.STAND)
+    plant = JimiPlant.generated(scenario=scenario)
+    leg = StandLeg.build(scenario=scenario)
+    gains = ForceGains(22500.0, 1e6, 300.0)
+    state = ForceState.start(2e4)
+    dt = float(plant.model.opt.timestep)
+    errors = []
+    for k in range(1500):
+        desired = np.array([0.0, 60.0]) if k < 750 else np.array([5.0, 90.0])
+        q, v = plant.state()
+        contact = plant.foot_contact_force_world()[[0, 2]]
+        out = explicit_force_control(leg, gains, desired, contact, state, q, v, dt)
+        state = out.state
+        plant.set_joint_torques(out.tau_nm)
+        plant.step()
+        errors.append(plant.foot_contact_force_world()[[0, 2]] - desired)
+    err = np.abs(np.array(errors))
+    assert err[300:750].max() < 0.6  # 1 % of 60 N
+    assert err[1100:].max() < 0.9  # 1 % of 90 N
+    assert plant.warnings() == {}
+
+
+def test_hybrid_control_on_the_mujoco_stand_holds_force_and_tracks_position() -> None:
+    """Foot on MuJoCo's force plate: x position-controlled (S), z force-controlled (S').
+
+    The plate's friction is lowered to 0.2 in this copy of the model: the hybrid law treats
+    the tangential axis as free (the notes' natural constraint f_t = 0) and cancels the
+    measured friction where it acts, at the sphere's lowest point; with the default
+    coefficient 1.0 the foot sticks, slips and briefly leaves the plate.
+    """
+    scenario = Scenario(Mount.STAND)
+    plant = JimiPlant.generated(scenario=scenario)
+    plant.model.geom_friction[:, 0] = np.minimum(plant.model.geom_friction[:, 0], 0.2)
+    leg = StandLeg.build(scenario=scenario)
+    q, _ = plant.state()
+    x0 = leg.foot(q)
+    path = quintic(x0, x0 + np.array([0.06, 0.0]), 1.0, t0_s=0.5)
+    gains = HybridGains(
+        np.array([10000.0, 0.0]), np.array([200.0, 0.0]), ForceGains(22500.0, 1e6, 300.0)
+    )
+    frame = ConstraintFrame.make(0.0, (True, False))
+    np.testing.assert_allclose(frame.force_selection, np.diag([0.0, 1.0]))
+    state = ForceState.start(2e4)  # a poor stiffness guess, learnt online
+    desired_fz = 60.0
+    dt = float(plant.model.opt.timestep)
+    force_errors, position_errors = [], []
+    for k in range(2000):
+        q, v = plant.state()
+        contact = plant.foot_contact_force_world()[[0, 2]]
+        ref = path.sample(k * dt)
+        out = hybrid_control(leg, gains, frame, ref, [0.0, desired_fz], contact, state, q, v, dt)
+        state = out.state
+        plant.set_joint_torques(out.tau_nm)
+        plant.step()
+        if k * dt > 0.3:  # after the initial loading of the plate
+            force_errors.append(plant.foot_contact_force_world()[2] - desired_fz)
+            position_errors.append(
+                leg.foot(plant.state()[0])[0] - path.sample((k + 1) * dt).position[0]
+            )
+    assert np.abs(force_errors).max() < 0.02 * desired_fz  # within 2 % while sliding
+    assert np.abs(position_errors).max() < 5e-4
+    assert state.estimates[1].stiffness_n_per_m > 4e4  # learnt from the 2e4 guess
+    assert plant.warnings() == {}
+
+
+def test_force_gains_and_frames_are_validated() -> None:
+    with pytest.raises(ControlError, match="kp_per_s2"):
+        ForceGains(-1.0, 0.0, 0.0)
+    with pytest.raises(ControlError, match="angle"):
+        ConstraintFrame.make(float("nan"), (True, False))
+    with pytest.raises(ControlError, match="contact offset"):
+        contact_jacobian(StandLeg.build(scenario=FREE), np.zeros(2), (0.0,))
+
+
+def test_contact_jacobian_is_the_shank_point_velocity() -> None:
+    leg = StandLeg.build(scenario=FREE)
+    q, v = np.array([-0.3, 1.2]), np.array([0.8, -0.5])
+    offset = np.array([0.0, -0.02])
+    eps = 1e-7
+    # The shank point at the offset moves with the shank: finite differences of its position.
+    rot = np.array(leg.dynamics.world_M_foot(leg.dynamics.create_data(), q))[:3, :3]
+    body_offset = rot.T @ np.array([offset[0], 0.0, offset[1]])
+
+    def point(qq: np.ndarray) -> np.ndarray:
+        m = np.array(leg.dynamics.world_M_foot(leg.dynamics.create_data(), qq))
+        return (m[:3, 3] + m[:3, :3] @ body_offset)[[0, 2]]
+
+    numeric = (point(q + eps * v) - point(q - eps * v)) / (2 * eps)
+    np.testing.assert_allclose(contact_jacobian(leg, q, offset) @ v, numeric, atol=1e-7)
