@@ -26,6 +26,7 @@ from sim.emulator import Emulator
 from sim.errors import SimError
 from sim.firmware import Address, Firmware
 from sim.params import TrueParams
+from sim.scenarios import get_scenario
 
 #: Resync instead of catching up when the loop is this far behind [ns].
 MAX_LAG_NS: Final = 50_000_000
@@ -102,13 +103,15 @@ class EmulatorServer:
         realtime: bool = True,
         constants: FirmwareConstants | None = None,
     ) -> None:
-        if not 0 <= port <= 65535 or (port and port + count - 1 > 65535):
-            raise SimError(f"ports {port}..{port + count - 1} do not fit in 0..65535")
+        # One socket per board: a robot scenario has several boards for count=1.
+        boards = len(get_scenario(scenario).board_names(count))
+        if not 0 <= port <= 65535 or (port and port + boards - 1 > 65535):
+            raise SimError(f"ports {port}..{port + boards - 1} do not fit in 0..65535")
         self.host = host
         self.realtime = realtime
         self._sockets: list[socket.socket] = []
         try:
-            for k in range(count):
+            for k in range(boards):
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 self._sockets.append(sock)
                 # Room for a burst of commands, so a STOP behind them is not dropped.

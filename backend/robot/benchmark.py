@@ -8,11 +8,13 @@ Prints the best of several repeats, in microseconds per step.
 from __future__ import annotations
 
 import argparse
+import time
 import timeit
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from backend.robot.dynamics import JimiDynamics
@@ -35,9 +37,10 @@ def _best_us(fn: Callable[[], object], number: int, repeat: int) -> float:
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
 
 
-def measure(number: int = 20_000, repeat: int = 5, seed: int = 0) -> StepCost:
-    """Time the three ways at a random state (the costs hardly depend on the state)."""
-    dyn = JimiDynamics()
+def _bare_step(
+    dyn: JimiDynamics, seed: int
+) -> tuple[Callable[[], None], Callable[[], object], Callable[[], object]]:
+    """(bare four calls, ``terms``, ``computeAllTerms``) at one random state."""
     data = dyn.create_data()
     model = dyn.model
     rng = np.random.default_rng(seed)
@@ -51,12 +54,32 @@ def measure(number: int = 20_000, repeat: int = 5, seed: int = 0) -> StepCost:
         pin.computeGeneralizedGravity(model, data, q)
         pin.computeCentroidalMomentum(model, data, q, v)
 
+    return bare, lambda: dyn.terms(data, q, v), lambda: pin.computeAllTerms(model, data, q, v)
+
+
+def step_samples_us(count: int = 20_000, seed: int = 0) -> npt.NDArray[np.float64]:
+    """Cost of each of ``count`` single steps of the bare four calls (M, C v, g, centroidal
+    momentum), in microseconds: the distribution behind percentiles (p50, p99)."""
+    if count < 1:
+        raise ValueError(f"count must be at least 1, got {count}")
+    bare, _, _ = _bare_step(JimiDynamics(), seed)
+    clock = time.perf_counter_ns
+    samples = np.empty(count)
+    for k in range(count):
+        start = clock()
+        bare()
+        samples[k] = clock() - start
+    return samples / 1000.0
+
+
+def measure(number: int = 20_000, repeat: int = 5, seed: int = 0) -> StepCost:
+    """Time the three ways at a random state (the costs hardly depend on the state)."""
+    bare, terms, all_terms = _bare_step(JimiDynamics(), seed)
+
     return StepCost(
-        terms_us=_best_us(lambda: dyn.terms(data, q, v), number, repeat),
+        terms_us=_best_us(terms, number, repeat),
         bare_pinocchio_us=_best_us(bare, number, repeat),
-        compute_all_terms_us=_best_us(
-            lambda: pin.computeAllTerms(model, data, q, v), number, repeat
-        ),
+        compute_all_terms_us=_best_us(all_terms, number, repeat),
     )
 
 

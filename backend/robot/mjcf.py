@@ -5,13 +5,21 @@ sensors, ``home`` keyframe) and ``<name>_scene.xml`` includes it and adds floor,
 MuJoCo has no planar joint, so the free mount is slide x, slide z, hinge pitch, all in the body.
 The slides' ``ref`` equals the body's rest position, so qpos holds the hip axis' world
 coordinates, exactly like pinocchio's q.
+
+The elastic variant (``rotors=...``, for the firmware-driven emulator) gives each HypoSEA rotor
+its own hinge in motor-shaft coordinates: ``hip_rotor`` on the body, ``knee_rotor`` on the
+thigh, where the actuator housings are. Spring and motor torques are then applied by the
+emulator, so that variant has no ``motor`` actuators; its qpos is the rigid model's followed by
+``knee_rotor, hip_rotor``.
 """
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+from backend.hyposea import HypoSeaParams
 from backend.robot.description import JimiDescription, JointSpec, Link
+from backend.robot.errors import RobotModelError
 from backend.robot.scenario import (
     BASE_PITCH,
     BASE_X,
@@ -20,7 +28,7 @@ from backend.robot.scenario import (
     Mount,
     Scenario,
 )
-from backend.robot.solids import Axis, Shape
+from backend.robot.solids import Axis, Shape, Vec3
 from backend.robot.xml_text import num, sub, to_text, vec
 
 #: Simulation step (1 kHz): resolves the rigid joints and the foot impacts.
@@ -30,6 +38,8 @@ FOOT_SOLREF_TIMECONST_S = 0.005
 #: Force plate half extents (x, y, z).
 FORCE_PLATE_HALF_M = (0.15, 0.08, FORCE_PLATE_TOP_M / 2.0)
 _ZAXIS = {Axis.X: "1 0 0", Axis.Y: "0 1 0"}
+#: Rotor hinge names of the elastic variant, in qpos order (after the rigid coordinates).
+ROTOR_JOINTS = ("knee_rotor", "hip_rotor")
 
 
 def _defaults(root: ET.Element, desc: JimiDescription) -> None:
@@ -81,7 +91,31 @@ def _hinge(parent: ET.Element, joint: JointSpec) -> None:
     )
 
 
-def _robot_body(world: ET.Element, desc: JimiDescription, scenario: Scenario) -> None:
+def _part_center(link: Link, name: str) -> Vec3:
+    for part in link.parts:
+        if part.name == name:
+            return part.center_m
+    raise RobotModelError(f"link {link.name!r} has no part {name!r} to put a rotor in")
+
+
+def _rotor(parent: ET.Element, name: str, pos: Vec3, sea: HypoSeaParams) -> None:
+    # Motor-shaft coordinates, as on the bench: armature = J_r, damping = b_r. The body is
+    # massless (its housing's mass is already in the link) and has no geom: it touches nothing.
+    body = sub(parent, "body", name=name, pos=vec(pos))
+    sub(
+        body,
+        "joint",
+        name=name,
+        armature=num(sea.j_rotor_kgm2),
+        damping=num(sea.b_rotor_nms),
+        limited="false",
+    )
+    sub(body, "inertial", pos="0 0 0", mass="1e-06", diaginertia="1e-10 1e-10 1e-10")
+
+
+def _robot_body(
+    world: ET.Element, desc: JimiDescription, scenario: Scenario, rotors: HypoSeaParams | None
+) -> None:
     # Rest pose (qpos0): on the stand the clamp height, otherwise straight leg, sole on z = 0.
     straight_leg_m = desc.thigh_length_m + desc.shank_length_m + desc.foot_radius_m
     z0 = scenario.clamp_height_m(desc) if scenario.mount is Mount.STAND else straight_leg_m
@@ -118,11 +152,17 @@ def _robot_body(world: ET.Element, desc: JimiDescription, scenario: Scenario) ->
     sub(
         shank, "site", name="foot", type="sphere", size=num(desc.foot_radius_m * 1.1), pos=vec(foot)
     )
+    if rotors is not None:
+        # Appended after the leg, so that qpos keeps the rigid order and ends with the rotors.
+        _rotor(thigh, ROTOR_JOINTS[0], _part_center(desc.thigh, "knee_actuator"), rotors)
+        _rotor(body, ROTOR_JOINTS[1], _part_center(desc.body, "hip_actuator"), rotors)
 
 
-def _actuators_and_sensors(root: ET.Element, desc: JimiDescription, scenario: Scenario) -> None:
+def _actuators_and_sensors(
+    root: ET.Element, desc: JimiDescription, scenario: Scenario, motors: bool
+) -> None:
     actuator = sub(root, "actuator")
-    for joint in (desc.hip, desc.knee):
+    for joint in (desc.hip, desc.knee) if motors else ():
         lim = joint.torque_limit_nm
         sub(
             actuator,
@@ -136,7 +176,8 @@ def _actuators_and_sensors(root: ET.Element, desc: JimiDescription, scenario: Sc
     for joint in (desc.hip, desc.knee):
         sub(sensor, "jointpos", name=f"{joint.name}_pos", joint=joint.name)
         sub(sensor, "jointvel", name=f"{joint.name}_vel", joint=joint.name)
-        sub(sensor, "actuatorfrc", name=f"{joint.name}_torque", actuator=joint.name)
+        if motors:
+            sub(sensor, "actuatorfrc", name=f"{joint.name}_torque", actuator=joint.name)
     sub(sensor, "gyro", name="imu_gyro", site="imu")
     sub(sensor, "accelerometer", name="imu_acc", site="imu")
     sub(sensor, "framequat", name="imu_quat", objtype="site", objname="imu")
@@ -169,12 +210,27 @@ def _force_plate(world: ET.Element, desc: JimiDescription, scenario: Scenario) -
     sub(plate, "site", name="force_plate", pos=vec((0.0, 0.0, half[2])), group="4", size="0.01")
 
 
-def robot_mjcf(desc: JimiDescription, scenario: Scenario | None = None) -> str:
+def robot_mjcf(
+    desc: JimiDescription,
+    scenario: Scenario | None = None,
+    *,
+    rotors: HypoSeaParams | None = None,
+    timestep_s: float = TIMESTEP_S,
+) -> str:
     """The robot file (``jimi.xml``, ``boom.xml``, ``stand.xml``): no floor, no light.
 
     The stand's file also holds the stand itself and the force plate with its sensors.
+    ``rotors`` builds the elastic variant (rotor hinges with these rotor constants, no motors);
+    its description must come from ``jimi_description(reflect_rotor=False)``, or the rotors
+    would be counted twice. The ``home`` keyframe then has every spring at zero deflection.
     """
     scenario = Scenario() if scenario is None else scenario
+    if rotors is not None and (desc.hip.armature_kgm2 or desc.knee.armature_kgm2):
+        raise RobotModelError(
+            "rotors need a description with reflect_rotor=False (armature already holds them)"
+        )
+    if not 1e-5 <= timestep_s <= 0.01:
+        raise RobotModelError(f"timestep_s must lie in [1e-5, 0.01] s, got {timestep_s!r}")
     root = ET.Element("mujoco", model=scenario.model_name(desc))
     sub(root, "compiler", angle="radian", autolimits="true", inertiafromgeom="false")
     # Elliptic friction cones with impratio 10: MuJoCo's soft friction otherwise lets a
@@ -182,19 +238,26 @@ def robot_mjcf(desc: JimiDescription, scenario: Scenario | None = None) -> str:
     sub(
         root,
         "option",
-        timestep=num(TIMESTEP_S),
+        timestep=num(timestep_s),
         integrator="implicitfast",
         cone="elliptic",
         impratio="10",
     )
     _defaults(root, desc)
     world = sub(root, "worldbody")
-    _robot_body(world, desc, scenario)
+    _robot_body(world, desc, scenario, rotors)
     if scenario.mount is Mount.STAND:
         _force_plate(world, desc, scenario)
-    _actuators_and_sensors(root, desc, scenario)
+    _actuators_and_sensors(root, desc, scenario, motors=rotors is None)
     keyframe = sub(root, "keyframe")
-    sub(keyframe, "key", name="home", qpos=vec(scenario.home_q(desc)), ctrl="0 0")
+    home = scenario.home_q(desc)
+    if rotors is None:
+        sub(keyframe, "key", name="home", qpos=vec(home), ctrl="0 0")
+    else:
+        # Rotor angles N q: springs at zero deflection (the plant preloads them to hold the pose).
+        hip, knee = home[-2:]
+        n = rotors.gear_ratio
+        sub(keyframe, "key", name="home", qpos=vec((*home, n * knee, n * hip)))
     return to_text(root)
 
 
