@@ -242,9 +242,34 @@ def cmd_power(args: argparse.Namespace) -> int:
 # -- jimi bench -----------------------------------------------------------------------------
 
 
+def cmd_sim(args: argparse.Namespace) -> int:
+    """A headless run of a robot scenario, as fast as the CPU allows."""
+    from sim.headless import run_sim
+
+    if not 0 < args.seconds <= 600:
+        raise UsageError(f"--seconds must be in (0, 600], got {args.seconds}")
+    result = run_sim(args.scenario, args.seconds, args.mode, args.physics_hz)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(
+        f"{result['scenario']} ({result['mode']}), {result['seconds']} s at "
+        f"{result['physics_hz']:.0f} Hz: {result['realtime_factor']:.1f}x real time"
+    )
+    print(f"  blew up: {result['blew_up']}, MuJoCo warnings: {result['warnings']}")
+    grf = result["grf"]
+    print(f"  vertical GRF: peak {grf['peak_n']:.1f} N, mean {grf['mean_n']:.1f} N")
+    print(f"  passive energy drift: {result['energy_drift']}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run a benchmark and print its JSON."""
-    if args.what == "wire":
+    if args.what == "sim":
+        from sim.headless import bench_sim
+
+        result = bench_sim(seconds=args.seconds)
+    elif args.what == "wire":
         from bench.wire import run_wire_bench
 
         result = run_wire_bench(
@@ -353,6 +378,14 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--no-browser", action="store_true")
     view.set_defaults(run=cmd_view)
 
+    sim_p = sub.add_parser("sim", help="headless run of a robot scenario")
+    sim_p.add_argument("--scenario", choices=["jimi", "boom", "stand"], default="stand")
+    sim_p.add_argument("--seconds", type=float, default=3.0)
+    sim_p.add_argument("--mode", choices=["hold", "sine"], default="hold")
+    sim_p.add_argument("--physics-hz", type=float, default=2000.0)
+    sim_p.add_argument("--json", action="store_true")
+    sim_p.set_defaults(run=cmd_sim)
+
     power = sub.add_parser("power", help="power-balance closure on an emulator run")
     power.add_argument("--scenario", default="bench")
     power.add_argument("--input", choices=["sine", "hold"], default="sine")
@@ -365,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     power.set_defaults(run=cmd_power)
 
     bench = sub.add_parser("bench", help="measure speed; prints JSON")
-    bench.add_argument("what", choices=["wire", "flow"])
+    bench.add_argument("what", choices=["wire", "flow", "sim"])
     bench.add_argument("--boards", type=int, default=2)
     bench.add_argument("--rate", type=float, default=2000.0, help="telemetry rate per board [Hz]")
     bench.add_argument("--seconds", type=float, default=5.0)

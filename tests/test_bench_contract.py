@@ -42,3 +42,14 @@ def test_wire_bench_refuses_what_it_cannot_measure(kwargs: dict[str, object]) ->
 def test_cli_bench_refuses_a_non_loopback_host(capsys) -> None:  # type: ignore[no-untyped-def]
     assert jimi(["bench", "wire", "--host", "192.0.2.1", "--seconds", "1"]) == 2
     assert "loopback" in capsys.readouterr().err
+
+
+def test_bench_sim_and_sim_report_their_keys(capsys) -> None:  # type: ignore[no-untyped-def]
+    assert jimi(["bench", "sim", "--seconds", "0.3"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {"realtime_factor", "physics_hz", "pinocchio_us"}
+    assert set(result["pinocchio_us"]) == {"p50", "p99"} and result["realtime_factor"] > 0
+    assert jimi(["sim", "--scenario", "stand", "--seconds", "0.3", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert {"realtime_factor", "energy_drift", "grf", "blew_up"} <= set(run)
+    assert run["blew_up"] is False
