@@ -70,7 +70,7 @@ def power_closure(
     terms = []
     for k in range(round(seconds / dt)):
         if k % 100 == 0:
-            host.send(0, Heartbeat())
+            host.send(0, Heartbeat(hold=True))
         emulator.step()
         estimate = observer.update(firmware.telemetry(), dt)
         if estimate.time_s >= SETTLE_S:

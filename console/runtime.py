@@ -167,9 +167,9 @@ class ConsoleRuntime:
     def _control_changed(self, change: ControlChange) -> None:
         # Whoever armed a board is no longer the operator: stop holding it, so that the
         # board's watchdog disarms it unless the new operator presses MOVE.
+        # The released boards' heartbeats go on listening (hold clear), which never feeds a
+        # watchdog, so each board disarms itself within its watchdog_ms.
         released = self.hub.release_all()
-        for name in released:
-            self.spawn(self._ensure_disarmed(name), f"disarm {name}")
         for session in list(self.sessions.values()):
             session.offer(control_message(change.current, session.id, change.reason))
         if released:
@@ -180,25 +180,6 @@ class ConsoleRuntime:
                     "the board watchdog disarms it (clear faults and MOVE to run again)",
                 )
             )
-
-    async def _ensure_disarmed(self, name: str) -> None:
-        """STOP a released board that is still armed after its watchdog should have fired.
-
-        Listening heartbeats (every 0.5 s) come from the same address as the holder's, so a
-        board whose watchdog_ms is longer than that would stay armed on them alone.
-        """
-        client = self.hub.client(name)
-        watchdog_s = (client.config.watchdog_ms if client.config else 100) / 1000
-        await asyncio.sleep(watchdog_s * 1.5 + 0.2)
-        latest = client.latest
-        if client.holding or latest is None or not latest.telemetry.armed:
-            return
-        _log.warning("%s still armed after release: sending STOP", name)
-        try:
-            await self.hub.stop(name)
-        except ConsoleError as err:
-            _log.error("STOP of released board %s failed: %s", name, err)
-        self.broadcast(notice_message("warning", f"{name} stayed armed after release: STOP sent"))
 
     # -- data ----------------------------------------------------------------------------------
 

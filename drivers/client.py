@@ -289,6 +289,7 @@ class BoardClient:
         self._rtt: deque[float] = deque(maxlen=1024)
         self._heartbeat: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
+        self._closed = False
         self._holding = False
         self._frames = 0
         self._requests = 0
@@ -493,13 +494,14 @@ class BoardClient:
         return seq
 
     def heartbeat(self) -> None:
-        """Send one heartbeat now."""
-        self._send(Heartbeat())
+        """Send one heartbeat now (holding, it feeds the board's watchdog)."""
+        self._send(Heartbeat(hold=self._holding))
 
     # -- lifetime --------------------------------------------------------------------------
 
     def start(self) -> None:
         """Subscribe to telemetry and keep heartbeats going until ``close``."""
+        self._closed = False
         if self._heartbeat is None or self._heartbeat.done():
             self._heartbeat = asyncio.get_running_loop().create_task(
                 self._heartbeats(), name=f"heartbeat {self.name}"
@@ -515,7 +517,7 @@ class BoardClient:
         return self._holding
 
     async def _heartbeats(self) -> None:
-        while True:
+        while not self._closed:
             try:
                 self.heartbeat()
             except DriverError:
@@ -524,12 +526,16 @@ class BoardClient:
             if self._holding:
                 watchdog_ms = self.config.watchdog_ms if self.config else 100
                 period = min(period, watchdog_ms / 1000 * self.options.hold_heartbeat_fraction)
+            # asyncio.timeout, not wait_for: on 3.11 wait_for swallows a cancel that lands as
+            # the wake-up does (MOVE then close), and this task would never end.
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), period)
+                async with asyncio.timeout(period):
+                    await self._wake.wait()
             self._wake.clear()
 
     async def close(self) -> None:
         """Stop the heartbeat task and fail pending requests."""
+        self._closed = True
         task, self._heartbeat = self._heartbeat, None
         if task is not None:
             task.cancel()

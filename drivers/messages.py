@@ -375,7 +375,12 @@ class Request:
 
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
-    """Keeps the holder's watchdog fed and any sender's telemetry subscription alive."""
+    """Keeps any sender's telemetry subscription alive; with ``hold`` set, from the host that
+    armed the board, it also feeds the watchdog."""
+
+    hold: bool = False
+    """True only while the sender holds the board: a host that released it (or only listens)
+    from the same address must not keep the motor armed."""
 
 
 @dataclass(frozen=True, slots=True)

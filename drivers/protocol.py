@@ -49,6 +49,8 @@ COMMAND: Final = struct.Struct("<BBhif")
 REQUEST_ID: Final = struct.Struct("<I")
 ACK: Final = struct.Struct("<IBBBB")
 BOARD_INFO: Final = struct.Struct("<I16sHI")
+HEARTBEAT: Final = struct.Struct("<BBH")
+"""hold flag (0 or 1), two reserved bytes."""
 CONFIG_WITH_ID: Final = struct.Struct("<I" + CONFIG.format[1:])
 
 _PAYLOAD_SIZE: Final[dict[int, int]] = {
@@ -58,7 +60,7 @@ _PAYLOAD_SIZE: Final[dict[int, int]] = {
     MsgType.CONFIG_WRITE: CONFIG_WITH_ID.size,
     MsgType.ACK: ACK.size,
     MsgType.COMMAND: COMMAND.size,
-    MsgType.HEARTBEAT: 0,
+    MsgType.HEARTBEAT: HEARTBEAT.size,
     MsgType.BOARD_INFO: BOARD_INFO.size,
     **{kind: REQUEST_ID.size for kind in REQUEST_KINDS},
 }
@@ -124,7 +126,7 @@ def _payload(message: Message) -> bytes:
             message.request_id, message.for_type, message.status, message.field_index, 0
         )
     if isinstance(message, Heartbeat):
-        return b""
+        return HEARTBEAT.pack(1 if message.hold else 0, 0, 0)
     if isinstance(message, BoardInfo):
         name = message.name.encode("ascii")
         if len(name) > 16:
@@ -247,7 +249,14 @@ def _decode_payload(kind: int, data: bytes, at: int) -> Message:
             )
         return Ack(request_id, for_type, status, field_index)
     if kind == MsgType.HEARTBEAT:
-        return Heartbeat()
+        hold, reserved_a, reserved_b = HEARTBEAT.unpack_from(data, at)
+        if hold > 1:
+            raise ProtocolError(
+                ProtocolReason.BAD_VALUE, f"heartbeat hold must be 0 or 1, got {hold}"
+            )
+        if reserved_a or reserved_b:
+            raise ProtocolError(ProtocolReason.BAD_FLAGS, "heartbeat reserved bytes must be 0")
+        return Heartbeat(hold == 1)
     if kind == MsgType.BOARD_INFO:
         request_id, raw_name, fw, cpr = BOARD_INFO.unpack_from(data, at)
         name_bytes = raw_name.rstrip(b"\0")

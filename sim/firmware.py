@@ -227,7 +227,9 @@ class Firmware:
             else:
                 self._rx_ignored += 1
         elif isinstance(message, Heartbeat):
-            if self.armed and addr == self.holder:
+            # A listening heartbeat from the holder's address (it released the board) must
+            # not keep the motor armed: only a holding one feeds the watchdog.
+            if message.hold and self.armed and addr == self.holder:
                 self._feed(packet.seq, now)
         elif isinstance(message, Request):
             self._request(message, addr, now, packet.seq)

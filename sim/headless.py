@@ -146,7 +146,7 @@ def run_sim(
     spent = 0.0
     while done < steps and not blew_up:
         for k in range(len(emulator.names)):
-            host.send(k, Heartbeat())
+            host.send(k, Heartbeat(hold=True))
         n = min(chunk, steps - done)
         start = time.perf_counter()
         for _ in range(n):
@@ -261,7 +261,7 @@ def bench_sim(seconds: float = 3.0, physics_hz: float = 2000.0) -> dict[str, Any
     done = 0
     while done < steps:
         for k in range(len(emulator.names)):
-            host.send(k, Heartbeat())
+            host.send(k, Heartbeat(hold=True))
         n = min(chunk, steps - done)
         start = time.perf_counter()
         for _ in range(n):

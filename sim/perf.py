@@ -64,7 +64,7 @@ def headless_cost(
     for k in range(count):
         for data in _setup_messages():
             emulator.receive(k, data, _HOST)
-    beat = encode(Packet(0, 3, 0, Heartbeat()))
+    beat = encode(Packet(0, 3, 0, Heartbeat(hold=True)))
     chunk = 1000  # steps between heartbeats (0.5 s): the subscription stays alive
     best = float("inf")
     for _ in range(repeats):
@@ -95,7 +95,7 @@ def realtime_stats(count: int, seconds: float = 3.0, physics_hz: float = 2000.0)
                 for board in boards:
                     for data in _setup_messages():
                         host.sendto(data, board)
-                beat = encode(Packet(0, 3, 0, Heartbeat()))
+                beat = encode(Packet(0, 3, 0, Heartbeat(hold=True)))
                 end = time.monotonic() + seconds
                 while time.monotonic() < end:
                     for board in boards:

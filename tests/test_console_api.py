@@ -264,17 +264,18 @@ def test_operator_leaving_releases_the_board(server: ConsoleServer, ws: WsClient
     assert "WATCHDOG" in state["frame"]["faults"] and not state["holding"]
 
 
-def test_released_board_with_a_long_watchdog_is_stopped(
+def test_released_board_with_a_long_watchdog_disarms_by_its_watchdog(
     server: ConsoleServer, ws: WsClient
 ) -> None:
     op = operator(server)
-    # Listening heartbeats every 0.5 s would feed a 2 s watchdog forever: the console STOPs it.
+    # Listening heartbeats (every 0.5 s, hold clear) never feed a watchdog, even a 2 s one.
     assert op.request("write_config", board="Bench", config={**DEFAULTS, "watchdog_ms": 2000})["ok"]
     assert op.request("move", board="Bench")["ok"]
     ws.board_state(lambda b: b["frame"]["armed"])
     op.close()
     state = ws.board_state(lambda b: not b["frame"]["armed"], timeout=5)
-    assert "EMERGENCY_STOP" in state["frame"]["faults"]
+    assert "WATCHDOG" in state["frame"]["faults"]
+    assert "EMERGENCY_STOP" not in state["frame"]["faults"]
 
 
 # -- malformed input ---------------------------------------------------------------------------

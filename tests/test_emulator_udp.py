@@ -87,7 +87,7 @@ class RawHost:
             now = time.monotonic()
             if self.feeding and now - self._last_beat > 0.02:
                 self._last_beat = now
-                self.send(Heartbeat())
+                self.send(Heartbeat(hold=True))
             if now >= deadline:
                 return None
             self.sock.settimeout(min(deadline - now, 0.02))

@@ -280,7 +280,7 @@ def test_late_or_repeated_heartbeats_do_not_feed_the_watchdog() -> None:
     move(board)
     old = board.seq[HOST]
     board.clock.advance(15_000_000)
-    board.send(Heartbeat(), seq=old)  # a duplicate of the MOVE's number
+    board.send(Heartbeat(hold=True), seq=old)  # a duplicate of the MOVE's number
     board.clock.advance(10_000_000)
     board.tick()
     assert board.fw.faults & Fault.WATCHDOG
@@ -311,8 +311,18 @@ def test_heartbeats_feed_the_watchdog() -> None:
     move(board)
     for _ in range(10):
         board.tick(30)
-        board.send(Heartbeat())
+        board.send(Heartbeat(hold=True))
     assert board.fw.armed and board.fw.faults == 0
+
+
+def test_a_listening_heartbeat_from_the_holder_does_not_feed_the_watchdog() -> None:
+    board = Board()
+    board.configure(watchdog_ms=20)
+    move(board)
+    for _ in range(4):
+        board.tick(30)
+        board.send(Heartbeat(hold=False))  # released, but still listening from that address
+    assert not board.fw.armed and board.fw.faults & Fault.WATCHDOG
 
 
 # -------------------------------------------------------------------------------- stop

@@ -74,7 +74,7 @@ def bench_run() -> tuple[Closure, Closure]:
     dt = emulator.plant.dt
     for k in range(round(3.0 / dt)):
         if k % 100 == 0:
-            host.send(Heartbeat())
+            host.send(Heartbeat(hold=True))
         emulator.step()
         frame = firmware.telemetry()
         for observer, out in zip(observers, terms, strict=True):

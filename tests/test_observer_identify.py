@@ -44,7 +44,7 @@ def run() -> tuple[list[Estimate], ObserverParams, ObserverParams, list[Telemetr
                 ConfigWrite(9, replace(SINE, sine_amplitude=amplitude, sine_period_ms=period))
             )
         if k % 100 == 0:
-            host.send(Heartbeat())
+            host.send(Heartbeat(hold=True))
         emulator.step()
         frames.append(firmware.telemetry())
         est = observer.update(frames[-1], dt)

@@ -71,7 +71,7 @@ def test_bench_balances_close_on_smoothed_estimates() -> None:
     frames: list[Telemetry] = []
     for k in range(round(3.0 / emulator.plant.dt)):
         if k % 100 == 0:
-            host.send(Heartbeat())
+            host.send(Heartbeat(hold=True))
         emulator.step()
         frames.append(emulator.firmwares[0].telemetry())
     estimates = smooth_run(frames, emulator.plant.dt, truth)
@@ -97,7 +97,7 @@ def test_fixed_lag_stream_matches_the_batch_smoother() -> None:
     streamed = []
     for k in range(600):
         if k % 100 == 0:
-            host.send(Heartbeat())
+            host.send(Heartbeat(hold=True))
         emulator.step()
         frames.append(emulator.firmwares[0].telemetry())
         est = stream.update(frames[-1])

@@ -99,7 +99,7 @@ def test_identify_from_a_recording(tmp_path: Path) -> None:
     with Recorder(path) as recorder:
         for k in range(round(8.0 / emulator.plant.dt)):
             if k % 100 == 0:
-                host.send(Heartbeat())
+                host.send(Heartbeat(hold=True))
             emulator.step()
             t_us = k * 500
             recorder.add_frame(TelemetryFrame("Bench", k + 1, t_us, t_us, firmware.telemetry()))
