@@ -45,6 +45,7 @@ from console.messages import (
 )
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
+from console.scope import scope_router
 
 _log = logging.getLogger(__name__)
 
@@ -89,6 +90,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
         )
 
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")
+    app.include_router(scope_router(runtime))  # /scope, /api/scope/channels, /ws/scope
 
     @app.get("/api/schema")
     async def api_schema() -> dict[str, Any]:

@@ -1,0 +1,385 @@
+"""The scope stream and page against the real console and the real emulator over loopback.
+
+The binary layout is decoded here by hand (struct), independently of console/scope.py, as
+docs/console.md ("Scope stream") writes it down.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import struct
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import fields, replace
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, cast
+
+import httpx
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+from websockets.sync.connection import Connection
+
+from console.scope import BACKLOG_FRAMES, ScopeConnection, channel_catalog
+from console.serve import ConsoleServer
+from drivers.client import TelemetryFrame
+from drivers.messages import COUNTS_PER_RAD, BoardConfig, Telemetry
+from tests.console_harness import TOKEN, WsClient, running_console
+
+DEFAULTS = {f.name: getattr(BoardConfig(), f.name) for f in fields(BoardConfig)}
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[ConsoleServer]:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        yield server
+
+
+def scope_socket(server: ConsoleServer, token: str = TOKEN) -> ClientConnection:
+    return connect(
+        f"ws://{server.host}:{server.port}/ws/scope?token={token}", proxy=None, open_timeout=5
+    )
+
+
+def text_reply(ws: Connection, timeout: float = 3.0) -> dict[str, Any]:
+    """The next text message (binary frames in between are skipped)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        data = ws.recv(timeout=deadline - time.monotonic())
+        if isinstance(data, str):
+            reply: dict[str, Any] = json.loads(data)
+            return reply
+    raise AssertionError("no text reply in time")
+
+
+def decode(frame: bytes) -> tuple[int, int, list[tuple[int, list[float], list[float], int]]]:
+    """(seq, generation, [(index, times, values, dropped)]) of one binary frame."""
+    magic, version, count, seq, generation = struct.unpack_from("<4sHHII", frame, 0)
+    assert (magic, version) == (b"JSCP", 1)
+    offset, blocks = 16, []
+    for _ in range(count):
+        index, flags, n, dropped, reserved = struct.unpack_from("<HHIII", frame, offset)
+        assert flags == 0 and reserved == 0
+        offset += 16
+        times = list(struct.unpack_from(f"<{n}d", frame, offset))
+        offset += 8 * n
+        values = list(struct.unpack_from(f"<{n}f", frame, offset))
+        offset += 4 * n + (4 if n % 2 else 0)
+        assert offset % 8 == 0
+        blocks.append((index, times, values, dropped))
+    assert offset == len(frame)
+    return seq, generation, blocks
+
+
+def collect(ws: Connection, seconds: float) -> list[tuple[int, int, list[Any]]]:
+    """Every binary frame received during ``seconds``, decoded."""
+    frames = []
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            data = ws.recv(timeout=left)
+        except TimeoutError:
+            break
+        if isinstance(data, bytes):
+            frames.append(decode(data))
+    return frames
+
+
+def test_channels_are_listed(server: ConsoleServer) -> None:
+    body = httpx.get(f"{server.base_url}/api/scope/channels", params={"token": TOKEN}).json()
+    names = {c["name"] for c in body["channels"]}
+    assert {"Bench.position", "Bench.deflection", "Bench.joint_angle_rad"} <= names
+    assert "Bench.board_time_us" not in names
+    assert body["boards"] == {"Bench": 1000.0} and body["version"] == 1
+    page = httpx.get(f"{server.base_url}/scope", params={"token": TOKEN})
+    assert page.status_code == 200 and "scope.js" in page.text
+
+
+def test_stream_delivers_every_sample_at_2_khz(server: ConsoleServer) -> None:
+    op = WsClient(server)
+    try:
+        assert op.request("take_control")["ok"]
+        assert op.request("write_config", board="Bench", config={**DEFAULTS, "bcast_period": 1})[
+            "ok"
+        ]
+    finally:
+        op.close()
+    with scope_socket(server) as ws:
+        assert text_reply(ws)["type"] == "hello"
+        channels = ["Bench.position", "Bench.temp_c"]
+        ws.send(json.dumps({"type": "subscribe", "id": 7, "channels": channels}))
+        reply = text_reply(ws)
+        assert reply["type"] == "subscribed" and reply["id"] == 7
+        assert [c["name"] for c in reply["channels"]] == ["Bench.position", "Bench.temp_c"]
+        collect(ws, 0.3)  # the new rate is under way
+        frames = collect(ws, 1.0)
+    # ~30 frames a second, each with both channels on the same time stamps.
+    assert 20 <= len(frames) <= 40, len(frames)
+    times: list[float] = []
+    for _seq, generation, blocks in frames:
+        assert generation == reply["generation"]
+        assert [b[0] for b in blocks] == [0, 1]
+        assert blocks[0][1] == blocks[1][1]
+        assert all(20 < v < 120 for v in blocks[1][2])  # temperature in deg C
+        times += blocks[0][1]
+    seqs = [f[0] for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert len(times) > 1500, len(times)
+    # Board time only grows; the emulator stamps in bursts, so look at the mean period.
+    assert all(b > a for a, b in itertools.pairwise(times))
+    assert (times[-1] - times[0]) / (len(times) - 1) == pytest.approx(0.0005, rel=0.1)
+
+
+def test_bad_subscribe_is_refused_and_the_stream_continues(server: ConsoleServer) -> None:
+    with scope_socket(server) as ws:
+        text_reply(ws)
+        ws.send(json.dumps({"type": "subscribe", "channels": ["Bench.deflection"]}))
+        good = text_reply(ws)
+        assert good["type"] == "subscribed"
+        cases = {
+            "{not json": "BAD_MESSAGE",
+            json.dumps({"type": "subscribe", "channels": "Bench.position"}): "BAD_MESSAGE",
+            json.dumps({"type": "subscribe", "channels": [], "rate": 5}): "BAD_MESSAGE",
+            json.dumps({"type": "unsubscribe"}): "BAD_MESSAGE",
+            json.dumps({"type": "subscribe", "channels": ["Bench.nope", "Hip.position"]}): (
+                "UNKNOWN_CHANNEL"
+            ),
+        }
+        for raw, code in cases.items():
+            ws.send(raw)
+            error = text_reply(ws)
+            assert (error["type"], error["code"]) == ("error", code), raw
+        ws.send(b"\x00\x01")
+        assert text_reply(ws)["code"] == "BAD_MESSAGE"
+        # Nothing changed: the same subscription keeps streaming.
+        frames = collect(ws, 0.4)
+        assert frames and all(g == good["generation"] for _s, g, _b in frames)
+        assert sum(len(b[0][1]) for _s, _g, b in frames) > 200
+
+
+def test_unknown_channels_are_named(server: ConsoleServer) -> None:
+    with scope_socket(server) as ws:
+        text_reply(ws)
+        ws.send(json.dumps({"type": "subscribe", "channels": ["Bench.position", "Bench.nope"]}))
+        error = text_reply(ws)
+        assert error["code"] == "UNKNOWN_CHANNEL" and error["channels"] == ["Bench.nope"]
+        assert "Bench.nope" in error["message"]
+
+
+def test_the_token_is_required(server: ConsoleServer) -> None:
+    for token in ("wrong", ""):
+        with scope_socket(server, token) as ws, pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=3)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+    assert httpx.get(f"{server.base_url}/api/scope/channels").status_code == 401
+    assert httpx.get(f"{server.base_url}/scope").status_code == 401
+
+
+class _FakeClient:
+    """A board client stand-in: holds the connection's frame callback."""
+
+    def __init__(self) -> None:
+        self.callbacks: list[Callable[[TelemetryFrame], object]] = []
+
+    def subscribe(self, callback: Callable[[TelemetryFrame], object]) -> Callable[[], None]:
+        self.callbacks.append(callback)
+        return lambda: self.callbacks.remove(callback)
+
+
+def test_a_slow_browser_loses_the_oldest_frames_counted() -> None:
+    client = _FakeClient()
+    runtime = SimpleNamespace(hub=SimpleNamespace(client=lambda name: client))
+    conn = ScopeConnection(cast(Any, runtime), channel_catalog(["Bench"]))
+    catalog = conn.catalog
+    conn.subscribe([catalog["Bench.position"], catalog["Bench.joint_angle_rad"]])
+    zero = Telemetry(**{f.name: 0 for f in fields(Telemetry)})
+    for k in range(BACKLOG_FRAMES + 100):
+        telemetry = replace(zero, position=k, twin_pos=2 * k)
+        client.callbacks[0](TelemetryFrame("Bench", k, 1000 + 500 * k, 0, telemetry))
+    _seq, _generation, blocks = decode(conn.take_frame() or b"")
+    (i0, t0, v0, d0), (i1, t1, v1, d1) = blocks
+    assert (i0, i1, d0, d1) == (0, 1, 100, 100) and conn.dropped_total == 100
+    assert len(v0) == BACKLOG_FRAMES and v0[0] == 100 and t0[0] == pytest.approx(0.001 + 50e-3)
+    assert t1 == t0 and v1[-1] == pytest.approx(2 * (BACKLOG_FRAMES + 99) / COUNTS_PER_RAD)
+    # Nothing new: an empty frame; closing stops the collection.
+    assert decode(conn.take_frame() or b"")[2][0][1:] == ([], [], 0)
+    conn.close()
+    assert client.callbacks == []
+
+
+# -- the page in a real Chromium -----------------------------------------------------------
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+TRACE_PIXELS = """() => {
+  const c = document.querySelector('.plot-canvas');
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let n = 0;  // pixels of the first trace colour, #4ea1ff
+  for (let i = 0; i < d.length; i += 4) if (d[i] < 140 && d[i + 1] > 120 && d[i + 2] > 200) n++;
+  return n;
+}"""
+#: Middle of the last 2000 samples of a channel (a level the sine crosses).
+MIDDLE = """(name) => {
+  const r = window.jimiScope.rings.get(name);
+  let lo = Infinity, hi = -Infinity;
+  for (let i = r.n - 2000; i < r.n; i++) {
+    lo = Math.min(lo, r.value(i));
+    hi = Math.max(hi, r.value(i));
+  }
+  return (lo + hi) / 2;
+}"""
+#: Mismatches of ring.js against brute force after the ring has wrapped many times.
+RING_CHECK = """async () => {
+  const { Ring } = await import('/static/ring.js');
+  const { rangeOf } = await import('/static/decimate.js');
+  const r = new Ring(1000), t = [], v = [];
+  for (let i = 0; i < 5000; i++) { t.push(i * 0.001); v.push(Math.sin(i * 0.37) * 100 + i % 7); }
+  for (let k = 0; k < 5000; k += 333) r.push(t.slice(k, k + 333), v.slice(k, k + 333));
+  let bad = r.first === 5000 - r.cap && r.length === r.cap ? 0 : 1000;
+  for (let j = 0; j < 300; j++) {
+    const a = r.first + Math.floor(Math.random() * r.length);
+    const b = a + Math.floor(Math.random() * (r.n - a));
+    let lo = Infinity, hi = -Infinity;
+    for (let i = a; i < b; i++) {
+      lo = Math.min(lo, Math.fround(v[i]));
+      hi = Math.max(hi, Math.fround(v[i]));
+    }
+    const mm = r.minMax(a, b, [0, 0]);
+    if (b > a && (mm[0] !== lo || mm[1] !== hi)) bad++;
+    if (r.lowerBound(t[a] - 1e-4) !== a || r.time(a) !== t[a]) bad++;
+    const [x, y] = rangeOf(r, t[a] - 1e-4, b > a ? t[b - 1] + 1e-4 : t[a] - 1e-4);
+    if (b > a && (x !== lo || y !== hi)) bad++;
+  }
+  return bad;
+}"""
+#: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame.
+DRAW_BENCH = """async () => {
+  const { Ring } = await import('/static/ring.js');
+  const { drawTrace } = await import('/static/decimate.js');
+  const rings = [];
+  for (let k = 0; k < 8; k++) {
+    const r = new Ring(120000), t = new Float64Array(120000), v = new Float32Array(120000);
+    for (let i = 0; i < t.length; i++) {
+      t[i] = i / 2000;
+      v[i] = Math.sin(i / (50 + k)) + 0.1 * Math.random();
+    }
+    r.push(t, v);
+    rings.push(r);
+  }
+  const c = document.createElement('canvas'); c.width = 1400; c.height = 260;
+  const ctx = c.getContext('2d'), scratch = new Float32Array(4 * 4096);
+  const yOf = (y) => 130 - y * 100, out = {};
+  for (const [label, span] of [['60s', 60], ['1s', 1]]) {
+    const t0 = performance.now(), reps = 5;
+    for (let j = 0; j < reps; j++) {
+      ctx.clearRect(0, 0, 1400, 260);
+      for (const r of rings) drawTrace(ctx, r, 60 - span, 60, 64, 1336, yOf, scratch);
+    }
+    ctx.getImageData(0, 0, 1, 1);  // wait for the canvas to finish drawing
+    out[label] = (performance.now() - t0) / reps;
+  }
+  return out;
+}"""
+
+
+async def scope_value(page: Any, expr: str) -> Any:
+    """Evaluate ``expr`` with ``s`` bound to the page's scope (window.jimiScope)."""
+    return await page.evaluate(f"() => {{ const s = window.jimiScope; return {expr}; }}")
+
+
+def samples_of(name: str) -> str:
+    return f"(s.rings.get('{name}')?.n ?? 0)"
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+async def test_scope_page(tmp_path: Path) -> None:
+    from playwright.async_api import async_playwright, expect
+
+    with running_console(tmp_path / "flash") as (server, _emu):
+        op = WsClient(server)
+        try:
+            assert op.request("take_control")["ok"] and op.request("move", board="Bench")["ok"]
+            here = op.board_state(lambda b: b["frame"]["armed"])["frame"]["values"]["position"]
+            sine = op.request("command", board="Bench", mode="SINE_BOUNCE", position=here)
+            assert sine["ok"], sine
+            started = time.monotonic()
+            async with async_playwright() as pw:
+                browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+                page = await browser.new_page(viewport={"width": 1500, "height": 900})
+                # The main page links the scope; its visit leaves the token cookie that the
+                # scope page and its websocket then use.
+                await page.goto(server.url)
+                await expect(page.locator("#scope-link")).to_have_attribute("href", "/scope")
+                errors: list[str] = []
+                page.on("pageerror", lambda err: errors.append(str(err)))
+                await page.goto(f"{server.base_url}/scope")
+                await expect(page.locator("#link-state")).to_have_text("live", timeout=5000)
+                # A second plot with another channel; the first shows the position.
+                await page.click("#add-plot")
+                second = page.locator(".plot").nth(1)
+                await second.locator(".add-channel").select_option("Bench.deflection")
+                await expect(
+                    second.locator('.chan[data-channel="Bench.deflection"]')
+                ).to_be_visible()
+                position, deflection = samples_of("Bench.position"), samples_of("Bench.deflection")
+                enough = f"{position} > 1200 && {deflection} > 200"
+                await page.wait_for_function(
+                    f"() => {{ const s = window.jimiScope; return {enough}; }}"
+                )
+                assert await page.evaluate(TRACE_PIXELS) > 100
+
+                # Pause: the view holds still while the buffer keeps filling.
+                await page.click("#pause")
+                await expect(page.locator("#view-state")).to_have_text("pause")
+                t1, n = await scope_value(page, f"[s.lastView.t1, {samples_of('Bench.position')}]")
+                grown = f"{samples_of('Bench.position')} > {n + 200}"
+                await page.wait_for_function(
+                    f"() => {{ const s = window.jimiScope; return {grown}; }}"
+                )
+                assert await scope_value(page, "s.lastView.t1") == t1
+                await page.click("#pause")
+                await expect(page.locator("#view-state")).to_have_text("live")
+
+                # Single shot on the sine's centre: arms, fires, and stops the view there.
+                level = await page.evaluate(MIDDLE, "Bench.position")
+                await page.select_option("#trig-channel", "Bench.position")
+                await page.fill("#trig-level", str(level))
+                await page.select_option("#trig-mode", "single")
+                await page.click("#trig-arm")
+                await expect(page.locator("#trig-state")).to_contain_text("armed")
+                await expect(page.locator("#trig-state")).to_contain_text("fired", timeout=4000)
+                await expect(page.locator("#view-state")).to_have_text("trigger")
+                t_trig, t0, t1 = await scope_value(
+                    page, "[s.trigger.time, s.lastView.t0, s.lastView.t1]"
+                )
+                assert t0 < t_trig < t1 and (t_trig - t0) == pytest.approx(0.25 * (t1 - t0))
+
+                # Cursors read the frozen view; CSV export gives its rows.
+                box = await page.locator(".plot-canvas").first.bounding_box()
+                assert box is not None
+                await page.mouse.click(box["x"] + 300, box["y"] + 100)
+                await page.keyboard.down("Shift")
+                await page.mouse.click(box["x"] + 900, box["y"] + 100)
+                await page.keyboard.up("Shift")
+                await expect(page.locator("#cursor-times")).not_to_contain_text("Δt –")
+                row = page.locator('#cursor-table tr[data-channel="Bench.position"] td')
+                await expect(row.nth(3)).not_to_have_text("–")
+                async with page.expect_download() as download:
+                    await page.click("#export")
+                csv = Path(await (await download.value).path()).read_text().splitlines()
+                assert csv[0] == "time_s,Bench.position,Bench.deflection"
+                assert len(csv) > 900  # a 1 s window at the default 1 kHz
+                assert all(len(line.split(",")) == 3 for line in csv[1:])
+                await page.screenshot(path=str(tmp_path / "scope.png"))
+                assert await page.evaluate(RING_CHECK) == 0
+                bench = await page.evaluate(DRAW_BENCH)
+                print("draw ms per frame, 8 channels x 60 s:", bench)
+                assert bench["60s"] < 500  # a loose bound: the machine may be busy
+                assert not errors, errors
+                await browser.close()
+            print(f"browser part: {time.monotonic() - started:.1f} s")
+            assert time.monotonic() - started < 15
+        finally:
+            op.close()
