@@ -232,9 +232,15 @@ def test_sine_bounce_oscillates_at_the_configured_period(serve: Callable[..., Ra
     host = serve()
     arm(host, input_mode=InputMode.SINE_BOUNCE, sine_period_ms=200, sine_amplitude=100_000)
     frames = host.frames(0.65)
-    rising = [t for (_, a), (t, b) in itertools.pairwise(frames) if a.position < 0 <= b.position]
+    # Time by frame count: a frame every 2 control ticks (1 ms of the board's own time), which
+    # a loaded machine cannot stretch the way it stretches wall-clock timestamps.
+    rising = [
+        k
+        for k, ((_, a), (_, b)) in enumerate(itertools.pairwise(frames))
+        if a.position < 0 <= b.position
+    ]
     assert len(rising) >= 2
-    periods_ms = [(b - a) / 1000 for a, b in itertools.pairwise(rising)]
+    periods_ms = [float(b - a) for a, b in itertools.pairwise(rising)]
     assert all(abs(p - 200) < 10 for p in periods_ms), periods_ms
     assert max(f.position for _, f in frames) > 80_000
     assert max(abs(f.temp_targ_pos) for _, f in frames) <= 100_000

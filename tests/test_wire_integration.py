@@ -67,6 +67,8 @@ async def test_refused_write_names_field_and_changes_nothing(client: BoardClient
 
 
 async def test_position_command_moves_the_bench(client: BoardClient) -> None:
+    # Not a watchdog test: leave room for a loaded machine's pauses.
+    await client.write_config(replace(await client.request_config(), watchdog_ms=500))
     await client.move()
     start = await frame_where(client, lambda t: t.armed)
     target = start.telemetry.position + int(0.5 * 17 * COUNTS_PER_RAD)  # half a radian of link
@@ -80,8 +82,8 @@ async def test_position_command_moves_the_bench(client: BoardClient) -> None:
     # The link follows through the soft spring, held back by the 2 kg pendulum's weight.
     assert frame.telemetry.twin_pos > start.telemetry.twin_pos + 0.1 * COUNTS_PER_RAD
     assert frame.telemetry.deflection > 0
-    counters = client.counters()
-    assert counters.last_command_applied == counters.last_command_seq
+    last = client.counters().last_command_seq
+    await frame_where(client, lambda t: t.last_cmd_seq == last)  # the board applied them all
     await client.stop()
 
 
