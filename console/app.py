@@ -173,7 +173,8 @@ def _error_response(err: ConsoleError) -> JSONResponse:
 
 async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
     """One browser: a sender task drains its outbox while this loop reads requests."""
-    session = runtime.open_session()
+    peer = f"{ws.client.host}:{ws.client.port}" if ws.client else ""
+    session = runtime.open_session(peer)
     hub = runtime.hub
     session.offer(
         {
@@ -222,12 +223,17 @@ def _dispatch(runtime: ConsoleRuntime, session: Session, raw: str | bytes) -> No
 async def _run(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) -> None:
     """Handle one request and queue its reply; no error escapes into the loop."""
     rid = msg.id
+    audit = runtime.audit
     try:
         result = await handle(runtime, session, msg)
     except ConsoleError as err:
+        audit.record(session.id, session.client, msg, "refused", err)
         session.offer(error_message(msg, rid, err))
     except Exception as err:  # a bug in one handler must not end the connection
         _log.exception("handler for %s failed", type(msg).__name__)
-        session.offer(error_message(msg, rid, ConsoleError("INTERNAL", f"internal error: {err}")))
+        internal = ConsoleError("INTERNAL", f"internal error: {err}")
+        audit.record(session.id, session.client, msg, "failed", internal)
+        session.offer(error_message(msg, rid, internal))
     else:
+        audit.record(session.id, session.client, msg, "accepted")
         session.offer(reply_message(msg, rid, result))

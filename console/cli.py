@@ -318,7 +318,11 @@ def cmd_console(args: argparse.Namespace) -> int:
             description = f"emulator: {args.scenario}"
             truth = emulator_truth(emulator)
         settings = ConsoleSettings(
-            endpoints, new_token(), description=description, observer_truth=truth
+            endpoints,
+            new_token(),
+            description=description,
+            observer_truth=truth,
+            audit_path=Path(args.audit_log),
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
@@ -414,6 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--host", default="127.0.0.1", help="HTTP address (default 127.0.0.1)")
     console.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
     console.add_argument("--flash-dir", help="emulated boards' flash (default .jimi/flash)")
+    console.add_argument(
+        "--audit-log",
+        default=str(Path(".jimi") / "audit.log"),
+        help="append-only log of every command (default .jimi/audit.log)",
+    )
     console.set_defaults(run=cmd_console)
     return parser
 

@@ -19,6 +19,7 @@ from typing import Any
 
 from backend.dataflow import Graph
 from backend.observer import ObserverParams
+from console.audit import AuditLog
 from console.boards import BoardEndpoint, BoardHub
 from console.control import ControlChange, OperatorControl
 from console.errors import ConsoleError
@@ -51,6 +52,8 @@ class ConsoleSettings:
     client_options: ClientOptions = field(default_factory=ClientOptions)
     description: str = ""
     """What the boards are, for the page's title bar (e.g. ``emulator: bench``)."""
+    audit_path: Path | None = None
+    """Append-only log of every acting request (None: not kept)."""
     observer_truth: tuple[ObserverParams, ...] = ()
     """The embedded emulator's truth as observer parameters, one per endpoint (same order);
     empty for real boards. Enables the observer panel's "use emulator truth"."""
@@ -72,8 +75,10 @@ class ConsoleSettings:
 class Session:
     """One browser websocket: its id and its outgoing queue."""
 
-    def __init__(self, session_id: str) -> None:
+    def __init__(self, session_id: str, client: str = "") -> None:
         self.id = session_id
+        self.client = client
+        """The browser's address as the server saw it (for the audit log)."""
         self.outbox: asyncio.Queue[str] = asyncio.Queue(_OUTBOX_SIZE)
         self.skipped_telemetry = 0
         """Telemetry ticks not sent because the browser was behind (latest wins)."""
@@ -108,6 +113,7 @@ class ConsoleRuntime:
         self._graph: Graph | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[Any]] = set()
+        self.audit = AuditLog(settings.audit_path)
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -135,6 +141,7 @@ class ConsoleRuntime:
         self._tasks.clear()
         if self._graph is not None:
             await self._graph.close()
+        self.audit.close()
         await self.hub.close()
 
     def spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
@@ -146,9 +153,9 @@ class ConsoleRuntime:
 
     # -- sessions ------------------------------------------------------------------------------
 
-    def open_session(self) -> Session:
+    def open_session(self, client: str = "") -> Session:
         """A new browser session (a viewer until it takes control)."""
-        session = Session(f"s-{secrets.token_hex(3)}")
+        session = Session(f"s-{secrets.token_hex(3)}", client)
         self.sessions[session.id] = session
         return session
 
