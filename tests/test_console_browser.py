@@ -66,7 +66,9 @@ def cell(page: Page, field: str) -> Locator:
     return page.locator(f'{PANEL} .telemetry-table tr[data-field="{field}"] td')
 
 
-async def test_operator_session_in_the_page(browser: Browser, tmp_path: Path) -> None:
+async def test_operator_session_in_the_page(
+    browser: Browser, tmp_path: Path, artifacts: Path
+) -> None:
     with running_console(tmp_path / "flash") as (server, _emu):
         page = await open_console(browser, server)
         status = page.locator(f"{PANEL} .status")
@@ -147,7 +149,7 @@ async def test_operator_session_in_the_page(browser: Browser, tmp_path: Path) ->
         await expect(
             page.locator('#flows-table tr[data-flow="Bench.joint_angle_rad"]')
         ).to_be_visible()
-        await page.screenshot(path=str(tmp_path / "console.png"), full_page=True)
+        await page.screenshot(path=str(artifacts / "console.png"), full_page=True)
         await page.close()
 
 
@@ -176,7 +178,7 @@ async def test_takeover_tells_the_previous_operator(browser: Browser, tmp_path: 
         await bare.close()
 
 
-async def test_observer_panel_is_live(browser: Browser, tmp_path: Path) -> None:
+async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifacts: Path) -> None:
     with running_console(tmp_path / "flash") as (server, _emu):
         # A watchdog long enough that a loaded machine (Chromium, emulator, console on a few
         # cores) does not disarm the board mid-test.
@@ -244,5 +246,5 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path) -> None:
         await expect(page.locator("#Bench-obs-r_m")).to_have_value("2")
         # The sticky top bar would cover the panel's first rows in an element screenshot.
         await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
-        await observer.screenshot(path=str(tmp_path / "observer.png"))
+        await observer.screenshot(path=str(artifacts / "observer.png"))
         await page.close()

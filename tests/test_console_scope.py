@@ -294,7 +294,7 @@ def samples_of(name: str) -> str:
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
-async def test_scope_page(tmp_path: Path) -> None:
+async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
     with running_console(tmp_path / "flash") as (server, _emu):
@@ -372,7 +372,7 @@ async def test_scope_page(tmp_path: Path) -> None:
                 assert csv[0] == "time_s,Bench.position,Bench.deflection"
                 assert len(csv) > 900  # a 1 s window at the default 1 kHz
                 assert all(len(line.split(",")) == 3 for line in csv[1:])
-                await page.screenshot(path=str(tmp_path / "scope.png"))
+                await page.screenshot(path=str(artifacts / "scope.png"))
                 assert await page.evaluate(RING_CHECK) == 0
                 bench = await page.evaluate(DRAW_BENCH)
                 print("draw ms per frame, 8 channels x 60 s:", bench)
