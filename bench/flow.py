@@ -10,6 +10,7 @@ lateness of a 1 ms ticker on the same event loop (garbage collection, recorder w
 from __future__ import annotations
 
 import asyncio
+import gc
 import tempfile
 import time
 from dataclasses import fields, replace
@@ -79,6 +80,7 @@ async def _measure(
                     client.subscribe(recorder.add_frame)
             await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
             latencies.clear()
+            gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             cpu0, wall0 = time.process_time(), time.perf_counter()
             end = wall0 + seconds
@@ -86,6 +88,7 @@ async def _measure(
                 await asyncio.sleep(TICK_S)
                 worst_pause = max(worst_pause, time.perf_counter() - now - TICK_S)
             cpu1, wall1 = time.process_time(), time.perf_counter()
+            gc_after = _gc_totals()
             after = [c.counters() for c in clients]
             stats = graph.stats()
             for client in clients:
@@ -102,6 +105,7 @@ async def _measure(
         "power_terms_hz": lat.count / elapsed,
         "lost_frames": sum(a.lost - b.lost for a, b in zip(after, before, strict=True)),
         "faulted_flows": [f.name for f in stats.flows if f.faulted],
+        "gc_collections": {g: gc_after[g] - gc_before[g] for g in gc_after},
         "cpu_percent": 100.0 * (cpu1 - cpu0) / elapsed,
         "recorder": {
             "frames": recorder.frames,
@@ -110,6 +114,10 @@ async def _measure(
         if recorder is not None
         else None,
     }
+
+
+def _gc_totals() -> dict[str, int]:
+    return {f"gen{i}": s["collections"] for i, s in enumerate(gc.get_stats())}
 
 
 def run_flow_bench(
