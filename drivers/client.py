@@ -400,9 +400,9 @@ class BoardClient:
                 for _ in range(copies if attempt == 0 else 1):
                     self._send(message)
                 try:
-                    answer = await asyncio.wait_for(
-                        asyncio.shield(future), self.options.request_timeout_s
-                    )
+                    # The shield keeps the future for the next try when this one times out.
+                    async with asyncio.timeout(self.options.request_timeout_s):
+                        answer = await asyncio.shield(future)
                 except TimeoutError:
                     continue
                 self._rtt.append((time.perf_counter() - sent) * 1e6)
