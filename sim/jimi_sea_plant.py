@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Final
 
 import mujoco
 import numpy as np
@@ -49,9 +49,9 @@ from backend.robot.scenario import (
     Mount,
     Scenario,
 )
-from sim.actuator import ActuatorState, HypoSeaDrive
 from sim.errors import ScenarioError
 from sim.params import TrueParams
+from sim.sea_plant import SeaPlant
 
 #: Board names in actuator order.
 BOARD_NAMES: Final = ("Knee", "Hip")
@@ -108,7 +108,7 @@ def sea_scene_model(
     return mujoco.MjModel.from_xml_string(scene, {f"{name}.xml": robot.encode()}), robot
 
 
-class JimiSeaPlant:
+class JimiSeaPlant(SeaPlant):
     """JIMI on a mount, two HypoSEAs (Knee, Hip); implements ``sim.actuator.Plant``."""
 
     def __init__(
@@ -122,29 +122,17 @@ class JimiSeaPlant:
         self.params = params or TrueParams()
         try:
             self.scenario = Scenario(mount, stand_hip_height_m)
-            self._model, self.xml = sea_scene_model(self.params, self.scenario, physics_hz)
+            model, self.xml = sea_scene_model(self.params, self.scenario, physics_hz)
         except (RobotModelError, ValueError) as err:
             raise ScenarioError(f"cannot build the JIMI {mount.value} plant: {err}") from err
         self._desc = jimi_description(sea=self.params.hyposea, reflect_rotor=False)
+        super().__init__(model, self.params.hyposea, ROTOR_JOINTS, LINK_JOINTS)
         m = self._model
-        self._data = mujoco.MjData(m)
-        self._dt = float(m.opt.timestep)
 
         def joint(name: str) -> int:
             return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name))
 
-        links = [joint(n) for n in LINK_JOINTS]
-        rotors = [joint(n) for n in ROTOR_JOINTS]
-        # Plain int lists: indexing Python lists keeps the per-step loop cheap.
-        self._lq = [int(m.jnt_qposadr[j]) for j in links]
-        self._lv = [int(m.jnt_dofadr[j]) for j in links]
-        self._rq = [int(m.jnt_qposadr[j]) for j in rotors]
-        self._rv = [int(m.jnt_dofadr[j]) for j in rotors]
         self._base = {n: int(m.jnt_qposadr[joint(n)]) for n in self.scenario.base_joints}
-        self._drives = [HypoSeaDrive(self.params.hyposea) for _ in BOARD_NAMES]
-        self._k_t = [d.params.k_t_nm_per_a for d in self._drives]
-        self._ratio = [d.params.gear_ratio for d in self._drives]
-        self._forces = [0.0] * m.nv
         self._body = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "body"))
         self._foot_geom = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot"))
         self._foot_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "foot"))
@@ -152,85 +140,15 @@ class JimiSeaPlant:
         self._touch = int(m.sensor_adr[touch])
         self._mass = float(m.body_subtreemass[self._body])
         self._contact = np.zeros(6)
-        self._qpos: list[float] = []
-        self._qvel: list[float] = []
-        self._steps = 0
         self.home()
 
-    # ------------------------------------------------------------------ Plant protocol
-    @property
-    def dt(self) -> float:
-        """The physics step [s]."""
-        return self._dt
-
-    @property
-    def time_s(self) -> float:
-        """Simulated time since the plant was built [s]."""
-        return self._steps * self._dt
-
-    @property
-    def actuator_count(self) -> int:
-        """Two: Knee (0) and Hip (1)."""
-        return len(BOARD_NAMES)
-
-    def sense(self, index: int) -> ActuatorState:
-        """The state of actuator ``index`` (0 Knee, 1 Hip) now."""
-        d = self._drives[index]
-        return ActuatorState(
-            self._qpos[self._rq[index]],
-            self._qvel[self._rv[index]],
-            self._qpos[self._lq[index]],
-            self._qvel[self._lv[index]],
-            d.current_a,
-            d.temp_c,
-            d.v_bus_v,
-        )
-
-    def drive(self, index: int, voltage_v: float | None) -> None:
-        """Set actuator ``index``'s motor voltage for the next step; None opens the bridge."""
-        self._drives[index].set_voltage(voltage_v)
-
-    def step(self) -> None:
-        """Spring and motor forces from the state now, then one mj_step."""
-        qpos = self._qpos
-        qvel = self._qvel
-        forces = self._forces
-        dt = self._dt
-        for k, drive in enumerate(self._drives):
-            rv = self._rv[k]
-            lv = self._lv[k]
-            w_r = qvel[rv]
-            tau_e = drive.spring_torque_nm(qpos[self._rq[k]], qpos[self._lq[k]], w_r, qvel[lv])
-            i = drive.advance(w_r, dt)
-            forces[rv] = self._k_t[k] * i - tau_e / self._ratio[k]
-            forces[lv] = tau_e
-        d = self._data
-        d.qfrc_applied[:] = forces
-        mujoco.mj_step(self._model, d)
-        self._qpos = d.qpos.tolist()
-        self._qvel = d.qvel.tolist()
-        self._steps += 1
-
     # ------------------------------------------------------------------------ extras
-    @property
-    def model(self) -> Any:
-        """The MuJoCo model (read it; change it only between steps, then call ``refresh``)."""
-        return self._model
-
-    @property
-    def data(self) -> Any:
-        """The MuJoCo data (read it; after writing qpos/qvel call ``refresh``)."""
-        return self._data
-
-    def actuator(self, index: int) -> HypoSeaDrive:
-        """The electrical state of actuator ``index`` (current, temperature, bus)."""
-        return self._drives[index]
-
+    # Actuator 0 is the Knee, 1 the Hip (ROTOR_JOINTS / LINK_JOINTS order). After writing
+    # the MuJoCo data's qpos/qvel from outside, call ``refresh``.
     def refresh(self) -> None:
         """Recompute after qpos/qvel were written from outside (mj_forward, cached state)."""
         mujoco.mj_forward(self._model, self._data)
-        self._qpos = self._data.qpos.tolist()
-        self._qvel = self._data.qvel.tolist()
+        self._sync()
 
     def holding_torques(self) -> tuple[float, float]:
         """(knee, hip) joint torques that hold the present posture at rest [Nm].

@@ -1,0 +1,127 @@
+"""The MuJoCo side of every HypoSEA plant: rotors coupled to links through the spring.
+
+Each actuator is a pair of hinges in one MuJoCo model, the rotor (motor-shaft coordinates)
+and the link it drives; per step its ``HypoSeaDrive`` gives the spring torque and advances
+the motor current, and the forces go in through ``qfrc_applied`` before one ``mj_step``.
+The bench and the JIMI plants differ only in the model and in which joints pair up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+
+from backend.hyposea import HypoSeaParams
+from sim.actuator import ActuatorState, HypoSeaDrive
+from sim.errors import ScenarioError
+
+
+class SeaPlant:
+    """Rotor/link hinge pairs of a MuJoCo model driven by HypoSEA electrics (``Plant``)."""
+
+    def __init__(
+        self,
+        model: Any,
+        params: HypoSeaParams,
+        rotor_joints: Sequence[str],
+        link_joints: Sequence[str],
+    ) -> None:
+        if len(rotor_joints) != len(link_joints):
+            raise ScenarioError("every rotor joint needs its link joint")
+        self._model = model
+        self._data = mujoco.MjData(model)
+        self._dt = float(model.opt.timestep)
+
+        def joint(name: str) -> int:
+            index = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name))
+            if index < 0:
+                raise ScenarioError(f"the model has no joint {name!r}")
+            return index
+
+        rotors = [joint(n) for n in rotor_joints]
+        links = [joint(n) for n in link_joints]
+        # Plain int lists: indexing Python lists is what keeps the per-step loop cheap.
+        self._rq = [int(model.jnt_qposadr[j]) for j in rotors]
+        self._rv = [int(model.jnt_dofadr[j]) for j in rotors]
+        self._lq = [int(model.jnt_qposadr[j]) for j in links]
+        self._lv = [int(model.jnt_dofadr[j]) for j in links]
+        self._drives = [HypoSeaDrive(params) for _ in rotors]
+        self._k_t = [d.params.k_t_nm_per_a for d in self._drives]
+        self._ratio = [d.params.gear_ratio for d in self._drives]
+        self._forces = [0.0] * model.nv
+        self._qpos: list[float] = self._data.qpos.tolist()
+        self._qvel: list[float] = self._data.qvel.tolist()
+        self._steps = 0
+
+    @property
+    def dt(self) -> float:
+        """The physics step [s]."""
+        return self._dt
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since the plant was built [s]."""
+        return self._steps * self._dt
+
+    @property
+    def actuator_count(self) -> int:
+        """Number of HypoSEAs."""
+        return len(self._drives)
+
+    @property
+    def model(self) -> Any:
+        """The MuJoCo model (read it, do not change it while running)."""
+        return self._model
+
+    @property
+    def data(self) -> Any:
+        """The MuJoCo data (read it, do not change it while running)."""
+        return self._data
+
+    def actuator(self, index: int) -> HypoSeaDrive:
+        """The electrical state of actuator ``index`` (current, temperature, bus)."""
+        return self._drives[index]
+
+    def sense(self, index: int) -> ActuatorState:
+        """The state of actuator ``index`` now."""
+        d = self._drives[index]
+        return ActuatorState(
+            self._qpos[self._rq[index]],
+            self._qvel[self._rv[index]],
+            self._qpos[self._lq[index]],
+            self._qvel[self._lv[index]],
+            d.current_a,
+            d.temp_c,
+            d.v_bus_v,
+        )
+
+    def drive(self, index: int, voltage_v: float | None) -> None:
+        """Set actuator ``index``'s motor voltage for the next step; None opens the bridge."""
+        self._drives[index].set_voltage(voltage_v)
+
+    def _sync(self) -> None:
+        """Copy the state out of MuJoCo after anything moved it."""
+        self._qpos = self._data.qpos.tolist()
+        self._qvel = self._data.qvel.tolist()
+
+    def step(self) -> None:
+        """Spring and motor forces from the state now, then one mj_step for every actuator."""
+        qpos = self._qpos
+        qvel = self._qvel
+        forces = self._forces
+        dt = self._dt
+        for k, drive in enumerate(self._drives):
+            rv = self._rv[k]
+            lv = self._lv[k]
+            w_r = qvel[rv]
+            tau_e = drive.spring_torque_nm(qpos[self._rq[k]], qpos[self._lq[k]], w_r, qvel[lv])
+            i = drive.advance(w_r, dt)
+            forces[rv] = self._k_t[k] * i - tau_e / self._ratio[k]
+            forces[lv] = tau_e
+        d = self._data
+        d.qfrc_applied[:] = forces
+        mujoco.mj_step(self._model, d)
+        self._sync()
+        self._steps += 1
