@@ -211,7 +211,7 @@ def test_move_stop_and_clear(server: ConsoleServer, ws: WsClient) -> None:
     op = operator(server)
     try:
         assert op.request("move", board="Bench")["ok"]
-        assert ws.board_state(lambda b: b["frame"]["armed"])["holding"]
+        assert ws.board_state(lambda b: b["frame"]["armed"] and b["holding"])
         # STOP is everyone's: the viewer stops the operator's board.
         assert ws.request("stop", board="Bench")["ok"]
         stopped = ws.board_state(lambda b: not b["frame"]["armed"])
