@@ -14,7 +14,6 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
-from urllib.parse import urlsplit
 
 from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse
@@ -27,6 +26,7 @@ from console.auth import (
     WS_CLOSE_FORBIDDEN,
     WS_CLOSE_UNAUTHORIZED,
     presented_token,
+    same_origin,
     token_ok,
 )
 from console.config_json import config_to_json, parse_config_file
@@ -150,20 +150,12 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
             # Accept first so the browser gets the reason; a refused handshake carries none.
             await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
             return
-        if not _same_origin(ws):
+        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
             await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
             return
         await _serve_socket(runtime, ws)
 
     return app
-
-
-def _same_origin(ws: WebSocket) -> bool:
-    """False when a browser page of another site opened the socket (no Origin: not a page)."""
-    origin = ws.headers.get("origin")
-    if origin is None:
-        return True
-    return urlsplit(origin).netloc == ws.headers.get("host")
 
 
 def _error_response(err: ConsoleError) -> JSONResponse:

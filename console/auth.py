@@ -9,6 +9,7 @@ from __future__ import annotations
 import secrets
 from collections.abc import Mapping
 from typing import Final
+from urllib.parse import urlsplit
 
 TOKEN_PARAM: Final = "token"
 TOKEN_COOKIE: Final = "jimi_token"
@@ -38,3 +39,8 @@ def token_ok(presented: str | None, expected: str) -> bool:
     if not presented:
         return False
     return secrets.compare_digest(presented.encode(), expected.encode())
+
+
+def same_origin(origin: str | None, host: str | None) -> bool:
+    """False when a browser page of another site opened a websocket (no Origin: not a page)."""
+    return origin is None or urlsplit(origin).netloc == host

@@ -23,7 +23,6 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from operator import attrgetter
 from typing import Any, Final
-from urllib.parse import urlsplit
 
 import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -34,6 +33,7 @@ from console.auth import (
     WS_CLOSE_FORBIDDEN,
     WS_CLOSE_UNAUTHORIZED,
     presented_token,
+    same_origin,
     token_ok,
 )
 from console.fields import TELEMETRY_FIELDS
@@ -259,12 +259,6 @@ def _safe(read: Callable[[TelemetryFrame], float], frame: TelemetryFrame) -> flo
         return float("nan")
 
 
-def _same_origin(ws: WebSocket) -> bool:
-    """False when a page of another site opened the socket (the rule of ``/ws``)."""
-    origin = ws.headers.get("origin")
-    return origin is None or urlsplit(origin).netloc == ws.headers.get("host")
-
-
 def scope_router(runtime: ConsoleRuntime) -> APIRouter:
     """The scope's page, channel list and binary websocket (the app's token middleware
     guards the HTTP routes; the websocket checks the token itself)."""
@@ -303,7 +297,7 @@ def scope_router(runtime: ConsoleRuntime) -> APIRouter:
         if not token_ok(presented_token(ws.query_params, ws.cookies), settings.token):
             await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
             return
-        if not _same_origin(ws):
+        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
             await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
             return
         await _serve_scope(ws, ScopeConnection(runtime, catalog()))

@@ -150,6 +150,11 @@ class LocalHost:
         self.seq += 1
         self.emulator.receive(board, encode(Packet(0, self.seq, 0, message)), self.address)
 
+    def drain(self) -> None:
+        """Discard what the boards sent (a headless run that reads state, not datagrams)."""
+        for name in self.emulator.names:
+            self.emulator.outbox(name)
+
     def arm(self, board: int, config: BoardConfig) -> None:
         """Write ``config`` and MOVE; raises SimError if the board refuses to arm."""
         self.send(board, ConfigWrite(self.seq + 1, config))

@@ -29,11 +29,9 @@ from drivers.messages import (
     Heartbeat,
     InputMode,
     MsgType,
-    Packet,
     Request,
 )
-from drivers.protocol import encode
-from sim.emulator import Emulator
+from sim.emulator import Emulator, LocalHost
 from sim.errors import ScenarioError
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.params import TrueParams
@@ -42,8 +40,6 @@ from sim.scenarios import get_scenario
 Mode = Literal["hold", "sine"]
 #: The scenarios ``run_sim`` knows (the robot ones: they have a foot and a body pose).
 ROBOT_SCENARIOS: Final = ("jimi", "boom", "stand")
-#: Where the emulated host's datagrams come from (never sent anywhere: headless).
-HOST: Final = ("127.0.0.1", 9)
 #: The default +-30 rad rotor window covers the home pose but not the knee's range (17 x 2.6 rad).
 _POSITION_WINDOW: Final = 50_000_000
 #: A run blows up when a speed exceeds this [rad/s or m/s] (the rotors' no-load speed is 85).
@@ -64,34 +60,18 @@ def _board_config(mode: Mode) -> BoardConfig:
     )
 
 
-class _Host:
-    """The emulated host: numbered datagrams into each board of an Emulator."""
-
-    __slots__ = ("emulator", "seq")
-
-    def __init__(self, emulator: Emulator) -> None:
-        self.emulator = emulator
-        self.seq = 0
-
-    def send(self, board: int, message: Any) -> None:
-        self.seq += 1
-        self.emulator.receive(board, encode(Packet(0, self.seq, 0, message)), HOST)
-
-    def drain(self) -> None:
-        for name in self.emulator.names:
-            self.emulator.outbox(name)
-
-
-def arm_boards(emulator: Emulator, mode: Mode = "hold") -> None:
+def arm_boards(emulator: Emulator, mode: Mode = "hold") -> LocalHost:
     """Arm every board holding its present rotor angle: POSITION ("hold"), or SINE_BOUNCE
     about it with the default 2 rad rotor amplitude (0.12 rad at the joint) at 1 Hz ("sine").
 
     Config first (the robot's rotor window, a 10 s watchdog), then MOVE and one COMMAND.
-    Feed the watchdog with ``Heartbeat`` at least every 10 s of simulated time afterwards.
+    Feed the watchdog with ``Heartbeat`` at least every 10 s of simulated time afterwards,
+    through the returned host: its numbers must go on from the MOVE's (a new host starting
+    from 1 would have its first datagrams refused as stale).
     """
     if mode not in ("hold", "sine"):
         raise ScenarioError(f"mode must be 'hold' or 'sine', got {mode!r}")
-    host = _Host(emulator)
+    host = LocalHost(emulator)
     config = _board_config(mode)
     for k in range(len(emulator.names)):
         target = emulator.firmwares[k].loop.position
@@ -99,6 +79,7 @@ def arm_boards(emulator: Emulator, mode: Mode = "hold") -> None:
         host.send(k, Request(MsgType.MOVE, 2))
         host.send(k, Command(config.input_mode, target, 0.0, 0))
     host.drain()
+    return host
 
 
 def _robot_emulator(scenario: str, physics_hz: float) -> tuple[Emulator, JimiSeaPlant]:
@@ -134,8 +115,7 @@ def run_sim(
     if not (math.isfinite(seconds) and 0.0 < seconds <= 3600.0):
         raise ScenarioError(f"seconds must lie in (0, 3600], got {seconds!r}")
     emulator, plant = _robot_emulator(scenario, physics_hz)
-    arm_boards(emulator, mode)
-    host = _Host(emulator)
+    host = arm_boards(emulator, mode)
     steps = round(seconds / plant.dt)
     chunk = round(1.0 / plant.dt)  # one simulated second between heartbeats and drains
     step = emulator.step
@@ -252,8 +232,7 @@ def bench_sim(seconds: float = 3.0, physics_hz: float = 2000.0) -> dict[str, Any
     ``{"realtime_factor": float, "physics_hz": float, "pinocchio_us": {"p50": ..., "p99": ...}}``.
     """
     emulator, plant = _robot_emulator("jimi", physics_hz)
-    arm_boards(emulator, "hold")
-    host = _Host(emulator)
+    host = arm_boards(emulator, "hold")
     steps = round(seconds / plant.dt)
     chunk = round(1.0 / plant.dt)
     step = emulator.step
