@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import importlib
 import json
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -263,26 +264,39 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_sim(args: argparse.Namespace) -> dict[str, Any]:
+    from sim.headless import bench_sim
+
+    return bench_sim(seconds=args.seconds)
+
+
+def _bench_wire(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.wire import run_wire_bench
+
+    return run_wire_bench(
+        boards=args.boards, rate_hz=args.rate, seconds=args.seconds, host=args.host
+    )
+
+
+def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.flow import run_flow_bench
+
+    return run_flow_bench(
+        boards=args.boards, seconds=args.seconds, record=not args.no_record, host=args.host
+    )
+
+
+# Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
+BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
+    "wire": _bench_wire,
+    "flow": _bench_flow,
+    "sim": _bench_sim,
+}
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run a benchmark and print its JSON."""
-    if args.what == "sim":
-        from sim.headless import bench_sim
-
-        result = bench_sim(seconds=args.seconds)
-    elif args.what == "wire":
-        from bench.wire import run_wire_bench
-
-        result = run_wire_bench(
-            boards=args.boards, rate_hz=args.rate, seconds=args.seconds, host=args.host
-        )
-    elif args.what == "flow":
-        from bench.flow import run_flow_bench
-
-        result = run_flow_bench(
-            boards=args.boards, seconds=args.seconds, record=not args.no_record, host=args.host
-        )
-    else:  # argparse restricts the choices
-        raise UsageError(f"unknown benchmark {args.what!r}")
+    result = BENCHES[args.what](args)
     print(json.dumps(result, indent=2))
     return 0
 
@@ -334,6 +348,9 @@ def cmd_console(args: argparse.Namespace) -> int:
 
 
 # -- parser ---------------------------------------------------------------------------------
+
+# Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -402,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     power.set_defaults(run=cmd_power)
 
     bench = sub.add_parser("bench", help="measure speed; prints JSON")
-    bench.add_argument("what", choices=["wire", "flow", "sim"])
+    bench.add_argument("what", choices=sorted(BENCHES))
     bench.add_argument("--boards", type=int, default=2)
     bench.add_argument("--rate", type=float, default=2000.0, help="telemetry rate per board [Hz]")
     bench.add_argument("--seconds", type=float, default=5.0)
@@ -424,6 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="append-only log of every command (default .jimi/audit.log)",
     )
     console.set_defaults(run=cmd_console)
+
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(module_name).register(sub)
     return parser
 
 
