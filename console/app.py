@@ -1,10 +1,11 @@
 """The FastAPI app: the page, a small HTTP API, and the websocket (``create_app``).
 
-HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/api/schema`` field
-labels and limits, ``/api/boards`` boards with config and latest frame, ``/api/boards/{name}``,
-``/api/flows`` flow statistics, ``POST /api/config/check`` parses an uploaded config file.
-Everything that acts on a board goes through the websocket ``/ws`` (console/messages.py),
-where the operator seat is known.
+HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/docs`` this API's
+OpenAPI documentation (Swagger UI served from ``/static/vendor``: no CDN, works offline),
+``/api/schema`` field labels and limits, ``/api/boards`` boards with config and latest
+frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``POST /api/config/check``
+parses an uploaded config file. Everything that acts on a board goes through the websocket
+``/ws`` (console/messages.py), where the operator seat is known.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
 
 from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from console.auth import (
@@ -48,6 +50,8 @@ from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
 
 _log = logging.getLogger(__name__)
+#: Where the vendored Swagger UI is served (web_assets/vendor/swagger-ui/README.md).
+_SWAGGER = "/static/vendor/swagger-ui"
 
 
 def create_app(settings: ConsoleSettings) -> FastAPI:
@@ -87,6 +91,17 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
         """The page."""
         return FileResponse(
             settings.assets_dir / "index.html", headers={"Cache-Control": "no-store"}
+        )
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        """Swagger UI on /openapi.json, from the vendored copy (the console runs offline)."""
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="JIMI console: HTTP API",
+            swagger_js_url=f"{_SWAGGER}/swagger-ui-bundle.js",
+            swagger_css_url=f"{_SWAGGER}/swagger-ui.css",
+            swagger_favicon_url="data:,",  # the default icon is fetched from the internet
         )
 
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")

@@ -8,15 +8,18 @@ config files and the flows statistics.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import fields
 from pathlib import Path
 
 import httpx
 import pytest
+from fastapi.routing import APIRoute
+from starlette.routing import BaseRoute
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from console.app import create_app
 from console.serve import ConsoleServer
 from drivers.messages import CONFIG_LIMITS, Ack, BoardConfig, ErrorCode, MsgType
 from sim.server import EmulatorServer
@@ -91,6 +94,31 @@ def test_websocket_from_another_origin_is_refused(server: ConsoleServer) -> None
     ):
         sock.recv(timeout=3)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 4403
+
+
+def http_routes(routes: Sequence[BaseRoute]) -> set[tuple[str, str]]:
+    """(path, method) of every HTTP operation, included routers too (none has a prefix)."""
+    found = set()
+    for route in routes:
+        if isinstance(route, APIRoute):
+            found |= {(route.path, method.lower()) for method in route.methods}
+        # FastAPI 0.16x wraps an included router; older versions copied its routes in.
+        inner = getattr(route, "original_router", None)
+        if inner is not None:
+            found |= http_routes(inner.routes)
+    return found
+
+
+def test_openapi_lists_every_http_route(server: ConsoleServer, http: httpx.Client) -> None:
+    assert httpx.get(f"{server.base_url}/openapi.json", timeout=5).status_code == 401
+    paths = http.get("/openapi.json").json()["paths"]
+    app = create_app(server.settings)  # the same routes; its lifespan never runs
+    routes = http_routes(app.routes)
+    assert ("/scope", "get") in routes and ("/api/flows", "get") in routes
+    listed = {(path, method) for path, ops in paths.items() for method in ops}
+    # /docs documents the others; everything else is an operation of the API.
+    assert routes - {("/docs", "get")} == listed
+    assert {"/api/boards", "/api/boards/{name}", "/api/config/check"} <= set(paths)
 
 
 def test_schema_serves_the_firmware_limits(http: httpx.Client) -> None:

@@ -6,15 +6,28 @@ is bounded; the servers stop at the end of each test.
 
 from __future__ import annotations
 
+import asyncio
 import json
+import os
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
-from playwright.async_api import Browser, FilePayload, Locator, Page, async_playwright, expect
+from playwright.async_api import (
+    Browser,
+    FilePayload,
+    Locator,
+    Page,
+    Route,
+    async_playwright,
+    expect,
+)
 
 from console.serve import ConsoleServer
+from sim.server import EmulatorServer, LoopStats
 from tests.console_harness import TOKEN, WsClient, running_console
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -23,6 +36,9 @@ pytestmark = pytest.mark.skipif(
 )
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 PANEL = "#board-Bench"
+#: How long a live value may take to change on a loaded machine (it takes ~40 ms when idle).
+LIVE_MS = 10_000
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture
@@ -31,6 +47,26 @@ async def browser() -> AsyncIterator[Browser]:
         chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         yield chromium
         await chromium.close()
+
+
+async def probe(emu: EmulatorServer) -> dict[str, Any]:
+    """`jimi probe HOST:PORT --json` in a subprocess against the emulated board's UDP port."""
+    _, host, port = emu.endpoints[0]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "console.cli", "probe", f"{host}:{port}", "--json",
+        "--seconds", "0.2", cwd=ROOT, env=env,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(), timeout=60)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    assert proc.returncode == 0, err.decode()
+    report: dict[str, Any] = json.loads(out)
+    return report
 
 
 def board_config(server: ConsoleServer) -> dict[str, int]:
@@ -52,6 +88,69 @@ async def open_console(browser: Browser, server: ConsoleServer) -> Page:
     return page
 
 
+#: Every power term and balance of the observer panel (console/observer.py's POWER_GROUPS).
+TERMS = (
+    "p_s", "p_r_res", "p_l_ind", "p_m", "p_r", "p_fr", "p_er", "p_el", "p_e",
+    "p_fl", "p_g", "p_l", "p_ext", "total", "electrical", "rotor", "spring", "link",
+)  # fmt: skip
+
+
+async def sample_power(page: Page, seconds: float) -> list[dict[str, float]]:
+    """P_s and the Total error as the page shows them, one sample per telemetry tick."""
+    samples: list[dict[str, float]] = await page.evaluate(
+        """(ms) => new Promise((done) => {
+            const read = (key) => document.querySelector(
+                `#board-Bench tr[data-term="${key}"] td.num`).textContent.replace(/,/g, "");
+            const out = [];
+            const table = document.querySelector("#board-Bench table.power");
+            // A sample whenever the page redraws the numbers (each telemetry message).
+            const watch = new MutationObserver(() => {
+                const row = { p_s: Number(read("p_s")), total: Number(read("total")) };
+                const last = out[out.length - 1];
+                if (Number.isFinite(row.p_s) && Number.isFinite(row.total)
+                    && (!last || last.p_s !== row.p_s || last.total !== row.total)) out.push(row);
+            });
+            watch.observe(table, { subtree: true, characterData: true, childList: true });
+            setTimeout(() => { watch.disconnect(); done(out); }, ms);
+        })""",
+        seconds * 1000,
+    )
+    return samples
+
+
+#: The emulator kept real time over a window: no resync and steps this close to their deadline.
+MAX_LATE_US = 500.0
+
+
+def late_us(before: LoopStats, after: LoopStats) -> float:
+    """Mean lateness of the emulator's steps between two snapshots [us]."""
+    steps = after.steps - before.steps
+    late = after.late_mean_us * after.steps - before.late_mean_us * before.steps
+    return late / steps if steps > 0 else float("inf")
+
+
+async def realtime_power_window(page: Page, emu: EmulatorServer) -> list[dict[str, float]]:
+    """The page's power over the first 3 s window in which the emulator kept real time.
+
+    The emulated board stamps frames with the host's clock while its physics advances by
+    its fixed step; a loop that falls behind (a loaded machine) stretches the frame period
+    the observer sees, which no real board does. Such windows say nothing of the observer
+    and are not judged; a later one is (the observer's period estimate spans 0.25 s, hence
+    the margin before each window).
+    """
+    seen = []
+    for _ in range(6):
+        before = emu.stats()
+        await page.wait_for_timeout(500)
+        samples = await sample_power(page, seconds=3.0)
+        after = emu.stats()
+        late, overruns = late_us(before, after), after.overruns - before.overruns
+        if overruns == 0 and late < MAX_LATE_US:
+            return samples
+        seen.append(f"{overruns} resyncs, steps {late:.0f} us late")
+    pytest.skip(f"the emulator never kept real time for 3.5 s on this machine: {seen}")
+
+
 def button(page: Page, name: str) -> Locator:
     return page.locator(PANEL).get_by_role("button", name=name, exact=True)
 
@@ -69,14 +168,13 @@ def cell(page: Page, field: str) -> Locator:
 async def test_operator_session_in_the_page(
     browser: Browser, tmp_path: Path, artifacts: Path
 ) -> None:
-    with running_console(tmp_path / "flash") as (server, _emu):
+    with running_console(tmp_path / "flash") as (server, emu):
         page = await open_console(browser, server)
         status = page.locator(f"{PANEL} .status")
 
-        # Live telemetry: the board's time stamp moves between two looks.
+        # Live telemetry: the board's time stamp moves (polled: a loaded machine may be slow).
         first = await cell(page, "board_time_us").text_content()
-        await page.wait_for_timeout(200)
-        assert await cell(page, "board_time_us").text_content() != first
+        await expect(cell(page, "board_time_us")).not_to_have_text(first or "", timeout=LIVE_MS)
         await expect(page.locator(f"{PANEL} .counters")).to_contain_text("Telemetry [Hz]")
 
         # A viewer cannot move; taking control enables MOVE.
@@ -94,6 +192,9 @@ async def test_operator_session_in_the_page(
         await gain.fill("1")
         await button(page, "Request Cfg").click()
         await expect(gain).to_have_value("150000")
+        # Another host on the network asks the board itself: `jimi probe` over UDP.
+        probed = await probe(emu)
+        assert probed["board"] == "Bench" and probed["config"]["pos_p_gain"] == 150_000
 
         # Out of range: refused in the page, nothing sent.
         await gain.fill("200000000")
@@ -130,8 +231,7 @@ async def test_operator_session_in_the_page(
         await move.click()
         await expect(page.locator(f"{PANEL} .chips")).to_contain_text("ARMED")
         before = await cell(page, "position").text_content()
-        await page.wait_for_timeout(250)
-        assert await cell(page, "position").text_content() != before
+        await expect(cell(page, "position")).not_to_have_text(before or "", timeout=LIVE_MS)
 
         # Space is STOP: Emerg. Stop latches in the faults; Clear clears it.
         # MOVE still has the focus: Space must not click it again.
@@ -179,11 +279,14 @@ async def test_takeover_tells_the_previous_operator(browser: Browser, tmp_path: 
 
 
 async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifacts: Path) -> None:
-    with running_console(tmp_path / "flash") as (server, _emu):
+    with running_console(tmp_path / "flash") as (server, emu):
         # A watchdog long enough that a loaded machine (Chromium, emulator, console on a few
         # cores) does not disarm the board mid-test.
         setup = WsClient(server)
-        config = {**board_config(server), "watchdog_ms": 1000}
+        # And the sine of `jimi power` (console/power_run.py): 3 rad of rotor at 1.25 Hz,
+        # telemetry at 2 kHz, so that every group carries power and the bound means something.
+        config = {**board_config(server), "watchdog_ms": 1000, "bcast_period": 1}
+        config |= {"sine_amplitude": 300_000, "sine_period_ms": 800}
         assert setup.request("take_control")["ok"]
         assert setup.request("write_config", board="Bench", config=config)["ok"]
         setup.close()
@@ -247,4 +350,72 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         # The sticky top bar would cover the panel's first rows in an element screenshot.
         await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
         await observer.screenshot(path=str(artifacts / "observer.png"))
+
+        # Every term and balance shows a number, and the Total closes within step 3's bound
+        # (last: it skips when the machine is too loaded for the emulator to keep time).
+        for key in TERMS:
+            await expect(observer.locator(f'tr[data-term="{key}"] td.num')).not_to_have_text("—")
+        samples = await realtime_power_window(page, emu)
+        assert len(samples) >= 20, samples
+        mean_ps = sum(abs(s["p_s"]) for s in samples) / len(samples)
+        mean_total = sum(abs(s["total"]) for s in samples) / len(samples)
+        assert mean_ps > 0.5, samples  # the motor works: the bound means something
+        assert mean_total < 0.02 * mean_ps, (mean_total, mean_ps)
+        await page.close()
+
+
+async def test_overcurrent_fault_shows_and_clears(
+    browser: Browser, tmp_path: Path, artifacts: Path
+) -> None:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        page = await open_console(browser, server)
+        status = page.locator(f"{PANEL} .status")
+        await page.click("#take-control")
+        # Open loop at 30 % duty with a 0.5 A limit: the rotor draws about 0.8 A against
+        # friction and the spring, above the 1.25 x 0.5 A trip for longer than 2 ms.
+        await page.fill("#Bench-cfg-current_limit_ma", "500")
+        await page.fill("#Bench-cfg-pwm_offset", "3000")
+        await page.select_option("#Bench-cfg-input_mode", label="PWM")
+        await button(page, "Send Config").click()
+        await expect(status).to_have_text("Send Config: ok")
+        overcurrent = page.locator(f'{PANEL} li[data-fault="OVERCURRENT"] .lamp')
+        await expect(overcurrent).to_have_text("0")
+        await button(page, "MOVE").click()
+        await expect(overcurrent).to_have_text("1", timeout=LIVE_MS)
+        await expect(overcurrent).to_have_class("lamp on")
+        chips = page.locator(f"{PANEL} .chips")
+        await expect(chips).to_contain_text("FAULT")
+        await expect(chips).not_to_contain_text("ARMED")
+        await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
+        await page.locator(PANEL).screenshot(path=str(artifacts / "overcurrent.png"))
+        await button(page, "Clear").click()
+        await expect(status).to_have_text("Clear faults: ok")
+        await expect(overcurrent).to_have_text("0")
+        await expect(chips).not_to_contain_text("FAULT")
+        await page.close()
+
+
+async def test_api_docs_work_offline(browser: Browser, tmp_path: Path, artifacts: Path) -> None:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        page = await browser.new_page(viewport={"width": 1300, "height": 1000})
+        elsewhere: list[str] = []
+
+        async def local_only(route: Route) -> None:
+            # The console must work without the internet: any other host is refused here.
+            if route.request.url.startswith(server.base_url):
+                await route.continue_()
+            else:
+                elsewhere.append(route.request.url)
+                await route.abort()
+
+        await page.route("**/*", local_only)
+        refused = await page.goto(f"{server.base_url}/docs")
+        assert refused is not None and refused.status == 401
+        await page.goto(f"{server.base_url}/docs?token={TOKEN}")
+        operations = page.locator(".opblock-summary-path")
+        await expect(operations.filter(has_text="/api/boards/{name}")).to_be_visible()
+        for path in ("/api/schema", "/api/boards", "/api/flows", "/api/config/check"):
+            await expect(operations.filter(has_text=path).first).to_be_visible()
+        assert not elsewhere, elsewhere
+        await page.screenshot(path=str(artifacts / "api-docs.png"), full_page=True)
         await page.close()

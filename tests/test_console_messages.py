@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 
@@ -119,3 +121,16 @@ def test_operator_seat() -> None:
     seat.require("b", "MOVE")
     assert seat.release("b") == ControlChange("b", None, "b released control")
     assert [c.current for c in changes] == ["a", "b", None]
+
+
+def test_the_api_document_lists_every_websocket_message() -> None:
+    root = Path(__file__).resolve().parent.parent
+    doc = (root / "docs" / "console-api.md").read_text()
+    # A type is listed as `name` in a table, or as {"type": "name", ...} in the scope's text.
+    documented = set(re.findall(r"`([a-z_]+)`", doc) + re.findall(r'"type": "([a-z_]+)"', doc))
+    # What the server sends: every {"type": "..."} literal in the console's code.
+    source = "".join(p.read_text() for p in (root / "console").glob("*.py"))
+    sent = set(re.findall(r'"type": "([a-z_]+)"', source))
+    assert {"welcome", "telemetry", "reply", "hello"} <= sent
+    missing = (set(CLIENT_TYPES) | sent) - documented
+    assert not missing, f"docs/console-api.md does not list {sorted(missing)}"
