@@ -41,6 +41,7 @@ from console.messages import (
     ClientMessage,
     control_message,
     error_message,
+    notice_message,
     parse_client_message,
     reply_message,
     request_id_of,
@@ -192,6 +193,8 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         }
     )
     session.offer(control_message(runtime.control.operator, session.id))
+    for text in runtime.state_notices:
+        session.offer(notice_message("warning", text))
 
     async def send_loop() -> None:
         while not session.closed:

@@ -337,6 +337,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             description=description,
             observer_truth=truth,
             audit_path=Path(args.audit_log),
+            state_dir=Path(args.state_dir),
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
@@ -439,6 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--audit-log",
         default=str(Path(".jimi") / "audit.log"),
         help="append-only log of every command (default .jimi/audit.log)",
+    )
+    console.add_argument(
+        "--state-dir", default=".jimi", help="kept between starts, e.g. observer parameters"
     )
     console.set_defaults(run=cmd_console)
 

@@ -95,10 +95,14 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return {"seq": hub.command(board, InputMode[mode], pos, tau, pwm)}
         case WriteObserverParams(board=board, params=params):
             control.require(sid, "Apply observer parameters")
-            return write_params(runtime, board, params)
+            result = write_params(runtime, board, params)
+            await runtime.save_beliefs()  # a new belief survives a restart
+            return result
         case UseEmulatorTruth(board=board):
             control.require(sid, "Use emulator truth")
-            return use_truth(runtime, board)
+            result = use_truth(runtime, board)
+            await runtime.save_beliefs()
+            return result
         case ObserverMode(board=board, mode=mode, q_e=q_e, torque_nm=tau):
             control.require(sid, "Observer mode")
             return observer_mode(runtime, board, mode, q_e=q_e, torque_nm=tau)

@@ -25,6 +25,7 @@ from console.control import ControlChange, OperatorControl
 from console.errors import ConsoleError
 from console.flows import ConsoleFlows
 from console.messages import control_message, notice_message
+from console.state_store import StateStore
 from drivers.client import ClientOptions
 
 _log = logging.getLogger(__name__)
@@ -57,6 +58,8 @@ class ConsoleSettings:
     observer_truth: tuple[ObserverParams, ...] = ()
     """The embedded emulator's truth as observer parameters, one per endpoint (same order);
     empty for real boards. Enables the observer panel's "use emulator truth"."""
+    state_dir: Path | None = None
+    """Where the observer's beliefs are kept between starts (None: not kept)."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:
@@ -114,6 +117,11 @@ class ConsoleRuntime:
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[Any]] = set()
         self.audit = AuditLog(settings.audit_path)
+        self.store = StateStore(settings.state_dir) if settings.state_dir else None
+        self.state_notices: list[str] = []
+        """Problems met loading the saved state, told to every page that connects."""
+        self._saved: dict[str, ObserverParams] = {}
+        self._save_lock = asyncio.Lock()
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -124,7 +132,9 @@ class ConsoleRuntime:
         self._graph.start()
         if self.settings.observer_truth:
             self.truth = dict(zip(self.hub.names, self.settings.observer_truth, strict=True))
-        self.flows = ConsoleFlows(self._graph, self.hub.names, hub=self.hub)
+        self.flows = ConsoleFlows(
+            self._graph, self.hub.names, beliefs=self._load_beliefs(), hub=self.hub
+        )
         loop = asyncio.get_running_loop()
         for name in self.hub.names:
             self._tasks.append(loop.create_task(self._feed(name), name=f"feed {name}"))
@@ -143,6 +153,39 @@ class ConsoleRuntime:
             await self._graph.close()
         self.audit.close()
         await self.hub.close()
+
+    # -- saved state ---------------------------------------------------------------------------
+
+    def _load_beliefs(self) -> dict[str, ObserverParams]:
+        """The saved beliefs of the boards found (others are kept in the file, not used)."""
+        if self.store is None:
+            return {}
+        loaded = self.store.load()
+        for problem in loaded.problems:
+            kept = f"using {loaded.source.name}" if loaded.source else "using the defaults"
+            text = f"saved observer parameters refused: {problem}; {kept}"
+            _log.warning("%s", text)
+            self.state_notices.append(text)
+        self._saved = dict(loaded.beliefs)
+        return {name: p for name, p in loaded.beliefs.items() if name in self.hub.names}
+
+    async def save_beliefs(self) -> None:
+        """Store every board's present belief; a failure is told to the pages, not raised
+        (the belief is in use either way)."""
+        if self.store is None or self.flows is None:
+            return
+        flows = self.flows
+        async with self._save_lock:
+            beliefs = {**self._saved, **{n: flows.params(n) for n in self.hub.names}}
+            try:
+                await asyncio.to_thread(self.store.save, beliefs)
+            except OSError as err:
+                _log.warning("observer parameters not saved: %s", err)
+                self.broadcast(
+                    notice_message("error", f"observer parameters in use but not saved: {err}")
+                )
+                return
+            self._saved = beliefs
 
     def spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
         """Run ``coro`` in the background, keeping a reference until it ends."""
