@@ -4,14 +4,21 @@
 raise ``ConsoleError`` with the board's own error code and field when the board refuses
 (source ``board``), or ``BOARD_TIMEOUT`` when it stays silent, so the page can show exactly
 what the board said. It knows nothing about who is allowed to do what (``control.py``).
+
+``watch`` keeps each board's online state: a board is online while its telemetry arrives
+or, when it sends none (Enable Bcast off), while it answers an identity request. A board
+that went quiet is asked again every second, so that one coming back (or one that was
+off when the console started) is picked up without a restart.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
-from collections.abc import Awaitable
+import time
+from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass
-from typing import Any, TypeVar
+from typing import Any, Final, TypeVar
 
 from console.config_json import config_to_json
 from console.errors import ConsoleError, UnknownBoardError
@@ -23,6 +30,12 @@ from drivers.messages import BoardConfig, ErrorCode, InputMode, MotorState
 
 _log = logging.getLogger(__name__)
 T = TypeVar("T")
+
+#: A board heard from (telemetry or an answer) within this long is online [s].
+OFFLINE_AFTER_S: Final = 1.0
+#: How often ``watch`` looks, and how often a quiet board is asked who it is [s].
+_WATCH_PERIOD_S: Final = 0.25
+_PROBE_EVERY_S: Final = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +60,9 @@ class BoardHub:
         self._network: BoardNetwork | None = None
         self._clients: dict[str, BoardClient] = {}
         self._online: dict[str, bool] = {}
+        self._answered: dict[str, float] = {}
+        """When each board last answered a request (monotonic seconds)."""
+        self._probed: dict[str, float] = {}
 
     # -- lifetime ----------------------------------------------------------------------------
 
@@ -58,6 +74,8 @@ class BoardHub:
         found = {(b.host, b.port) for b in await discover(self._network, candidates, retries=2)}
         for endpoint in self._endpoints:
             client = self._network.board(endpoint.host, endpoint.port, options=self._options)
+            # Discovery made the client with its own short timeouts: ours from now on.
+            client.options = self._options
             online = (client.address[0], endpoint.port) in found
             name = client.name if online else f"{endpoint.host}:{endpoint.port}"
             # Two boards may share a name (two benches called "Bench"): keep names unique.
@@ -67,6 +85,7 @@ class BoardHub:
             client.name = name
             self._clients[name] = client
             self._online[name] = online
+            self._answered[name] = time.monotonic() if online else -1e9
             if not online:
                 _log.warning("board at %s:%d did not answer", endpoint.host, endpoint.port)
             client.start()
@@ -76,6 +95,55 @@ class BoardHub:
                     await client.request_config()
                 except DriverError as err:
                     _log.warning("config request to %s failed: %s", name, err)
+
+    async def watch(self, changed: Callable[[str, bool], None]) -> None:
+        """Keep every board's online state (runs until cancelled).
+
+        ``changed(name, online)`` is called on each change; a board that comes back has
+        been asked for its config first, so the page can show what it holds.
+        """
+        while True:
+            await asyncio.sleep(_WATCH_PERIOD_S)
+            names = list(self._clients)
+            alive = await asyncio.gather(*(self._alive(n) for n in names))
+            for name, online in zip(names, alive, strict=True):
+                if online == self._online[name]:
+                    continue
+                client = self._clients[name]
+                if online:
+                    try:
+                        await client.request_config()
+                    except DriverError as err:
+                        _log.warning("config request to %s failed: %s", name, err)
+                elif client.holding:
+                    client.release()  # the board forgot us, or is not there to hold
+                self._online[name] = online
+                changed(name, online)
+
+    async def _alive(self, name: str) -> bool:
+        """Heard from recently, or answers an identity request now (at most once a second)."""
+        client, now = self._clients[name], time.monotonic()
+        latest = client.latest
+        if latest is not None:
+            frame_age_s = (client.network.now_us() - latest.host_time_us) * 1e-6
+            if frame_age_s < OFFLINE_AFTER_S:
+                return True
+        if now - self._answered[name] < OFFLINE_AFTER_S:
+            return True
+        if now - self._probed.get(name, -1e9) < _PROBE_EVERY_S:
+            return self._online[name]
+        self._probed[name] = now
+        try:
+            await client.request_info()
+        except DriverError:
+            return False
+        self._answered[name] = time.monotonic()
+        return True
+
+    def online(self, name: str) -> bool:
+        """Whether board ``name`` was heard from lately (see ``watch``)."""
+        self.client(name)
+        return self._online[name]
 
     async def close(self) -> None:
         """Stop heartbeats and close the socket."""

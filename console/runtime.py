@@ -20,7 +20,8 @@ from typing import Any
 from backend.dataflow import Graph
 from backend.observer import ObserverParams
 from console.audit import AuditLog
-from console.boards import BoardEndpoint, BoardHub
+from console.boards import OFFLINE_AFTER_S, BoardEndpoint, BoardHub
+from console.config_json import config_to_json
 from console.control import ControlChange, OperatorControl
 from console.errors import ConsoleError
 from console.flows import ConsoleFlows
@@ -139,6 +140,7 @@ class ConsoleRuntime:
         for name in self.hub.names:
             self._tasks.append(loop.create_task(self._feed(name), name=f"feed {name}"))
         self._tasks.append(loop.create_task(self._broadcast(), name="broadcast"))
+        self._tasks.append(loop.create_task(self.hub.watch(self._online_changed), name="watch"))
 
     async def stop(self) -> None:
         """Release the boards, stop the tasks, close graph and socket."""
@@ -231,6 +233,22 @@ class ConsoleRuntime:
                 )
             )
 
+    def _online_changed(self, board: str, online: bool) -> None:
+        """Tell every page that ``board`` went quiet or is back (with what it holds)."""
+        if online:
+            config = self.hub.client(board).config
+            if config is not None:
+                self.broadcast({"type": "config", "board": board, "config": config_to_json(config)})
+            self.broadcast(notice_message("info", f"{board} answers again: back online"))
+        else:
+            self.broadcast(
+                notice_message(
+                    "warning",
+                    f"{board} is offline: nothing heard for {OFFLINE_AFTER_S:.0f} s "
+                    "(asking again every second)",
+                )
+            )
+
     # -- data ----------------------------------------------------------------------------------
 
     async def _feed(self, name: str) -> None:
@@ -260,6 +278,7 @@ class ConsoleRuntime:
                     "telemetry_hz": self.flows.telemetry_hz(name),
                 },
                 "holding": client.holding,
+                "online": self.hub.online(name),
                 "age_ms": None if age_ms is None else round(age_ms, 1),
             }
         return {"type": "telemetry", "boards": boards}

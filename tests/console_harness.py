@@ -23,6 +23,7 @@ from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from drivers.messages import Message, MsgType, Packet, Request
 from drivers.protocol import decode, encode
+from sim.link import LinkSpec, LossyLink
 from sim.server import EmulatorServer
 
 TOKEN = "test-token-0123456789"
@@ -38,6 +39,20 @@ def running_console(
         settings.setdefault("observer_truth", emulator_truth(emu))
         with ConsoleServer(ConsoleSettings(endpoints, TOKEN, **settings), port=0) as server:
             yield server, emu
+
+
+@contextmanager
+def linked_console(
+    flash_dir: Path, **settings: Any
+) -> Iterator[tuple[ConsoleServer, EmulatorServer, LossyLink]]:
+    """As ``running_console``, with a (clean) lossy link between console and board, whose
+    ``blackout`` silences the board."""
+    with EmulatorServer(scenario="bench", host="127.0.0.1", port=0, flash_dir=flash_dir) as emu:
+        boards = [(host, port) for _, host, port in emu.endpoints]
+        with LossyLink(LinkSpec(), boards) as link:
+            endpoints = tuple(BoardEndpoint(host, port) for host, port in link.endpoints)
+            with ConsoleServer(ConsoleSettings(endpoints, TOKEN, **settings), port=0) as server:
+                yield server, emu, link
 
 
 class WsClient:

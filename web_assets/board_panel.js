@@ -87,7 +87,7 @@ export class BoardPanel {
       h("dl", { class: "identity" },
         h("dt", {}, "IP address"), h("dd", { class: "num" }, `${board.host}:${board.port}`),
         h("dt", {}, "Board name"), h("dd", {}, this.name),
-        h("dt", {}, "Firmware"), h("dd", { class: "num" }, board.firmware_version ?? "no answer")),
+        h("dt", {}, "Firmware"), this.firmware = h("dd", { class: "num firmware" }, board.firmware_version ?? "no answer")),
       h("div", { class: "cfg-grid header-fields" }, header.map((f) => this.form.row(f)),
         h("label", { class: "cfg-row" }, h("span", { class: "cfg-label" }, "HypoSEA Pos. [counts]"),
           this.cells.get("hyposea_pos"))),
@@ -185,6 +185,10 @@ export class BoardPanel {
         lamp.classList.toggle("on", on);
       }
     }
+    if (state.online !== this.online) {
+      this.setOnline(state.online);
+      this.online = state.online;
+    }
     this.renderChips(frame, state);
     for (const [key, cell] of this.derivedCells) {
       const value = state.derived[key];
@@ -194,7 +198,21 @@ export class BoardPanel {
     this.observer.update(state);
   }
 
+  /** The board went quiet or came back: back, it may be another firmware (or the first answer). */
+  async setOnline(online) {
+    this.el.classList.toggle("offline", !online);
+    if (!online || this.online === undefined) return;
+    const reply = await fetch(`/api/boards/${encodeURIComponent(this.name)}`).then((r) => r.json()).catch(() => null);
+    if (reply?.firmware_version !== undefined) setText(this.firmware, reply.firmware_version ?? "no answer");
+  }
+
   renderChips(frame, state) {
+    if (state.online === false) {
+      // Nothing heard for a second: whatever the last frame said is not the board's state now.
+      this.chips.dataset.key = "offline";
+      this.chips.replaceChildren(h("span", { class: "chip fault offline" }, "OFFLINE"));
+      return;
+    }
     if (!frame) {
       this.chips.replaceChildren(h("span", { class: "chip fault" }, "NO TELEMETRY"));
       return;

@@ -1,0 +1,64 @@
+"""Boards that stop answering are shown offline and picked up again when they answer, with
+no console restart: a board silenced by a blackout of its link, and an emulator stopped and
+started again on the same port."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from console.boards import BoardEndpoint
+from console.runtime import ConsoleSettings
+from console.serve import ConsoleServer
+from sim.server import EmulatorServer
+from tests.console_harness import TOKEN, WsClient, linked_console
+
+#: Generous bounds for a loaded machine (offline shows after ~1 s, pickup takes ~1 s).
+WAIT_S = 15.0
+
+
+def test_a_silenced_board_goes_offline_and_comes_back(tmp_path: Path) -> None:
+    with linked_console(tmp_path / "flash") as (server, _emu, link):
+        ws = WsClient(server)
+        try:
+            seq = ws.board_state(lambda b: b["online"])["frame"]["seq"]
+            link.blackout(True)
+            ws.wait(lambda m: m["type"] == "notice" and "Bench is offline" in m["message"], WAIT_S)
+            state = ws.board_state(lambda b: not b["online"])
+            assert state["age_ms"] > 900
+            link.blackout(False)
+            ws.wait(lambda m: m["type"] == "notice" and "back online" in m["message"], WAIT_S)
+            # Telemetry flows again: newer frames than before the blackout, and fresh.
+            back = ws.board_state(lambda b: b["online"] and b["age_ms"] < 200, timeout=WAIT_S)
+            assert back["frame"]["seq"] > seq
+        finally:
+            ws.close()
+
+
+def test_a_restarted_emulator_is_picked_up_again(tmp_path: Path) -> None:
+    flash = tmp_path / "flash"
+    first = EmulatorServer(scenario="bench", host="127.0.0.1", port=0, flash_dir=flash)
+    first.start()
+    _, host, port = first.endpoints[0]
+    settings = ConsoleSettings((BoardEndpoint(host, port),), TOKEN)
+    try:
+        with ConsoleServer(settings, port=0) as server:
+            ws = WsClient(server)
+            try:
+                assert ws.board_state(lambda b: b["online"])["frame"] is not None
+                first.stop()
+                state = ws.board_state(lambda b: not b["online"], timeout=WAIT_S)
+                boards = ws.request("ping")  # the console itself carries on
+                assert boards["ok"] and state["frame"] is not None
+                with EmulatorServer(scenario="bench", host=host, port=port, flash_dir=flash):
+                    config = ws.wait(lambda m: m["type"] == "config", WAIT_S)
+                    assert config["board"] == "Bench"
+                    ws.board_state(lambda b: b["online"], timeout=WAIT_S)
+                    # Fresh telemetry from the new board. Its sequence numbers start at 1
+                    # again, and the driver takes them for late frames until they pass the
+                    # old board's last one (a jump back of more than 10,000 is a reboot), so
+                    # this takes about as long as the first board ran (~2 s here).
+                    ws.board_state(lambda b: b["age_ms"] < 200, timeout=WAIT_S)
+            finally:
+                ws.close()
+    finally:
+        first.stop()
