@@ -432,7 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument(
         "--boards", nargs="+", metavar="HOST:PORT", help="real boards instead of the emulator"
     )
-    console.add_argument("--scenario", default="bench", help="emulator scenario (default bench)")
+    console.add_argument(
+        "--scenario", default="jimi", help="emulator scenario (default jimi: Knee and Hip)"
+    )
     console.add_argument("--host", default="127.0.0.1", help="HTTP address (default 127.0.0.1)")
     console.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
     console.add_argument("--flash-dir", help="emulated boards' flash (default .jimi/flash)")

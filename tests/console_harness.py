@@ -31,10 +31,11 @@ TOKEN = "test-token-0123456789"
 
 @contextmanager
 def running_console(
-    flash_dir: Path, **settings: Any
+    flash_dir: Path, scenario: str = "bench", **settings: Any
 ) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
-    """An emulated bench board and a console serving it, stopped on exit."""
-    with EmulatorServer(scenario="bench", host="127.0.0.1", port=0, flash_dir=flash_dir) as emu:
+    """The emulated boards of ``scenario`` (one bench board by default) and a console
+    serving them, stopped on exit."""
+    with EmulatorServer(scenario=scenario, host="127.0.0.1", port=0, flash_dir=flash_dir) as emu:
         endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
         settings.setdefault("observer_truth", emulator_truth(emu))
         with ConsoleServer(ConsoleSettings(endpoints, TOKEN, **settings), port=0) as server:

@@ -28,7 +28,7 @@ from playwright.async_api import (
 
 from console.serve import ConsoleServer
 from sim.server import EmulatorServer, LoopStats
-from tests.console_harness import TOKEN, WsClient, running_console
+from tests.console_harness import TOKEN, WsClient, linked_console, running_console
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.skipif(
@@ -77,13 +77,13 @@ def board_config(server: ConsoleServer) -> dict[str, int]:
     return config
 
 
-async def open_console(browser: Browser, server: ConsoleServer) -> Page:
+async def open_console(browser: Browser, server: ConsoleServer, board: str = "Bench") -> Page:
     page = await browser.new_page(viewport={"width": 1500, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda err: errors.append(str(err)))
     await page.goto(server.url)
     await expect(page.locator("#link-state")).to_have_text("live", timeout=5000)
-    await expect(page.locator(f"{PANEL} .board-name")).to_have_text("Bench")
+    await expect(page.locator(f"#board-{board} .board-name")).to_have_text(board)
     assert not errors, errors
     return page
 
@@ -418,4 +418,63 @@ async def test_api_docs_work_offline(browser: Browser, tmp_path: Path, artifacts
             await expect(operations.filter(has_text=path).first).to_be_visible()
         assert not elsewhere, elsewhere
         await page.screenshot(path=str(artifacts / "api-docs.png"), full_page=True)
+        await page.close()
+
+
+async def test_jimi_scenario_shows_knee_and_hip(
+    browser: Browser, tmp_path: Path, artifacts: Path
+) -> None:
+    with running_console(tmp_path / "flash", scenario="jimi") as (server, _emu):
+        setup = WsClient(server)  # watchdogs a loaded machine cannot starve (as above)
+        assert setup.request("take_control")["ok"]
+        for name in ("Knee", "Hip"):
+            config = setup.request("request_config", board=name)["result"]["config"]
+            reply = setup.request(
+                "write_config", board=name, config={**config, "watchdog_ms": 1000}
+            )
+            assert reply["ok"], reply
+        setup.close()
+        page = await open_console(browser, server, "Knee")
+        panels = {name: page.locator(f"#board-{name}") for name in ("Knee", "Hip")}
+        for name, panel in panels.items():
+            await expect(panel.locator(".board-name")).to_have_text(name)
+            stamp = panel.locator('.telemetry-table tr[data-field="board_time_us"] td')
+            first = await stamp.text_content()
+            await expect(stamp).not_to_have_text(first or "", timeout=LIVE_MS)
+            # The observer runs per actuator; there is no single-link truth on the leg.
+            observer = panel.locator("section.observer")
+            estimate = observer.locator('tr[data-estimate="q_l"] td.num')
+            await expect(estimate).not_to_have_text("—", timeout=LIVE_MS)
+            await expect(observer.locator(".model-note")).to_contain_text("single pendulum")
+            await expect(panel.get_by_role("button", name="Use emulator truth")).to_be_hidden()
+        await page.click("#take-control")
+        for panel in panels.values():
+            await panel.locator("button.move").click()
+            await expect(panel.locator(".chips")).to_contain_text("ARMED")
+        await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
+        await page.screenshot(path=str(artifacts / "jimi.png"), full_page=True)
+        await page.click("#stop-all")
+        await expect(page.locator("#notices")).to_contain_text("STOP sent to Knee, Hip")
+        for panel in panels.values():
+            await expect(panel.locator('li[data-fault="EMERGENCY_STOP"] .lamp')).to_have_text("1")
+            await expect(panel.locator(".chips")).not_to_contain_text("ARMED")
+        await page.close()
+
+
+async def test_offline_board_in_the_page(browser: Browser, tmp_path: Path, artifacts: Path) -> None:
+    with linked_console(tmp_path / "flash") as (server, _emu, link):
+        page = await open_console(browser, server)
+        chips = page.locator(f"{PANEL} .chips")
+        await expect(chips).not_to_contain_text("OFFLINE")
+        link.blackout(True)
+        await expect(chips).to_have_text("OFFLINE", timeout=LIVE_MS)
+        await expect(page.locator("#notices")).to_contain_text("Bench is offline")
+        await expect(page.locator(PANEL)).to_have_class("board card offline")
+        await page.screenshot(path=str(artifacts / "offline.png"))
+        link.blackout(False)
+        await expect(chips).not_to_contain_text("OFFLINE", timeout=LIVE_MS)
+        await expect(page.locator("#notices")).to_contain_text("Bench answers again")
+        stamp = cell(page, "board_time_us")
+        first = await stamp.text_content()
+        await expect(stamp).not_to_have_text(first or "", timeout=LIVE_MS)
         await page.close()

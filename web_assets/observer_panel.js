@@ -112,7 +112,10 @@ export class ObserverPanel {
     return h("div", {},
       h("div", { class: "power-head" }, h("h3", {}, "Power [W]"), h("div", { class: "spacer" }),
         this.scaleText, h("label", { class: "muted" }, "scale ", this.scale)),
-      h("table", { class: "power" }, groups, errors));
+      h("table", { class: "power" }, groups, errors),
+      h("p", { class: "muted model-note" },
+        "The observer's link is a single pendulum on the actuator (the bench). On JIMI's leg the "
+        + "links are coupled, so the Link and Total errors also carry what that model leaves out."));
   }
 
   barRow(term, cls = "") {
