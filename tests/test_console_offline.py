@@ -4,6 +4,7 @@ started again on the same port."""
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 from console.boards import BoardEndpoint
@@ -62,3 +63,24 @@ def test_a_restarted_emulator_is_picked_up_again(tmp_path: Path) -> None:
                 ws.close()
     finally:
         first.stop()
+
+
+def test_a_board_off_at_start_is_picked_up_when_it_answers(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]  # free now; nobody listens on it below until started
+    settings = ConsoleSettings((BoardEndpoint("127.0.0.1", port),), TOKEN)
+    with ConsoleServer(settings, port=0) as server:
+        ws = WsClient(server)
+        try:
+            name = f"127.0.0.1:{port}"  # never answered: named by its address
+            (board,) = ws.welcome["boards"]
+            assert board["name"] == name and not board["online"] and board["config"] is None
+            flash = tmp_path / "flash"
+            with EmulatorServer(scenario="bench", host="127.0.0.1", port=port, flash_dir=flash):
+                config = ws.wait(lambda m: m["type"] == "config", WAIT_S)
+                assert config["board"] == name and config["config"]["bcast_period"] > 0
+                state = ws.board_state(lambda b: b["online"], board=name, timeout=WAIT_S)
+                assert state["frame"]["values"]["v_supply_mv"] > 20_000
+        finally:
+            ws.close()
