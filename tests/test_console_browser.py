@@ -314,7 +314,7 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         # The bars move: the supply bar's width changes between two looks.
         bar = observer.locator('tr[data-term="p_s"] .fill')
         widths = set()
-        for _ in range(30):  # at most 3 s on a loaded machine; 0.3 s when it is not
+        for _ in range(LIVE_MS // 100):  # 0.3 s when the machine is idle
             widths.add(await bar.evaluate("el => el.style.width"))
             if len(widths) > 2:
                 break
