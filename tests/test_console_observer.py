@@ -89,7 +89,11 @@ def test_estimates_and_power_terms_arrive_with_every_field(server: ConsoleServer
         ws.close()
     with httpx.Client(base_url=server.base_url, params={"token": TOKEN}, timeout=5) as http:
         flows = {f["name"]: f for f in http.get("/api/flows").json()["flows"]}
-        assert flows["Bench.observer"]["rate_hz"] > 500 and flows["Bench.observer"]["errors"] == 0
+        # Inline on every frame (not at the page's 25 Hz): as many runs as frames pushed,
+        # counted rather than timed, so a loaded machine does not change the answer.
+        frames, runs = flows["Bench.telemetry"]["runs"], flows["Bench.observer"]["runs"]
+        assert frames > 100 and frames - 2 <= runs <= frames, (frames, runs)
+        assert flows["Bench.observer"]["errors"] == 0
         assert flows["Bench.observer"]["trigger"] == "on(Bench.telemetry)"
         assert flows["Bench.power"]["kind"] == "lazy" and flows["Bench.power"]["runs"] > 0
         assert flows["Bench.observer_params"]["kind"] == "source"
