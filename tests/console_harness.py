@@ -24,9 +24,28 @@ from console.serve import ConsoleServer
 from drivers.messages import Message, MsgType, Packet, Request
 from drivers.protocol import decode, encode
 from sim.link import LinkSpec, LossyLink
-from sim.server import EmulatorServer
+from sim.server import EmulatorServer, LoopStats
 
 TOKEN = "test-token-0123456789"
+#: The emulator kept real time over a window: no resync, and steps this close to their deadline.
+MAX_LATE_US = 500.0
+
+
+def real_time_kept(before: LoopStats, after: LoopStats) -> str | None:
+    """None when the emulator kept real time between two snapshots of its loop, else how not.
+
+    The emulated board stamps frames with the host's clock while its physics advances by a
+    fixed step; a loop that falls behind (a loaded machine) stretches the frame period the
+    observer sees, which no real board does. Power-balance figures of such a window say
+    nothing about the observer.
+    """
+    steps = after.steps - before.steps
+    late_sum = after.late_mean_us * after.steps - before.late_mean_us * before.steps
+    late_us = late_sum / steps if steps > 0 else float("inf")
+    resyncs = after.overruns - before.overruns
+    if resyncs == 0 and late_us < MAX_LATE_US:
+        return None
+    return f"{resyncs} resyncs, steps {late_us:.0f} us late on average"
 
 
 @contextmanager

@@ -27,8 +27,14 @@ from playwright.async_api import (
 )
 
 from console.serve import ConsoleServer
-from sim.server import EmulatorServer, LoopStats
-from tests.console_harness import TOKEN, WsClient, linked_console, running_console
+from sim.server import EmulatorServer
+from tests.console_harness import (
+    TOKEN,
+    WsClient,
+    linked_console,
+    real_time_kept,
+    running_console,
+)
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.skipif(
@@ -118,36 +124,19 @@ async def sample_power(page: Page, seconds: float) -> list[dict[str, float]]:
     return samples
 
 
-#: The emulator kept real time over a window: no resync and steps this close to their deadline.
-MAX_LATE_US = 500.0
-
-
-def late_us(before: LoopStats, after: LoopStats) -> float:
-    """Mean lateness of the emulator's steps between two snapshots [us]."""
-    steps = after.steps - before.steps
-    late = after.late_mean_us * after.steps - before.late_mean_us * before.steps
-    return late / steps if steps > 0 else float("inf")
-
-
 async def realtime_power_window(page: Page, emu: EmulatorServer) -> list[dict[str, float]]:
-    """The page's power over the first 3 s window in which the emulator kept real time.
-
-    The emulated board stamps frames with the host's clock while its physics advances by
-    its fixed step; a loop that falls behind (a loaded machine) stretches the frame period
-    the observer sees, which no real board does. Such windows say nothing of the observer
-    and are not judged; a later one is (the observer's period estimate spans 0.25 s, hence
-    the margin before each window).
-    """
+    """The page's power over the first 3 s window in which the emulator kept real time
+    (``real_time_kept``); the observer's period estimate spans 0.25 s, hence the margin
+    before each window."""
     seen = []
     for _ in range(6):
         before = emu.stats()
         await page.wait_for_timeout(500)
         samples = await sample_power(page, seconds=3.0)
-        after = emu.stats()
-        late, overruns = late_us(before, after), after.overruns - before.overruns
-        if overruns == 0 and late < MAX_LATE_US:
+        late = real_time_kept(before, emu.stats())
+        if late is None:
             return samples
-        seen.append(f"{overruns} resyncs, steps {late:.0f} us late")
+        seen.append(late)
     pytest.skip(f"the emulator never kept real time for 3.5 s on this machine: {seen}")
 
 

@@ -21,7 +21,7 @@ from console.serve import ConsoleServer
 from drivers.client import TelemetryFrame
 from drivers.messages import BoardConfig, Telemetry
 from sim.server import EmulatorServer
-from tests.console_harness import TOKEN, WsClient, running_console
+from tests.console_harness import TOKEN, WsClient, real_time_kept, running_console
 
 #: A watchdog long enough that a loaded test machine does not disarm the board mid-run.
 CONFIG = {f.name: getattr(BoardConfig(), f.name) for f in fields(BoardConfig)} | {
@@ -101,14 +101,32 @@ def test_estimates_and_power_terms_arrive_with_every_field(server: ConsoleServer
         assert [p["key"] for p in schema["params"]] == list(ObserverParams().as_dict())
 
 
-def test_balance_closes_with_the_emulator_truth(op: WsClient) -> None:
+def real_time_balance(client: WsClient, emu: EmulatorServer, seconds: float) -> tuple[float, float]:
+    """``balance`` over the first window in which the emulator kept real time (see
+    ``real_time_kept``: other windows say nothing about the observer); skips if none did."""
+    seen = []
+    for _ in range(5):
+        before = emu.stats()
+        time.sleep(0.3)  # the observer's period estimate spans 0.25 s
+        result = balance(client, seconds)
+        late = real_time_kept(before, emu.stats())
+        if late is None:
+            return result
+        seen.append(late)
+    pytest.skip(f"the emulator never kept real time on this machine: {seen}")
+
+
+def test_balance_closes_with_the_emulator_truth(
+    op: WsClient, console: tuple[ConsoleServer, EmulatorServer]
+) -> None:
+    emu = console[1]
     assert op.request("use_emulator_truth", board="Bench")["ok"]
     assert op.request("move", board="Bench")["ok"]
     sent = op.request("observer_mode", board="Bench", mode="sine_bounce")
     assert sent["ok"] and sent["result"]["mode"] == "SINE_BOUNCE", sent
     op.board_state(lambda b: b["frame"]["mode"] == "SINE_BOUNCE")
     time.sleep(1.0)  # the filter settles, the sine is under way
-    truth_error, mean_p_s = balance(op, 2.0)
+    truth_error, mean_p_s = real_time_balance(op, emu, 2.0)
     # docs/power-balance.md: 1.6 % at 2 kHz over every frame; page-rate samples are noisier.
     assert mean_p_s > 0.05, mean_p_s  # it moves: about 0.3 W at 2 rad, 1 Hz
     assert truth_error < 0.10, truth_error
