@@ -467,3 +467,21 @@ async def test_offline_board_in_the_page(browser: Browser, tmp_path: Path, artif
         first = await stamp.text_content()
         await expect(stamp).not_to_have_text(first or "", timeout=LIVE_MS)
         await page.close()
+
+
+async def test_observer_parameters_applied_in_the_page_survive_a_restart(
+    browser: Browser, tmp_path: Path
+) -> None:
+    state = tmp_path / "state"
+    with running_console(tmp_path / "flash", state_dir=state) as (server, _emu):
+        page = await open_console(browser, server)
+        await page.click("#take-control")
+        await page.fill("#Bench-obs-r_m", "1.75")
+        await button(page, "Apply").click()
+        await expect(page.locator(f"{PANEL} .status")).to_have_text("Apply observer parameters: ok")
+        await page.close()
+    with running_console(tmp_path / "flash", state_dir=state) as (server, _emu):
+        page = await open_console(browser, server)  # a new console, a new token
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("1.75")
+        await expect(page.locator("#Bench-obs-k_e")).to_have_value("10000")  # the rest kept
+        await page.close()

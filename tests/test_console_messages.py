@@ -134,3 +134,12 @@ def test_the_api_document_lists_every_websocket_message() -> None:
     assert {"welcome", "telemetry", "reply", "hello"} <= sent
     missing = (set(CLIENT_TYPES) | sent) - documented
     assert not missing, f"docs/console-api.md does not list {sorted(missing)}"
+
+
+def test_jimi_console_defaults_to_the_robot_scenario() -> None:
+    from console.cli import build_parser
+
+    args = build_parser().parse_args(["console"])
+    assert (args.scenario, args.boards, args.host, args.port) == ("jimi", None, "127.0.0.1", 8000)
+    assert args.state_dir == ".jimi"
+    assert build_parser().parse_args(["console", "--scenario", "bench"]).scenario == "bench"
