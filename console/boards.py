@@ -104,21 +104,27 @@ class BoardHub:
         """
         while True:
             await asyncio.sleep(_WATCH_PERIOD_S)
-            names = list(self._clients)
-            alive = await asyncio.gather(*(self._alive(n) for n in names))
-            for name, online in zip(names, alive, strict=True):
-                if online == self._online[name]:
-                    continue
-                client = self._clients[name]
-                if online:
-                    try:
-                        await client.request_config()
-                    except DriverError as err:
-                        _log.warning("config request to %s failed: %s", name, err)
-                elif client.holding:
-                    client.release()  # the board forgot us, or is not there to hold
-                self._online[name] = online
-                changed(name, online)
+            try:
+                await self._look(changed)
+            except Exception:  # one bad look must not end the watch
+                _log.exception("board watch failed")
+
+    async def _look(self, changed: Callable[[str, bool], None]) -> None:
+        names = list(self._clients)
+        alive = await asyncio.gather(*(self._alive(n) for n in names))
+        for name, online in zip(names, alive, strict=True):
+            if online == self._online[name]:
+                continue
+            client = self._clients[name]
+            if online:
+                try:
+                    await client.request_config()
+                except DriverError as err:
+                    _log.warning("config request to %s failed: %s", name, err)
+            elif client.holding:
+                client.release()  # the board forgot us, or is not there to hold
+            self._online[name] = online
+            changed(name, online)
 
     async def _alive(self, name: str) -> bool:
         """Heard from recently, or answers an identity request now (at most once a second)."""
