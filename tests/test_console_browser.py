@@ -1,7 +1,9 @@
 """The console page in a real headless Chromium against a real uvicorn and the real emulator.
 
-Skipped only when /usr/bin/chromium is missing (no browser is ever downloaded). Every wait
-is bounded; the servers stop at the end of each test.
+Skipped only when /usr/bin/chromium is missing (no browser is ever downloaded); the power
+bound alone skips when the emulator never kept real time (a loaded machine), saying how late
+it was. Every wait is bounded; the servers stop at the end of each test. Screenshots of each
+view go to the ``artifacts`` folder.
 """
 
 from __future__ import annotations
