@@ -309,7 +309,7 @@ class BoardClient:
         except ProtocolError as err:
             self._rejects.add(err.reason)
             return
-        arrival = self._tracker.accept(packet.seq)
+        arrival = self._tracker.accept(packet.seq, packet.timestamp_us, arrival_us)
         if arrival is Arrival.DUPLICATE:
             return
         self._board_id = packet.board_id

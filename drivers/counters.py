@@ -11,6 +11,12 @@ from drivers.protocol import U32
 
 #: A backward jump larger than this is a board reboot, not a late frame.
 RESET_JUMP = 10_000
+#: A datagram numbered behind the newest whose board clock is this much further behind is
+#: from a rebooted board (its clock and counter restarted); no late frame is half a second late.
+RESET_CLOCK_US = 500_000
+#: After this long without a datagram, the next one starts the count afresh, whatever its
+#: number: the board went away (power, cable, restart) and what comes now is a new stream.
+RESET_SILENCE_US = 1_000_000
 #: How many recent sequence numbers are remembered to tell duplicates from late frames.
 WINDOW = 256
 
@@ -102,21 +108,49 @@ class Arrival(Enum):
 class SequenceTracker:
     """Classifies a board's sequence numbers (one counter per host, over every datagram)."""
 
-    __slots__ = ("_last", "_recent", "duplicates", "lost", "reordered", "resets")
+    __slots__ = (
+        "_last",
+        "_last_arrival_us",
+        "_last_time_us",
+        "_recent",
+        "duplicates",
+        "lost",
+        "reordered",
+        "resets",
+    )
 
     def __init__(self) -> None:
         self._last: int | None = None
+        self._last_time_us: int | None = None
+        self._last_arrival_us: int | None = None
         self._recent: set[int] = set()
         self.lost = 0
         self.duplicates = 0
         self.reordered = 0
         self.resets = 0
 
-    def accept(self, seq: int) -> Arrival:
-        """Record ``seq`` and classify it."""
+    def accept(
+        self, seq: int, board_time_us: int | None = None, arrival_us: int | None = None
+    ) -> Arrival:
+        """Record ``seq`` and classify it.
+
+        ``board_time_us`` is the datagram's board clock and ``arrival_us`` the host's time of
+        arrival, where known. A board that reboots numbers from 1 again: a datagram behind the
+        newest by more than ``RESET_JUMP`` numbers, or whose clock is more than
+        ``RESET_CLOCK_US`` behind the newest's, or the first after ``RESET_SILENCE_US`` of
+        silence, starts the count afresh instead of being dropped as late until its numbers
+        pass the old board's.
+        """
         last = self._last
+        previous_arrival = self._last_arrival_us
+        if arrival_us is not None:
+            self._last_arrival_us = arrival_us
+            if previous_arrival is not None and arrival_us - previous_arrival > RESET_SILENCE_US:
+                if last is not None and seq != last:
+                    self.resets += 1
+                last = None
         if last is None:
-            self._start(seq)
+            self._start(seq, board_time_us)
             return Arrival.NEW
         diff = (seq - last) & U32
         if diff == 0 or seq in self._recent:
@@ -125,12 +159,20 @@ class SequenceTracker:
         if diff < 0x80000000:
             self.lost += diff - 1
             self._last = seq
+            if board_time_us is not None:
+                self._last_time_us = board_time_us
             self._remember(seq)
             return Arrival.NEW
         behind = (last - seq) & U32
-        if behind > RESET_JUMP:
+        newest_time = self._last_time_us
+        clock_restarted = (
+            board_time_us is not None
+            and newest_time is not None
+            and board_time_us + RESET_CLOCK_US < newest_time
+        )
+        if behind > RESET_JUMP or clock_restarted:
             self.resets += 1
-            self._start(seq)
+            self._start(seq, board_time_us)
             return Arrival.NEW
         if behind < WINDOW:
             # A late datagram fills a gap counted as lost when the newer one arrived.
@@ -139,8 +181,9 @@ class SequenceTracker:
         self.reordered += 1
         return Arrival.LATE
 
-    def _start(self, seq: int) -> None:
+    def _start(self, seq: int, board_time_us: int | None) -> None:
         self._last = seq
+        self._last_time_us = board_time_us
         self._recent = {seq}
 
     def _remember(self, seq: int) -> None:

@@ -46,6 +46,8 @@ def test_a_restarted_emulator_is_picked_up_again(tmp_path: Path) -> None:
             ws = WsClient(server)
             try:
                 assert ws.board_state(lambda b: b["online"])["frame"] is not None
+                # Long enough that the new board's numbers stay far below the old one's.
+                ws.board_state(lambda b: b["frame"]["seq"] > 3_000, timeout=WAIT_S)
                 first.stop()
                 state = ws.board_state(lambda b: not b["online"], timeout=WAIT_S)
                 boards = ws.request("ping")  # the console itself carries on
@@ -54,11 +56,10 @@ def test_a_restarted_emulator_is_picked_up_again(tmp_path: Path) -> None:
                     config = ws.wait(lambda m: m["type"] == "config", WAIT_S)
                     assert config["board"] == "Bench"
                     ws.board_state(lambda b: b["online"], timeout=WAIT_S)
-                    # Fresh telemetry from the new board. Its sequence numbers start at 1
-                    # again, and the driver takes them for late frames until they pass the
-                    # old board's last one (a jump back of more than 10,000 is a reboot), so
-                    # this takes about as long as the first board ran (~2 s here).
-                    ws.board_state(lambda b: b["age_ms"] < 200, timeout=WAIT_S)
+                    # Fresh telemetry from the new board at once: its numbers start at 1 again
+                    # on a restarted clock, which the driver takes for a reboot.
+                    fresh = ws.board_state(lambda b: b["age_ms"] < 200, timeout=WAIT_S)
+                    assert fresh["frame"]["seq"] < state["frame"]["seq"]
             finally:
                 ws.close()
     finally:

@@ -276,6 +276,29 @@ def test_sequence_tracker_counts_loss_duplicates_reorder_and_reset() -> None:
     assert (wrapping.lost, wrapping.duplicates, wrapping.resets) == (0, 1, 0)
 
 
+def test_sequence_tracker_takes_a_restarted_board_clock_for_a_reboot() -> None:
+    new, late = Arrival.NEW, Arrival.LATE
+    tracker = SequenceTracker()
+    # The old board ran 4 s (4,000 frames); a late frame is a few ms behind on its clock.
+    assert tracker.accept(4_000, 4_000_000) is new
+    assert tracker.accept(3_998, 3_998_000) is late
+    # The rebooted board numbers from 1 on a clock that restarted: not late, a reboot.
+    assert tracker.accept(1, 1_000) is new
+    assert tracker.resets == 1
+    assert tracker.accept(2, 2_000) is new and tracker.lost == 0
+
+
+def test_sequence_tracker_starts_afresh_after_a_silence() -> None:
+    new, late = Arrival.NEW, Arrival.LATE
+    tracker = SequenceTracker()
+    assert tracker.accept(3_000, None, 10_000_000) is new
+    assert tracker.accept(2_999, None, 10_000_100) is late  # reordered, moments later
+    # 2 s of silence, then a board whose numbers restarted (and whose clock we cannot read).
+    assert tracker.accept(40, None, 12_000_000) is new
+    assert tracker.resets == 1
+    assert tracker.accept(41, None, 12_001_000) is new and tracker.lost == 0
+
+
 def test_fault_flags_cover_the_panel() -> None:
     names = {f.name for f in Fault if f.name}
     assert {"OVERCURRENT", "OVERTEMP", "OVERVOLTAGE", "MOTOR_STALL", "EMERGENCY_STOP"} <= names
