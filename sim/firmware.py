@@ -43,6 +43,7 @@ from sim.control import ControlLoop, FirmwareConstants
 from sim.errors import FlashError
 from sim.flash import FlashStore
 from sim.frames import adc_bus, adc_winding, saturated
+from sim.telemetry_packer import pack_telemetry
 
 Address = tuple[str, int]
 #: Where the board's datagrams go: ``send(data, address)``.
@@ -120,6 +121,8 @@ class Firmware:
         """Sensors and controllers (read for inspection)."""
         self._sub_ns = round(self.constants.subscription_s * 1e9)
         self._peers: dict[Address, _Peer] = {}
+        self._expiry_bound_ns = 0
+        """No subscriber expires before this: broadcasts skip the expiry scan until then."""
         self._queue: deque[tuple[Command, int]] = deque()
         self._ticks = 0
         self._next_bcast_ns = self._dt_ns  # the broadcast grid starts at the first tick
@@ -384,8 +387,9 @@ class Firmware:
 
     def tick(self, state: ActuatorState) -> float | None:
         """One control period on the measured state: the motor voltage, or None (bridge off)."""
-        self._ticks += 1
-        t_ns = self._ticks * self._dt_ns
+        # Runs every physics step on every board: locals and one config read keep it cheap.
+        self._ticks = ticks = self._ticks + 1
+        t_ns = ticks * self._dt_ns
         loop = self.loop
         loop.measure(state)
         queue = self._queue
@@ -395,8 +399,8 @@ class Firmware:
         if found:
             self.latch(found)
         if self.armed:
-            now = self._clock.monotonic_ns()
-            if now - self._last_feed_ns > self.config.watchdog_ms * 1_000_000:
+            config = self.config
+            if self._clock.monotonic_ns() - self._last_feed_ns > config.watchdog_ms * 1_000_000:
                 self.latch(Fault.WATCHDOG)
         if self.armed:
             voltage = loop.run(
@@ -413,9 +417,10 @@ class Firmware:
         if loop.limited:
             self._limited_since_bcast = True
         if t_ns >= self._next_bcast_ns:
-            self._next_bcast_ns += self.config.bcast_period * _HALF_MS_NS
+            period_ns = self.config.bcast_period * _HALF_MS_NS
+            self._next_bcast_ns += period_ns
             if self._next_bcast_ns <= t_ns:  # fell behind (or just started): resync
-                self._next_bcast_ns = t_ns + self.config.bcast_period * _HALF_MS_NS
+                self._next_bcast_ns = t_ns + period_ns
             self._broadcast()
         return voltage
 
@@ -437,6 +442,10 @@ class Firmware:
     # --------------------------------------------------------------------- telemetry
     def telemetry(self) -> Telemetry:
         """The telemetry frame of the board's state now."""
+        return Telemetry(*self._telemetry_values())
+
+    def _telemetry_values(self) -> tuple[int | float, ...]:
+        """The ``Telemetry`` fields now, in field order (what a broadcast packs)."""
         loop = self.loop
         c = self.constants
         state = self.mode
@@ -451,8 +460,7 @@ class Firmware:
         current = loop.current_a
         v_bus = loop.v_bus_v
         position = loop.position
-        # Positional, in field order: a 24-field frozen dataclass is the frame's main cost.
-        return Telemetry(
+        return (
             position,
             round(loop.velocity),
             round(c.k_t_nm_per_a * c.gear_ratio * current * 1000.0),  # torque_mnm
@@ -482,19 +490,33 @@ class Firmware:
     def _broadcast(self) -> None:
         now = self._clock.monotonic_ns()
         peers = self._peers
-        for addr in [a for a, p in peers.items() if p.expires_ns < now]:
-            del peers[addr]
+        if now > self._expiry_bound_ns:
+            for addr in [a for a, p in peers.items() if p.expires_ns < now]:
+                del peers[addr]
+            self._expiry_bound_ns = min((p.expires_ns for p in peers.values()), default=now)
         if not peers or not self.config.enable_bcast:
             return
-        frame = self.telemetry()
+        values = self._telemetry_values()
         self._limited_since_bcast = False
-        for addr in peers:
-            self._reply(addr, frame, now)
+        board_id = self.board_id
+        stamp_us = now // 1000
+        for addr, peer in peers.items():
+            # What ``_reply`` does for any message, on the packed fast path (same bytes).
+            peer.seq = seq = (peer.seq + 1) & U32
+            data = pack_telemetry(board_id, seq, stamp_us, values)
+            if data is None:
+                # A field left its wire range (an int32 position after minutes of spinning,
+                # a huge absolute_zero): saturate the ints rather than go silent.
+                frame = saturated(Telemetry(*values))
+                data = encode(Packet(board_id, seq, stamp_us, frame))
+            self._tx += 1
+            self._send(data, addr)
             self._telemetry += 1
 
     def _subscribe(self, addr: Address, now: int) -> None:
         peer = self._peers.get(addr)
         if peer is not None:
+            # Only ever later: the expiry bound stays a lower bound of every expiry.
             peer.expires_ns = now + self._sub_ns
             return
         if len(self._peers) >= self.constants.max_subscribers:
@@ -503,6 +525,7 @@ class Firmware:
         # A new peer's sequence starts at the board's datagram count, so a host that was
         # evicted and comes back still sees its sequence move forward.
         self._peers[addr] = _Peer(now + self._sub_ns, self._tx & U32)
+        self._expiry_bound_ns = min(self._expiry_bound_ns, now + self._sub_ns)
 
     def _ack(self, addr: Address, req: Request, status: ErrorCode, now: int) -> None:
         self._reply(addr, Ack(req.request_id, req.kind, status, _NO_FIELD), now)
