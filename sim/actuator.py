@@ -88,10 +88,28 @@ class HypoSeaDrive:
     ignores the body diodes that a real bridge conducts through above the bus voltage).
     """
 
-    __slots__ = ("_duty", "_p", "current_a", "temp_c", "v_bus_v", "voltage_v")
+    __slots__ = (
+        "_duty",
+        "_k",
+        "_max",
+        "_n",
+        "_p",
+        "_pre",
+        "_r",
+        "current_a",
+        "temp_c",
+        "v_bus_v",
+        "voltage_v",
+    )
 
     def __init__(self, params: HypoSeaParams) -> None:
         self._p = params
+        # The spring's constants, read every step (the parameters are frozen).
+        self._n = params.gear_ratio
+        self._k = params.spring_k_n_per_m
+        self._r = params.spring_r_m
+        self._pre = params.pretension_m
+        self._max = params.max_deflection_rad
         self.current_a = 0.0
         """Motor current [A]."""
         self.temp_c = params.ambient_c
@@ -120,11 +138,10 @@ class HypoSeaDrive:
 
     def spring_torque_nm(self, q_r: float, q_l: float, w_r: float, w_l: float) -> float:
         """Torque of the spring on the link (and, divided by N, against the rotor) [Nm]."""
-        p = self._p
-        n = p.gear_ratio
+        n = self._n
         q_e = deflection(q_r, q_l, n)
-        tau = spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
-        over = abs(q_e) - p.max_deflection_rad
+        tau = spring_torque(q_e, self._k, self._r, self._pre)
+        over = abs(q_e) - self._max
         if over > 0.0:
             # The mechanism's end stop: a stiff, damped wall beyond the 48 mm stroke.
             # Damping acts on the speed into the wall; a wall pushes, it never pulls.

@@ -82,6 +82,11 @@ class Emulator:
         self._by_name = {fw.name: fw for fw in self.firmwares}
         for k, fw in enumerate(self.firmwares):
             fw.measure(self.plant.sense(k))
+        # Bound once: the step loop runs per physics step for every board.
+        self._boards = tuple((k, fw.tick) for k, fw in enumerate(self.firmwares))
+        self._sense = self.plant.sense
+        self._drive = self.plant.drive
+        self._step_plant = self.plant.step
         self.steps = 0
         """Physics steps taken."""
 
@@ -116,13 +121,14 @@ class Emulator:
 
     def step(self) -> None:
         """One control tick on every board, then one physics step."""
-        plant = self.plant
-        for k, fw in enumerate(self.firmwares):
-            plant.drive(k, fw.tick(plant.sense(k)))
-        plant.step()
+        sense = self._sense
+        drive = self._drive
+        for k, tick in self._boards:
+            drive(k, tick(sense(k)))
+        self._step_plant()
         self.steps += 1
         if self._sim_clock is not None:
-            self._sim_clock.advance(self.dt_ns)
+            self._sim_clock.now_ns += self.dt_ns  # ManualClock.advance without its check
 
     def run_for(self, seconds: float) -> None:
         """Step as fast as possible through ``seconds`` of simulated time."""

@@ -17,6 +17,8 @@ from backend.hyposea import HypoSeaParams
 from sim.actuator import ActuatorState, HypoSeaDrive
 from sim.errors import ScenarioError
 
+_mj_step = mujoco.mj_step
+
 
 class SeaPlant:
     """Rotor/link hinge pairs of a MuJoCo model driven by HypoSEA electrics (``Plant``)."""
@@ -51,8 +53,25 @@ class SeaPlant:
         self._k_t = [d.params.k_t_nm_per_a for d in self._drives]
         self._ratio = [d.params.gear_ratio for d in self._drives]
         self._forces = [0.0] * model.nv
-        self._qpos: list[float] = self._data.qpos.tolist()
-        self._qvel: list[float] = self._data.qvel.tolist()
+        # Views made once: every ``mjData.qpos`` access builds a new numpy view (~0.2 us).
+        self._qpos_view = self._data.qpos
+        self._qvel_view = self._data.qvel
+        self._qfrc_view = self._data.qfrc_applied
+        self._qpos: list[float] = self._qpos_view.tolist()
+        self._qvel: list[float] = self._qvel_view.tolist()
+        self._couplings = tuple(
+            zip(
+                self._drives,
+                self._rq,
+                self._rv,
+                self._lq,
+                self._lv,
+                self._k_t,
+                self._ratio,
+                strict=True,
+            )
+        )
+        """Per actuator: drive, rotor qpos/dof, link qpos/dof, K_T, N (one unpack per step)."""
         self._steps = 0
 
     @property
@@ -86,15 +105,11 @@ class SeaPlant:
 
     def sense(self, index: int) -> ActuatorState:
         """The state of actuator ``index`` now."""
-        d = self._drives[index]
+        drive, rq, rv, lq, lv, _, _ = self._couplings[index]
+        qpos = self._qpos
+        qvel = self._qvel
         return ActuatorState(
-            self._qpos[self._rq[index]],
-            self._qvel[self._rv[index]],
-            self._qpos[self._lq[index]],
-            self._qvel[self._lv[index]],
-            d.current_a,
-            d.temp_c,
-            d.v_bus_v,
+            qpos[rq], qvel[rv], qpos[lq], qvel[lv], drive.current_a, drive.temp_c, drive.v_bus_v
         )
 
     def drive(self, index: int, voltage_v: float | None) -> None:
@@ -103,8 +118,8 @@ class SeaPlant:
 
     def _sync(self) -> None:
         """Copy the state out of MuJoCo after anything moved it."""
-        self._qpos = self._data.qpos.tolist()
-        self._qvel = self._data.qvel.tolist()
+        self._qpos = self._qpos_view.tolist()
+        self._qvel = self._qvel_view.tolist()
 
     def step(self) -> None:
         """Spring and motor forces from the state now, then one mj_step for every actuator."""
@@ -112,16 +127,14 @@ class SeaPlant:
         qvel = self._qvel
         forces = self._forces
         dt = self._dt
-        for k, drive in enumerate(self._drives):
-            rv = self._rv[k]
-            lv = self._lv[k]
+        for drive, rq, rv, lq, lv, k_t, ratio in self._couplings:
             w_r = qvel[rv]
-            tau_e = drive.spring_torque_nm(qpos[self._rq[k]], qpos[self._lq[k]], w_r, qvel[lv])
+            tau_e = drive.spring_torque_nm(qpos[rq], qpos[lq], w_r, qvel[lv])
             i = drive.advance(w_r, dt)
-            forces[rv] = self._k_t[k] * i - tau_e / self._ratio[k]
+            forces[rv] = k_t * i - tau_e / ratio
             forces[lv] = tau_e
-        d = self._data
-        d.qfrc_applied[:] = forces
-        mujoco.mj_step(self._model, d)
-        self._sync()
+        self._qfrc_view[:] = forces
+        _mj_step(self._model, self._data)
+        self._qpos = self._qpos_view.tolist()
+        self._qvel = self._qvel_view.tolist()
         self._steps += 1
