@@ -96,6 +96,8 @@ class HypoSeaDrive:
         "_p",
         "_pre",
         "_r",
+        "_supply_r",
+        "_supply_v",
         "current_a",
         "temp_c",
         "v_bus_v",
@@ -110,6 +112,8 @@ class HypoSeaDrive:
         self._r = params.spring_r_m
         self._pre = params.pretension_m
         self._max = params.max_deflection_rad
+        self._supply_v = params.supply_v
+        self._supply_r = params.supply_r_ohm
         self.current_a = 0.0
         """Motor current [A]."""
         self.temp_c = params.ambient_c
@@ -132,7 +136,7 @@ class HypoSeaDrive:
             self._duty = 0.0
             return
         bus = self.v_bus_v
-        v = max(-bus, min(bus, voltage_v))
+        v = voltage_v if -bus <= voltage_v <= bus else (bus if voltage_v > bus else -bus)
         self.voltage_v = v
         self._duty = v / bus
 
@@ -165,5 +169,5 @@ class HypoSeaDrive:
         self.current_a = i
         self.temp_c = winding_temp_step(self.temp_c, i, dt, p)
         # Supply current is duty * motor current; a negative one (regeneration) raises the bus.
-        self.v_bus_v = p.supply_v - p.supply_r_ohm * self._duty * i
+        self.v_bus_v = self._supply_v - self._supply_r * self._duty * i
         return i

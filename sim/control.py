@@ -27,6 +27,7 @@ _TORQUE: Final = int(InputMode.TORQUE)
 _PWM: Final = int(InputMode.PWM)
 _TWO_PI: Final = 2.0 * math.pi
 _NOISE_SAMPLES: Final = 4096
+_NOISE_MASK: Final = _NOISE_SAMPLES - 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +96,23 @@ class FirmwareConstants:
             raise SimError("max_subscribers and command_queue must be at least 1")
 
 
+class _ConfigTerms:
+    """Numbers a tick derives from the board config, worked out once per config value.
+
+    Each is the exact expression the tick would evaluate (same operands, same order), so a
+    cached term is bit for bit what recomputing it would give.
+    """
+
+    __slots__ = ("config", "i_lim_a", "oc_a", "span_v", "stall_a")
+
+    def __init__(self, constants: FirmwareConstants, config: BoardConfig) -> None:
+        self.config = config
+        self.i_lim_a = config.current_limit_ma * 1e-3
+        self.oc_a = constants.overcurrent_factor * self.i_lim_a
+        self.stall_a = constants.stall_current_fraction * self.i_lim_a
+        self.span_v = constants.r_ohm * config.current_limit_ma * 1e-3
+
+
 class ControlLoop:
     """The per-tick part of the firmware: sensors, fault detectors, controllers, limiter.
 
@@ -147,26 +165,33 @@ class ControlLoop:
         self._cur_integral = 0.0
         self._oc_ticks = 0
         self._stall_ticks = 0
+        self._terms = _ConfigTerms(c, BoardConfig())
+
+    def _terms_for(self, config: BoardConfig) -> _ConfigTerms:
+        terms = self._terms
+        if terms.config is not config:
+            self._terms = terms = _ConfigTerms(self._c, config)
+        return terms
 
     def measure(self, state: ActuatorState) -> None:
         """Sample encoders, current, temperature and bus from the plant's state."""
-        position = round(state.q_r_rad * COUNTS_PER_RAD)
+        q_r, _w_r, q_l, _w_l, current, temp, v_bus = state
+        position = round(q_r * COUNTS_PER_RAD)
         if self._sampled:
             quick = (position - self.position) / self._dt
         else:
             quick = 0.0
             self._sampled = True
         self.position = position
-        self.twin_pos = round(state.q_l_rad * COUNTS_PER_RAD)
+        self.twin_pos = round(q_l * COUNTS_PER_RAD)
         self.quick_speed = quick
         self.velocity += self._a_vel * (quick - self.velocity)
-        at = (self._noise_at + 1) & (_NOISE_SAMPLES - 1)
-        self._noise_at = at
-        raw = state.current_a + self._noise[at]
+        self._noise_at = at = (self._noise_at + 1) & _NOISE_MASK
+        raw = current + self._noise[at]
         self.current_raw_a = raw
         self.current_a += self._a_cur * (raw - self.current_a)
-        self.temp_c = state.temp_c
-        self.v_bus_v = state.v_bus_v
+        self.temp_c = temp
+        self.v_bus_v = v_bus
 
     def deflection_counts(self) -> int:
         """Spring deflection from the two encoders, plus the firmware's offset [counts]."""
@@ -177,10 +202,9 @@ class ControlLoop:
 
     def detect_faults(self, config: BoardConfig) -> int:
         """Fault bits whose trip condition holds this tick."""
-        c = self._c
+        terms = self._terms_for(config)
         found = 0
-        i_lim = config.current_limit_ma * 1e-3
-        if abs(self.current_raw_a) > c.overcurrent_factor * i_lim:
+        if abs(self.current_raw_a) > terms.oc_a:
             self._oc_ticks += 1
             if self._oc_ticks >= self._oc_trip_ticks:
                 found |= _OVERCURRENT
@@ -190,7 +214,7 @@ class ControlLoop:
             found |= _OVERTEMP
         if self.v_bus_v * 1000.0 >= config.overvoltage_mv:
             found |= _OVERVOLTAGE
-        if self.bridge_on and abs(self.current_a) >= c.stall_current_fraction * i_lim:
+        if self.bridge_on and abs(self.current_a) >= terms.stall_a:
             if (
                 self._stall_ticks == 0
                 or abs(self.position - self._stall_from) > self._stall_travel_counts
@@ -250,18 +274,21 @@ class ControlLoop:
         ``mode_time_s`` is the time since the mode was entered (the sine's phase).
         """
         c = self._c
+        terms = self._terms_for(config)
         bus = self.v_bus_v if self.v_bus_v > 1.0 else 1.0
         position = self.position
         # Back-EMF from the latest encoder difference: the filtered speed lags too much.
         emf = c.k_t_nm_per_a * self.quick_speed / COUNTS_PER_RAD
-        span = c.r_ohm * config.current_limit_ma * 1e-3
+        span = terms.span_v
         if mode in (_POSITION, _SINE):
             if mode == _SINE:
                 phase = _TWO_PI * mode_time_s / (config.sine_period_ms * 1e-3)
                 temp_targ = round(req_target + config.sine_amplitude * math.sin(phase))
             else:
                 temp_targ = req_target
-            target = min(max(temp_targ, config.min_position), config.max_position)
+            low = config.min_position
+            high = config.max_position
+            target = temp_targ if low <= temp_targ <= high else (low if temp_targ < low else high)
             err = target - position
             integral = self._pos_integral + err * self._dt
             out = (
@@ -284,7 +311,7 @@ class ControlLoop:
             self.target_pos = target
             self.temp_targ_pos = temp_targ
         elif mode == _TORQUE:
-            i_lim = config.current_limit_ma * 1e-3
+            i_lim = terms.i_lim_a
             i_ref = torque_nm / (c.k_t_nm_per_a * c.gear_ratio)
             clipped = not -i_lim <= i_ref <= i_lim
             if clipped:

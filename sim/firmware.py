@@ -118,6 +118,8 @@ class Firmware:
         self._flash = flash
         self._dt_ns = round(dt_s * 1e9)
         self.loop = ControlLoop(self.constants, dt_s, seed)
+        self._k_t_n = self.constants.k_t_nm_per_a * self.constants.gear_ratio
+        """K_T N: the joint torque per amp that telemetry reports."""
         """Sensors and controllers (read for inspection)."""
         self._sub_ns = round(self.constants.subscription_s * 1e9)
         self._peers: dict[Address, _Peer] = {}
@@ -447,7 +449,6 @@ class Firmware:
     def _telemetry_values(self) -> tuple[int | float, ...]:
         """The ``Telemetry`` fields now, in field order (what a broadcast packs)."""
         loop = self.loop
-        c = self.constants
         state = self.mode
         if self.armed:
             state |= _ARMED
@@ -463,7 +464,7 @@ class Firmware:
         return (
             position,
             round(loop.velocity),
-            round(c.k_t_nm_per_a * c.gear_ratio * current * 1000.0),  # torque_mnm
+            round(self._k_t_n * current * 1000.0),  # torque_mnm
             loop.pid_output,
             loop.pid_error,
             round(current * 1000.0),  # current_ma

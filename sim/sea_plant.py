@@ -50,6 +50,7 @@ class SeaPlant:
         self._lq = [int(model.jnt_qposadr[j]) for j in links]
         self._lv = [int(model.jnt_dofadr[j]) for j in links]
         self._drives = [HypoSeaDrive(params) for _ in rotors]
+        self._set_voltage = [d.set_voltage for d in self._drives]
         self._k_t = [d.params.k_t_nm_per_a for d in self._drives]
         self._ratio = [d.params.gear_ratio for d in self._drives]
         self._forces = [0.0] * model.nv
@@ -114,7 +115,7 @@ class SeaPlant:
 
     def drive(self, index: int, voltage_v: float | None) -> None:
         """Set actuator ``index``'s motor voltage for the next step; None opens the bridge."""
-        self._drives[index].set_voltage(voltage_v)
+        self._set_voltage[index](voltage_v)
 
     def _sync(self) -> None:
         """Copy the state out of MuJoCo after anything moved it."""
