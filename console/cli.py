@@ -65,6 +65,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         params=params,
         flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
         physics_hz=args.physics_hz,
+        stand_height_m=args.stand_height,
     )
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -249,7 +250,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if not 0 < args.seconds <= 600:
         raise UsageError(f"--seconds must be in (0, 600], got {args.seconds}")
-    result = run_sim(args.scenario, args.seconds, args.mode, args.physics_hz)
+    result = run_sim(
+        args.scenario, args.seconds, args.mode, args.physics_hz, stand_height_m=args.stand_height
+    )
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -326,6 +329,7 @@ def cmd_console(args: argparse.Namespace) -> int:
                 host="127.0.0.1",
                 port=0,
                 flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+                stand_height_m=args.stand_height,
             )
             stack.enter_context(emulator)
             endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
@@ -353,6 +357,9 @@ def cmd_console(args: argparse.Namespace) -> int:
 COMMAND_MODULES: tuple[str, ...] = ()
 
 
+_STAND_HEIGHT_HELP = "--scenario stand: hip height of the clamp [m] (default: knee at 1.4 rad)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     parser = argparse.ArgumentParser(prog="jimi", description=__doc__)
@@ -366,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--params", help="TOML file overriding the plant's true parameters")
     emulate.add_argument("--flash-dir", help="where boards keep their flash (default .jimi/flash)")
     emulate.add_argument("--physics-hz", type=int, default=2000)
+    emulate.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     emulate.add_argument(
         "--link",
         metavar="SPEC",
@@ -404,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_p.add_argument("--seconds", type=float, default=3.0)
     sim_p.add_argument("--mode", choices=["hold", "sine"], default="hold")
     sim_p.add_argument("--physics-hz", type=float, default=2000.0)
+    sim_p.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     sim_p.add_argument("--json", action="store_true")
     sim_p.set_defaults(run=cmd_sim)
 
@@ -432,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--boards", nargs="+", metavar="HOST:PORT", help="real boards instead of the emulator"
     )
     console.add_argument("--scenario", default="bench", help="emulator scenario (default bench)")
+    console.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     console.add_argument("--host", default="127.0.0.1", help="HTTP address (default 127.0.0.1)")
     console.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
     console.add_argument("--flash-dir", help="emulated boards' flash (default .jimi/flash)")

@@ -19,7 +19,7 @@ from sim.errors import ScenarioError, SimError
 from sim.firmware import Address, Firmware, Send
 from sim.flash import FlashStore
 from sim.params import TrueParams
-from sim.scenarios import get_scenario
+from sim.scenarios import ScenarioOptions, get_scenario
 
 
 class Emulator:
@@ -27,7 +27,8 @@ class Emulator:
 
     ``clock`` None gives the boards a simulated clock that advances with every step (so
     watchdogs and timestamps follow simulated time). ``senders`` None collects each board's
-    outgoing datagrams in ``outbox(name)``.
+    outgoing datagrams in ``outbox(name)``. ``options`` are the scenario's settings (checked
+    against what the scenario takes).
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class Emulator:
         clock: Clock | None = None,
         senders: Sequence[Send] | None = None,
         constants: FirmwareConstants | None = None,
+        options: ScenarioOptions | None = None,
     ) -> None:
         spec = get_scenario(scenario)
         self.scenario = spec.name
@@ -50,7 +52,9 @@ class Emulator:
         for name in self.names:
             if not name.isascii() or len(name) > 16:
                 raise ScenarioError(f"board name {name!r} must be ASCII of at most 16 bytes")
-        self.plant: Plant = spec.build(self.params, count, physics_hz)
+        self.options = options or ScenarioOptions()
+        """The scenario's settings beyond its name (e.g. the stand's height)."""
+        self.plant: Plant = spec.plant(self.params, count, physics_hz, self.options)
         if self.plant.actuator_count != len(self.names):
             raise ScenarioError(
                 f"scenario {scenario!r} built {self.plant.actuator_count} actuators "

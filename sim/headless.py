@@ -35,7 +35,7 @@ from sim.emulator import Emulator, LocalHost
 from sim.errors import ScenarioError
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.params import TrueParams
-from sim.scenarios import get_scenario
+from sim.scenarios import ScenarioOptions, get_scenario
 
 Mode = Literal["hold", "sine"]
 #: The scenarios ``run_sim`` knows (the robot ones: they have a foot and a body pose).
@@ -82,11 +82,13 @@ def arm_boards(emulator: Emulator, mode: Mode = "hold") -> LocalHost:
     return host
 
 
-def _robot_emulator(scenario: str, physics_hz: float) -> tuple[Emulator, JimiSeaPlant]:
+def _robot_emulator(
+    scenario: str, physics_hz: float, options: ScenarioOptions | None = None
+) -> tuple[Emulator, JimiSeaPlant]:
     if scenario not in ROBOT_SCENARIOS:
         get_scenario(scenario)  # an unknown name gets the registry's error
         raise ScenarioError(f"run_sim runs the robot scenarios {ROBOT_SCENARIOS}, not {scenario!r}")
-    emulator = Emulator(scenario, physics_hz=physics_hz)
+    emulator = Emulator(scenario, physics_hz=physics_hz, options=options)
     plant = emulator.plant
     if not isinstance(plant, JimiSeaPlant):
         raise ScenarioError(f"scenario {scenario!r} did not build a JimiSeaPlant")
@@ -98,29 +100,38 @@ def _finite(values: list[float]) -> bool:
 
 
 def run_sim(
-    scenario: str, seconds: float, mode: Mode = "hold", physics_hz: float = 2000.0
+    scenario: str,
+    seconds: float,
+    mode: Mode = "hold",
+    physics_hz: float = 2000.0,
+    *,
+    stand_height_m: float | None = None,
 ) -> dict[str, Any]:
     """Run a robot scenario (``jimi``, ``boom``, ``stand``) headless for ``seconds``.
 
     The boards are armed at the home pose (``arm_boards``: "hold" or "sine"), then the
-    emulator steps as fast as possible. Returns::
+    emulator steps as fast as possible. ``stand_height_m`` clamps the stand's body at that
+    hip height (``ScenarioOptions``). Returns::
 
         scenario, mode, seconds, physics_hz, steps
         wall_s, realtime_factor, step_us       # simulated / wall time; mean cost per step
         blew_up, warnings                      # non-finite or runaway state, MuJoCo warnings
-        grf: {peak_n, mean_n}                  # vertical force on the foot (touch sensor)
+        grf: {peak_n, mean_n, final_n, source} # vertical ground reaction force, as measured
+                                               # by the force plate (stand) or the foot's
+                                               # touch sensor (floor): source says which
         final: {knee_rad, hip_rad, body_x_m, body_z_m, body_pitch_rad, faults: {board: bits}}
         energy_drift: passive_energy_drift(scenario, seconds, physics_hz)
     """
     if not (math.isfinite(seconds) and 0.0 < seconds <= 3600.0):
         raise ScenarioError(f"seconds must lie in (0, 3600], got {seconds!r}")
-    emulator, plant = _robot_emulator(scenario, physics_hz)
+    options = ScenarioOptions(stand_height_m=stand_height_m)
+    emulator, plant = _robot_emulator(scenario, physics_hz, options)
     host = arm_boards(emulator, mode)
     steps = round(seconds / plant.dt)
     chunk = round(1.0 / plant.dt)  # one simulated second between heartbeats and drains
     step = emulator.step
-    touch = plant.foot_normal_force
-    peak = total = 0.0
+    touch = plant.ground_reaction_n
+    peak = total = f = 0.0
     blew_up = False
     done = 0
     spent = 0.0
@@ -153,7 +164,12 @@ def run_sim(
         "step_us": spent / done * 1e6 if done else 0.0,
         "blew_up": blew_up or bool(warnings),
         "warnings": warnings,
-        "grf": {"peak_n": peak, "mean_n": total / done if done else 0.0},
+        "grf": {
+            "peak_n": peak,
+            "mean_n": total / done if done else 0.0,
+            "final_n": f,
+            "source": "force_plate" if plant.scenario.mount is Mount.STAND else "foot_touch",
+        },
         "final": {
             "knee_rad": knee,
             "hip_rad": hip,
@@ -162,12 +178,15 @@ def run_sim(
             "body_pitch_rad": pose.pitch_rad,
             "faults": {fw.name: fw.faults for fw in emulator.firmwares},
         },
-        "energy_drift": passive_energy_drift(scenario, seconds, physics_hz),
+        "energy_drift": passive_energy_drift(scenario, seconds, physics_hz, options),
     }
 
 
 def passive_energy_drift(
-    scenario: str, seconds: float, physics_hz: float = 2000.0
+    scenario: str,
+    seconds: float,
+    physics_hz: float = 2000.0,
+    options: ScenarioOptions | None = None,
 ) -> dict[str, float]:
     """Energy conservation of the elastic robot with its actuators off.
 
@@ -187,7 +206,7 @@ def passive_energy_drift(
     if scenario not in ROBOT_SCENARIOS:
         raise ScenarioError(f"no passive energy run for {spec.name!r}")
     lossless = TrueParams(hyposea=HypoSeaParams().with_overrides({"b_rotor_nms": 0.0}))
-    plant = spec.build(lossless, 1, physics_hz)
+    plant = spec.plant(lossless, 1, physics_hz, options)
     if not isinstance(plant, JimiSeaPlant):
         raise ScenarioError(f"scenario {scenario!r} did not build a JimiSeaPlant")
     plant.model.opt.disableflags |= _disable_flags(plant.scenario.mount is not Mount.STAND)

@@ -45,9 +45,9 @@ from backend.robot.scenario import (
     BASE_PITCH,
     BASE_X,
     BASE_Z,
-    FORCE_PLATE_TOP_M,
     Mount,
     Scenario,
+    stand_knee_rad,
 )
 from sim.errors import ScenarioError
 from sim.params import TrueParams
@@ -60,6 +60,11 @@ LINK_JOINTS: Final = ("knee", "hip")
 KNEE: Final = 0
 HIP: Final = 1
 _GRAVITY: Final = 9.81
+#: On the stand the springs are preloaded to press the foot on the force plate with this
+#: vertical force at home [N]: enough that the plate reads a steady contact (a foot that only
+#: touches reads noise around zero), small next to the leg's 35 N weight and the 2.5 kN a
+#: hopping stance can reach.
+STAND_PRELOAD_N: Final = 10.0
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -120,12 +125,21 @@ class JimiSeaPlant(SeaPlant):
         stand_hip_height_m: float | None = None,
     ) -> None:
         self.params = params or TrueParams()
+        self._desc = jimi_description(sea=self.params.hyposea, reflect_rotor=False)
+        self._stand_knee = 0.0
+        """STAND: the knee bend that puts the sole on the plate at the clamp height."""
         try:
+            if mount is Mount.STAND and stand_hip_height_m is not None:
+                # The foot must reach the force plate: refuse a clamp it cannot stand from.
+                stand_knee_rad(self._desc, stand_hip_height_m)
             self.scenario = Scenario(mount, stand_hip_height_m)
+            if mount is Mount.STAND:
+                self._stand_knee = stand_knee_rad(
+                    self._desc, self.scenario.clamp_height_m(self._desc)
+                )
             model, self.xml = sea_scene_model(self.params, self.scenario, physics_hz)
         except (RobotModelError, ValueError) as err:
             raise ScenarioError(f"cannot build the JIMI {mount.value} plant: {err}") from err
-        self._desc = jimi_description(sea=self.params.hyposea, reflect_rotor=False)
         super().__init__(model, self.params.hyposea, ROTOR_JOINTS, LINK_JOINTS)
         m = self._model
 
@@ -138,6 +152,9 @@ class JimiSeaPlant(SeaPlant):
         self._foot_site = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "foot"))
         touch = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "foot_touch"))
         self._touch = int(m.sensor_adr[touch])
+        # The force plate's 3-axis force sensor (stand only): its z is the measured GRF.
+        plate = int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "plate_force"))
+        self._plate_z = int(m.sensor_adr[plate]) + 2 if plate >= 0 else -1
         self._mass = float(m.body_subtreemass[self._body])
         self._contact = np.zeros(6)
         self.home()
@@ -153,18 +170,19 @@ class JimiSeaPlant(SeaPlant):
     def holding_torques(self) -> tuple[float, float]:
         """(knee, hip) joint torques that hold the present posture at rest [Nm].
 
-        On the stand the foot is taken as unloaded (the leg's own weight); on the boom and
-        free, the foot carries the whole robot, a vertical force M g at the foot centre.
+        The foot pushes down with a vertical force at its centre: on the stand the preload
+        ``STAND_PRELOAD_N`` on the force plate (the clamp carries the body); on the boom and
+        free, the whole robot's weight M g.
         """
         m, d = self._model, self._data
         saved = d.qvel.copy()
         d.qvel[:] = 0.0
         mujoco.mj_forward(m, d)
         tau = np.array(d.qfrc_bias)
-        if self.scenario.mount is not Mount.STAND:
-            jac = np.zeros((3, m.nv))
-            mujoco.mj_jacSite(m, d, jac, None, self._foot_site)
-            tau -= jac[2] * (self._mass * _GRAVITY)
+        push = STAND_PRELOAD_N if self.scenario.mount is Mount.STAND else self._mass * _GRAVITY
+        jac = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jac, None, self._foot_site)
+        tau -= jac[2] * push
         d.qvel[:] = saved
         mujoco.mj_forward(m, d)
         return float(tau[self._lv[KNEE]]), float(tau[self._lv[HIP]])
@@ -211,16 +229,7 @@ class JimiSeaPlant(SeaPlant):
     def _reach_the_plate(self) -> None:
         # At another clamp height the keyframe's knee would float above the plate or sink
         # into it: bend the knee so that the sole just touches it, foot under the hip.
-        desc = self._desc
-        depth = self.scenario.clamp_height_m(desc) - FORCE_PLATE_TOP_M - desc.foot_radius_m
-        l1, l2 = desc.thigh_length_m, desc.shank_length_m
-        if depth >= l1 + l2:
-            return  # clamped too high to reach: the leg hangs at the home pose
-        cos_knee = (depth * depth - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        try:
-            pose = standing_pose(desc, math.acos(max(-1.0, min(1.0, cos_knee))))
-        except RobotModelError as err:
-            raise ScenarioError(f"the foot cannot reach the force plate: {err}") from err
+        pose = standing_pose(self._desc, self._stand_knee)
         d = self._data
         d.qpos[self._lq[KNEE]] = pose.knee_rad
         d.qpos[self._lq[HIP]] = pose.hip_rad
@@ -264,6 +273,15 @@ class JimiSeaPlant(SeaPlant):
     def foot_normal_force(self) -> float:
         """Normal force on the foot from the ``foot_touch`` sensor [N] (cheap: per step)."""
         return float(self._data.sensordata[self._touch])
+
+    def ground_reaction_n(self) -> float:
+        """Vertical ground reaction force as the ground measures it [N] (cheap: per step).
+
+        On the stand, the force plate's own force sensor (z, up); elsewhere, the foot's touch
+        sensor on the floor.
+        """
+        at = self._plate_z if self._plate_z >= 0 else self._touch
+        return float(self._data.sensordata[at])
 
     def foot_contact_force_world(self) -> FloatArray:
         """Sum of the contact forces the world exerts on the foot, world (x, y, z) [N]."""

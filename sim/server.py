@@ -26,7 +26,7 @@ from sim.emulator import Emulator
 from sim.errors import SimError
 from sim.firmware import Address, Firmware
 from sim.params import TrueParams
-from sim.scenarios import get_scenario
+from sim.scenarios import ScenarioOptions, get_scenario
 
 #: Resync instead of catching up when the loop is this far behind [ns].
 MAX_LAG_NS: Final = 50_000_000
@@ -89,6 +89,8 @@ class EmulatorServer:
 
     ``realtime=False`` steps as fast as the CPU allows on a simulated clock: watchdogs and
     timestamps then follow simulated time, for throughput runs rather than live hosts.
+    ``stand_height_m`` clamps the ``stand`` scenario's body at that hip height (other
+    scenarios refuse it).
     """
 
     def __init__(
@@ -102,6 +104,7 @@ class EmulatorServer:
         physics_hz: float = 2000.0,
         realtime: bool = True,
         constants: FirmwareConstants | None = None,
+        stand_height_m: float | None = None,
     ) -> None:
         # One socket per board: a robot scenario has several boards for count=1.
         boards = len(get_scenario(scenario).board_names(count))
@@ -135,6 +138,7 @@ class EmulatorServer:
                 clock=MonotonicClock() if realtime else None,
                 senders=self._senders,
                 constants=constants,
+                options=ScenarioOptions(stand_height_m=stand_height_m),
             )
         except BaseException:
             self._close_sockets()

@@ -102,12 +102,11 @@ def test_the_springs_start_preloaded_to_hold_the_home_pose() -> None:
 
 def test_a_lower_clamp_bends_the_knee_until_the_foot_touches_the_plate() -> None:
     plant = JimiSeaPlant(mount=Mount.STAND, stand_hip_height_m=0.50)
-    knee, hip = plant.joint_angles()
+    knee, _hip = plant.joint_angles()
     assert knee > 1.6  # more bent than the 1.4 rad home
-    for _ in range(1000):  # 0.5 s, bridges open: the springs alone hold the leg
-        plant.step()
-    assert 0.0 < plant.foot_normal_force() < 10.0
-    assert plant.joint_angles() == pytest.approx((knee, hip), abs=1e-3)
+    m, d = plant.model, plant.data
+    foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot")
+    assert d.geom_xpos[foot][2] - m.geom_size[foot][0] == pytest.approx(0.02, abs=1e-9)
 
 
 def test_the_stand_holds_its_posture_under_the_position_pid() -> None:

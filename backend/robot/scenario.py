@@ -30,6 +30,10 @@ BASE_PITCH = "base_pitch"
 ACTUATED_JOINTS = ("hip", "knee")
 #: Top surface of the stand's force plate above the floor.
 FORCE_PLATE_TOP_M = 0.02
+#: Knee bends at which the foot may meet the force plate [rad]: from 0.2 rad, away from the
+#: straight leg (singular: no vertical force control), to 2.2 rad, 0.4 rad short of the
+#: knee's stop, where thigh and shank still clear the plate.
+STAND_KNEE_RANGE_RAD = (0.2, 2.2)
 
 
 class Mount(StrEnum):
@@ -93,3 +97,37 @@ class Scenario:
         pose = standing_pose(desc)
         base = {BASE_X: 0.0, BASE_Z: pose.hip_height_m, BASE_PITCH: 0.0}
         return (*(base[j] for j in self.base_joints), pose.hip_rad, pose.knee_rad)
+
+
+def stand_knee_rad(desc: JimiDescription, hip_height_m: float) -> float:
+    """The knee bend that puts the sole on the force plate, foot under the hip, with the hip
+    axis clamped at ``hip_height_m``; RobotModelError if the leg cannot reach the plate there.
+
+    Hip to foot centre is d = h - plate top - foot radius = sqrt(l1^2 + l2^2 + 2 l1 l2 cos k).
+    """
+    l1, l2 = desc.thigh_length_m, desc.shank_length_m
+    depth = hip_height_m - FORCE_PLATE_TOP_M - desc.foot_radius_m
+    cos_knee = (depth * depth - l1 * l1 - l2 * l2) / (2.0 * l1 * l2) if depth > 0 else -2.0
+    knee = math.acos(cos_knee) if -1.0 <= cos_knee <= 1.0 else math.nan
+    lo, hi = STAND_KNEE_RANGE_RAD
+    if not (math.isfinite(hip_height_m) and lo <= knee <= hi):
+        low, high = stand_height_range_m(desc)
+        raise RobotModelError(
+            f"a stand height of {hip_height_m!r} m is out of the leg's reach: the foot stands "
+            f"on the force plate for hip heights from {low:.3f} to {high:.3f} m "
+            f"(knee bent {lo} to {hi} rad)"
+        )
+    return knee
+
+
+def stand_height_range_m(desc: JimiDescription) -> tuple[float, float]:
+    """(lowest, highest) hip axis height at which the foot reaches the force plate [m]."""
+    l1, l2 = desc.thigh_length_m, desc.shank_length_m
+    base = FORCE_PLATE_TOP_M + desc.foot_radius_m
+
+    def height(knee: float) -> float:
+        return base + math.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * math.cos(knee))
+
+    lo, hi = STAND_KNEE_RANGE_RAD
+    # Round inwards to the micrometre, so that both ends are accepted themselves.
+    return math.ceil(height(hi) * 1e6) / 1e6, math.floor(height(lo) * 1e6) / 1e6
