@@ -168,9 +168,8 @@ class ControlLoop:
         self._terms = _ConfigTerms(c, BoardConfig())
 
     def _terms_for(self, config: BoardConfig) -> _ConfigTerms:
-        terms = self._terms
-        if terms.config is not config:
-            self._terms = terms = _ConfigTerms(self._c, config)
+        # Callers test ``self._terms.config is config`` inline first (the common case).
+        self._terms = terms = _ConfigTerms(self._c, config)
         return terms
 
     def measure(self, state: ActuatorState) -> None:
@@ -202,7 +201,9 @@ class ControlLoop:
 
     def detect_faults(self, config: BoardConfig) -> int:
         """Fault bits whose trip condition holds this tick."""
-        terms = self._terms_for(config)
+        terms = self._terms
+        if terms.config is not config:
+            terms = self._terms_for(config)
         found = 0
         if abs(self.current_raw_a) > terms.oc_a:
             self._oc_ticks += 1
@@ -274,7 +275,9 @@ class ControlLoop:
         ``mode_time_s`` is the time since the mode was entered (the sine's phase).
         """
         c = self._c
-        terms = self._terms_for(config)
+        terms = self._terms
+        if terms.config is not config:
+            terms = self._terms_for(config)
         bus = self.v_bus_v if self.v_bus_v > 1.0 else 1.0
         position = self.position
         # Back-EMF from the latest encoder difference: the filtered speed lags too much.

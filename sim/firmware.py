@@ -389,7 +389,7 @@ class Firmware:
 
     def tick(self, state: ActuatorState) -> float | None:
         """One control period on the measured state: the motor voltage, or None (bridge off)."""
-        # Runs every physics step on every board: locals and one config read keep it cheap.
+        # Runs every physics step on every board: plain attribute reads, few calls.
         self._ticks = ticks = self._ticks + 1
         t_ns = ticks * self._dt_ns
         loop = self.loop
