@@ -46,6 +46,7 @@ from console.messages import (
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
+from console.twin_bridge import TwinService, twin_router
 
 _log = logging.getLogger(__name__)
 
@@ -53,17 +54,21 @@ _log = logging.getLogger(__name__)
 def create_app(settings: ConsoleSettings) -> FastAPI:
     """A console app for ``settings``; its lifespan starts and stops the boards' runtime."""
     runtime = ConsoleRuntime(settings)
+    twin = TwinService(runtime)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await runtime.start()
+        twin.start()
         try:
             yield
         finally:
+            twin.stop()
             await runtime.stop()
 
     app = FastAPI(title="JIMI console", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.runtime = runtime
+    app.state.twin = twin
 
     @app.middleware("http")
     async def require_token(
@@ -91,6 +96,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
 
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")
     app.include_router(scope_router(runtime))  # /scope, /api/scope/channels, /ws/scope
+    app.include_router(twin_router(twin))  # /twin/, /twin (websocket), /api/twin
 
     @app.get("/api/schema")
     async def api_schema() -> dict[str, Any]:

@@ -337,6 +337,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             description=description,
             observer_truth=truth,
             audit_path=Path(args.audit_log),
+            twin_mount={"boom": "boom", "stand": "stand"}.get(args.scenario, "free"),
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)

@@ -57,6 +57,8 @@ class ConsoleSettings:
     observer_truth: tuple[ObserverParams, ...] = ()
     """The embedded emulator's truth as observer parameters, one per endpoint (same order);
     empty for real boards. Enables the observer panel's "use emulator truth"."""
+    twin_mount: str = "free"
+    """How JIMI is mounted (free, boom, stand), for the 3D twin (console/twin.py)."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:
