@@ -95,6 +95,8 @@ class Twin:
         self._server: viser.ViserServer | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        # Held while the scene moves, so a reader sees handles and ``latest`` of one update.
+        self._lock = threading.Lock()
         self._trail: deque[tuple[float, float, float]] = deque(
             maxlen=max(2, round(self.options.trail_s * self.options.rate_hz))
         )
@@ -202,7 +204,7 @@ class Twin:
         self._trail.append((float(foot[0]), float(foot[1]), float(foot[2])))
         trail = np.asarray(self._trail)
         contact = foot - np.array([0.0, 0.0, self.model.description.foot_radius_m])
-        with server.atomic():
+        with self._lock, server.atomic():
             _pose(self.robot, state.body, state.measured)
             _pose(self.ghost, state.commanded_body, state.commanded)
             self._grf.points = np.stack([contact, contact + ARROW_M_PER_N * state.world_f_grf])[
@@ -211,8 +213,24 @@ class Twin:
             self._com.position = state.world_p_com
             if len(trail) >= 2:
                 self._trail_lines.points = np.stack([trail[:-1], trail[1:]], axis=1)
-        self.latest = state
-        self.updates += 1
+            self.latest = state
+            self.updates += 1
+
+    def snapshot(self) -> tuple[TwinState | None, dict[str, dict[str, list[float]]]]:
+        """The shown state and, read back from viser's scene handles, each link frame's
+        ``position`` and ``wxyz`` relative to its parent (``jimi/thigh``, ``ghost/body``, ...)."""
+        links: dict[str, dict[str, list[float]]] = {}
+        with self._lock:
+            for prefix, robot in (("jimi", self.robot), ("ghost", self.ghost)):
+                if robot is None:
+                    continue
+                for name in ("body", "thigh", "shank"):
+                    handle = getattr(robot, name)
+                    links[f"{prefix}/{name}"] = {
+                        "position": [float(v) for v in handle.position],
+                        "wxyz": [float(v) for v in handle.wxyz],
+                    }
+            return self.latest, links
 
 
 def _pose(robot: _Robot, body: BodyPose, legs: LegAngles) -> None:

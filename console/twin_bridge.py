@@ -40,7 +40,7 @@ from console.auth import (
 from console.errors import ConsoleError
 from console.runtime import ConsoleRuntime
 from console.twin import Twin, TwinOptions
-from console.twin_pose import HIP_BOARD, KNEE_BOARD
+from console.twin_pose import HIP_BOARD, KNEE_BOARD, TwinState
 
 _log = logging.getLogger(__name__)
 
@@ -87,29 +87,26 @@ class TwinService:
 
 def twin_json(twin: Twin) -> dict[str, Any]:
     """What the scene shows, read from viser's handles, and the twin's counters."""
-    links: dict[str, dict[str, list[float]]] = {}
-    for prefix, robot in (("jimi", twin.robot), ("ghost", twin.ghost)):
-        if robot is None:
-            continue
-        for name in ("body", "thigh", "shank"):
-            handle = getattr(robot, name)
-            links[f"{prefix}/{name}"] = {
-                "position": [float(v) for v in handle.position],
-                "wxyz": [float(v) for v in handle.wxyz],
-            }
-    state = twin.latest
+    state, links = twin.snapshot()
     return {
         "mount": twin.options.mount.value,
         "viser_port": twin.port,
         "updates": twin.updates,
         "errors": twin.errors,
-        "board_time_us": None if state is None else state.board_time_us,
         "links": links,
-        "measured": None
-        if state is None
-        else {"hip_rad": state.measured.hip_rad, "knee_rad": state.measured.knee_rad},
-        "world_f_grf_n": None if state is None else state.world_f_grf.tolist(),
-        "world_p_com_m": None if state is None else state.world_p_com.tolist(),
+        **({} if state is None else state_json(state)),
+    }
+
+
+def state_json(state: TwinState) -> dict[str, Any]:
+    """A ``TwinState`` as JSON (angles in rad, positions in m, forces in N)."""
+    return {
+        "board_time_us": state.board_time_us,
+        "measured": {"hip_rad": state.measured.hip_rad, "knee_rad": state.measured.knee_rad},
+        "commanded": {"hip_rad": state.commanded.hip_rad, "knee_rad": state.commanded.knee_rad},
+        "world_p_foot_m": state.world_p_foot.tolist(),
+        "world_p_com_m": state.world_p_com.tolist(),
+        "world_f_grf_n": state.world_f_grf.tolist(),
     }
 
 

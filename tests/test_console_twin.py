@@ -1,0 +1,267 @@
+"""The viser twin against the real JIMI stand emulator, the real console and headless Chromium.
+
+The twin's pose is read back from viser's scene handles (server side, ``/api/twin``) and
+compared with pinocchio's forward kinematics of the joint angles the emulator's MuJoCo plant
+had when the boards stamped the frames the twin drew.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+import viser
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from backend.hyposea import HypoSeaParams, spring_torque
+from backend.robot import JimiDynamics, Mount, Scenario
+from backend.robot.foot_force import static_foot_force
+from console.boards import BoardEndpoint
+from console.runtime import ConsoleSettings
+from console.serve import ConsoleServer
+from sim.jimi_sea_plant import JimiSeaPlant
+from sim.server import EmulatorServer
+from tests.console_harness import TOKEN, WsClient
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+@contextmanager
+def stand_console(flash: Path) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
+    """JIMI on the test stand (Knee and Hip boards) and a console serving it."""
+    with EmulatorServer(scenario="stand", host="127.0.0.1", port=0, flash_dir=flash) as emu:
+        endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
+        settings = ConsoleSettings(endpoints, TOKEN, twin_mount="stand")
+        with ConsoleServer(settings, port=0) as server:
+            yield server, emu
+
+
+def twin_state(server: ConsoleServer) -> dict[str, Any]:
+    reply = httpx.get(f"{server.base_url}/api/twin", params={"token": TOKEN}, timeout=5)
+    assert reply.status_code == 200, reply.text
+    state: dict[str, Any] = reply.json()
+    return state
+
+
+def placement(link: dict[str, list[float]]) -> np.ndarray:
+    """4x4 of a viser node (position, wxyz) relative to its parent."""
+    w, x, y, z = link["wxyz"]
+    rot = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    out = np.eye(4)
+    out[:3, :3] = rot
+    out[:3, 3] = link["position"]
+    return out
+
+
+def viser_world_points(links: dict[str, Any], prefix: str, foot_m: tuple[float, ...]) -> np.ndarray:
+    """World knee axis and foot centre as viser's scene tree composes them."""
+    world_shank = (
+        placement(links[f"{prefix}/body"])
+        @ placement(links[f"{prefix}/thigh"])
+        @ placement(links[f"{prefix}/shank"])
+    )
+    foot = world_shank @ np.array([*foot_m, 1.0])
+    return np.concatenate([world_shank[:3, 3], foot[:3]])
+
+
+class PlantSampler:
+    """The emulator plant's (knee, hip) link angles against the host clock, every ~2 ms."""
+
+    def __init__(self, plant: JimiSeaPlant) -> None:
+        self.plant = plant
+        self.rows: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            knee, hip = self.plant.joint_angles()
+            self.rows.append((time.monotonic_ns() / 1000.0, knee, hip))
+            self._stop.wait(0.002)
+
+    def __enter__(self) -> PlantSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+    def at(self, time_us: float) -> tuple[float, float]:
+        """(hip, knee) interpolated at ``time_us`` (the boards' clock is the host's)."""
+        rows = np.asarray(self.rows)
+        assert rows[0, 0] <= time_us <= rows[-1, 0], "frame outside the sampled span"
+        return float(np.interp(time_us, rows[:, 0], rows[:, 2])), float(
+            np.interp(time_us, rows[:, 0], rows[:, 1])
+        )
+
+
+def test_static_foot_force_matches_the_mujoco_contact() -> None:
+    """Spring torques through the foot Jacobian give the plate's force on the foot (stand).
+
+    The leg's own weight and the springs nearly cancel at the joints (about 10 Nm each);
+    the few newtons left are what the plate carries, so a wrong sign or Jacobian column
+    would miss by tens of newtons.
+    """
+    plant = JimiSeaPlant(mount=Mount.STAND)
+    p = HypoSeaParams()
+    dyn = JimiDynamics(scenario=Scenario(Mount.FREE))
+    data = dyn.create_data()
+    peak = 0.0
+    for step in range(1, 401):
+        plant.step()
+        if step % 50:
+            continue
+        knee_e, hip_e = plant.deflections()
+        tau = [
+            spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
+            for q_e in (hip_e, knee_e)
+        ]
+        knee, hip = plant.joint_angles()
+        body = plant.body_pose()
+        force = static_foot_force(dyn, data, (body.x_m, body.z_m, 0.0, hip, knee), tau)
+        contact = plant.foot_contact_force_world()
+        peak = max(peak, float(contact[2]))
+        assert force == pytest.approx(contact, abs=0.3), step
+    assert peak > 2.0  # the plate really carried the foot
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> None:
+    from playwright.async_api import async_playwright, expect
+
+    stand = JimiDynamics(scenario=Scenario(Mount.STAND))
+    data = stand.create_data()
+    foot_m = stand.description.foot_center_m
+
+    def truth(hip: float, knee: float) -> np.ndarray:
+        """World knee axis and foot centre by pinocchio on the stand (body clamped)."""
+        q = np.array([hip, knee])
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(stand.model, data, q)
+        knee_axis = data.oMf[stand.model.getFrameId("shank")].translation
+        return np.concatenate([np.array(knee_axis), stand.world_p_foot(data, q)])
+
+    with stand_console(tmp_path / "flash") as (server, emu):
+        plant = emu.emulator.plant
+        assert isinstance(plant, JimiSeaPlant)
+        deadline = time.monotonic() + 5
+        while twin_state(server)["updates"] < 5:
+            assert time.monotonic() < deadline, "the twin never drew a frame"
+            time.sleep(0.05)
+
+        # At rest: the drawing is the plant's pose to encoder resolution.
+        state = twin_state(server)
+        knee, hip = plant.joint_angles()
+        drawn = viser_world_points(state["links"], "jimi", foot_m)
+        assert drawn == pytest.approx(truth(hip, knee), abs=1e-4)
+        ghost = viser_world_points(state["links"], "ghost", foot_m)
+        assert ghost == pytest.approx(drawn, abs=2e-3)  # not armed: the target is where it is
+
+        async with async_playwright() as pw:
+            browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            page = await browser.new_page(viewport={"width": 1200, "height": 900})
+            errors: list[str] = []
+            page.on("pageerror", lambda err: errors.append(str(err)))
+            await page.goto(server.url)
+            await expect(page.locator("#twin")).to_be_visible(timeout=10_000)
+            # viser's own panel says so once its websocket, relayed by the console, is up.
+            frame = page.frame_locator("#twin-frame")
+            await expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
+            # On its own (same route, the cookie from the first visit): the screenshot is
+            # taken there, as software WebGL draws a scrolled-in frame far slower.
+            await page.goto(f"{server.base_url}/twin/")
+            await expect(page.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
+            await page.screenshot(path=str(artifacts / "twin.png"), timeout=60_000)
+
+            assert not errors, errors
+            await browser.close()
+
+        # The leg moves (hip sine bounce); the scene state is read back while it does.
+        op = WsClient(server)
+        try:
+            assert op.request("take_control")["ok"] and op.request("move", board="Hip")["ok"]
+            armed = op.board_state(lambda b: b["frame"]["armed"], board="Hip", timeout=10)
+            here = armed["frame"]["values"]["position"]
+            sine = op.request("command", board="Hip", mode="SINE_BOUNCE", position=here)
+            assert sine["ok"], sine
+            samples = []
+            with PlantSampler(plant) as sampler:
+                time.sleep(0.1)
+                for _ in range(30):
+                    samples.append(twin_state(server))
+                    time.sleep(0.04)
+                time.sleep(0.05)
+        finally:
+            op.close()
+
+        hips, worst = [], 0.0
+        for s in samples:
+            hip, knee = sampler.at(s["board_time_us"])
+            hips.append(hip)
+            drawn = viser_world_points(s["links"], "jimi", foot_m)
+            worst = max(worst, float(np.max(np.abs(drawn - truth(hip, knee)))))
+            # The drawn angles are the plant's at the frame's time, within the emulator's
+            # step-timing jitter (0.74 rad/s peak for 10 ms).
+            thigh_angle = 2 * math.atan2(
+                s["links"]["jimi/thigh"]["wxyz"][2], s["links"]["jimi/thigh"]["wxyz"][0]
+            )
+            assert thigh_angle == pytest.approx(hip, abs=0.008)
+        print(f"twin vs plant: worst world point error {worst * 1e3:.2f} mm over {len(samples)}")
+        assert max(hips) - min(hips) > 0.05  # the leg really moved while sampled
+        assert worst < 0.005
+        assert len({s["board_time_us"] for s in samples}) > 20  # live, not one frame
+
+
+def test_twin_refuses_without_the_token(tmp_path: Path) -> None:
+    with stand_console(tmp_path / "flash") as (server, _emu):
+        base = server.base_url
+        assert httpx.get(f"{base}/twin/", timeout=5).status_code == 401
+        assert httpx.get(f"{base}/api/twin", timeout=5).status_code == 401
+        page = httpx.get(f"{base}/twin/", params={"token": TOKEN}, timeout=5)
+        assert page.status_code == 200 and "<html" in page.text[:200].lower()
+        ws_url = f"ws://{server.host}:{server.port}/twin"
+        protocol = [f"viser-v{viser.__version__}"]
+        for url, origin, code in (
+            (ws_url, None, 4401),
+            (f"{ws_url}?token=wrong", None, 4401),
+            (f"{ws_url}?token={TOKEN}", "http://elsewhere.example", 4403),
+        ):
+            headers = {"Origin": origin} if origin else None
+            with connect(
+                url, subprotocols=protocol, additional_headers=headers, proxy=None, open_timeout=5
+            ) as ws:
+                # Accepted first (so the browser learns why), then closed with the reason.
+                with pytest.raises(ConnectionClosed) as closed:
+                    ws.recv(timeout=5)
+                assert closed.value.rcvd is not None and closed.value.rcvd.code == code
+        # With the token the relay reaches viser: its first message is binary msgpack.
+        with connect(
+            f"{ws_url}?token={TOKEN}", subprotocols=protocol, proxy=None, open_timeout=5
+        ) as ws:
+            assert isinstance(ws.recv(timeout=5), bytes)
+
+
+def test_no_twin_on_the_bench(tmp_path: Path) -> None:
+    from tests.console_harness import running_console
+
+    with running_console(tmp_path / "flash") as (server, _emu):
+        reply = httpx.get(f"{server.base_url}/api/twin", params={"token": TOKEN}, timeout=5)
+        assert reply.status_code == 404 and reply.json()["error"]["code"] == "NO_TWIN"
