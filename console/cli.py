@@ -286,11 +286,18 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _bench_console(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.console import run_console_bench
+
+    return run_console_bench(seconds=args.seconds, host=args.host)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
+    "console": _bench_console,
 }
 
 

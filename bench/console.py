@@ -1,0 +1,224 @@
+"""``jimi bench console``: the scope's end-to-end latency and frame rate, and the server's CPU.
+
+Three processes, as on the bench: the emulator (two benches, telemetry at 1 kHz each), the
+console (``jimi console --boards ...``) and headless Chromium. The scope page shows 32
+channels (16 per board) over a 10 s window: 320,000 points in view.
+
+- ``e2e_latency_ms``: per drawn scope frame, the page records when its draw ended
+  (``performance.now()``) and the newest board timestamp it drew (``lastView.t1``, a hook on
+  the scope's frame function installed by this benchmark). Board time maps to host time as
+  the driver sees it: the emulator's board clock is the host's monotonic clock (as in
+  ``jimi bench wire``). Browser time maps to host time by the round trip of
+  ``performance.now()`` with the smallest delay (its half is the mapping's uncertainty,
+  reported as ``clock_sync_uncertainty_ms``). Only frames that drew new samples count; the
+  frame's presentation on screen (up to one display frame later) is not included.
+- ``scope_fps``: drawn frames per second of that page (one browser connected).
+- ``server_cpu_percent``: CPU time of the console process over wall time, with three
+  browser contexts (three sessions, three scope streams) connected to it.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any, Final
+
+from bench.wire import cpu_seconds, start_emulator
+from drivers.counters import LatencyStats
+from drivers.errors import DriverError
+
+CHROMIUM: Final = Path("/usr/bin/chromium")
+CHROMIUM_ARGS: Final = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+]
+CHANNELS_PER_BOARD: Final = 16
+#: The scope's 1000 ms/div time base: a 10 s window.
+TIMEBASE_MS: Final = "1000"
+BROWSERS: Final = 3
+
+#: Wraps the scope's per-frame function: after each draw, (draw end [ms], newest drawn [s]).
+_HOOK: Final = """() => {
+  const s = window.jimiScope;
+  const draw = s.frame.bind(s);
+  window.jimiDrawn = [];
+  s.frame = () => {
+    draw();
+    if (s.lastView && !s.frozen) window.jimiDrawn.push([performance.now(), s.lastView.t1]);
+  };
+}"""
+_POINTS_IN_VIEW: Final = """() => {
+  const s = window.jimiScope, v = s.lastView;
+  let n = 0;
+  for (const name of s.shownChannels()) {
+    const r = s.rings.get(name);
+    if (r) n += r.lowerBound(v.t1 + 1e-9) - r.lowerBound(v.t0);
+  }
+  return n;
+}"""
+
+
+def _start_console(endpoints: list[tuple[str, str, int]], workdir: str) -> tuple[Any, str]:
+    """``jimi console`` on the boards, in its own process; returns it and its URL."""
+    cmd = [
+        sys.executable, "-m", "console.cli", "console", "--port", "0",
+        "--audit-log", str(Path(workdir) / "audit.log"),
+        "--boards", *(f"{host}:{port}" for _, host, port in endpoints),
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    for _ in range(5):
+        line = proc.stdout.readline().strip()
+        if line.startswith("http://"):
+            return proc, line
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise DriverError(f"the console did not print its URL: {cmd}")
+
+
+def _wait_http(url: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=2.0):
+                return
+        except (urllib.error.URLError, OSError):
+            if time.monotonic() > deadline:
+                raise DriverError(f"the console at {url} did not answer") from None
+            time.sleep(0.2)
+
+
+def _channels(base: str, token: str) -> list[str]:
+    with urllib.request.urlopen(f"{base}/api/scope/channels?token={token}", timeout=5.0) as r:
+        catalog = json.load(r)
+    by_board: dict[str, list[str]] = {}
+    for ch in catalog["channels"]:
+        by_board.setdefault(ch["board"], []).append(ch["name"])
+    names = [n for board in sorted(by_board) for n in by_board[board][:CHANNELS_PER_BOARD]]
+    if len(names) != 2 * CHANNELS_PER_BOARD:
+        raise DriverError(f"expected two boards of {CHANNELS_PER_BOARD}+ channels, got {by_board}")
+    return names
+
+
+def _open_scope(browser: Any, url: str, base: str, channels: list[str]) -> Any:
+    """A fresh browser context (its own cookie and session) on the scope page, 10 s window."""
+    page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+    page.goto(url)  # leaves the token cookie
+    page.goto(f"{base}/scope?channels={','.join(channels)}")
+    page.wait_for_function("() => document.querySelector('#link-state')?.textContent === 'live'")
+    page.select_option("#timebase", TIMEBASE_MS)
+    return page
+
+
+def _browser_offset_ms(page: Any, tries: int = 15) -> tuple[float, float]:
+    """(host monotonic ms - performance.now(), half the best round trip [ms])."""
+    best: tuple[float, float] | None = None
+    for _ in range(tries):
+        h0 = time.monotonic_ns()
+        p = float(page.evaluate("performance.now()"))
+        h1 = time.monotonic_ns()
+        rtt_ms = (h1 - h0) / 1e6
+        if best is None or rtt_ms < best[1] * 2:
+            best = ((h0 + h1) / 2e6 - p, rtt_ms / 2)
+    assert best is not None
+    return best
+
+
+def _measure_page(page: Any, seconds: float) -> dict[str, Any]:
+    """Latency and frame rate of one scope page over ``seconds``."""
+    page.evaluate(_HOOK)
+    offset0, half0 = _browser_offset_ms(page)
+    time.sleep(seconds)
+    drawn: list[list[float]] = page.evaluate("window.jimiDrawn")
+    offset1, half1 = _browser_offset_ms(page)
+    offset = (offset0 + offset1) / 2
+    latencies: list[float] = []
+    newest = float("-inf")
+    for at_ms, t1_s in drawn:
+        if t1_s > newest:  # frames that drew new samples
+            newest = t1_s
+            latencies.append(at_ms + offset - t1_s * 1e3)
+    span_s = (drawn[-1][0] - drawn[0][0]) / 1e3 if len(drawn) > 1 else 0.0
+    stats = LatencyStats.of(latencies)
+    return {
+        "e2e_latency_ms": {"p50": stats.p50, "p99": stats.p99},
+        "scope_fps": (len(drawn) - 1) / span_s if span_s > 0 else 0.0,
+        "frames_drawn": len(drawn),
+        "frames_with_new_samples": len(latencies),
+        "clock_sync_uncertainty_ms": max(half0, half1),
+        "points_in_view": int(page.evaluate(_POINTS_IN_VIEW)),
+        "draw_ms": float(page.evaluate("window.jimiScope.drawMs")),
+    }
+
+
+def run_console_bench(
+    seconds: float = 5.0, fill_s: float = 10.0, host: str = "127.0.0.1"
+) -> dict[str, Any]:
+    """Measure; ``fill_s`` lets the 10 s window fill before measuring."""
+    if not 0 < seconds <= 120 or not 0 <= fill_s <= 60:
+        raise DriverError(
+            f"seconds must be in (0, 120] and fill in [0, 60], got {seconds}, {fill_s}"
+        )
+    if not host.startswith("127."):
+        raise DriverError(f"the console bench only runs on loopback, got {host}")
+    if not CHROMIUM.exists():
+        raise DriverError(f"the console bench needs Chromium at {CHROMIUM}")
+    from playwright.sync_api import sync_playwright
+
+    with tempfile.TemporaryDirectory() as workdir:
+        emulator, endpoints = start_emulator(2, 2000, host, workdir)
+        console = None
+        try:
+            console, url = _start_console(endpoints, workdir)
+            base, _, token = url.partition("/?token=")
+            _wait_http(url)
+            channels = _channels(base, token)
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+                try:
+                    first = _open_scope(browser, url, base, channels)
+                    time.sleep(fill_s)
+                    one = _measure_page(first, seconds)
+                    others = [
+                        _open_scope(browser, url, base, channels) for _ in range(BROWSERS - 1)
+                    ]
+                    time.sleep(min(fill_s, 2.0))
+                    cpu0, wall0 = cpu_seconds(console.pid), time.perf_counter()
+                    three = _measure_page(first, seconds)
+                    cpu1, wall1 = cpu_seconds(console.pid), time.perf_counter()
+                    for page in others:
+                        page.context.close()
+                finally:
+                    browser.close()
+        finally:
+            for proc in (console, emulator):
+                if proc is not None:
+                    proc.terminate()
+                    try:
+                        proc.wait(5)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+    cpu = None if cpu0 is None or cpu1 is None else 100.0 * (cpu1 - cpu0) / (wall1 - wall0)
+    return {
+        **one,
+        "server_cpu_percent": cpu,
+        "server_cpu_s": None if cpu0 is None or cpu1 is None else cpu1 - cpu0,
+        "browsers": BROWSERS,
+        "scope_fps_3_browsers": three["scope_fps"],
+        "e2e_latency_ms_3_browsers": three["e2e_latency_ms"],
+        "channels": len(channels),
+        "rate_hz_per_channel": 1000.0,
+        "window_s": 10.0,
+        "seconds": seconds,
+        "fill_s": fill_s,
+        "target": {"e2e_latency_ms_p99_below": 50.0, "scope_fps_at_least": 50.0},
+    }
