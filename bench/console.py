@@ -14,7 +14,7 @@ channels (16 per board) over a 10 s window: 320,000 points in view.
   frame's presentation on screen (up to one display frame later) is not included.
 - ``scope_fps``: drawn frames per second of that page (one browser connected).
 - ``server_cpu_percent``: CPU time of the console process over wall time, with three
-  browser contexts (three sessions, three scope streams) connected to it.
+  browser contexts (three sessions, three scope streams, in one Chromium) connected to it.
 """
 
 from __future__ import annotations
@@ -161,13 +161,16 @@ def _measure_page(page: Any, seconds: float) -> dict[str, Any]:
 
 
 def run_console_bench(
-    seconds: float = 5.0, fill_s: float = 10.0, host: str = "127.0.0.1"
+    seconds: float = 5.0, fill_s: float = 10.0, host: str = "127.0.0.1", browsers: int = BROWSERS
 ) -> dict[str, Any]:
-    """Measure; ``fill_s`` lets the 10 s window fill before measuring."""
+    """Measure; ``fill_s`` lets the 10 s window fill before measuring; ``browsers`` is the
+    number of browser contexts connected while the console's CPU is measured."""
     if not 0 < seconds <= 120 or not 0 <= fill_s <= 60:
         raise DriverError(
             f"seconds must be in (0, 120] and fill in [0, 60], got {seconds}, {fill_s}"
         )
+    if not 1 <= browsers <= 8:
+        raise DriverError(f"browsers must be in 1..8, got {browsers}")
     if not host.startswith("127."):
         raise DriverError(f"the console bench only runs on loopback, got {host}")
     if not CHROMIUM.exists():
@@ -212,9 +215,9 @@ def run_console_bench(
         **one,
         "server_cpu_percent": cpu,
         "server_cpu_s": None if cpu0 is None or cpu1 is None else cpu1 - cpu0,
-        "browsers": BROWSERS,
-        "scope_fps_3_browsers": three["scope_fps"],
-        "e2e_latency_ms_3_browsers": three["e2e_latency_ms"],
+        "browsers": browsers,
+        "scope_fps_with_all_browsers": three["scope_fps"],
+        "e2e_latency_ms_with_all_browsers": three["e2e_latency_ms"],
         "channels": len(channels),
         "rate_hz_per_channel": 1000.0,
         "window_s": 10.0,

@@ -15,14 +15,17 @@ def test_refuses_bad_arguments() -> None:
         run_console_bench(seconds=0)
     with pytest.raises(DriverError, match="loopback"):
         run_console_bench(seconds=1, host="10.0.0.1")
+    with pytest.raises(DriverError, match="browsers must be"):
+        run_console_bench(seconds=1, browsers=0)
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
 def test_tiny_run_has_the_contract_keys() -> None:
-    result = run_console_bench(seconds=0.5, fill_s=0.5)
+    # One browser keeps the run short; the CLI's default connects three.
+    result = run_console_bench(seconds=0.5, fill_s=0.5, browsers=1)
     latency = result["e2e_latency_ms"]
     assert set(latency) == {"p50", "p99"} and 0 < latency["p50"] <= latency["p99"]
     assert result["scope_fps"] > 0 and result["frames_with_new_samples"] > 0
-    assert result["channels"] == 32 and result["browsers"] == 3
+    assert result["channels"] == 32 and result["browsers"] == 1
     assert result["points_in_view"] > 0
     assert result["server_cpu_percent"] is not None and result["server_cpu_percent"] > 0
