@@ -7,6 +7,7 @@ had when the boards stamped the frames the twin drew.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -23,11 +24,16 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from backend.hyposea import HypoSeaParams, spring_torque
-from backend.robot import JimiDynamics, Mount, Scenario
+from backend.robot import JimiDynamics, Mount, Scenario, jimi_description
 from backend.robot.foot_force import static_foot_force
 from console.boards import BoardEndpoint
+from console.errors import ConsoleError
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
+from console.twin import Twin, TwinOptions
+from console.twin_pose import TwinModel
+from drivers.client import TelemetryFrame
+from drivers.messages import Telemetry
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.server import EmulatorServer
 from tests.console_harness import TOKEN, WsClient
@@ -140,6 +146,52 @@ def test_static_foot_force_matches_the_mujoco_contact() -> None:
         peak = max(peak, float(contact[2]))
         assert force == pytest.approx(contact, abs=0.3), step
     assert peak > 2.0  # the plate really carried the foot
+
+
+def frame(board: str, **values: int) -> TelemetryFrame:
+    """A telemetry frame as a board would send it (unset fields zero)."""
+    fields_ = {f.name: 0 for f in dataclasses.fields(Telemetry)}
+    fields_.update(values, temp_c=25.0)
+    return TelemetryFrame(board, 1, 1_000, 1_100, Telemetry(**fields_))
+
+
+def test_pose_from_the_boards_only() -> None:
+    knee = frame("Knee", twin_pos=140_000, position=2_320_000, target_pos=2_337_000)
+    hip = frame("Hip", twin_pos=-60_000, position=-1_020_000, target_pos=-1_020_000)
+    boom = TwinModel(Mount.BOOM).state(knee, hip)
+    assert (boom.measured.hip_rad, boom.measured.knee_rad) == (-0.6, 1.4)
+    # The ghost: the rotor's 17,000-count lead is 0.01 rad at the link (N = 17).
+    assert boom.commanded.knee_rad == pytest.approx(1.41, abs=1e-12)
+    assert boom.commanded.hip_rad == -0.6
+    # On the boom the foot is stood on the floor; on the stand the body is the clamp.
+    assert boom.world_p_foot[2] == pytest.approx(jimi_description().foot_radius_m)
+    stand = TwinModel(Mount.STAND).state(knee, hip)
+    clamp = Scenario(Mount.STAND).clamp_height_m(jimi_description())
+    assert stand.body.z_m == pytest.approx(clamp)
+    with pytest.raises(ConsoleError, match="Knee and Hip"):
+        TwinModel(Mount.BOOM).state(hip, knee)
+
+
+def test_a_bad_frame_never_ends_the_twin() -> None:
+    knee = frame("Knee", twin_pos=140_000)
+    good = frame("Hip", twin_pos=-60_000)
+    wrong = dataclasses.replace(frame("Bench", twin_pos=-60_000), seq=2)
+    frames = [(knee, wrong)]
+    with Twin(lambda: frames[-1], TwinOptions(mount=Mount.STAND)) as twin:
+        deadline = time.monotonic() + 5
+        while twin.errors == 0:
+            assert time.monotonic() < deadline, "the bad frame was never tried"
+            time.sleep(0.01)
+        assert twin.updates == 0
+        frames.append((knee, good))
+        while twin.updates == 0:
+            assert time.monotonic() < deadline, "the twin stopped after a bad frame"
+            time.sleep(0.01)
+        state, links = twin.snapshot()
+        assert state is not None and state.measured.hip_rad == -0.6
+        assert links["jimi/thigh"]["wxyz"] == pytest.approx([math.cos(-0.3), 0, math.sin(-0.3), 0])
+    with pytest.raises(ConsoleError, match="rate_hz"):
+        TwinOptions(rate_hz=0)
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
