@@ -109,11 +109,11 @@ def _channels(base: str, token: str) -> list[str]:
     return names
 
 
-def _open_scope(browser: Any, url: str, base: str, channels: list[str]) -> Any:
+def _open_scope(browser: Any, base: str, token: str, channels: list[str]) -> Any:
     """A fresh browser context (its own cookie and session) on the scope page, 10 s window."""
     page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
-    page.goto(url)  # leaves the token cookie
-    page.goto(f"{base}/scope?channels={','.join(channels)}")
+    # The token in the URL leaves the cookie the scope's websocket then presents.
+    page.goto(f"{base}/scope?token={token}&channels={','.join(channels)}")
     page.wait_for_function("() => document.querySelector('#link-state')?.textContent === 'live'")
     page.select_option("#timebase", TIMEBASE_MS)
     return page
@@ -188,18 +188,22 @@ def run_console_bench(
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
                 try:
-                    first = _open_scope(browser, url, base, channels)
+                    first = _open_scope(browser, base, token, channels)
                     time.sleep(fill_s)
-                    one = _measure_page(first, seconds)
-                    others = [
-                        _open_scope(browser, url, base, channels) for _ in range(BROWSERS - 1)
-                    ]
-                    time.sleep(min(fill_s, 2.0))
                     cpu0, wall0 = cpu_seconds(console.pid), time.perf_counter()
-                    three = _measure_page(first, seconds)
+                    one = _measure_page(first, seconds)
                     cpu1, wall1 = cpu_seconds(console.pid), time.perf_counter()
-                    for page in others:
-                        page.context.close()
+                    every = one
+                    if browsers > 1:
+                        others = [
+                            _open_scope(browser, base, token, channels) for _ in range(browsers - 1)
+                        ]
+                        time.sleep(min(fill_s, 2.0))
+                        cpu0, wall0 = cpu_seconds(console.pid), time.perf_counter()
+                        every = _measure_page(first, seconds)
+                        cpu1, wall1 = cpu_seconds(console.pid), time.perf_counter()
+                        for page in others:
+                            page.context.close()
                 finally:
                     browser.close()
         finally:
@@ -216,8 +220,8 @@ def run_console_bench(
         "server_cpu_percent": cpu,
         "server_cpu_s": None if cpu0 is None or cpu1 is None else cpu1 - cpu0,
         "browsers": browsers,
-        "scope_fps_with_all_browsers": three["scope_fps"],
-        "e2e_latency_ms_with_all_browsers": three["e2e_latency_ms"],
+        "scope_fps_with_all_browsers": every["scope_fps"],
+        "e2e_latency_ms_with_all_browsers": every["e2e_latency_ms"],
         "channels": len(channels),
         "rate_hz_per_channel": 1000.0,
         "window_s": 10.0,
