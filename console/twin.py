@@ -135,6 +135,10 @@ class Twin:
             self._server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         server = self._server
         server.scene.set_up_direction("+z")
+        # Plain lights without an environment map or shadows: a software-rendered browser
+        # (no GPU) draws it at once, and the colours are the description's.
+        server.scene.configure_environment_map(hdri=None)
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         server.initial_camera.position = (1.2, -1.8, 0.9)
         server.initial_camera.look_at = (0.0, 0.0, 0.45)
         self._build(server, self.model.description)

@@ -241,7 +241,9 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             # taken there, as software WebGL draws a scrolled-in frame far slower.
             await page.goto(f"{server.base_url}/twin/")
             await expect(page.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
-            await page.wait_for_timeout(1500)  # the scene fades in after connecting
+            # The scene tree lists the last node once viser has replayed the whole scene.
+            await expect(page.get_by_text("/trail", exact=True)).to_be_visible(timeout=30_000)
+            await page.wait_for_timeout(1000)
             await page.screenshot(path=str(artifacts / "twin.png"), timeout=60_000)
 
             assert not errors, errors
