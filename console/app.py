@@ -49,6 +49,7 @@ from console.messages import (
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
+from console.twin_bridge import TwinService, twin_router
 
 _log = logging.getLogger(__name__)
 #: Where the vendored Swagger UI is served (web_assets/vendor/swagger-ui/README.md).
@@ -58,17 +59,21 @@ _SWAGGER = "/static/vendor/swagger-ui"
 def create_app(settings: ConsoleSettings) -> FastAPI:
     """A console app for ``settings``; its lifespan starts and stops the boards' runtime."""
     runtime = ConsoleRuntime(settings)
+    twin = TwinService(runtime)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await runtime.start()
+        twin.start()
         try:
             yield
         finally:
+            twin.stop()
             await runtime.stop()
 
     app = FastAPI(title="JIMI console", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.runtime = runtime
+    app.state.twin = twin
 
     @app.middleware("http")
     async def require_token(
@@ -107,6 +112,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
 
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")
     app.include_router(scope_router(runtime))  # /scope, /api/scope/channels, /ws/scope
+    app.include_router(twin_router(twin))  # /twin/, /twin (websocket), /api/twin
 
     @app.get("/api/schema")
     async def api_schema() -> dict[str, Any]:

@@ -289,11 +289,18 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _bench_console(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.console import run_console_bench
+
+    return run_console_bench(seconds=args.seconds, host=args.host)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
+    "console": _bench_console,
 }
 
 
@@ -346,6 +353,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             observer_truth=truth,
             audit_path=Path(args.audit_log),
             state_dir=Path(args.state_dir),
+            twin_mount={"boom": "boom", "stand": "stand"}.get(args.scenario, "free"),
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)

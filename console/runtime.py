@@ -61,6 +61,8 @@ class ConsoleSettings:
     empty for real boards. Enables the observer panel's "use emulator truth"."""
     state_dir: Path | None = None
     """Where the observer's beliefs are kept between starts (None: not kept)."""
+    twin_mount: str = "free"
+    """How JIMI is mounted (free, boom, stand), for the 3D twin (console/twin.py)."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:
