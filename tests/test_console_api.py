@@ -8,6 +8,7 @@ config files and the flows statistics.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -101,7 +102,9 @@ def http_routes(routes: Sequence[BaseRoute]) -> set[tuple[str, str]]:
     found = set()
     for route in routes:
         if isinstance(route, APIRoute):
-            found |= {(route.path, method.lower()) for method in route.methods}
+            # OpenAPI writes a path parameter without its converter: {path:path} is {path}.
+            path = re.sub(r"\{(\w+):\w+\}", r"{\1}", route.path)
+            found |= {(path, method.lower()) for method in route.methods}
         # FastAPI 0.16x wraps an included router; older versions copied its routes in.
         inner = getattr(route, "original_router", None)
         if inner is not None:

@@ -34,6 +34,8 @@ from console.twin import Twin, TwinOptions
 from console.twin_pose import TwinModel
 from drivers.client import TelemetryFrame
 from drivers.messages import Telemetry
+from sim.emulator import Emulator
+from sim.headless import arm_boards
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.server import EmulatorServer
 from tests.console_harness import TOKEN, WsClient
@@ -125,13 +127,16 @@ def test_static_foot_force_matches_the_mujoco_contact() -> None:
     the few newtons left are what the plate carries, so a wrong sign or Jacobian column
     would miss by tens of newtons.
     """
-    plant = JimiSeaPlant(mount=Mount.STAND)
+    emulator = Emulator("stand")
+    plant = emulator.plant
+    assert isinstance(plant, JimiSeaPlant)
+    arm_boards(emulator, "hold")  # the firmware's PID holds the leg with its foot on the plate
     p = HypoSeaParams()
     dyn = JimiDynamics(scenario=Scenario(Mount.FREE))
     data = dyn.create_data()
     peak = 0.0
     for step in range(1, 401):
-        plant.step()
+        emulator.step()
         if step % 50:
             continue
         knee_e, hip_e = plant.deflections()
