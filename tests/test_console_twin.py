@@ -242,6 +242,13 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             # viser's own panel says so once its websocket, relayed by the console, is up.
             frame = page.frame_locator("#twin-frame")
             await expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
+            # Keys pressed inside the twin's frame reach the page (Space and Esc are STOP).
+            await page.evaluate(
+                "window.seenKeys = [];"
+                "document.addEventListener('keydown', (e) => window.seenKeys.push(e.key))"
+            )
+            await frame.locator("body").press("F9")
+            assert "F9" in await page.evaluate("window.seenKeys")
             # On its own (same route, the cookie from the first visit): the screenshot is
             # taken there, as software WebGL draws a scrolled-in frame far slower.
             await page.goto(f"{server.base_url}/twin/")

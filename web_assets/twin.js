@@ -22,6 +22,19 @@ async function showTwin(section) {
   frame.src = "/twin/";
   frame.title = "3D twin";
   frame.style.cssText = "width: 100%; height: 440px; border: 0;";
+  // The frame is a document of its own: pass its keys to the page, so Space and Esc (STOP)
+  // work while the twin has the focus.
+  frame.addEventListener("load", () => {
+    for (const type of ["keydown", "keyup"]) {
+      frame.contentWindow.addEventListener(type, (e) => {
+        const copy = new KeyboardEvent(type, {
+          key: e.key, code: e.code, repeat: e.repeat, bubbles: true, cancelable: true,
+          shiftKey: e.shiftKey, ctrlKey: e.ctrlKey, altKey: e.altKey, metaKey: e.metaKey,
+        });
+        if (!document.dispatchEvent(copy)) e.preventDefault();
+      }, { capture: true });
+    }
+  });
   section.append(title, legend, frame);
   section.hidden = false;
 }
