@@ -174,9 +174,11 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Identify observer parameters from a recording."""
+    from backend.observer import ObserverParams
     from console.recording import identify_recording
 
-    result = identify_recording(Path(args.recording), board=args.board)
+    belief = ObserverParams.load(Path(args.params)) if args.params else None
+    result = identify_recording(Path(args.recording), board=args.board, params=belief)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -389,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     ident = sub.add_parser("identify", help="identify observer parameters from a recording")
     ident.add_argument("recording", metavar="FILE.rrd")
     ident.add_argument("--board", help="which board, when the recording holds several")
+    ident.add_argument("--params", metavar="FILE", help="starting belief (.toml or .json)")
     ident.add_argument("--json", action="store_true")
     ident.set_defaults(run=cmd_identify)
 

@@ -14,15 +14,22 @@ import numpy as np
 from backend.observer import HypoSeaObserver, ObserverParams, power_terms
 from backend.observer.identify import identify_run
 from console.recorder import Recorder, RecordingError, read_recording
-from drivers.client import BoardClient, BoardNetwork, ClientOptions
+from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
 from drivers.discovery import discover
 from drivers.messages import InputMode, Telemetry
 
 EXCITATIONS = ("none", "sine", "chirp")
-#: Excitation: amplitude on the rotor [counts] (0.2 rad of rotor is ~0.7 deg of link).
+#: Sine excitation: amplitude on the rotor [counts].
 EXCITE_AMPLITUDE = 200_000
+#: Chirp excitation for identification: rotor amplitude [counts] and frequency span [Hz].
+#: The pendulum's spring resonance (about 1 Hz) is barely damped, so a chirp through it
+#: swings the link far: 0.6 rad of rotor gives about 0.4 rad of swing and under 2 A, far
+#: from the current limit for any bench within +-25 % of the default.
+CHIRP_AMPLITUDE = 60_000
 CHIRP_HZ = (0.3, 3.0)
-COMMAND_HZ = 200.0
+#: Position commands per second during the chirp: fine steps, so the PID's reaction to each
+#: step stays small (200 Hz steps drive current spikes of several amperes).
+COMMAND_HZ = 1000.0
 
 
 #: Watchdog while exciting: a recording host is no real-time program, and a board that
@@ -47,22 +54,28 @@ async def _excite_chirp(clients: Sequence[BoardClient], seconds: float) -> None:
     centres = {}
     for client in clients:
         config = await client.request_config()
+        # Every frame (2 kHz on the bench): identification differentiates twice, and its
+        # sample alignment of current and encoders is in whole frames.
         await client.write_config(
-            replace(config, watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS))
+            replace(config, bcast_period=1, watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS))
         )
         await client.move()
         frame = client.latest or await client.next_frame()
         centres[client.name] = frame.telemetry.position
     f0, f1 = CHIRP_HZ
-    steps = int(seconds * COMMAND_HZ)
-    for k in range(steps):
-        t = k / COMMAND_HZ
+    loop = asyncio.get_running_loop()
+    start = loop.time()
+    tick = 0
+    # Times come from the loop's clock, not from counting ticks: a late tick sends the
+    # target of its true time, so the chirp's frequency stays what the run says it is.
+    while (t := loop.time() - start) < seconds:
         # Linear chirp: the phase is the integral of a frequency rising from f0 to f1.
         phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * seconds))
         for client in clients:
-            target = centres[client.name] + round(EXCITE_AMPLITUDE * math.sin(phase))
+            target = centres[client.name] + round(CHIRP_AMPLITUDE * math.sin(phase))
             client.command(InputMode.POSITION, position=target)
-        await asyncio.sleep(1 / COMMAND_HZ)
+        tick += 1
+        await asyncio.sleep(max(0.0, start + tick / COMMAND_HZ - loop.time()))
 
 
 async def record(
@@ -133,10 +146,29 @@ def _mean_abs_total(frames: Sequence[Telemetry], dt: float, params: ObserverPara
     return float(np.mean(totals)) if totals else math.nan
 
 
+def _sample_time(frames: Sequence[TelemetryFrame]) -> float:
+    """The board's sample time [s], from its encoder: position steps over quick_speed.
+
+    Board stamps can be uneven (an emulator behind real time sends catch-up bursts); the
+    encoder's own step over the firmware's last-sample speed is one sample time exactly.
+    """
+    pos = np.array([f.telemetry.position for f in frames], dtype=np.float64)
+    quick = np.array([f.telemetry.quick_speed for f in frames[1:]], dtype=np.float64)
+    moved = np.diff(pos)
+    fast = np.abs(moved) >= 50  # well above the 1-count rounding of either figure
+    if np.count_nonzero(fast) < 100:
+        raise RecordingError("the rotor hardly moved: no sample time (and nothing to identify)")
+    return float(np.median(moved[fast] / quick[fast]))
+
+
 def identify_recording(
     path: Path, *, board: str | None = None, params: ObserverParams | None = None
 ) -> dict[str, Any]:
     """Identify the observer parameters of one board from a recording.
+
+    ``params`` is the starting belief (default: the panel's): identification finds the
+    parameters of ``backend.observer.identify`` whatever their start, but uses the belief's
+    geometry (r, p, g1, g2, offsets) and m_l as given.
 
     Keys: ``board``, ``samples``, ``parameters: {NAME: {value, ci95}}`` (ObserverParams
     names; ``m_l*l_l`` for the link's mass moment), ``residual_before_w`` and
@@ -154,17 +186,48 @@ def identify_recording(
     if board not in boards:
         raise RecordingError(f"{path} has no board {board!r}; it has {boards}")
     recorded = series[(board, "telemetry")]
-    frames = [f.telemetry for f in recorded.frames()]
-    if len(frames) < 1000:
-        raise RecordingError(f"{board}: {len(frames)} frames are too few to identify from")
-    steps = np.diff(recorded.board_time_us)
-    dt = float(np.median(steps)) * 1e-6
+    received = recorded.frames()
+    if len(received) < 1000:
+        raise RecordingError(f"{board}: {len(received)} frames are too few to identify from")
+    dt = _sample_time(received)
+    # A missing frame breaks the uniform sampling the smoother needs: cut the run there, and
+    # keep only the frames of an armed board (a fault or STOP ends the excitation). Neither
+    # sequence numbers (they count ACKs too) nor board stamps (an emulator that fell behind
+    # stamps a burst of catch-up steps close together) tell a skipped sample; the encoder
+    # does: a frame follows its predecessor by one sample when the position moved by the
+    # frame's own last-sample speed (quick_speed, counts/s) times the sample time.
+    segments: list[list[Telemetry]] = [[]]
+    last: Telemetry | None = None
+    for frame in received:
+        now = frame.telemetry
+        if last is not None and now.armed:
+            moved = now.position - last.position
+            expected = now.quick_speed * dt
+            gap = abs(moved - expected) > max(2.0, 0.05 * abs(moved))
+        else:
+            gap = False
+        last = now
+        if gap or not now.armed:
+            if segments[-1]:
+                segments.append([])
+            if not now.armed:
+                continue
+        segments[-1].append(now)
+    # The board's first half second armed (arming, the first commands) is left out; a
+    # segment shorter than the smoother's window and its edges carries nothing.
+    segments[0] = segments[0][round(0.5 / dt) :]
+    usable = [s for s in segments if len(s) * dt > 0.25]
+    if sum(len(s) for s in usable) * dt < 2.0:
+        raise RecordingError(f"{board}: less than 2 s of armed, unbroken frames to identify from")
+    frames = [f for s in usable for f in s]
     belief = params or ObserverParams()
-    result = identify_run(frames, dt, belief)
+    result = identify_run(usable, dt, belief, skip_s=0.0)
     return {
         "board": board,
         "samples": result.samples,
+        "segments": len(usable),
         "dt_s": dt,
+        "electrical_lead_samples": result.electrical_lead,
         "parameters": {
             p.name: {"value": p.value, "ci95": list(p.interval)} for p in result.parameters
         },

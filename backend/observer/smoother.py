@@ -119,6 +119,7 @@ def smooth_run(
     bandwidth_hz: float = 10.0,
     lag: int = 150,
     ext_time_constant_s: float = 0.2,
+    electrical_lead: int = 0,
 ) -> list[Estimate]:
     """Smoothed estimates of a recorded run of frames taken every ``dt`` seconds.
 
@@ -127,6 +128,16 @@ def smooth_run(
     zero phase, so a low bandwidth costs no lag. Estimates whose window reaches past either
     end of the run are dropped; ``t_ext`` is the link residual averaged over
     ``ext_time_constant_s`` (centred).
+
+    The spring torque ``t_e`` and the gravity torque ``t_g`` are the smoothed torques of the
+    raw samples, not the torques of the smoothed angles: smoothing is linear, so the model's
+    equations (linear in ``t_e``, ``sin q_l``, the rates) then hold between the smoothed terms
+    exactly, however nonlinear the spring and however fast the swing.
+
+    ``electrical_lead``: by how many samples the frames' electrical channels (current, PWM,
+    supply) lead the encoders, i.e. the current of frame ``k + lead`` is the one acting with
+    the angles of frame ``k`` (a sampling-time offset of the board; see
+    ``backend.observer.identify``, which estimates it). The run loses ``|lead|`` samples.
     """
     if not (math.isfinite(dt) and dt > 0):
         raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
@@ -137,6 +148,14 @@ def smooth_run(
     )
     if len(raw) == 0:
         raise ObserverError("no frames to smooth")
+    if not -10 <= electrical_lead <= 10:
+        raise ObserverError(f"electrical_lead must be in -10..10 samples, got {electrical_lead}")
+    if electrical_lead:
+        n = len(raw) - abs(electrical_lead)
+        if n <= 0:
+            raise ObserverError(f"{len(raw)} frames are too few for a lead of {electrical_lead}")
+        a, b = (0, electrical_lead) if electrical_lead > 0 else (-electrical_lead, 0)
+        raw = np.column_stack([raw[a : a + n, :2], raw[b : b + n, 2:]])
     q_r = (raw[:, 0] - p.position_offset) / COUNTS_PER_RAD
     q_e = (raw[:, 1] - p.deflection_offset) / COUNTS_PER_RAD
     q_l = (q_e - q_r / p.g1_reduction) / p.g2_reduction
@@ -149,8 +168,9 @@ def smooth_run(
     rotor, defl, link, current, supply, voltage = (
         smooth(y, kernel, dt) for y in (q_r, q_e, q_l, i_m, v_s, v_a)
     )
-    t_e = np.array([spring_torque(float(q), p.k_e, p.r, p.p) for q in defl.x])
-    t_g = p.m_l * GRAVITY_M_S2 * p.l_l * np.sin(link.x)
+    raw_t_e = np.array([spring_torque(q, p.k_e, p.r, p.p) for q in q_e.tolist()])
+    t_e = smooth(raw_t_e, kernel, dt).x
+    t_g = p.m_l * GRAVITY_M_S2 * p.l_l * smooth(np.sin(q_l), kernel, dt).x
     residual = p.j_l * link.ddx + p.b_l * link.dx + t_g + p.g2_reduction * t_e
     width = 2 * (round(ext_time_constant_s / dt) // 2) + 1  # odd: the average is centred
     t_ext = np.convolve(np.pad(residual, width // 2, mode="edge"), np.ones(width) / width, "valid")
