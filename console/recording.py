@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.observer import HypoSeaObserver, ObserverParams, power_terms
+from backend.observer import ObserverParams, power_terms, smooth_run
 from backend.observer.identify import identify_run
 from console.recorder import Recorder, RecordingError, read_recording
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
@@ -32,9 +32,10 @@ CHIRP_HZ = (0.3, 3.0)
 COMMAND_HZ = 1000.0
 
 
-#: Watchdog while exciting: a recording host is no real-time program, and a board that
-#: disarms mid-run leaves a recording without excitation.
-EXCITE_WATCHDOG_MS = 250
+#: Watchdog while exciting: a recording host is no real-time program (on a busy machine its
+#: loop can stall for a few hundred ms), and a board that disarms mid-run leaves a recording
+#: without excitation. The chirp moves the link gently, so a second of it unattended is safe.
+EXCITE_WATCHDOG_MS = 1000
 
 
 async def _excite_sine(client: BoardClient) -> None:
@@ -136,13 +137,15 @@ def _loopback(endpoints: Sequence[tuple[str, int]]) -> bool:
     return all(host.startswith("127.") or host == "localhost" for host, _ in endpoints)
 
 
-def _mean_abs_total(frames: Sequence[Telemetry], dt: float, params: ObserverParams) -> float:
-    observer = HypoSeaObserver(params)
-    totals = []
-    for frame in frames:
-        estimate = observer.update(frame, dt)
-        if estimate.time_s >= 0.5:
-            totals.append(abs(power_terms(estimate, params).total))
+def _mean_abs_total(
+    segments: Sequence[Sequence[Telemetry]], dt: float, params: ObserverParams, lead: int
+) -> float:
+    """Mean |Total error| [W] of the smoothed estimates of the segments under ``params``."""
+    totals = [
+        abs(power_terms(estimate, params).total)
+        for segment in segments
+        for estimate in smooth_run(segment, dt, params, electrical_lead=lead)
+    ]
     return float(np.mean(totals)) if totals else math.nan
 
 
@@ -172,8 +175,8 @@ def identify_recording(
 
     Keys: ``board``, ``samples``, ``parameters: {NAME: {value, ci95}}`` (ObserverParams
     names; ``m_l*l_l`` for the link's mass moment), ``residual_before_w`` and
-    ``residual_after_w`` (mean |Total error| of the power balance with the starting belief
-    and with the identified one).
+    ``residual_after_w`` (mean |Total error| of the power balance on the smoothed
+    estimates, with the starting belief and with the identified one).
     """
     series = read_recording(path)
     boards = sorted(b for b, kind in series if kind == "telemetry")
@@ -219,7 +222,6 @@ def identify_recording(
     usable = [s for s in segments if len(s) * dt > 0.25]
     if sum(len(s) for s in usable) * dt < 2.0:
         raise RecordingError(f"{board}: less than 2 s of armed, unbroken frames to identify from")
-    frames = [f for s in usable for f in s]
     belief = params or ObserverParams()
     result = identify_run(usable, dt, belief, skip_s=0.0)
     return {
@@ -231,6 +233,6 @@ def identify_recording(
         "parameters": {
             p.name: {"value": p.value, "ci95": list(p.interval)} for p in result.parameters
         },
-        "residual_before_w": _mean_abs_total(frames, dt, belief),
-        "residual_after_w": _mean_abs_total(frames, dt, result.params),
+        "residual_before_w": _mean_abs_total(usable, dt, belief, result.electrical_lead),
+        "residual_after_w": _mean_abs_total(usable, dt, result.params, result.electrical_lead),
     }

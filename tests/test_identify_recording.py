@@ -1,9 +1,11 @@
 """Identification from a 20 s chirp recorded through the real driver, on random truths.
 
 Each run draws new truths (the seed is printed in every failure message; set
-``JIMI_IDENT_SEED`` to replay one), starts the bench emulator on loopback with them as its
-``--params`` file, records 20 s of chirp to an .rrd with ``console.recording.record``, and
-identifies from the file. Costs about 25 s (the recording runs in real time).
+``JIMI_IDENT_SEED`` to replay one), starts ``jimi emulate --params`` on loopback with them
+(its own process, as an operator would: an emulator thread in this process would share the
+interpreter with the recording host), records 20 s of chirp to an .rrd with
+``console.recording.record``, and identifies from the file. Costs about 30 s (the recording
+runs in real time).
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import asyncio
 import json
 import os
 import secrets
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +26,6 @@ from console.cli import main as jimi
 from console.recording import identify_recording, record
 from sim.bench import BenchPlant
 from sim.params import TrueParams, load_params
-from sim.server import EmulatorServer
 
 #: (section, key, default) of every drawn truth; each is drawn within +-25 % of its default.
 DRAWN = (
@@ -65,14 +68,22 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     params_file.write_text(_truth_toml(seed), encoding="utf-8")
     truth = load_params(params_file)  # what `jimi emulate --params` reads
     rrd = tmp_path / "chirp.rrd"
-    with EmulatorServer("bench", port=0, params=truth, flash_dir=tmp_path) as server:
-        endpoints = [(host, port) for _, host, port in server.endpoints]
-        summary = asyncio.run(record(endpoints, 20.0, "chirp", rrd))
+    emulate = [
+        sys.executable, "-m", "console.cli", "emulate", "--scenario", "bench",
+        "--host", "127.0.0.1", "--port", "0", "--flash-dir", str(tmp_path),
+        "--params", str(params_file),
+    ]  # fmt: skip
+    proc = subprocess.Popen(emulate, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        announced = json.loads(proc.stdout.readline())
+        endpoint = (announced["host"], int(announced["port"]))
+        summary = asyncio.run(record([endpoint], 20.0, "chirp", rrd))
+    finally:
+        proc.terminate()
+        proc.wait(10)
     (board,) = summary["boards"].values()
-    assert board["lost_frames"] == 0 and board["faults_at_end"] in ([], ["EMERGENCY_STOP"]), (
-        where,
-        board,
-    )
+    assert board["lost_frames"] == 0 and board["faults_at_end"] == [], (where, board)
     # The belief knows the geometry (r, p, g1, g2, offsets) and m_l; everything else starts
     # at the panel's defaults, far from the truth.
     belief = ObserverParams(deflection_offset=0, r=truth.hyposea.spring_r_m, p=0.01)

@@ -12,7 +12,7 @@ import pytest
 from backend.observer import HypoSeaObserver, ObserverParams
 from console.cli import main as jimi
 from console.recorder import Recorder, RecordingError, read_recording
-from console.recording import identify_recording, record
+from console.recording import CHIRP_AMPLITUDE, identify_recording, record
 from drivers.client import BoardNetwork, TelemetryFrame
 from drivers.messages import BoardConfig, Heartbeat, InputMode, Telemetry
 from sim.emulator import Emulator
@@ -125,5 +125,6 @@ async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:
     assert board["armed_at_end"] and board["faults_at_end"] == []
     frames = read_recording(tmp_path / "chirp.rrd")[("Bench", "telemetry")].frames()
     positions = [f.telemetry.req_targ_pos for f in frames]
-    assert max(positions) - min(positions) > 300_000  # the chirp moved the setpoint
+    # The chirp moved the setpoint through most of its +-CHIRP_AMPLITUDE.
+    assert max(positions) - min(positions) > 1.5 * CHIRP_AMPLITUDE
     json.dumps(summary)

@@ -309,14 +309,17 @@ def identify_run(
             raise ObserverError(f"{len(out)} estimates after skipping {skip_s} s: too short")
         return out
 
-    misfits = {lead: _electrical_misfit(estimates_of(params, lead)) for lead in leads}
-    lead = min(misfits, key=misfits.__getitem__)
+    runs = {lead: estimates_of(params, lead) for lead in leads}
+    lead = min(runs, key=lambda k: _electrical_misfit(runs[k]))
+    estimates = runs[lead]
     belief = params
     result: Identification | None = None
     passes = 0
     while passes < max_iterations:
         passes += 1
-        found = identify(estimates_of(belief, lead), belief, block=block, groups=groups)
+        if passes > 1:
+            estimates = estimates_of(belief, lead)
+        found = identify(estimates, belief, block=block, groups=groups)
         result = _with_zoh(found, dt)
         old = np.array(list(belief.as_dict().values()), dtype=np.float64)
         new = np.array(list(result.params.as_dict().values()), dtype=np.float64)

@@ -17,6 +17,7 @@ between the two; a model with the actuator's own A, B would.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -52,8 +53,15 @@ def smoothing_kernel(lag: int, bandwidth_hz: float, h: float) -> NDArray[np.floa
     """The zero-phase kernel (2 lag + 1 taps) of ``min |x - y|^2 + mu |D^3 x|^2``.
 
     ``mu = (2 pi bandwidth)^-6``: the gain is 1/2 near ``bandwidth_hz``. Constants, ramps and
-    parabolas pass unchanged (the truncated kernel is corrected to keep them).
+    parabolas pass unchanged (the truncated kernel is corrected to keep them). The result is
+    read-only and remembered (a pure function of its arguments; building it inverts a
+    (4 lag + 1)^2 matrix, about a second at the default lag).
     """
+    return _kernel(lag, bandwidth_hz, h)
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel(lag: int, bandwidth_hz: float, h: float) -> NDArray[np.float64]:
     if lag < 2:
         raise ObserverError(f"lag must be at least 2 samples, got {lag}")
     if not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0 and math.isfinite(h) and h > 0):
@@ -72,8 +80,11 @@ def smoothing_kernel(lag: int, bandwidth_hz: float, h: float) -> NDArray[np.floa
     k2 = np.arange(-lag, lag + 1, dtype=np.float64) ** 2
     moments = np.vstack([np.ones_like(k2), k2])
     missing = np.array([1.0, 0.0]) - moments @ kernel
-    kernel = kernel + moments.T @ np.linalg.solve(moments @ moments.T, missing)
-    return np.asarray(kernel, dtype=np.float64)
+    out: NDArray[np.float64] = np.asarray(
+        kernel + moments.T @ np.linalg.solve(moments @ moments.T, missing), dtype=np.float64
+    )
+    out.setflags(write=False)
+    return out
 
 
 def derivative(x: NDArray[np.float64], h: float) -> NDArray[np.float64]:
@@ -175,27 +186,21 @@ def smooth_run(
     width = 2 * (round(ext_time_constant_s / dt) // 2) + 1  # odd: the average is centred
     t_ext = np.convolve(np.pad(residual, width // 2, mode="edge"), np.ones(width) / width, "valid")
     edge = lag + 4
-    return [
-        Estimate(
-            k * dt,
-            float(rotor.x[k]),
-            float(rotor.dx[k]),
-            float(rotor.ddx[k]),
-            float(link.x[k]),
-            float(link.dx[k]),
-            float(link.ddx[k]),
-            float(defl.x[k]),
-            float(defl.dx[k]),
-            float(t_e[k]),
-            float(t_g[k]),
-            float(t_ext[k]),
-            float(supply.x[k]),
-            float(voltage.x[k]),
-            float(current.x[k]),
-            float(current.dx[k]),
-            True,
+    inner = slice(edge, len(raw) - edge)
+    # Columns to Python floats in one go (per-element float() costs more than the smoothing).
+    columns = [
+        c[inner].tolist()
+        for c in (
+            rotor.x, rotor.dx, rotor.ddx, link.x, link.dx, link.ddx, defl.x, defl.dx,
+            t_e, t_g, t_ext, supply.x, voltage.x, current.x, current.dx,
         )
-        for k in range(edge, len(raw) - edge)
+    ]  # fmt: skip
+    times = (np.arange(len(raw))[inner] * dt).tolist()
+    return [
+        Estimate(t, qr, wr, ar, ql, wl, al, qe, we, te, tg, tx, vs, va, im, di, True)
+        for t, qr, wr, ar, ql, wl, al, qe, we, te, tg, tx, vs, va, im, di in zip(
+            times, *columns, strict=True
+        )
     ]
 
 
