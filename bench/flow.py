@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import sys
 import tempfile
 import time
 from dataclasses import fields, replace
@@ -30,6 +31,8 @@ POWER_FIELDS = tuple(f.name for f in fields(PowerTerms))
 #: Telemetry period at 2 kHz.
 DT_S = 5e-4
 TICK_S = 0.001
+#: The interpreter's thread switch interval during the run [s] (see ``run_flow_bench``).
+SWITCH_INTERVAL_S = 0.0005
 
 
 async def _measure(
@@ -38,6 +41,20 @@ async def _measure(
     network = await BoardNetwork.open("127.0.0.1")
     latencies: list[float] = []
     worst_pause = 0.0
+    worst_at = 0.0
+    pauses: list[float] = []
+    tick_cpu: list[float] = []
+    # Garbage collections during the measurement: (start, duration, generation).
+    collections: list[tuple[float, float, int]] = []
+    gc_started = [0.0]
+
+    def gc_watch(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            gc_started[0] = time.perf_counter()
+        else:
+            t = gc_started[0]
+            collections.append((t, time.perf_counter() - t, int(info["generation"])))
+
     recorder = Recorder(record_to) if record_to else None
     try:
         async with Graph() as graph:
@@ -79,29 +96,66 @@ async def _measure(
                 if recorder is not None:
                     client.subscribe(recorder.add_frame)
             await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
+            # What start-up built (modules, graph, clients) never dies: out of the collector's
+            # way, so a collection walks only what the steady flow allocates.
+            gc.collect()
+            gc.freeze()
             latencies.clear()
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             cpu0, wall0 = time.process_time(), time.perf_counter()
             end = wall0 + seconds
-            while (now := time.perf_counter()) < end:
-                await asyncio.sleep(TICK_S)
-                worst_pause = max(worst_pause, time.perf_counter() - now - TICK_S)
+            gc.callbacks.append(gc_watch)
+            try:
+                while (now := time.perf_counter()) < end:
+                    busy = time.thread_time()
+                    await asyncio.sleep(TICK_S)
+                    pause = time.perf_counter() - now - TICK_S
+                    pauses.append(pause)
+                    # CPU the loop's thread spent within the tick: a stall of our own making
+                    # (a long write, a collection) shows here; a busy machine does not.
+                    tick_cpu.append(time.thread_time() - busy)
+                    if pause > worst_pause:
+                        worst_pause = pause
+                        worst_at = now
+            finally:
+                gc.callbacks.remove(gc_watch)
+                gc.unfreeze()
             cpu1, wall1 = time.process_time(), time.perf_counter()
             gc_after = _gc_totals()
             after = [c.counters() for c in clients]
             stats = graph.stats()
+            stopped = True
             for client in clients:
-                await client.stop()
+                try:
+                    await client.stop()
+                except DriverError:
+                    # The measurement is done; a busy emulator missing a STOP changes no
+                    # figure (it is terminated next), so report it rather than lose the run.
+                    stopped = False
     finally:
         await network.close()
         if recorder is not None:
             recorder.close()
     lat = LatencyStats.of(latencies)
     elapsed = wall1 - wall0
+    flushes = recorder.flush_times if recorder is not None else []
+    worst_end = worst_at + TICK_S + worst_pause
     return {
         "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
         "longest_pause_ms": worst_pause * 1e3,
+        "pause_ms": {**_spread(pauses), "over_2ms": sum(1 for p in pauses if p > 0.002)},
+        # What overlapped the longest pause: a collection, a recorder write (its ms), neither.
+        "longest_pause_with": {
+            "gc_ms": [d * 1e3 for t, d, _ in collections if t < worst_end and t + d > worst_at],
+            "recorder_write_ms": [
+                d * 1e3 for t, d in flushes if t < worst_end and t + d > worst_at
+            ],
+        },
+        "gc_ms_max": max((d for _, d, _ in collections), default=0.0) * 1e3,
+        "loop_cpu_per_tick_ms": _spread(tick_cpu),
+        "cpu_s": cpu1 - cpu0,
+        "stopped_cleanly": stopped,
         "power_terms_hz": lat.count / elapsed,
         "lost_frames": sum(a.lost - b.lost for a, b in zip(after, before, strict=True)),
         "faulted_flows": [f.name for f in stats.flows if f.faulted],
@@ -113,6 +167,19 @@ async def _measure(
         }
         if recorder is not None
         else None,
+    }
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    """p50, p99 and max of durations [s], in ms."""
+    ordered = sorted(values)
+    if not ordered:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    at = len(ordered) - 1
+    return {
+        "p50": ordered[at // 2] * 1e3,
+        "p99": ordered[int(0.99 * at)] * 1e3,
+        "max": ordered[-1] * 1e3,
     }
 
 
@@ -128,6 +195,18 @@ def run_flow_bench(
         raise DriverError(f"--boards must be in 1..16, got {boards}")
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
+    # The recorder writes on its own thread; Python hands the interpreter between threads
+    # every switch interval (5 ms by default), so the loop could wait that long for the
+    # writer. 0.5 ms keeps the handover well inside the 2 ms pause budget.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        return _run(boards, seconds, record, host)
+    finally:
+        sys.setswitchinterval(switch)
+
+
+def _run(boards: int, seconds: float, record: bool, host: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
         try:

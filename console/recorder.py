@@ -10,7 +10,10 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from operator import attrgetter
@@ -45,8 +48,22 @@ def _entity(board: str, kind: str) -> str:
     return f"boards/{board}/{kind}"
 
 
+Rows = list[tuple[int, int, int, Sequence[float]]]
+#: Blocks (one per ~100 ms flush) the writer may fall behind before ``flush`` waits for it.
+QUEUE_BLOCKS = 64
+#: How long ``flush`` waits for room in the queue before it calls the writer stuck [s].
+STUCK_S = 10.0
+
+
 class Recorder:
-    """Buffers frames (and any named value series) and writes them in ~100 ms columns."""
+    """Buffers frames (and any named value series) and writes them in ~100 ms columns.
+
+    The writing (arrays, Arrow columns, ``rr.send_columns``: several ms of CPU per block)
+    happens on a writer thread of its own, fed through a bounded queue: the caller's loop
+    only hands over the block it buffered, so recording never stalls the loop that receives
+    the datagrams. A writer that falls ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing
+    is dropped); one that fails has its error raised by the next ``flush`` or ``close``.
+    """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S) -> None:
         if path.suffix != ".rrd":
@@ -62,15 +79,23 @@ class Recorder:
         rr.log("recording", rr.TextDocument(f"jimi recording format {FORMAT}"), static=True,
                recording=self._stream)  # fmt: skip
         # (board, kind) -> rows of (board_time_us, seq, host_time_us, values)
-        self._rows: dict[tuple[str, str], list[tuple[int, int, int, Sequence[float]]]] = {}
+        self._rows: dict[tuple[str, str], Rows] = {}
         self._names: dict[tuple[str, str], tuple[str, ...]] = {}
         self._named_keys: set[tuple[str, str]] = set()
         self._last_flush = time.monotonic()
+        self._queue: queue.Queue[dict[tuple[str, str], Rows] | None] = queue.Queue(QUEUE_BLOCKS)
+        self._failure: BaseException | None = None
+        self._closed = False
         self.frames = 0
         """Telemetry frames recorded."""
         self.flushes = 0
+        """Blocks written."""
         self.flush_s_total = 0.0
-        """Seconds spent writing columns (what recording costs the caller)."""
+        """Seconds the writer thread spent writing columns."""
+        self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
+        """(perf_counter at start, seconds) of the latest writes, on the writer thread."""
+        self._writer = threading.Thread(target=self._write_loop, name="rrd-writer", daemon=True)
+        self._writer.start()
 
     def add_frame(self, frame: TelemetryFrame) -> None:
         """Record one telemetry frame (cheap: a tuple append; writes happen every ~100 ms)."""
@@ -102,17 +127,47 @@ class Recorder:
             raise RecordingError(f"{board}/{kind}: the series names or count changed mid-run")
         if len(self._names) > 64:
             raise RecordingError("more than 64 series: refusing an unbounded recording")
-        rows = self._rows.setdefault(key, [])
+        rows = self._rows.get(key)
+        if rows is None:
+            rows = self._rows[key] = []
         rows.append((board_time_us, seq, host_time_us, values))
         if len(rows) >= FLUSH_ROWS or time.monotonic() - self._last_flush >= self._flush_s:
             self.flush()
 
     def flush(self) -> None:
-        """Write what is buffered."""
-        started = time.perf_counter()
-        for key, rows in self._rows.items():
-            if not rows:
-                continue
+        """Hand what is buffered to the writer thread (waits only if it is far behind)."""
+        if self._failure is not None:
+            raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
+        if self._closed:
+            raise RecordingError(f"{self.path.name} is closed")
+        block = {key: rows for key, rows in self._rows.items() if rows}
+        self._last_flush = time.monotonic()
+        if not block:
+            return
+        self._rows = {key: [] for key in self._rows}
+        try:
+            self._queue.put(block, timeout=STUCK_S)
+        except queue.Full:
+            raise RecordingError(
+                f"the writer of {self.path.name} is stuck ({QUEUE_BLOCKS} blocks behind)"
+            ) from None
+
+    def _write_loop(self) -> None:
+        while (block := self._queue.get()) is not None:
+            if self._failure is not None:
+                continue  # drain, so that close() does not wait on a full queue
+            started = time.perf_counter()
+            try:
+                self._write(block)
+            except Exception as err:  # raised to the caller by flush() / close()
+                self._failure = err
+            spent = time.perf_counter() - started
+            self.flushes += 1
+            self.flush_s_total += spent
+            self.flush_times.append((started, spent))
+
+    def _write(self, block: dict[tuple[str, str], Rows]) -> None:
+        for key, rows in block.items():
             board, kind = key
             names = self._names[key]
             entity = _entity(board, kind)
@@ -138,16 +193,21 @@ class Recorder:
                 ),
                 recording=self._stream,
             )
-            rows.clear()
-        self._last_flush = time.monotonic()
-        self.flushes += 1
-        self.flush_s_total += time.perf_counter() - started
 
     def close(self) -> None:
-        """Write the rest and close the file."""
-        self.flush()
-        self._stream.flush()
-        self._stream.disconnect()
+        """Write the rest, wait for the writer, and close the file."""
+        if self._closed:
+            return
+        try:
+            self.flush()
+        finally:
+            self._closed = True
+            self._queue.put(None)
+            self._writer.join()
+            self._stream.flush()
+            self._stream.disconnect()
+        if self._failure is not None:
+            raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
 
     def __enter__(self) -> Recorder:
         return self
