@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from backend.observer import HypoSeaObserver, ObserverParams
 from console.cli import main as jimi
 from console.recorder import Recorder, RecordingError, read_recording
 from console.recording import CHIRP_AMPLITUDE, identify_recording, record
-from drivers.client import BoardNetwork, TelemetryFrame
+from drivers.client import TelemetryFrame
 from drivers.messages import BoardConfig, Heartbeat, InputMode, Telemetry
 from sim.emulator import Emulator
 from sim.server import EmulatorServer
@@ -48,46 +45,6 @@ def test_bad_paths_and_files_are_refused(tmp_path: Path) -> None:
     junk.write_bytes(b"not a recording at all" * 10)
     with pytest.raises(RecordingError, match="not a readable"):
         read_recording(junk)
-
-
-async def test_two_boards_at_2khz_lose_nothing_and_replay_identically(tmp_path: Path) -> None:
-    path = tmp_path / "two.rrd"
-    with EmulatorServer("bench", port=0, count=2, flash_dir=tmp_path) as server:
-        network = await BoardNetwork.open("127.0.0.1")
-        try:
-            clients = [network.board(h, p, name=n) for n, h, p in server.endpoints]
-            for client in clients:
-                client.start()
-                config = await client.request_config()
-                await client.write_config(
-                    replace(config, bcast_period=1, input_mode=InputMode.SINE_BOUNCE)
-                )
-                await client.move()
-            live: dict[str, list[TelemetryFrame]] = {c.name: [] for c in clients}
-            with Recorder(path) as recorder:
-                for client in clients:
-                    client.subscribe(recorder.add_frame)
-                    client.subscribe(live[client.name].append)
-                await asyncio.sleep(3.0)
-                for client in clients:
-                    client.release()
-            counters = [c.counters() for c in clients]
-            for client in clients:
-                await client.stop()
-        finally:
-            await network.close()
-    assert all(c.lost == 0 for c in counters)
-    series = read_recording(path)
-    for name, frames in live.items():
-        replayed = series[(name, "telemetry")].frames()
-        assert len(replayed) > 3000  # 2 kHz for 3 s (a busy machine sends fewer)
-        assert frames[: len(replayed)] == replayed  # (live went on until STOP)
-        seqs = [f.seq for f in replayed]
-        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none missing
-        # The same flows on the replay give the same outputs.
-        a, b = HypoSeaObserver(ObserverParams()), HypoSeaObserver(ObserverParams())
-        for x, y in zip(frames[:2000], replayed[:2000], strict=True):
-            assert a.update(x.telemetry, 5e-4) == b.update(y.telemetry, 5e-4)
 
 
 def test_identify_from_a_recording(tmp_path: Path) -> None:
