@@ -1,23 +1,25 @@
-"""The real-time HypoSEA observer: one filter per measured channel, telemetry in, Estimate out.
+"""The real-time HypoSEA observer: a Kalman filter per channel, telemetry in, Estimate out.
 
-Every channel (rotor angle, deflection, link angle, motor current, supply voltage and the
-applied motor voltage) has a kinematic state ``[x, dx, ddx]`` with ``x`` measured, and every
-channel runs the same linear filter (``ObserverTuning.method``):
+Every channel (rotor angle, deflection, link angle, motor current, supply voltage, the applied
+motor voltage, and the spring and gravity torques of the raw angles) has a kinematic state
+``[x, dx, ddx]`` with ``x`` measured, and every channel runs the same linear filter
+(``ObserverTuning.method``):
 
-- ``"consistent"`` (default): a critically damped third-order state-variable filter whose rate
-  and acceleration are exact differences of its value, outputs centred on the middle of the
-  last interval;
-- ``"kalman"``: the steady-state Kalman filter of the white-jerk model. Each channel's process
-  noise is its sensor variance times one factor, so all channels share one gain.
+- ``"kalman"`` (default): the steady-state Kalman filter of the white-jerk model (process noise
+  of each channel = its sensor variance times one factor, so all channels share one gain),
+  then an output stage: a chain of exact differences driven by the Kalman acceleration and
+  pulled onto the Kalman rate and value (critically damped at ``output_hz``);
+- ``"consistent"``: a critically damped third-order state-variable filter, exact differences.
 
-One and the same filter on every channel is what makes the power balance a test of the model
-rather than of the filter: it commutes with the model's linear relations, so
-``L di/dt + R i + K_T w = v`` holds between the estimates when it holds between the signals,
-at one common lag, and a wrong R or K_T shows as a power error. Rates and accelerations come
-from the data, never from the model (a model-based filter would close the balances by
-construction, whatever the parameters). The Kalman filter's rate and acceleration lag
-differently from its value, which alone leaves 3-9 % in the bench's Rotor and Link balances;
-hence the default. See docs/power-balance.md.
+Either way the outputs' rates and accelerations are exact differences of their values, centred
+on the middle of the last interval. One and the same filter on every channel is what makes the
+power balance a test of the model rather than of the filter: it commutes with the model's
+linear relations, so ``L di/dt + R i + K_T w = v`` holds between the estimates when it holds
+between the signals, at one common lag, and a wrong R or K_T shows as a power error. A bare
+Kalman filter's rate and acceleration lag differently from its value, which alone leaves
+12-42 % in the bench's Total error; with the output stage it is under 2 %. Rates and
+accelerations come from the data, never from the model (a model-based filter would close the
+balances by construction, whatever the parameters). See docs/power-balance.md.
 
 Derived values use ``backend.hyposea`` (deflection convention, spring torque) and the
 observer parameters; ``t_ext`` is the link's torque residual, low-passed (a random-walk
@@ -59,22 +61,30 @@ class TelemetryLike(Protocol):
 class ObserverTuning:
     """How the filter trades noise for delay (not a physical parameter)."""
 
-    bandwidth_hz: float = 25.0
-    """Bandwidth of every channel's filter: the triple pole of the "consistent" filter at
-    2 pi bandwidth rad/s; for "kalman", the jerk density ``(2 pi bandwidth)^6 * r * dt`` for
-    a sensor variance r per sample. 25 Hz balances lag and quantisation noise on the bench
-    at 2 kHz (the balances close to about 1 %; 60 Hz is better for "kalman")."""
+    bandwidth_hz: float = 15.0
+    """Bandwidth of every channel's filter [Hz]: for "kalman", the jerk density
+    ``(2 pi bandwidth)^6 * r * dt`` for a sensor variance r per sample; for "consistent", the
+    triple pole at 2 pi bandwidth rad/s. 10-25 Hz all close the bench's balances to under
+    2 % at 2 kHz (docs/power-balance.md); higher lets quantisation noise in."""
     ext_time_constant_s: float = 0.2
     """Time constant of the external-torque estimate: faster link residuals stay in the
     Link balance error, slower ones are booked as ``t_ext``."""
     settle_s: float = 0.05
     """Time after the first frame during which ``Estimate.settled`` is False."""
-    method: str = "consistent"
-    """"consistent": every channel is a critically damped third-order state-variable filter
-    whose rate and acceleration are exact differences of its value (the power balances
-    then hold between estimates at one common lag). "kalman": the steady-state Kalman filter
-    of the white-jerk model (lower noise for the same delay, but its rate and acceleration
-    lag differently from its value, which alone leaves 1-14 % in the balances)."""
+    method: str = "kalman"
+    """"kalman" (default): per channel, the steady-state Kalman filter of the white-jerk
+    model, followed by an output stage whose rate and acceleration are exact differences of
+    its value (the power balances then hold between estimates at one common lag).
+    "consistent": a critically damped third-order state-variable filter with the same exact
+    differences and no Kalman core (a little less noise on the bench)."""
+    output_hz: float = 10.0
+    """"kalman" only: natural frequency of the output stage (critically damped) that turns
+    the Kalman state into exactly differenced outputs [Hz]."""
+    electrical_lead: int = 0
+    """1: a frame's current and duty act with the previous frame's angles (the emulator's
+    step order: it samples, then applies the end-of-step current over the step), so the
+    angles are held back one frame to pair them; 0: they act together. ``jimi identify``
+    reports which a recording shows (``electrical_lead_samples``)."""
     link_from_deflection: bool = True
     """True: the link angle follows from rotor and deflection, ``q_l = (q_e - q_r/g1)/g2``
     (the Spring balance then closes by construction). False: it is the link encoder
@@ -85,9 +95,13 @@ class ObserverTuning:
             raise ObserverError(
                 f"tuning method must be 'consistent' or 'kalman', got {self.method!r}"
             )
+        if self.electrical_lead not in (0, 1) or isinstance(self.electrical_lead, bool):
+            raise ObserverError(
+                f"tuning electrical_lead must be 0 or 1, got {self.electrical_lead!r}"
+            )
         if not isinstance(self.link_from_deflection, bool):
             raise ObserverError("tuning link_from_deflection must be True or False")
-        for name in ("bandwidth_hz", "ext_time_constant_s", "settle_s"):
+        for name in ("bandwidth_hz", "ext_time_constant_s", "settle_s", "output_hz"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ObserverError(f"tuning {name} must be a number, got {value!r}")
@@ -167,23 +181,35 @@ def steady_gain(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
 class _Channel:
     """One kinematic filter: value, rate and acceleration of one signal."""
 
-    __slots__ = ("ddx", "ddx_prev", "dx", "x")
+    __slots__ = ("ddx", "ddx_prev", "dx", "kddx", "kdx", "kx", "x")
 
     def __init__(self, x: float) -> None:
         self.x = x
         self.dx = 0.0
         self.ddx = 0.0
         self.ddx_prev = 0.0
+        # The Kalman filter's own state (method "kalman"); x, dx, ddx are then its outputs.
+        self.kx = x
+        self.kdx = 0.0
+        self.kddx = 0.0
 
-    def kalman(self, z: float, dt: float, k0: float, k1: float, k2: float) -> None:
-        """Predict by dt (constant acceleration), then correct with measurement z."""
-        ddx = self.ddx
-        dx = self.dx + dt * ddx
-        x = self.x + dt * (self.dx + 0.5 * dt * ddx)
-        e = z - x
-        self.x = x + k0 * e
-        self.dx = dx + k1 * e
-        self.ddx = ddx + k2 * e
+    def kalman(
+        self, z: float, dt: float, k0: float, k1: float, k2: float, g1: float, g2: float
+    ) -> None:
+        """Kalman step (predict by dt at constant acceleration, correct with z), then the
+        output stage: ``x, dx, ddx`` follow the Kalman state as a chain of exact differences
+        driven by its acceleration, pulled onto its rate and value with gains g1, g2."""
+        kddx = self.kddx
+        kdx = self.kdx + dt * kddx
+        kx = self.kx + dt * (self.kdx + 0.5 * dt * kddx)
+        e = z - kx
+        self.kx = kx = kx + k0 * e
+        self.kdx = kdx = kdx + k1 * e
+        self.kddx = kddx = kddx + k2 * e
+        self.ddx_prev = self.ddx
+        self.ddx = kddx + g1 * (kdx - self.dx) + g2 * (kx - self.x)
+        self.dx += dt * self.ddx
+        self.x += dt * self.dx
 
     def consistent(self, z: float, dt: float, c0: float, c1: float, c2: float) -> None:
         """One step of d3x/dt3 = c0 (z - x) - c1 dx - c2 ddx as a chain of exact differences.
@@ -205,6 +231,7 @@ class HypoSeaObserver:
         self._gain_dt = -1.0
         self._gain = (0.0, 0.0, 0.0)
         self._channels: tuple[_Channel, ...] = ()
+        self._held: tuple[float, float, float, float, float] | None = None
         self._v_prev = 0.0
         self._t_ext = 0.0
         self._time = 0.0
@@ -214,6 +241,7 @@ class HypoSeaObserver:
     def reset(self) -> None:
         """Forget the state: the next frame starts the filter again."""
         self._channels = ()
+        self._held = None
         self._t_ext = 0.0
         self._time = 0.0
         self.estimate = None
@@ -234,40 +262,53 @@ class HypoSeaObserver:
         i_m = frame.real_current_ma * 1e-3
         v_s = frame.v_supply_mv * 1e-3
         v_now = frame.pwm / PWM_FULL_SCALE * v_s
+        # The spring and gravity torques are filtered as channels of their own, from the raw
+        # angles: the filter is linear, so the model's equations (linear in t_e, sin q_l and
+        # the rates) then hold between the filtered terms exactly, however nonlinear the
+        # spring; the torque of a filtered angle would differ by the filter's distortion.
+        t_e_raw = spring_torque(q_e, p.k_e, p.r, p.p)
+        sin_raw = math.sin(q_l)
+        if self.tuning.electrical_lead:
+            # The frame's current and duty act with the previous frame's angles: pair them.
+            mechanical = (q_r, q_e, q_l, t_e_raw, sin_raw)
+            q_r, q_e, q_l, t_e_raw, sin_raw = self._held or mechanical
+            self._held = mechanical
         channels = self._channels
         if not channels:
             self._v_prev = v_now
-            channels = self._channels = tuple(_Channel(z) for z in (q_r, q_e, q_l, i_m, v_s, v_now))
+            channels = self._channels = tuple(
+                _Channel(z) for z in (q_r, q_e, q_l, i_m, v_s, v_now, t_e_raw, sin_raw)
+            )
         else:
             if not (math.isfinite(dt) and dt > 0):
                 raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
             v_a = 0.5 * (v_now + self._v_prev)
             self._v_prev = v_now
-            measured = (q_r, q_e, q_l, i_m, v_s, v_a)
+            measured = (q_r, q_e, q_l, i_m, v_s, v_a, t_e_raw, sin_raw)
             if self.tuning.method == "kalman":
                 if dt != self._gain_dt:
                     self._gain = steady_gain(dt, self.tuning.bandwidth_hz)
                     self._gain_dt = dt
                 k0, k1, k2 = self._gain
+                w = 2 * math.pi * self.tuning.output_hz
+                g1, g2 = 2 * w, w * w
                 for channel, z in zip(channels, measured, strict=True):
-                    channel.kalman(z, dt, k0, k1, k2)
+                    channel.kalman(z, dt, k0, k1, k2, g1, g2)
             else:
                 w = 2 * math.pi * self.tuning.bandwidth_hz
                 c0, c1, c2 = w * w * w, 3 * w * w, 3 * w
                 for channel, z in zip(channels, measured, strict=True):
                     channel.consistent(z, dt, c0, c1, c2)
             self._time += dt
-        if self.tuning.method == "kalman":
-            values = [(c.x, c.dx, c.ddx) for c in channels]
-        else:
-            # Centre every output on the middle of the last interval, where the difference
-            # dx is exact; ddx (centred one sample back) is averaged with its predecessor.
-            h = 0.5 * dt if self._time > 0.0 else 0.0
-            values = [(c.x - h * c.dx, c.dx, 0.5 * (c.ddx + c.ddx_prev)) for c in channels]
-        rotor, defl, link, current, supply, voltage = values
+        # Both methods end in exact differences: centre every output on the middle of the
+        # last interval, where the difference dx is exact; ddx (centred one sample back) is
+        # averaged with its predecessor.
+        h = 0.5 * dt if self._time > 0.0 else 0.0
+        values = [(c.x - h * c.dx, c.dx, 0.5 * (c.ddx + c.ddx_prev)) for c in channels]
+        rotor, defl, link, current, supply, voltage, spring, sine = values
         q_e_f, dq_e_f = defl[0], defl[1]
-        t_e = spring_torque(q_e_f, p.k_e, p.r, p.p)
-        t_g = p.m_l * GRAVITY_M_S2 * p.l_l * math.sin(link[0])
+        t_e = spring[0]
+        t_g = p.m_l * GRAVITY_M_S2 * p.l_l * sine[0]
         if self._time > 0.0:
             # Link residual: what the model cannot explain of J_l ddq_l.
             residual = p.j_l * link[2] + p.b_l * link[1] + t_g + p.g2_reduction * t_e
