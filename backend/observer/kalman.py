@@ -28,6 +28,7 @@ state, whose steady-state filter is first order) with ``ObserverTuning.ext_time_
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -166,16 +167,48 @@ def steady_gain(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
             [dt**3 / 6, dt**2 / 2, dt],
         ]
     )
-    p = np.eye(3)
-    gain = np.zeros(3)
-    for _ in range(5000):
-        pp = f @ p @ f.T + q
-        new_gain = pp[:, 0] / (pp[0, 0] + 1.0)
-        p = pp - np.outer(new_gain, pp[0, :])
-        if np.allclose(new_gain, gain, rtol=1e-12, atol=0.0):
+    # The predicted covariance solves the filter Riccati equation
+    # P = F P (I + G P)^-1 F' + Q with G = H' H (unit measurement variance): solved by the
+    # structure-preserving doubling algorithm, which converges quadratically (a few dozen
+    # 3 x 3 steps instead of thousands of Riccati iterations).
+    a = f.T.copy()
+    g = np.zeros((3, 3))
+    g[0, 0] = 1.0
+    x = q.copy()
+    eye = np.eye(3)
+    for _ in range(100):
+        w = np.linalg.inv(eye + g @ x)
+        a_w = a @ w
+        new_x = x + a.T @ x @ w @ a
+        g = g + a_w @ g @ a.T
+        a = a_w @ a
+        converged = np.allclose(new_x, x, rtol=1e-13, atol=0.0)
+        x = new_x
+        if converged:
             break
-        gain = new_gain
+    gain = x[:, 0] / (x[0, 0] + 1.0)
     return float(gain[0]), float(gain[1]), float(gain[2])
+
+
+#: Steps per octave of the sample times the Kalman gain is computed at (0.27 % apart).
+_GAIN_STEPS_PER_OCTAVE = 256
+
+
+@functools.lru_cache(maxsize=64)
+def _gain_at(step: int, bandwidth_hz: float) -> tuple[float, float, float]:
+    return steady_gain(2.0 ** (step / _GAIN_STEPS_PER_OCTAVE), bandwidth_hz)
+
+
+def _gain_near(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
+    """``steady_gain`` at the nearest of a fine geometric grid of sample times.
+
+    A host estimates dt from board stamps, so it changes a little from frame to frame; the
+    gain (tens of ms to iterate) is remembered per grid point instead of recomputed each
+    frame. All channels share it, so the filter stays one and the same on every channel.
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
+    return _gain_at(round(math.log2(dt) * _GAIN_STEPS_PER_OCTAVE), bandwidth_hz)
 
 
 class _Channel:
@@ -287,7 +320,7 @@ class HypoSeaObserver:
             measured = (q_r, q_e, q_l, i_m, v_s, v_a, t_e_raw, sin_raw)
             if self.tuning.method == "kalman":
                 if dt != self._gain_dt:
-                    self._gain = steady_gain(dt, self.tuning.bandwidth_hz)
+                    self._gain = _gain_near(dt, self.tuning.bandwidth_hz)
                     self._gain_dt = dt
                 k0, k1, k2 = self._gain
                 w = 2 * math.pi * self.tuning.output_hz
