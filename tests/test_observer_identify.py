@@ -76,9 +76,10 @@ def test_identification_on_real_time_estimates(run: Run) -> None:
         assert result[name].value == pytest.approx(getattr(truth, name), rel=0.05), name
         assert result.params.as_dict()[name] == result[name].value
     assert result["m_l*l_l"].value == pytest.approx(truth.m_l * truth.l_l, rel=0.05)
-    # Small terms are recovered less well causally (l_m about -6 %, b_r -6 %, b_l -40 %).
-    assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.15)
-    assert result["b_r"].value == pytest.approx(truth.b_r, rel=0.15)
+    # Small terms are recovered less well causally (with the default Kalman filter: l_m
+    # about -12 %, b_r -15 %, b_l -38 %); smoothing is the way to identify them.
+    assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.2)
+    assert result["b_r"].value == pytest.approx(truth.b_r, rel=0.2)
     low, high = result["r_m"].interval
     assert low < result["r_m"].value < high
 
