@@ -5,10 +5,10 @@ motor voltage, and the spring and gravity torques of the raw angles) has a kinem
 ``[x, dx, ddx]`` with ``x`` measured, and every channel runs the same linear filter
 (``ObserverTuning.method``):
 
-- ``"kalman"`` (default): the steady-state Kalman filter of the white-jerk model (process noise
-  of each channel = its sensor variance times one factor, so all channels share one gain),
-  then an output stage: a chain of exact differences driven by the Kalman acceleration and
-  pulled onto the Kalman rate and value (critically damped at ``output_hz``);
+- ``"kalman"`` (default): the steady-state Kalman filter of the white-jerk model (process
+  noise of each channel = its sensor variance times one factor, so all channels share one
+  gain), then an output stage: a third-order chain of exact differences that tracks the
+  Kalman value, rate and acceleration (triple pole at ``output_hz``);
 - ``"consistent"``: a critically damped third-order state-variable filter, exact differences.
 
 Either way the outputs' rates and accelerations are exact differences of their values, centred
@@ -65,8 +65,8 @@ class ObserverTuning:
     bandwidth_hz: float = 15.0
     """Bandwidth of every channel's filter [Hz]: for "kalman", the jerk density
     ``(2 pi bandwidth)^6 * r * dt`` for a sensor variance r per sample; for "consistent", the
-    triple pole at 2 pi bandwidth rad/s. 10-25 Hz all close the bench's balances to under
-    2 % at 2 kHz (docs/power-balance.md); higher lets quantisation noise in."""
+    triple pole at 2 pi bandwidth rad/s (25 Hz suits it). Both close the bench's balances to
+    under 2 % at 2 kHz (docs/power-balance.md); higher lets quantisation noise in."""
     ext_time_constant_s: float = 0.2
     """Time constant of the external-torque estimate: faster link residuals stay in the
     Link balance error, slower ones are booked as ``t_ext``."""
@@ -74,13 +74,14 @@ class ObserverTuning:
     """Time after the first frame during which ``Estimate.settled`` is False."""
     method: str = "kalman"
     """"kalman" (default): per channel, the steady-state Kalman filter of the white-jerk
-    model, followed by an output stage whose rate and acceleration are exact differences of
-    its value (the power balances then hold between estimates at one common lag).
-    "consistent": a critically damped third-order state-variable filter with the same exact
-    differences and no Kalman core (a little less noise on the bench)."""
+    model followed by an output stage whose rate and acceleration are exact differences of its
+    value. "consistent": a critically damped third-order state-variable filter with the same
+    exact differences. On the bench both close the balances under 2 %; the Kalman filter
+    keeps them closed when frames are lost (1 % lost: 2.0 % against 7.8 %), the consistent
+    one when the host's dt jitters (0.3 %: 1.8 % against 2.5 %); docs/power-balance.md."""
     output_hz: float = 10.0
-    """"kalman" only: natural frequency of the output stage (critically damped) that turns
-    the Kalman state into exactly differenced outputs [Hz]."""
+    """"kalman" only: triple pole of the output stage that turns the Kalman state into
+    exactly differenced outputs [Hz]."""
     electrical_lead: int = 0
     """1: a frame's current and duty act with the previous frame's angles (the emulator's
     step order: it samples, then applies the end-of-step current over the step), so the
@@ -227,11 +228,13 @@ class _Channel:
         self.kddx = 0.0
 
     def kalman(
-        self, z: float, dt: float, k0: float, k1: float, k2: float, g1: float, g2: float
+        self, z: float, dt: float, k: tuple[float, float, float], g: tuple[float, float, float]
     ) -> None:
         """Kalman step (predict by dt at constant acceleration, correct with z), then the
         output stage: ``x, dx, ddx`` follow the Kalman state as a chain of exact differences
         driven by its acceleration, pulled onto its rate and value with gains g1, g2."""
+        k0, k1, k2 = k
+        g0, g1, g2 = g
         kddx = self.kddx
         kdx = self.kdx + dt * kddx
         kx = self.kx + dt * (self.kdx + 0.5 * dt * kddx)
@@ -240,7 +243,8 @@ class _Channel:
         self.kdx = kdx = kdx + k1 * e
         self.kddx = kddx = kddx + k2 * e
         self.ddx_prev = self.ddx
-        self.ddx = kddx + g1 * (kdx - self.dx) + g2 * (kx - self.x)
+        ddx = self.ddx
+        self.ddx = ddx + dt * (g0 * (kx - self.x) + g1 * (kdx - self.dx) + g2 * (kddx - ddx))
         self.dx += dt * self.ddx
         self.x += dt * self.dx
 
@@ -322,11 +326,11 @@ class HypoSeaObserver:
                 if dt != self._gain_dt:
                     self._gain = _gain_near(dt, self.tuning.bandwidth_hz)
                     self._gain_dt = dt
-                k0, k1, k2 = self._gain
+                gain = self._gain
                 w = 2 * math.pi * self.tuning.output_hz
-                g1, g2 = 2 * w, w * w
+                stage = (w * w * w, 3 * w * w, 3 * w)
                 for channel, z in zip(channels, measured, strict=True):
-                    channel.kalman(z, dt, k0, k1, k2, g1, g2)
+                    channel.kalman(z, dt, gain, stage)
             else:
                 w = 2 * math.pi * self.tuning.bandwidth_hz
                 c0, c1, c2 = w * w * w, 3 * w * w, 3 * w
