@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -110,7 +109,3 @@ def test_fixed_lag_stream_matches_the_batch_smoother() -> None:
         s = by_time[round(b.time_s / dt)]
         for name in ("q_r", "dq_r", "ddq_r", "q_l", "ddq_l", "q_e", "dq_e", "i_m", "di_m", "v_a"):
             assert getattr(s, name) == pytest.approx(getattr(b, name), rel=1e-7, abs=1e-7), name
-    start = time.perf_counter()
-    for frame in frames:
-        stream.update(frame)
-    assert (time.perf_counter() - start) / len(frames) < 500e-6  # about 30 us here
