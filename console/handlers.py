@@ -11,9 +11,11 @@ from typing import Any
 
 from console.config_json import config_to_json
 from console.errors import ConsoleError
+from console.jog_actions import end_jog, jog_driver
 from console.messages import (
     ClearFaults,
     ClientMessage,
+    Jog,
     LoadFlash,
     Move,
     ObserverMode,
@@ -63,6 +65,8 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
         case ObserverParamsRequest(board=board):
             hub.client(board)
             return observer_params_result(runtime, board, broadcast=False)
+        case Jog():
+            return jog_driver(runtime).request(session, msg)  # operator only, checked there
     # Everything below changes a board: the operator only.
     hub.client(getattr(msg, "board", None))  # an unknown board is reported as such first
     match msg:
@@ -101,6 +105,7 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return use_truth(runtime, board)
         case ObserverMode(board=board, mode=mode, q_e=q_e, torque_nm=tau):
             control.require(sid, "Observer mode")
+            end_jog(runtime, [board], "the observer Mode took over")
             return observer_mode(runtime, board, mode, q_e=q_e, torque_nm=tau)
     raise ConsoleError("UNKNOWN_TYPE", f"no handler for {type(msg).__name__}")
 
@@ -117,6 +122,7 @@ def _end_servos(runtime: ConsoleRuntime, boards: list[str]) -> None:
     if runtime.flows is not None:
         for board in boards:
             runtime.flows.set_goal(board, None)
+    end_jog(runtime, boards, "STOP, MOVE or a setpoint ended the jog")
 
 
 async def _stop_all(runtime: ConsoleRuntime) -> list[str]:

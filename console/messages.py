@@ -17,12 +17,13 @@ import math
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, Final
 
 from console.config_json import config_from_json
 from console.errors import ConsoleError, MessageError
+from console.jog import MAX_JOG_AXES, MAX_LEASE
 from console.observer import MODES as OBSERVER_MODES
 from drivers.messages import BoardConfig, InputMode
 
@@ -177,6 +178,22 @@ class ObserverMode:
     id: RequestId = None
 
 
+@dataclass(frozen=True, slots=True)
+class Jog:
+    """Jog the held boards with a deadman (operator only; console/jog.py).
+
+    ``lease`` numbers one press of the deadman (a new, larger number per press); messages
+    with ``deadman`` true renew it at the command rate and carry ``axes``, board name to a
+    stick in [-1, 1] (fraction of the jog rate; + raises the position). ``deadman`` false
+    releases: the boards hold their last setpoint. An ended lease never jogs again.
+    """
+
+    lease: int
+    deadman: bool
+    axes: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    id: RequestId = None
+
+
 ClientMessage = (
     Ping
     | TakeControl
@@ -193,6 +210,7 @@ ClientMessage = (
     | WriteObserverParams
     | UseEmulatorTruth
     | ObserverMode
+    | Jog
 )
 
 #: The ``type`` string of each browser message.
@@ -213,6 +231,7 @@ CLIENT_TYPES: Final[MappingProxyType[str, type[Any]]] = MappingProxyType(
         "write_observer_params": WriteObserverParams,
         "use_emulator_truth": UseEmulatorTruth,
         "observer_mode": ObserverMode,
+        "jog": Jog,
     }
 )
 TYPE_OF: Final = MappingProxyType({cls: name for name, cls in CLIENT_TYPES.items()})
@@ -259,8 +278,29 @@ def parse_client_message(text: str | bytes) -> ClientMessage:
             f"{kind}: mode {values['mode']!r} is not one of {', '.join(InputMode.__members__)}",
             field="mode",
         )
+    if cls is Jog:
+        _check_jog(str(kind), values)
     message: ClientMessage = cls(**values)
     return message
+
+
+def _check_jog(kind: str, values: dict[str, Any]) -> None:
+    """A jog's lease is a positive 32-bit integer and each axis a number in [-1, 1]."""
+    if not 1 <= values["lease"] <= MAX_LEASE:
+        raise MessageError(f"{kind}: lease must be in [1, {MAX_LEASE}]", field="lease")
+    axes = values.get("axes", {})
+    if len(axes) > MAX_JOG_AXES:
+        raise MessageError(f"{kind}: at most {MAX_JOG_AXES} axes", field="axes")
+    checked: dict[str, float] = {}
+    for board, stick in axes.items():
+        # NaN and inf fail the range test too; bools are not numbers here.
+        if type(stick) not in (int, float) or not -1.0 <= stick <= 1.0:
+            raise MessageError(
+                f"{kind}: axis {board[:40]!r} is {stick!r}; a stick is a number in [-1, 1]",
+                field="axes",
+            )
+        checked[board] = float(stick)
+    values["axes"] = MappingProxyType(checked)
 
 
 def request_id_of(text: str | bytes) -> RequestId:

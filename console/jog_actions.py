@@ -1,0 +1,171 @@
+"""What jog requests do: the operator's jog lease, stepped at the command rate in the graph.
+
+The jog is one periodic flow of the console's graph, ``jog.setpoints`` (every
+``JOG_PERIOD_S``), added by the first jog request. Its function, a ``JogDriver``, owns the
+``JogLimiter`` (console/jog.py). Each run first ends the lease when its session is no longer
+the operator (takeover, release, the page closed) or a board it moves is no longer held,
+then asks the limiter for this period's setpoints, within the board's min/max position and
+the observer's q_l limits at the present deflection, and sends them as POSITION commands.
+So whatever goes wrong upstream, the jog stops within one command period, holding the last
+setpoint. The flow's value (``JogState``) and statistics show in the flows panel.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Final, cast
+
+from backend.dataflow import every
+from console.errors import ConsoleError
+from console.flows import ConsoleFlows
+from console.jog import JOG_PERIOD_S, JogError, JogInput, JogLimiter, JogLimits, jog_limits
+from console.messages import Jog
+from console.runtime import ConsoleRuntime, Session
+from drivers.messages import InputMode
+
+#: Name of the jog's periodic flow in the console's graph.
+JOG_FLOW: Final = "jog.setpoints"
+
+
+@dataclass(frozen=True, slots=True)
+class JogState:
+    """The jog flow's value after each command period."""
+
+    lease: int | None
+    """The active lease (None: not jogging)."""
+    session: str | None
+    """Whose lease it is."""
+    setpoints: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+    """Setpoints sent in this period [counts]."""
+    ended: str | None = None
+    """Why the previous lease ended."""
+
+
+class JogDriver:
+    """The function of the jog flow, and the request side of the same lease."""
+
+    def __init__(self, runtime: ConsoleRuntime, flows: ConsoleFlows) -> None:
+        self._runtime = runtime
+        self._flows = flows
+        self._clock = flows.graph.clock
+        self.limiter = JogLimiter()
+        self._start_q_e: dict[str, float] = {}
+        """The deflection of each board when the active lease started [rad]."""
+
+    # -- requests ------------------------------------------------------------------------------
+
+    def request(self, session: Session, msg: Jog) -> dict[str, Any]:
+        """Renew, start or release the jog lease of ``session`` (the operator only)."""
+        runtime, limiter = self._runtime, self.limiter
+        runtime.control.require(session.id, "Jog")
+        limits: dict[str, JogLimits] = {}
+        self._start_q_e = {b: q for b, q in self._start_q_e.items() if b in limiter.boards}
+        for board in msg.axes:
+            client = runtime.hub.client(board)  # an unknown board is named as such
+            if msg.deadman and not client.holding:
+                raise ConsoleError(
+                    "NOT_ARMED", f"{board} is not held by this console: press MOVE first"
+                )
+            if msg.deadman:
+                limits[board] = self.limits(board)  # no range: refused before anything moves
+        before = limiter.active_lease, limiter.active_session
+        limiter.accept(JogInput(session.id, msg.lease, msg.deadman, msg.axes, self._clock.now()))
+        active = limiter.active_session == session.id and limiter.active_lease == msg.lease
+        if active and before != (msg.lease, session.id):
+            self._start_q_e.clear()
+        if active:
+            for board in msg.axes:
+                if board not in self._start_q_e:
+                    self._start_q_e[board] = self._deflection(board)
+                    self._flows.set_goal(board, None)  # the jog takes over from the torque Mode
+            limits = {board: self.limits(board) for board in msg.axes}
+        return {
+            "lease": msg.lease,
+            "active": active,
+            "ended": None if active else limiter.last_ended,
+            "setpoints": {b: limiter.setpoint(b) for b in limiter.boards} if active else {},
+            "limits": {b: _limits_json(lim) for b, lim in limits.items()},
+        }
+
+    def _deflection(self, board: str) -> float:
+        estimate = self._flows.estimates[board]
+        return estimate.value.q_e if estimate.has_value and not estimate.faulted else 0.0
+
+    def end(self, reason: str, boards: Iterable[str] | None = None) -> bool:
+        """End the lease (if it moves one of ``boards``, when given): the boards hold."""
+        return self.limiter.end(reason, None if boards is None else tuple(boards))
+
+    def limits(self, board: str) -> JogLimits:
+        """The jog range and rate of ``board`` now: its config, the observer's belief, the
+        deflection when the lease started and the link's estimated angle now."""
+        flows = self._flows
+        estimate = flows.estimates[board]
+        ready = estimate.has_value and not estimate.faulted
+        q_l = estimate.value.q_l if ready else None
+        q_e = self._start_q_e.get(board)
+        if q_e is None:
+            q_e = estimate.value.q_e if ready else 0.0
+        config = self._runtime.hub.client(board).config
+        return jog_limits(config, flows.params(board), q_e, q_l)
+
+    # -- the periodic flow -----------------------------------------------------------------------
+
+    def __call__(self) -> JogState:
+        runtime, limiter = self._runtime, self.limiter
+        sid = limiter.active_session
+        if sid is not None:
+            if not runtime.control.is_operator(sid) or sid not in runtime.sessions:
+                limiter.end(f"{sid} is no longer the operator")
+            else:
+                for board in limiter.boards:
+                    if not runtime.hub.client(board).holding:
+                        limiter.end(f"{board} is no longer held")
+                        break
+        here: dict[str, int | None] = {}
+        limits: dict[str, JogLimits] = {}
+        for board in limiter.boards:
+            latest = runtime.hub.client(board).latest
+            here[board] = None if latest is None else latest.telemetry.position
+            try:
+                limits[board] = self.limits(board)
+            except JogError as err:
+                limiter.end(f"{board}: {err}")
+        step = limiter.step(self._clock.now(), here, limits)
+        for board, setpoint in step.setpoints.items():
+            try:
+                runtime.hub.command(board, InputMode.POSITION, setpoint, 0.0, 0)
+            except ConsoleError as err:
+                limiter.end(f"{board}: {err}")
+        return JogState(step.lease, sid, step.setpoints, limiter.last_ended)
+
+
+def jog_driver(runtime: ConsoleRuntime) -> JogDriver:
+    """The console's jog driver, adding its flow to the graph on first use."""
+    flows = runtime.flows
+    if flows is None:
+        raise ConsoleError("NOT_STARTED", "the console is still starting")
+    graph = flows.graph
+    if JOG_FLOW in graph:
+        return cast(JogDriver, graph[JOG_FLOW].fn)
+    driver = JogDriver(runtime, flows)
+    graph.flow(driver, trigger=every(JOG_PERIOD_S), name=JOG_FLOW)
+    return driver
+
+
+def end_jog(runtime: ConsoleRuntime, boards: Iterable[str] | None, reason: str) -> None:
+    """End a jog moving any of ``boards`` (all: None), e.g. on STOP, MOVE or a command."""
+    flows = runtime.flows
+    if flows is not None and JOG_FLOW in flows.graph:
+        cast(JogDriver, flows.graph[JOG_FLOW].fn).end(reason, boards)
+
+
+def _limits_json(lim: JogLimits) -> dict[str, Any]:
+    return {
+        "low": lim.low_counts,
+        "high": lim.high_counts,
+        "rate_counts_s": lim.rate_counts_s,
+        "may_raise": lim.may_raise,
+        "may_lower": lim.may_lower,
+    }
