@@ -40,6 +40,7 @@ def test_every_message_type_parses() -> None:
         "write_observer_params": {"board": "Hip", "params": {"r_m": 1.2}},
         "use_emulator_truth": {"board": "Hip"},
         "observer_mode": {"board": "Hip", "mode": "torque", "torque_nm": 1},
+        "jog": {"lease": 1, "deadman": True, "axes": {"Hip": 0.5}},
     }
     assert set(samples) == set(CLIENT_TYPES)
     for kind, fields in samples.items():
