@@ -9,7 +9,10 @@ and in ``encode_frame``. ``/api/scope/channels`` lists the channels; ``/scope`` 
 Samples come straight from the board clients' receive path (``BoardClient.subscribe``): a
 connection keeps the frames of its boards in a bounded buffer (oldest dropped and counted
 when the browser falls behind) and reads the channel values when it packs a frame, so the
-per-datagram cost is one append per connection.
+per-datagram cost is one append per connection. Observer estimates and power terms come
+from the graph's ``<board>.observer`` flow, and run-time derived channels from their
+``calc.<name>`` flows, the same way: one append per value (console/scope_flows.py).
+``/api/scope/derived`` adds (POST) and removes (DELETE) derived channels.
 """
 
 from __future__ import annotations
@@ -25,8 +28,8 @@ from operator import attrgetter
 from typing import Any, Final
 
 import numpy as np
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse
 
 from console.auth import (
     TOKEN_HELP,
@@ -37,8 +40,18 @@ from console.auth import (
     token_ok,
 )
 from console.fields import TELEMETRY_FIELDS
-from console.flows import DERIVED
+from console.flows import DERIVED, ConsoleFlows
 from console.runtime import ConsoleRuntime
+from console.scope_flows import (
+    CALC,
+    CalcSpec,
+    ScopeChannelError,
+    add_calc,
+    calc_specs,
+    graph_labels,
+    remove_calc,
+    sample_power,
+)
 from drivers.client import TelemetryFrame
 
 #: Version of the binary layout (in every frame's header).
@@ -58,18 +71,13 @@ MAX_TEXT: Final = 16 * 1024
 _NOT_CHANNELS: Final = frozenset({"board_time_us"})
 
 
-class ScopeRequestError(Exception):
-    """A refused scope request; ``channels`` names the unknown channels, if that is why."""
-
-    def __init__(self, code: str, message: str, channels: tuple[str, ...] = ()) -> None:
-        super().__init__(message)
-        self.code = code
-        self.channels = channels
+#: A refused scope request (one of the console's errors).
+ScopeRequestError = ScopeChannelError
 
 
 @dataclass(frozen=True, slots=True)
 class ScopeChannel:
-    """One signal the scope can show: a telemetry field or a derived flow of one board."""
+    """One signal the scope can show, of one board (or ``calc``, a run-time channel)."""
 
     name: str
     """``<board>.<key>``."""
@@ -78,8 +86,18 @@ class ScopeChannel:
     label: str
     unit: str
     kind: str
-    """``telemetry`` or ``derived``."""
-    read: Callable[[TelemetryFrame], float] = field(compare=False, repr=False)
+    """``telemetry``, ``derived`` (console/flows.py), ``observer``, ``power`` or ``calc``."""
+    read: Callable[[Any], float] = field(compare=False, repr=False)
+    """Reads the value from an item of the channel's stream (see ``stream``)."""
+
+    @property
+    def stream(self) -> tuple[str, str]:
+        """Which stream feeds it: board frames, a board's estimates, or a calc flow."""
+        if self.kind in ("telemetry", "derived"):
+            return ("frames", self.board)
+        if self.kind in ("observer", "power"):
+            return ("estimates", self.board)
+        return ("calc", self.key)
 
     def to_json(self) -> dict[str, str]:
         """What the page offers in its channel list."""
@@ -93,13 +111,33 @@ class ScopeChannel:
         }
 
 
+@dataclass(frozen=True, slots=True)
+class _EstimateSample:
+    """An estimate as a scope stream keeps it: board time, value, and the belief behind it."""
+
+    time_s: float
+    estimate: Any
+    params: Any
+
+
 def _telemetry_reader(key: str) -> Callable[[TelemetryFrame], float]:
     get = attrgetter(f"telemetry.{key}")
     return lambda frame: float(get(frame))
 
 
-def channel_catalog(boards: Iterable[str]) -> dict[str, ScopeChannel]:
-    """Every channel of ``boards``: telemetry fields, then the derived flows (console/flows.py).
+def _estimate_reader(name: str) -> Callable[[_EstimateSample], float]:
+    return lambda s: float(getattr(s.estimate, name))
+
+
+def _power_reader(name: str) -> Callable[[_EstimateSample], float]:
+    return lambda s: sample_power(s.estimate, s.params, name)
+
+
+def channel_catalog(
+    boards: Iterable[str], calcs: Iterable[CalcSpec] = ()
+) -> dict[str, ScopeChannel]:
+    """Every channel of ``boards``: telemetry fields, the derived flows (console/flows.py),
+    the observer's estimates and power terms, then the run-time ``calcs``.
 
     Derived channels evaluate the same functions as the graph's derived flows, on the same
     frames, so the scope sees every sample even though a flow holds only its latest value.
@@ -116,6 +154,16 @@ def channel_catalog(boards: Iterable[str]) -> dict[str, ScopeChannel]:
         for d in DERIVED:
             ch = ScopeChannel(f"{board}.{d.key}", board, d.key, d.label, d.unit, "derived", d.fn)
             out[ch.name] = ch
+        for g in graph_labels():
+            reader = _estimate_reader(g.field) if g.kind == "observer" else _power_reader(g.field)
+            ch = ScopeChannel(f"{board}.{g.key}", board, g.key, g.label, g.unit, g.kind, reader)
+            out[ch.name] = ch
+    for spec in calcs:
+        ch = ScopeChannel(
+            f"{CALC}.{spec.name}", CALC, spec.name, spec.label, spec.unit, "calc",
+            lambda item: float(item[1]),
+        )  # fmt: skip
+        out[ch.name] = ch
     return out
 
 
@@ -171,36 +219,42 @@ def encode_frame(
 
 
 class ScopeConnection:
-    """One scope browser: its channels and the frames waiting for its next binary frame."""
+    """One scope browser: its channels and the values waiting for its next binary frame."""
 
-    def __init__(self, runtime: ConsoleRuntime, catalog: dict[str, ScopeChannel]) -> None:
+    def __init__(
+        self,
+        runtime: ConsoleRuntime,
+        catalog: dict[str, ScopeChannel] | Callable[[], dict[str, ScopeChannel]],
+    ) -> None:
         self._runtime = runtime
-        self.catalog = catalog
-        """The channels this connection may subscribe to."""
+        self._catalog = catalog
         self.channels: list[ScopeChannel] = []
         self.generation = 0
         self.seq = 0
         self.dropped_total = 0
-        """Frames dropped (oldest first) because this browser fell behind."""
-        self._frames: dict[str, deque[TelemetryFrame]] = {}
-        self._dropped: dict[str, int] = {}
-        self._unsubscribe: dict[str, Callable[[], None]] = {}
+        """Values dropped (oldest first) because this browser fell behind."""
+        self._items: dict[tuple[str, str], deque[Any]] = {}
+        self._dropped: dict[tuple[str, str], int] = {}
+        self._unsubscribe: dict[tuple[str, str], Callable[[], None]] = {}
+
+    @property
+    def catalog(self) -> dict[str, ScopeChannel]:
+        """The channels this connection may subscribe to now."""
+        return self._catalog() if callable(self._catalog) else self._catalog
 
     def subscribe(self, channels: list[ScopeChannel]) -> dict[str, Any]:
-        """Replace the channel set; boards no longer needed stop feeding this connection."""
-        boards = {c.board for c in channels}
-        for board in list(self._unsubscribe):
-            if board not in boards:
-                self._unsubscribe.pop(board)()
-                self._frames.pop(board, None)
-                self._dropped.pop(board, None)
-        for board in boards - set(self._unsubscribe):
-            frames: deque[TelemetryFrame] = deque(maxlen=BACKLOG_FRAMES)
-            self._frames[board] = frames
-            self._dropped[board] = 0
-            self._unsubscribe[board] = self._runtime.hub.client(board).subscribe(
-                self._collector(board, frames)
-            )
+        """Replace the channel set; streams no longer needed stop feeding this connection."""
+        streams = {c.stream for c in channels}
+        for key in list(self._unsubscribe):
+            if key not in streams:
+                self._unsubscribe.pop(key)()
+                self._items.pop(key, None)
+                self._dropped.pop(key, None)
+        for key in streams - set(self._unsubscribe):
+            items: deque[Any] = deque(maxlen=BACKLOG_FRAMES)
+            self._items[key] = items
+            self._dropped[key] = 0
+            self._unsubscribe[key] = self._open(key, self._collector(key, items))
         self.channels = channels
         self.generation += 1
         return {
@@ -209,14 +263,28 @@ class ScopeConnection:
             "channels": [{"index": i, **c.to_json()} for i, c in enumerate(channels)],
         }
 
-    def _collector(
-        self, board: str, frames: deque[TelemetryFrame]
-    ) -> Callable[[TelemetryFrame], None]:
-        def collect(frame: TelemetryFrame) -> None:
-            if len(frames) == BACKLOG_FRAMES:
-                self._dropped[board] += 1
+    def _open(self, key: tuple[str, str], collect: Callable[[Any], None]) -> Callable[[], None]:
+        """Start feeding ``collect`` from stream ``key``; returns how to stop."""
+        what, name = key
+        if what == "frames":
+            return self._runtime.hub.client(name).subscribe(collect)
+        flows = _flows(self._runtime)
+        if what == "estimates":
+            source, params = flows.sources[name], flows.observer_params[name]
+
+            def estimate(value: Any) -> None:
+                # Inline flow: the source still holds the frame this estimate was made from.
+                collect(_EstimateSample(source.value.board_time_us * 1e-6, value, params.value))
+
+            return flows.graph.subscribe(flows.estimates[name], estimate).close
+        return flows.graph.subscribe(f"{CALC}.{name}", collect).close
+
+    def _collector(self, key: tuple[str, str], items: deque[Any]) -> Callable[[Any], None]:
+        def collect(item: Any) -> None:
+            if len(items) == BACKLOG_FRAMES:
+                self._dropped[key] += 1
                 self.dropped_total += 1
-            frames.append(frame)
+            items.append(item)
 
         return collect
 
@@ -224,38 +292,51 @@ class ScopeConnection:
         """The samples since the last call as one binary frame (None with no channels)."""
         if not self.channels:
             return None
-        batches: dict[str, list[TelemetryFrame]] = {}
-        times: dict[str, np.ndarray] = {}
-        dropped: dict[str, int] = {}
-        for board, frames in self._frames.items():
-            batch = list(frames)
-            frames.clear()
-            batches[board] = batch
-            times[board] = np.fromiter(
-                (f.board_time_us for f in batch), dtype=np.float64, count=len(batch)
-            ) * 1e-6  # fmt: skip
-            dropped[board], self._dropped[board] = self._dropped[board], 0
+        batches: dict[tuple[str, str], list[Any]] = {}
+        times: dict[tuple[str, str], np.ndarray] = {}
+        dropped: dict[tuple[str, str], int] = {}
+        for key, items in self._items.items():
+            batch = list(items)
+            items.clear()
+            batches[key] = batch
+            times[key] = np.fromiter(map(_time_of(key[0]), batch), np.float64, len(batch))
+            dropped[key], self._dropped[key] = self._dropped[key], 0
         blocks = []
         for index, ch in enumerate(self.channels):
-            batch = batches[ch.board]
+            batch = batches[ch.stream]
             values = np.fromiter((_safe(ch.read, f) for f in batch), np.float32, len(batch))
-            blocks.append((index, times[ch.board], values, dropped[ch.board]))
+            blocks.append((index, times[ch.stream], values, dropped[ch.stream]))
         self.seq += 1
         return encode_frame(self.seq, self.generation, blocks)
 
     def close(self) -> None:
-        """Stop collecting frames."""
+        """Stop collecting."""
         for unsubscribe in self._unsubscribe.values():
             unsubscribe()
         self._unsubscribe.clear()
-        self._frames.clear()
+        self._items.clear()
 
 
-def _safe(read: Callable[[TelemetryFrame], float], frame: TelemetryFrame) -> float:
-    # A derived value that cannot be computed for one frame shows as a gap, not an error.
+def _time_of(stream: str) -> Callable[[Any], float]:
+    """Board time [s] of a stream's item."""
+    if stream == "frames":
+        return lambda frame: frame.board_time_us * 1e-6
+    if stream == "estimates":
+        return lambda sample: float(sample.time_s)
+    return lambda item: float(item[0])
+
+
+def _flows(runtime: ConsoleRuntime) -> ConsoleFlows:
+    if runtime.flows is None:
+        raise ScopeChannelError("NOT_STARTED", "the console is still starting")
+    return runtime.flows
+
+
+def _safe(read: Callable[[Any], float], item: Any) -> float:
+    # A derived value that cannot be computed for one sample shows as a gap, not an error.
     try:
-        return read(frame)
-    except (ArithmeticError, ValueError):
+        return read(item)
+    except (ArithmeticError, ValueError, TypeError):
         return float("nan")
 
 
@@ -266,7 +347,8 @@ def scope_router(runtime: ConsoleRuntime) -> APIRouter:
     settings = runtime.settings
 
     def catalog() -> dict[str, ScopeChannel]:
-        return channel_catalog(runtime.hub.names)
+        flows = runtime.flows
+        return channel_catalog(runtime.hub.names, calc_specs(flows) if flows else ())
 
     @router.get("/scope")
     async def scope_page() -> FileResponse:
@@ -300,9 +382,40 @@ def scope_router(runtime: ConsoleRuntime) -> APIRouter:
         if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
             await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
             return
-        await _serve_scope(ws, ScopeConnection(runtime, catalog()))
+        await _serve_scope(ws, ScopeConnection(runtime, catalog))
+
+    @router.post("/api/scope/derived")
+    async def add_derived(request: Request) -> JSONResponse:
+        """Add a derived channel: ``{name, op, a, b, scale}`` -> the new channel."""
+        try:
+            body = json.loads(await request.body())
+        except ValueError as err:
+            return _refusal(ScopeChannelError("BAD_MESSAGE", f"not JSON: {err}"))
+        try:
+            chans = catalog()
+            kinds = {n: c.kind for n, c in chans.items()}
+            units = {n: c.unit for n, c in chans.items()}
+            spec = add_calc(_flows(runtime), body, kinds, units)
+        except ScopeChannelError as err:
+            return _refusal(err)
+        return JSONResponse({"channel": catalog()[f"{CALC}.{spec.name}"].to_json(),
+                             "definition": spec.to_json()})  # fmt: skip
+
+    @router.delete("/api/scope/derived/{name}")
+    async def remove_derived(name: str) -> JSONResponse:
+        """Remove a derived channel (its flow leaves the graph; scopes stop receiving it)."""
+        try:
+            remove_calc(_flows(runtime), name)
+        except ScopeChannelError as err:
+            return _refusal(err, 404 if err.code == "UNKNOWN_CHANNEL" else 400)
+        return JSONResponse({"removed": f"{CALC}.{name}"})
 
     return router
+
+
+def _refusal(err: ScopeChannelError, status: int = 400) -> JSONResponse:
+    body = {"error": {**err.to_json(), "channels": list(err.channels)}}
+    return JSONResponse(body, status_code=status)
 
 
 async def _serve_scope(ws: WebSocket, conn: ScopeConnection) -> None:

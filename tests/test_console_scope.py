@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -175,6 +176,98 @@ def test_the_token_is_required(server: ConsoleServer) -> None:
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
     assert httpx.get(f"{server.base_url}/api/scope/channels").status_code == 401
     assert httpx.get(f"{server.base_url}/scope").status_code == 401
+
+
+def test_observer_and_power_terms_stream_as_channels(server: ConsoleServer) -> None:
+    with scope_socket(server) as ws:
+        text_reply(ws)
+        channels = ["Bench.position", "Bench.observer.q_r", "Bench.power.p_s", "Bench.power.total"]
+        ws.send(json.dumps({"type": "subscribe", "channels": channels}))
+        reply = text_reply(ws)
+        assert [c["kind"] for c in reply["channels"]] == ["telemetry", "observer", "power", "power"]
+        collect(ws, 0.3)
+        frames = collect(ws, 1.0)
+    position: dict[float, float] = {}
+    q_r: dict[float, float] = {}
+    power: list[float] = []
+    for _seq, _generation, blocks in frames:
+        position.update(zip(blocks[0][1], blocks[0][2], strict=True))
+        q_r.update(zip(blocks[1][1], blocks[1][2], strict=True))
+        assert blocks[2][1] == blocks[1][1] == blocks[3][1]  # one estimate, all its terms
+        power += blocks[2][2]
+    # An estimate of every frame, stamped with that frame's board time.
+    shared = set(position) & set(q_r)
+    assert len(q_r) > 700 and len(shared) > 0.95 * len(q_r), (len(q_r), len(shared))
+    # The rotor estimate follows the encoder (the bench rests: within 1 mrad).
+    assert all(abs(q_r[t] - position[t] / COUNTS_PER_RAD) < 1e-3 for t in shared)
+    assert all(math.isfinite(p) for p in power)
+
+
+def test_a_derived_channel_is_added_streamed_and_removed(server: ConsoleServer) -> None:
+    api = f"{server.base_url}/api/scope/derived"
+
+    def post(body: object) -> httpx.Response:
+        return httpx.post(api, params={"token": TOKEN}, content=json.dumps(body), timeout=5)
+
+    twice = post({"name": "twice", "op": "scale", "a": "Bench.position", "scale": 2})
+    assert twice.status_code == 200, twice.text
+    assert twice.json()["channel"]["name"] == "calc.twice"
+    diff = post({"name": "lag", "op": "difference", "a": "Bench.rotor_angle_rad",
+                 "b": "Bench.observer.q_r"})  # fmt: skip
+    assert diff.status_code == 200, diff.text
+    chained = post({"name": "lag_mrad", "op": "scale", "a": "calc.lag", "scale": 1000})
+    assert chained.status_code == 200, chained.text
+    listed = httpx.get(f"{server.base_url}/api/scope/channels", params={"token": TOKEN}).json()
+    assert {"calc.twice", "calc.lag", "calc.lag_mrad"} <= {c["name"] for c in listed["channels"]}
+    flows = httpx.get(f"{server.base_url}/api/flows", params={"token": TOKEN}).json()["flows"]
+    assert {"calc.twice", "calc.lag"} <= {f["name"] for f in flows}
+    # Refusals say what is wrong and change nothing.
+    for body, code in [
+        ({"name": "twice", "op": "scale", "a": "Bench.position"}, "DUPLICATE"),
+        ({"name": "9x", "op": "scale", "a": "Bench.position"}, "BAD_MESSAGE"),
+        ({"name": "x", "op": "power", "a": "Bench.position"}, "BAD_MESSAGE"),
+        ({"name": "x", "op": "sum", "a": "Bench.position", "b": "Bench.nope"}, "UNKNOWN_CHANNEL"),
+        ({"name": "x", "op": "scale", "a": "Bench.position", "scale": "2"}, "BAD_MESSAGE"),
+        ({"name": "x", "op": "scale", "a": "Bench.position", "scale": 1e300}, "BAD_MESSAGE"),
+        ({"name": "x", "op": "scale", "a": "Bench.position", "offset": 1}, "BAD_MESSAGE"),
+    ]:
+        refused = post(body)
+        assert refused.status_code == 400 and refused.json()["error"]["code"] == code, body
+    nan_body = '{"name": "x", "op": "scale", "a": "Bench.position", "scale": NaN}'
+    nan = httpx.post(api, params={"token": TOKEN}, content=nan_body, timeout=5)
+    assert nan.status_code == 400 and nan.json()["error"]["code"] == "BAD_MESSAGE"
+
+    with scope_socket(server) as ws:
+        text_reply(ws)
+        wanted = ["Bench.position", "calc.twice", "calc.lag_mrad"]
+        ws.send(json.dumps({"type": "subscribe", "channels": wanted}))
+        assert text_reply(ws)["type"] == "subscribed"
+        collect(ws, 0.3)
+        frames = collect(ws, 0.6)
+        position: dict[float, float] = {}
+        doubled: dict[float, float] = {}
+        for _seq, _generation, blocks in frames:
+            position.update(zip(blocks[0][1], blocks[0][2], strict=True))
+            doubled.update(zip(blocks[1][1], blocks[1][2], strict=True))
+            assert all(abs(v) < 50 for v in blocks[2][2])  # encoder vs estimate, in mrad
+        shared = set(position) & set(doubled)
+        assert len(doubled) > 400 and len(shared) > 0.95 * len(doubled)
+        assert all(doubled[t] == 2 * position[t] for t in shared)
+        # Removal: a channel read by another is refused; then both go, and stop streaming.
+        url = f"{api}/lag"
+        in_use = httpx.delete(url, params={"token": TOKEN}, timeout=5)
+        assert in_use.status_code == 400 and in_use.json()["error"]["code"] == "IN_USE"
+        for name in ("lag_mrad", "lag", "twice"):
+            gone = httpx.delete(f"{api}/{name}", params={"token": TOKEN}, timeout=5)
+            assert gone.status_code == 200, gone.text
+        collect(ws, 0.2)
+        after = collect(ws, 0.3)
+        assert after and all(not b[1][1] and not b[2][1] for _s, _g, b in after)
+        assert all(b[0][1] for _s, _g, b in after)  # the position keeps streaming
+    again = httpx.delete(f"{api}/twice", params={"token": TOKEN}, timeout=5)
+    assert again.status_code == 404
+    flows = httpx.get(f"{server.base_url}/api/flows", params={"token": TOKEN}).json()["flows"]
+    assert not [f for f in flows if f["name"].startswith("calc.")]
 
 
 class _FakeClient:
