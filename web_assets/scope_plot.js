@@ -58,6 +58,7 @@ export class Plot {
     });
     remove.addEventListener("click", () => scope.removePlot(this));
     this.yAuto.addEventListener("change", () => this.syncY());
+    for (const input of [this.yMin, this.yMax]) input.addEventListener("input", () => this.checkY());
     this.syncY();
     this.listen();
   }
@@ -106,8 +107,23 @@ export class Plot {
 
   syncY() {
     const fixed = !this.yAuto.checked;
+    if (fixed && this.lastView) {
+      // Fixing the scale keeps what is on screen (as a scope's "stop auto" does), ready to edit.
+      this.yMin.value = formatValue(this.yRange[0]);
+      this.yMax.value = formatValue(this.yRange[1]);
+    }
     this.yMin.disabled = !fixed;
     this.yMax.disabled = !fixed;
+    this.checkY();
+  }
+
+  /** Mark the fixed range's fields when they do not make a range (the last good one stays). */
+  checkY() {
+    const lo = Number(this.yMin.value);
+    const hi = Number(this.yMax.value);
+    const bad = !this.yAuto.checked && !(Number.isFinite(lo) && Number.isFinite(hi) && hi > lo);
+    this.yMin.classList.toggle("invalid", bad);
+    this.yMax.classList.toggle("invalid", bad);
   }
 
   listen() {
