@@ -501,6 +501,19 @@ TRACE_ROWS = """() => {
 
 #: Resolves after two animation frames (the plots have drawn what was set before).
 TWO_FRAMES = "() => new Promise((ok) => requestAnimationFrame(() => requestAnimationFrame(ok)))"
+#: [mismatches, compared]: the last 300 samples of calc.twice against 2 x the position
+#: sample with the same board time.
+DOUBLED = """() => {
+  const s = window.jimiScope, d = s.rings.get('calc.twice'), p = s.rings.get('Bench.position');
+  let bad = 0, seen = 0;
+  for (let i = d.n - 300; i < d.n; i++) {
+    const j = p.lowerBound(d.time(i));
+    if (j >= p.n || p.time(j) !== d.time(i)) { bad++; continue; }
+    if (d.value(i) !== 2 * p.value(j)) bad++;
+    seen++;
+  }
+  return [bad, seen];
+}"""
 #: The position channel's ring, in page scripts.
 POSITION = "s.rings.get('Bench.position')"
 
@@ -653,6 +666,26 @@ async def test_scope_zooms_while_streaming_fixes_y_and_retriggers(tmp_path: Path
                 view = await scope_value(page, "[s.trigger.time, s.lastView.t0, s.lastView.t1]")
                 assert view[0] - view[1] == pytest.approx(0.25 * (view[2] - view[1]))
                 await expect(page.locator("#view-state")).to_have_text("live")
+
+                # A derived channel made in the page: a flow in the console's graph, plotted.
+                await page.select_option("#trig-mode", "off")
+                await page.select_option("#calc-op", "scale")
+                await page.select_option("#calc-a", "Bench.position")
+                await page.fill("#calc-scale", "2")
+                await page.fill("#calc-name", "twice")
+                await page.click("#calc-add")
+                chip = page.locator('.plot .chan[data-channel="calc.twice"]')
+                await expect(chip).to_be_visible()
+                await wait_scope(page, f"{samples_of('calc.twice')} > 300")
+                mismatches = await page.evaluate(DOUBLED)
+                assert mismatches == [0, 300], mismatches
+                flows = httpx.get(f"{server.base_url}/api/flows", params={"token": TOKEN}).json()
+                assert "calc.twice" in {f["name"] for f in flows["flows"]}
+                await page.click('#calc-list .chan[data-channel="calc.twice"] .chip-x')
+                await expect(chip).to_have_count(0)
+                await expect(page.locator("#scope-message")).to_contain_text("removed calc.twice")
+                flows = httpx.get(f"{server.base_url}/api/flows", params={"token": TOKEN}).json()
+                assert "calc.twice" not in {f["name"] for f in flows["flows"]}
                 assert not errors, errors
                 await browser.close()
         finally:

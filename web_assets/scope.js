@@ -7,6 +7,7 @@ import { Ring } from "./ring.js";
 import { Plot, formatValue } from "./scope_plot.js";
 import { ScopeStream } from "./scope_stream.js";
 import { Trigger } from "./scope_trigger.js";
+import { CalcPanel } from "./scope_calc.js";
 
 const BUFFER_S = 60;
 const MAX_RATE_HZ = 2000;
@@ -33,6 +34,25 @@ class Scope {
       onReply: (msg) => this.reply(msg),
     });
     this.controls();
+    this.calc = new CalcPanel(this);
+  }
+
+  /** Take a new channel list (a derived channel came or went): selects follow it. */
+  setCatalog(catalog) {
+    this.catalog = catalog;
+    this.byName = new Map(catalog.map((c) => [c.name, c]));
+    if (this.trigger.channel && !this.byName.has(this.trigger.channel)) this.trigger.channel = "";
+    for (const plot of this.plots) {
+      for (const name of plot.channels) if (!this.byName.has(name)) plot.remove(name);
+      plot.fillSelect();
+    }
+    this.channelsChanged();
+    this.calc?.fill();
+  }
+
+  async reloadCatalog() {
+    const response = await fetch("/api/scope/channels", { cache: "no-store" });
+    if (response.ok) this.setCatalog((await response.json()).channels);
   }
 
   channelInfo(name) {
@@ -86,7 +106,10 @@ class Scope {
   }
 
   reply(msg) {
-    if (msg.type === "error") this.status(`refused: ${msg.code}: ${msg.message}`);
+    if (msg.type !== "error") return;
+    this.status(`refused: ${msg.code}: ${msg.message}`);
+    // A derived channel was removed elsewhere: drop it and subscribe to the rest.
+    if (msg.code === "UNKNOWN_CHANNEL") this.reloadCatalog();
   }
 
   linkState(state, why) {
