@@ -52,7 +52,8 @@ class JogDriver:
         self._clock = flows.graph.clock
         self.limiter = JogLimiter()
         self._start_q_e: dict[str, float] = {}
-        """The deflection of each board when the active lease started [rad]."""
+        """The deflection of each board when the lease ``_deflection_key`` started [rad]."""
+        self._deflection_key: tuple[str | None, int | None] = (None, None)
 
     # -- requests ------------------------------------------------------------------------------
 
@@ -60,8 +61,6 @@ class JogDriver:
         """Renew, start or release the jog lease of ``session`` (the operator only)."""
         runtime, limiter = self._runtime, self.limiter
         runtime.control.require(session.id, "Jog")
-        limits: dict[str, JogLimits] = {}
-        self._start_q_e = {b: q for b, q in self._start_q_e.items() if b in limiter.boards}
         for board in msg.axes:
             client = runtime.hub.client(board)  # an unknown board is named as such
             if msg.deadman and not client.holding:
@@ -69,29 +68,33 @@ class JogDriver:
                     "NOT_ARMED", f"{board} is not held by this console: press MOVE first"
                 )
             if msg.deadman:
-                limits[board] = self.limits(board)  # no range: refused before anything moves
-        before = limiter.active_lease, limiter.active_session
+                self.limits(board)  # no range to jog in: refused before anything moves
         limiter.accept(JogInput(session.id, msg.lease, msg.deadman, msg.axes, self._clock.now()))
-        active = limiter.active_session == session.id and limiter.active_lease == msg.lease
-        if active and before != (msg.lease, session.id):
-            self._start_q_e.clear()
+        active = self._lease_key() == (session.id, msg.lease)
         if active:
-            for board in msg.axes:
-                if board not in self._start_q_e:
-                    self._start_q_e[board] = self._deflection(board)
-                    self._flows.set_goal(board, None)  # the jog takes over from the torque Mode
-            limits = {board: self.limits(board) for board in msg.axes}
+            self._started(msg.axes)
         return {
             "lease": msg.lease,
             "active": active,
             "ended": None if active else limiter.last_ended,
             "setpoints": {b: limiter.setpoint(b) for b in limiter.boards} if active else {},
-            "limits": {b: _limits_json(lim) for b, lim in limits.items()},
+            "limits": {b: _limits_json(self.limits(b)) for b in msg.axes} if active else {},
         }
 
-    def _deflection(self, board: str) -> float:
-        estimate = self._flows.estimates[board]
-        return estimate.value.q_e if estimate.has_value and not estimate.faulted else 0.0
+    def _lease_key(self) -> tuple[str | None, int | None]:
+        return self.limiter.active_session, self.limiter.active_lease
+
+    def _started(self, boards: Iterable[str]) -> None:
+        """Note each board's deflection when the lease first moves it; end its torque Mode."""
+        if self._deflection_key != self._lease_key():
+            self._deflection_key = self._lease_key()
+            self._start_q_e = {}
+        for board in boards:
+            if board not in self._start_q_e:
+                estimate = self._flows.estimates[board]
+                ready = estimate.has_value and not estimate.faulted
+                self._start_q_e[board] = estimate.value.q_e if ready else 0.0
+                self._flows.set_goal(board, None)  # the jog takes over from the torque Mode
 
     def end(self, reason: str, boards: Iterable[str] | None = None) -> bool:
         """End the lease (if it moves one of ``boards``, when given): the boards hold."""
@@ -99,12 +102,12 @@ class JogDriver:
 
     def limits(self, board: str) -> JogLimits:
         """The jog range and rate of ``board`` now: its config, the observer's belief, the
-        deflection when the lease started and the link's estimated angle now."""
+        deflection when the lease started (now, before it starts) and the link's angle now."""
         flows = self._flows
         estimate = flows.estimates[board]
         ready = estimate.has_value and not estimate.faulted
         q_l = estimate.value.q_l if ready else None
-        q_e = self._start_q_e.get(board)
+        q_e = self._start_q_e.get(board) if self._deflection_key == self._lease_key() else None
         if q_e is None:
             q_e = estimate.value.q_e if ready else 0.0
         config = self._runtime.hub.client(board).config

@@ -48,11 +48,7 @@ def operator(server: ConsoleServer) -> WsClient:
 
 def fresh(client: WsClient) -> dict[str, Any]:
     """The bench's next telemetry after everything already queued (not a stale one)."""
-    while True:
-        try:
-            client.ws.recv(timeout=0)
-        except TimeoutError:
-            break
+    drain(client)
     return client.board_state(lambda s: True)
 
 
@@ -62,15 +58,25 @@ def target(client: WsClient) -> int:
     return value
 
 
+def drain(client: WsClient) -> None:
+    """Read what is queued (a client that stops reading would make closing it stall)."""
+    while True:
+        try:
+            client.ws.recv(timeout=0)
+        except TimeoutError:
+            return
+
+
 def jog(client: WsClient, lease: int, stick: float, seconds: float) -> list[dict[str, Any]]:
-    """Hold the deadman for ``seconds``, renewing at the command rate; return the replies."""
+    """Hold the deadman for ``seconds``, renewing at the command rate; return the first reply."""
     first = client.request("jog", lease=lease, deadman=True, axes={"Bench": stick})
     assert first["ok"], first
+    renewal = json.dumps({"type": "jog", "lease": lease, "deadman": True, "axes": {"Bench": stick}})
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         time.sleep(JOG_PERIOD_S)
-        client.send_raw(json.dumps({"type": "jog", "lease": lease, "deadman": True,
-                                    "axes": {"Bench": stick}}))  # fmt: skip
+        client.send_raw(renewal)
+        drain(client)
     return [first]
 
 
@@ -188,6 +194,10 @@ def test_closing_the_socket_ends_the_lease(console: ConsoleServer) -> None:
     client.close()  # gone mid-jog, deadman "held"
     held = wait_still(watcher, timeout=3.0)
     assert held < start
+    # The lease ended because its operator left (or, on a slow close, by its timeout).
+    assert watcher.request("take_control")["ok"]
+    ended = watcher.request("jog", lease=1, deadman=False)["result"]["ended"]
+    assert "no longer the operator" in ended or "expired" in ended, ended
     # No command reaches the board any more (its last applied command stays the same).
     last_cmd = fresh(watcher)["frame"]["values"]["last_cmd_seq"]
     time.sleep(LEASE_TIMEOUT_S)
