@@ -15,7 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from playwright.async_api import Browser, Page, async_playwright, expect
+from playwright.async_api import Browser, BrowserContext, Page, async_playwright, expect
 
 from console.serve import ConsoleServer
 from tests.console_harness import TOKEN, WsClient, running_console
@@ -52,9 +52,13 @@ def long_watchdog(server: ConsoleServer) -> None:
     setup.close()
 
 
-async def armed_page(browser: Browser, server: ConsoleServer) -> Page:
+async def armed_page(browser: Browser | BrowserContext, server: ConsoleServer) -> Page:
     """The console page, in control, the bench armed, the jog panel ready."""
-    page = await browser.new_page(viewport={"width": 1500, "height": 1000})
+    if isinstance(browser, BrowserContext):
+        page = await browser.new_page()
+        await page.set_viewport_size({"width": 1500, "height": 1000})
+    else:
+        page = await browser.new_page(viewport={"width": 1500, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda err: errors.append(str(err)))
     await page.goto(server.url)
@@ -157,3 +161,61 @@ async def test_stick_jogs_and_closing_the_page_stops(
         assert state["frame"]["values"]["target_pos"] == closed
         assert state["frame"]["values"]["last_cmd_seq"] == last_cmd
         watcher.close()
+
+
+#: A gamepad the page's Gamepad API sees (the browser's own has no pad in a headless run).
+FAKE_PAD = """
+window.fakePad = { connected: true, axes: [0, 0, 0, 0],
+  buttons: Array.from({ length: 16 }, () => ({ pressed: false, value: 0 })) };
+navigator.getGamepads = () => [window.fakePad];
+"""
+
+
+async def test_gamepad_jogs_with_its_shoulder_and_hiding_the_page_stops(
+    browser: Browser, tmp_path: Path
+) -> None:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        long_watchdog(server)
+        context = await browser.new_context()
+        await context.add_init_script(FAKE_PAD)
+        page = await armed_page(context, server)
+        watcher = WsClient(server)
+        start = wait_still(watcher)
+
+        # The stick alone does nothing; with the shoulder button held it jogs.
+        await page.evaluate("window.fakePad.axes[0] = 0.8")
+        time.sleep(0.3)
+        assert fresh(watcher)["frame"]["values"]["target_pos"] == start
+        await page.evaluate("window.fakePad.buttons[4].pressed = true")
+        await until(lambda: position(watcher) > start + MOVED, "the leg moves up")
+        await page.evaluate("window.fakePad.buttons[4].pressed = false")
+        held = wait_still(watcher, timeout=3.0)
+
+        # Jogging down, the page is hidden: it stops, and with the button still held it
+        # does not start again, even when the page is shown again.
+        await page.evaluate(
+            "window.fakePad.axes[0] = -0.8; window.fakePad.buttons[5].pressed = true"
+        )
+        await until(lambda: position(watcher) < held - MOVED, "the leg moves down")
+        await page.evaluate(
+            """() => {
+              const state = (value) =>
+                Object.defineProperty(document, 'visibilityState', { value, configurable: true });
+              state('hidden');
+              document.dispatchEvent(new Event('visibilitychange'));
+              state('visible');
+            }"""
+        )
+        hidden = wait_still(watcher, timeout=3.0)
+        await expect(page.locator("#jog-panel .jog-status")).to_contain_text("hidden")
+        time.sleep(0.3)
+        assert fresh(watcher)["frame"]["values"]["target_pos"] == hidden
+        # Let go and press again: a new lease jogs.
+        await page.evaluate("window.fakePad.buttons[5].pressed = false")
+        await expect(page.locator("#jog-panel")).to_have_attribute("data-state", "idle")
+        await page.evaluate("window.fakePad.buttons[5].pressed = true")
+        await until(lambda: position(watcher) < hidden - MOVED, "a fresh press jogs again")
+        await page.evaluate("window.fakePad.buttons[5].pressed = false")
+        wait_still(watcher, timeout=3.0)
+        watcher.close()
+        await context.close()

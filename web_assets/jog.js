@@ -93,6 +93,8 @@ export class JogPanel {
 
   letGo(why) {
     if (this.active) this.release(why);
+    // A gamepad button may still be down: nothing jogs again until every deadman is let go.
+    this.dead = true;
     this.keys.clear();
     this.shift = false;
     this.stick.release();
