@@ -81,8 +81,9 @@ export class JogPanel {
   // -- inputs ------------------------------------------------------------------------------
 
   onKey(event, down) {
-    if (event.key === "Shift") this.shift = down;
     const editing = event.target.closest?.("input, select, textarea");
+    // Shift while typing in a field is a capital letter, not a deadman.
+    if (event.key === "Shift") this.shift = down && !editing;
     if (event.key in KEYS && !editing) {
       if (down) this.keys.add(event.key);
       else this.keys.delete(event.key);
@@ -168,6 +169,11 @@ export class JogPanel {
     }
     if (this.dead) return;
     if (!this.active) {
+      // A lease starts with the first motion: a deadman alone takes nothing over.
+      if (!axes.some((v) => Math.abs(v) > 1e-3)) {
+        this.setState("idle", "deadman held: move the stick or press an arrow");
+        return;
+      }
       if (!this.app.isOperator) {
         this.setState("refused", "jog needs control: take control first");
         return;
