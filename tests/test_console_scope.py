@@ -10,6 +10,7 @@ import itertools
 import json
 import math
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import fields, replace
@@ -377,6 +378,39 @@ DRAW_BENCH = """async () => {
 }"""
 
 
+class Recorder:
+    """A second scope connection recording ``channels`` (board time -> value) in a thread,
+    while the page under test runs (``async with``)."""
+
+    def __init__(self, server: ConsoleServer, channels: list[str]) -> None:
+        self.values: list[dict[float, float]] = [{} for _ in channels]
+        self._ws = scope_socket(server)
+        text_reply(self._ws)
+        self._ws.send(json.dumps({"type": "subscribe", "channels": channels}))
+        assert text_reply(self._ws)["type"] == "subscribed"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="scope recorder")
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._ws.recv(timeout=0.1)
+            except TimeoutError:
+                continue
+            if isinstance(data, bytes):
+                for index, times, values, _dropped in decode(data)[2]:
+                    self.values[index].update(zip(times, values, strict=True))
+
+    async def __aenter__(self) -> Recorder:
+        self._thread.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._ws.close()
+
+
 async def scope_value(page: Any, expr: str) -> Any:
     """Evaluate ``expr`` with ``s`` bound to the page's scope (window.jimiScope)."""
     return await page.evaluate(f"() => {{ const s = window.jimiScope; return {expr}; }}")
@@ -398,7 +432,8 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
             sine = op.request("command", board="Bench", mode="SINE_BOUNCE", position=here)
             assert sine["ok"], sine
             started = time.monotonic()
-            async with async_playwright() as pw:
+            recorder = Recorder(server, ["Bench.position", "Bench.deflection"])
+            async with recorder, async_playwright() as pw:
                 browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
                 page = await browser.new_page(viewport={"width": 1500, "height": 900})
                 # The main page links the scope; its visit leaves the token cookie that the
@@ -465,6 +500,13 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 assert csv[0] == "time_s,Bench.position,Bench.deflection"
                 assert len(csv) > 900  # a 1 s window at the default 1 kHz
                 assert all(len(line.split(",")) == 3 for line in csv[1:])
+                # Every row is a frame the board sent, as a second scope connection recorded
+                # it, and every recorded frame of the visible window is a row.
+                t0, t1 = await scope_value(page, "[s.lastView.t0, s.lastView.t1]")
+                rows = [[float(x) for x in line.split(",")] for line in csv[1:]]
+                position, deflection = recorder.values[0], recorder.values[1]
+                assert all(position[t] == p and deflection[t] == d for t, p, d in rows)
+                assert [r[0] for r in rows] == sorted(t for t in position if t0 <= t < t1)
                 await page.screenshot(path=str(artifacts / "scope.png"))
                 assert await page.evaluate(RING_CHECK) == 0
                 bench = await page.evaluate(DRAW_BENCH)
