@@ -1,10 +1,11 @@
 """The FastAPI app: the page, a small HTTP API, and the websocket (``create_app``).
 
-HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/api/schema`` field
-labels and limits, ``/api/boards`` boards with config and latest frame, ``/api/boards/{name}``,
-``/api/flows`` flow statistics, ``POST /api/config/check`` parses an uploaded config file.
-Everything that acts on a board goes through the websocket ``/ws`` (console/messages.py),
-where the operator seat is known.
+HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/docs`` this API's
+OpenAPI documentation (Swagger UI served from ``/static/vendor``: no CDN, works offline),
+``/api/schema`` field labels and limits, ``/api/boards`` boards with config and latest
+frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``POST /api/config/check``
+parses an uploaded config file. Everything that acts on a board goes through the websocket
+``/ws`` (console/messages.py), where the operator seat is known.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
 
 from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from console.auth import (
@@ -39,6 +41,7 @@ from console.messages import (
     ClientMessage,
     control_message,
     error_message,
+    notice_message,
     parse_client_message,
     reply_message,
     request_id_of,
@@ -46,24 +49,31 @@ from console.messages import (
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
+from console.twin_bridge import TwinService, twin_router
 
 _log = logging.getLogger(__name__)
+#: Where the vendored Swagger UI is served (web_assets/vendor/swagger-ui/README.md).
+_SWAGGER = "/static/vendor/swagger-ui"
 
 
 def create_app(settings: ConsoleSettings) -> FastAPI:
     """A console app for ``settings``; its lifespan starts and stops the boards' runtime."""
     runtime = ConsoleRuntime(settings)
+    twin = TwinService(runtime)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await runtime.start()
+        twin.start()
         try:
             yield
         finally:
+            twin.stop()
             await runtime.stop()
 
     app = FastAPI(title="JIMI console", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.runtime = runtime
+    app.state.twin = twin
 
     @app.middleware("http")
     async def require_token(
@@ -89,8 +99,20 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
             settings.assets_dir / "index.html", headers={"Cache-Control": "no-store"}
         )
 
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        """Swagger UI on /openapi.json, from the vendored copy (the console runs offline)."""
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="JIMI console: HTTP API",
+            swagger_js_url=f"{_SWAGGER}/swagger-ui-bundle.js",
+            swagger_css_url=f"{_SWAGGER}/swagger-ui.css",
+            swagger_favicon_url="data:,",  # the default icon is fetched from the internet
+        )
+
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")
     app.include_router(scope_router(runtime))  # /scope, /api/scope/channels, /ws/scope
+    app.include_router(twin_router(twin))  # /twin/, /twin (websocket), /api/twin
 
     @app.get("/api/schema")
     async def api_schema() -> dict[str, Any]:
@@ -177,6 +199,8 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         }
     )
     session.offer(control_message(runtime.control.operator, session.id))
+    for text in runtime.state_notices:
+        session.offer(notice_message("warning", text))
 
     async def send_loop() -> None:
         while not session.closed:

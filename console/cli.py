@@ -65,6 +65,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         params=params,
         flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
         physics_hz=args.physics_hz,
+        stand_height_m=args.stand_height,
     )
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -249,7 +250,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if not 0 < args.seconds <= 600:
         raise UsageError(f"--seconds must be in (0, 600], got {args.seconds}")
-    result = run_sim(args.scenario, args.seconds, args.mode, args.physics_hz)
+    result = run_sim(
+        args.scenario, args.seconds, args.mode, args.physics_hz, stand_height_m=args.stand_height
+    )
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -286,11 +289,18 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _bench_console(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.console import run_console_bench
+
+    return run_console_bench(seconds=args.seconds, host=args.host)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
+    "console": _bench_console,
 }
 
 
@@ -315,6 +325,10 @@ def cmd_console(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         truth: tuple[ObserverParams, ...] = ()
         if args.boards:
+            if args.stand_height is not None:
+                raise UsageError(
+                    "--stand-height sets up the emulator; real boards have no use for it"
+                )
             endpoints = tuple(BoardEndpoint(*parse_endpoint(text)) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
         else:
@@ -326,6 +340,7 @@ def cmd_console(args: argparse.Namespace) -> int:
                 host="127.0.0.1",
                 port=0,
                 flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+                stand_height_m=args.stand_height,
             )
             stack.enter_context(emulator)
             endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
@@ -337,6 +352,8 @@ def cmd_console(args: argparse.Namespace) -> int:
             description=description,
             observer_truth=truth,
             audit_path=Path(args.audit_log),
+            state_dir=Path(args.state_dir),
+            twin_mount={"boom": "boom", "stand": "stand"}.get(args.scenario, "free"),
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
@@ -353,6 +370,9 @@ def cmd_console(args: argparse.Namespace) -> int:
 COMMAND_MODULES: tuple[str, ...] = ()
 
 
+_STAND_HEIGHT_HELP = "--scenario stand: hip height of the clamp [m] (default: knee at 1.4 rad)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     parser = argparse.ArgumentParser(prog="jimi", description=__doc__)
@@ -366,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--params", help="TOML file overriding the plant's true parameters")
     emulate.add_argument("--flash-dir", help="where boards keep their flash (default .jimi/flash)")
     emulate.add_argument("--physics-hz", type=int, default=2000)
+    emulate.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     emulate.add_argument(
         "--link",
         metavar="SPEC",
@@ -404,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_p.add_argument("--seconds", type=float, default=3.0)
     sim_p.add_argument("--mode", choices=["hold", "sine"], default="hold")
     sim_p.add_argument("--physics-hz", type=float, default=2000.0)
+    sim_p.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     sim_p.add_argument("--json", action="store_true")
     sim_p.set_defaults(run=cmd_sim)
 
@@ -431,7 +453,10 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument(
         "--boards", nargs="+", metavar="HOST:PORT", help="real boards instead of the emulator"
     )
-    console.add_argument("--scenario", default="bench", help="emulator scenario (default bench)")
+    console.add_argument(
+        "--scenario", default="jimi", help="emulator scenario (default jimi: Knee and Hip)"
+    )
+    console.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     console.add_argument("--host", default="127.0.0.1", help="HTTP address (default 127.0.0.1)")
     console.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
     console.add_argument("--flash-dir", help="emulated boards' flash (default .jimi/flash)")
@@ -439,6 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--audit-log",
         default=str(Path(".jimi") / "audit.log"),
         help="append-only log of every command (default .jimi/audit.log)",
+    )
+    console.add_argument(
+        "--state-dir", default=".jimi", help="kept between starts, e.g. observer parameters"
     )
     console.set_defaults(run=cmd_console)
 

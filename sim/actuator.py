@@ -88,10 +88,32 @@ class HypoSeaDrive:
     ignores the body diodes that a real bridge conducts through above the bus voltage).
     """
 
-    __slots__ = ("_duty", "_p", "current_a", "temp_c", "v_bus_v", "voltage_v")
+    __slots__ = (
+        "_duty",
+        "_k",
+        "_max",
+        "_n",
+        "_p",
+        "_pre",
+        "_r",
+        "_supply_r",
+        "_supply_v",
+        "current_a",
+        "temp_c",
+        "v_bus_v",
+        "voltage_v",
+    )
 
     def __init__(self, params: HypoSeaParams) -> None:
         self._p = params
+        # The spring's constants, read every step (the parameters are frozen).
+        self._n = params.gear_ratio
+        self._k = params.spring_k_n_per_m
+        self._r = params.spring_r_m
+        self._pre = params.pretension_m
+        self._max = params.max_deflection_rad
+        self._supply_v = params.supply_v
+        self._supply_r = params.supply_r_ohm
         self.current_a = 0.0
         """Motor current [A]."""
         self.temp_c = params.ambient_c
@@ -114,17 +136,16 @@ class HypoSeaDrive:
             self._duty = 0.0
             return
         bus = self.v_bus_v
-        v = max(-bus, min(bus, voltage_v))
+        v = voltage_v if -bus <= voltage_v <= bus else (bus if voltage_v > bus else -bus)
         self.voltage_v = v
         self._duty = v / bus
 
     def spring_torque_nm(self, q_r: float, q_l: float, w_r: float, w_l: float) -> float:
         """Torque of the spring on the link (and, divided by N, against the rotor) [Nm]."""
-        p = self._p
-        n = p.gear_ratio
+        n = self._n
         q_e = deflection(q_r, q_l, n)
-        tau = spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
-        over = abs(q_e) - p.max_deflection_rad
+        tau = spring_torque(q_e, self._k, self._r, self._pre)
+        over = abs(q_e) - self._max
         if over > 0.0:
             # The mechanism's end stop: a stiff, damped wall beyond the 48 mm stroke.
             # Damping acts on the speed into the wall; a wall pushes, it never pulls.
@@ -148,5 +169,5 @@ class HypoSeaDrive:
         self.current_a = i
         self.temp_c = winding_temp_step(self.temp_c, i, dt, p)
         # Supply current is duty * motor current; a negative one (regeneration) raises the bus.
-        self.v_bus_v = p.supply_v - p.supply_r_ohm * self._duty * i
+        self.v_bus_v = self._supply_v - self._supply_r * self._duty * i
         return i
