@@ -690,14 +690,14 @@ async def test_scope_zooms_while_streaming_fixes_y_and_retriggers(tmp_path: Path
                       const r = window.jimiScope.rings.get(name), out = [];
                       for (let i = r.first + 1; i < r.n; i++) {
                         const a = r.value(i - 1), b = r.value(i);
-                        if (a > level && b <= level) out.push(r.time(i));
+                        if (a > level && b <= level) out.push([r.time(i - 1), r.time(i)]);
                       }
                       return out;
                     }""",
                     ["Bench.position", level],
                 )
-                for t in times:
-                    assert min(abs(t - c) for c in crossings) < 2e-3, (t, crossings)
+                for t in times:  # between the two samples either side of a crossing
+                    assert any(a - 1e-9 <= t <= b + 1e-9 for a, b in crossings), (t, crossings)
                 assert all(b - a > 0.5 for a, b in itertools.pairwise(times)), times
                 before_after = await scope_value(
                     page,
