@@ -264,7 +264,7 @@ def test_a_derived_channel_is_added_streamed_and_removed(server: ConsoleServer) 
         collect(ws, 0.2)
         after = collect(ws, 0.3)
         assert after and all(not b[1][1] and not b[2][1] for _s, _g, b in after)
-        assert all(b[0][1] for _s, _g, b in after)  # the position keeps streaming
+        assert sum(len(b[0][1]) for _s, _g, b in after) > 100  # the position keeps streaming
     again = httpx.delete(f"{api}/twice", params={"token": TOKEN}, timeout=5)
     assert again.status_code == 404
     flows = httpx.get(f"{server.base_url}/api/flows", params={"token": TOKEN}).json()["flows"]
