@@ -1,0 +1,319 @@
+"""The hopping controller: estimator, contact detector and the three rules on the stance and
+flight inverse dynamics, ending in rotor setpoints for the two HypoSEA boards.
+
+One ``update`` per tick of the boards' telemetry. Phases: STAND (hold the start pose), then
+STANCE and FLIGHT in turn; FALLEN when the estimate leaves the range the rules handle.
+
+- STANCE (clocked, T_S): vertical force ``F sin(pi t / T_S)``; the peak is re-planned every
+  tick for the first 60 % of the stance so that the stance ends with the lift-off speed the
+  hop height asks for (``rules.sinusoid_peak_for_impulse``); in the steady state this is the
+  seed's F_peak = pi m g (T_S + T_F) / (2 T_S). The horizontal force follows the centroidal
+  angular momentum rule (free robot) or points through the centre of mass with a speed
+  correction (boom, whose body cannot pitch). Torques from the stance inverse dynamics.
+- FLIGHT: the foot follows a swing from its lift-off place, lifted by ``retract_m``, to its
+  touchdown place ahead of the centre of mass (Raibert's placement), parametrised by the
+  seed's sigma; torques from the flight inverse dynamics with a PD on the foot.
+- Torque to rotor: the HypoSEA torque loop (``backend.control.sea.rotor_setpoint``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.balance.contact import ContactThresholds, foot_force_n, joint_torque_nm
+from backend.balance.errors import BalanceError
+from backend.balance.estimator import StateEstimator
+from backend.balance.gait import GaitParams, HopCommand
+from backend.balance.rules import (
+    GRAVITY,
+    centroidal_torque_nm,
+    horizontal_grf_n,
+    peak_grf_n,
+    sinusoid_peak_for_impulse,
+    swing_phase,
+    touchdown_foot_offset_m,
+)
+from backend.balance.state import JointSample, MocapSample, Phase, RobotState
+from backend.control.sea import RAD_PER_COUNT, rotor_setpoint
+from backend.hyposea import HypoSeaParams
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.errors import RobotModelError
+from backend.robot.inverse_dynamics import flight_inverse_dynamics, stance_inverse_dynamics
+from backend.robot.scenario import Mount
+
+#: The estimate counts as fallen below this CoM height or beyond this pitch.
+FALLEN_COM_Z_M = 0.3
+FALLEN_PITCH_RAD = 0.7
+#: Replan the stance peak up to this fraction of T_S (later the sinusoid's tail is too short).
+_REPLAN_UNTIL = 0.6
+#: The swing reaches its touchdown place at this fraction of the expected flight.
+_SWING_DONE = 0.75
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """What one tick decided."""
+
+    phase: Phase
+    tau_hip_knee_nm: tuple[float, float]
+    """Desired joint torques (hip, knee)."""
+    rotor_counts_hip_knee: tuple[int, int]
+    """Rotor position setpoints for the boards [1e-5 rad]."""
+    grf_desired_n: tuple[float, float]
+    """Stance: the desired ground force (x, z); flight: zeros."""
+    foot_force_n: tuple[float, float]
+    """The foot force the measured spring torques imply (x, z)."""
+    state: RobotState | None
+    foot_target_xz: tuple[float, float] | None = None
+    """Flight: where the swing wants the foot now (world x, z)."""
+
+
+class HopController:
+    """Everything between decoded board samples and rotor setpoints (one robot, one thread)."""
+
+    def __init__(
+        self,
+        dyn: JimiDynamics,
+        sea: HypoSeaParams | None = None,
+        command: HopCommand | None = None,
+        gait: GaitParams | None = None,
+        thresholds: ContactThresholds | None = None,
+        estimator: StateEstimator | None = None,
+    ) -> None:
+        if dyn.scenario.mount is Mount.STAND:
+            raise BalanceError("hopping needs a floating base: the boom or the free robot")
+        self.dyn = dyn
+        self.sea = sea or HypoSeaParams()
+        self.command = command or HopCommand()
+        self.gait = gait or GaitParams()
+        self.thresholds = thresholds or ContactThresholds()
+        self.estimator = estimator or StateEstimator(dyn)
+        self._data: Any = dyn.create_data()
+        self._free = dyn.scenario.mount is Mount.FREE
+        self._mass = dyn.total_mass_kg
+        self.phase = Phase.STAND
+        self._t0: float | None = None
+        self._x0: float | None = None
+        self._t_phase = 0.0
+        self._peak_n = 0.0
+        self._liftoff_rel = (0.0, -self.gait.touchdown_leg_m)
+        self._last_tau = (0.0, 0.0)
+        self._foot_target: tuple[float, float] | None = None
+        self._ratchet: int | None = None
+        self.touchdowns: list[float] = []
+        """Estimated touchdown times (board clock)."""
+        self.liftoffs: list[float] = []
+        """Estimated lift-off times (board clock)."""
+
+    def set_command(self, command: HopCommand) -> None:
+        """Change speed or hop height; acts from the next stance or swing."""
+        self.command = command
+
+    @property
+    def formula_peak_n(self) -> float:
+        """The seed's F_peak for the commanded hop at the planned stance time."""
+        return peak_grf_n(self._mass, self.gait.stance_s, self.command.flight_s)
+
+    # ------------------------------------------------------------------------ the tick
+    def update(
+        self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
+    ) -> ControlOutput:
+        """One tick: estimate, switch phase, compute torques and rotor setpoints."""
+        est = self.estimator.update(hip, knee, mocap, stance=self.phase is not Phase.FLIGHT)
+        tau_meas = (
+            joint_torque_nm(hip.deflection_rad, self.sea),
+            joint_torque_nm(knee.deflection_rad, self.sea),
+        )
+        if est is None:  # no body pose yet: hold the measured torques
+            return self._output(
+                tau_meas, (hip.link_rad, knee.link_rad), (0.0, 0.0), (0.0, 0.0), None
+            )
+        t = est.t_s
+        if self._t0 is None:
+            self._t0 = t
+            self._x0 = est.com_xz[0]
+        force = foot_force_n(self.dyn, self._data, est.q, tau_meas)
+        self._check_fallen(est)
+        self._switch(est, t, tau_meas)
+        grf = (0.0, 0.0)
+        try:
+            if self.phase is Phase.STAND:
+                grf = (0.0, self._mass * GRAVITY)
+                tau = self._stance_torques(est, grf)
+            elif self.phase is Phase.STANCE:
+                grf = self._stance_force(est, t - self._t_phase)
+                tau = self._stance_torques(est, grf)
+            elif self.phase is Phase.FLIGHT:
+                tau = self._flight_torques(est, t - self._t_phase)
+            else:
+                tau = (0.0, 0.0)
+        except RobotModelError:
+            # Singular leg (fully stretched): no torque this tick rather than a wild one.
+            tau = (0.0, 0.0)
+        lim = self.gait.torque_limit_nm
+        tau = (min(max(tau[0], -lim), lim), min(max(tau[1], -lim), lim))
+        self._last_tau = tau
+        links = (float(est.q[-2]), float(est.q[-1]))
+        return self._output(tau, links, grf, force, est, knee.rotor_rad)
+
+    def _output(
+        self,
+        tau: tuple[float, float],
+        links: tuple[float, float],
+        grf: tuple[float, float],
+        force: tuple[float, float],
+        est: RobotState | None,
+        knee_rotor_rad: float | None = None,
+    ) -> ControlOutput:
+        hip = rotor_setpoint(tau[0], links[0], self.sea, saturate=True).counts
+        knee = rotor_setpoint(tau[1], links[1], self.sea, saturate=True).counts
+        compressing = est is not None and est.com_v_xz[1] < 0.0
+        if self.phase is Phase.STANCE and self.gait.knee_ratchet and compressing:
+            # While the leg compresses, the knee rotor only winds its spring further (towards
+            # more extending torque): the compression loads the spring, the rotor does no
+            # negative work, and what the spring stores comes back in the extension, where
+            # the rotor follows the sinusoid again.
+            if self._ratchet is None and knee_rotor_rad is not None:
+                self._ratchet = round(knee_rotor_rad / RAD_PER_COUNT)
+            if self._ratchet is not None:
+                knee = self._ratchet = min(self._ratchet, knee)
+        else:
+            self._ratchet = None
+        target, self._foot_target = self._foot_target, None
+        return ControlOutput(self.phase, tau, (hip, knee), grf, force, est, target)
+
+    # --------------------------------------------------------------------- phase logic
+    def _check_fallen(self, est: RobotState) -> None:
+        pitch = float(est.q[2]) if self._free else 0.0
+        if est.com_xz[1] < FALLEN_COM_Z_M or abs(pitch) > FALLEN_PITCH_RAD:
+            self.phase = Phase.FALLEN
+
+    def _switch(self, est: RobotState, t: float, tau_meas: tuple[float, float]) -> None:
+        g, th = self.gait, self.thresholds
+        weight = self._mass * GRAVITY
+        since = t - self._t_phase
+        if self.phase is Phase.STAND:
+            assert self._t0 is not None
+            if t - self._t0 >= g.stand_s:
+                self._enter_stance(est, t)
+        elif self.phase is Phase.STANCE:
+            leg = math.hypot(est.com_xz[0] - est.foot_xz[0], est.com_xz[1] - est.foot_xz[1])
+            # The extension guard acts in the push only: a leg that touches down long is fine.
+            if since >= g.stance_s or (leg >= g.max_leg_m and since > 0.3 * g.stance_s):
+                self._enter_flight(est, t)
+            elif since >= th.liftoff_after * g.stance_s:
+                _, fz = foot_force_n(self.dyn, self._data, est.q, tau_meas)
+                if fz < th.liftoff_bw * weight:
+                    self._enter_flight(est, t)
+        elif self.phase is Phase.FLIGHT:
+            if since < 0.5 * self.command.flight_s:
+                return
+            extra = (tau_meas[0] - self._last_tau[0], tau_meas[1] - self._last_tau[1])
+            _, fz = foot_force_n(self.dyn, self._data, est.q, extra)
+            # The force alone misreads a fast swing, the fused foot height alone lags the
+            # latest motion-capture frame by a few mm: a load near the ground, or the ground.
+            height = est.foot_xz[1] - self.dyn.description.foot_radius_m
+            if (fz > th.touchdown_bw * weight and height < 0.02) or height < 0.004:
+                self._enter_stance(est, t)
+
+    def _enter_stance(self, est: RobotState, t: float) -> None:
+        self.phase = Phase.STANCE
+        self._t_phase = t
+        self._peak_n = self.formula_peak_n
+        self.touchdowns.append(t)
+
+    def _enter_flight(self, est: RobotState, t: float) -> None:
+        self.phase = Phase.FLIGHT
+        self._t_phase = t
+        self._liftoff_rel = (
+            est.foot_xz[0] - est.com_xz[0],
+            est.foot_xz[1] - est.com_xz[1],
+        )
+        self.liftoffs.append(t)
+
+    def _speed_target(self, est: RobotState) -> float:
+        """The commanded speed; hopping in place also pulls back towards the start."""
+        cmd = self.command
+        if cmd.speed_mps != 0.0 or self._x0 is None:
+            return cmd.speed_mps
+        pull = self.gait.k_home_per_s * (self._x0 - est.com_xz[0])
+        return min(max(pull, -0.2), 0.2)
+
+    # ------------------------------------------------------------------------ stance
+    def _stance_force(self, est: RobotState, t_s: float) -> tuple[float, float]:
+        g, m = self.gait, self._mass
+        ts = g.stance_s
+        formula = self.formula_peak_n
+        if t_s < _REPLAN_UNTIL * ts:
+            impulse = m * (self.command.liftoff_speed_mps - est.com_v_xz[1]) + m * GRAVITY * (
+                ts - t_s
+            )
+            peak = sinusoid_peak_for_impulse(impulse, t_s, ts)
+            lo, hi = g.peak_bounds
+            self._peak_n = min(max(peak, lo * formula), hi * formula)
+        fz = self._peak_n * math.sin(math.pi * min(t_s / ts, 1.0))
+        if self._free:
+            pitch_err = float(est.q[2]) - g.pitch_lean_rad
+            tau_c = centroidal_torque_nm(
+                pitch_err, est.angular_momentum_nms, g.pitch_kp, g.pitch_kd
+            )
+        else:
+            # The boom takes any moment: use the horizontal force to correct the speed.
+            dv = self._speed_target(est) - est.com_v_xz[0]
+            extra = g.k_speed_stance * m * dv / ts
+            tau_c = -extra * (est.com_xz[1] - est.foot_xz[1])
+        try:
+            fx = horizontal_grf_n(fz, tau_c, est.com_xz, est.foot_xz)
+        except BalanceError:
+            fx = 0.0
+        # Stay inside a friction cone of 0.6: the foot must not slip.
+        fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+        return fx, fz
+
+    def _stance_torques(self, est: RobotState, grf: tuple[float, float]) -> tuple[float, float]:
+        sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
+        return float(sol.tau_nm[0]), float(sol.tau_nm[1])
+
+    # ------------------------------------------------------------------------ flight
+    def _swing_target(
+        self, est: RobotState, t_f: float
+    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Desired foot position and velocity relative to the centre of mass."""
+        g, cmd = self.gait, self.command
+        flight = cmd.flight_s
+        offset = touchdown_foot_offset_m(
+            est.com_v_xz[0], self._speed_target(est), g.stance_s, g.k_speed_s
+        )
+        offset = min(max(offset, -0.25), 0.25)
+        x1 = offset
+        z1 = -math.sqrt(g.touchdown_leg_m**2 - x1 * x1)
+        x0, z0 = self._liftoff_rel
+        # sigma runs from pi/2 (lift-off) to 3 pi/2 (touchdown); s = (sigma - pi/2) / pi.
+        sigma = swing_phase(t_f, flight * _SWING_DONE)
+        s = min((sigma - 0.5 * math.pi) / math.pi, 1.0)
+        ds = 1.0 / (flight * _SWING_DONE) if s < 1.0 else 0.0
+        blend = 0.5 * (1.0 - math.cos(math.pi * s))
+        dblend = 0.5 * math.pi * math.sin(math.pi * s) * ds
+        lift = g.retract_m * math.sin(math.pi * s)
+        dlift = g.retract_m * math.pi * math.cos(math.pi * s) * ds
+        x = x0 + (x1 - x0) * blend
+        z = z0 + (z1 - z0) * blend + lift
+        vx = (x1 - x0) * dblend
+        vz = (z1 - z0) * dblend + dlift
+        return (x, z), (vx, vz)
+
+    def _flight_torques(self, est: RobotState, t_f: float) -> tuple[float, float]:
+        g = self.gait
+        (rx, rz), (rvx, rvz) = self._swing_target(est, t_f)
+        px, pz = est.com_xz[0] + rx, est.com_xz[1] + rz
+        self._foot_target = (px, pz)
+        vx, vz = est.com_v_xz[0] + rvx, est.com_v_xz[1] + rvz
+        ax = g.swing_kp * (px - est.foot_xz[0]) + g.swing_kd * (vx - est.foot_v_xz[0])
+        az = -GRAVITY + g.swing_kp * (pz - est.foot_xz[1]) + g.swing_kd * (vz - est.foot_v_xz[1])
+        sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))
+        return float(sol.tau_nm[0]), float(sol.tau_nm[1])

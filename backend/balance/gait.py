@@ -1,0 +1,101 @@
+"""What the operator asks for (speed, hop height) and the gait constants that realise it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from backend.balance.errors import BalanceError
+from backend.balance.rules import GRAVITY
+
+#: Largest forward speed command [m/s] (the design goal is 1.0).
+MAX_SPEED_MPS = 1.5
+#: Hop heights the controller accepts [m]: the flight must leave time to swing the leg.
+HOP_HEIGHT_RANGE_M = (0.02, 0.15)
+
+
+@dataclass(frozen=True, slots=True)
+class HopCommand:
+    """The operator's command: forward speed and hop height (apex rise of the centre of mass)."""
+
+    speed_mps: float = 0.0
+    """Desired mean forward speed (world +x)."""
+    hop_height_m: float = 0.057
+    """Rise of the centre of mass from lift-off to apex; 6.8 cm gives a 0.235 s flight."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_mps) and abs(self.speed_mps) <= MAX_SPEED_MPS):
+            raise BalanceError(
+                f"speed_mps must lie in [-{MAX_SPEED_MPS}, {MAX_SPEED_MPS}], got {self.speed_mps!r}"
+            )
+        lo, hi = HOP_HEIGHT_RANGE_M
+        if not (math.isfinite(self.hop_height_m) and lo <= self.hop_height_m <= hi):
+            raise BalanceError(
+                f"hop_height_m must lie in [{lo}, {hi}] m, got {self.hop_height_m!r}"
+            )
+
+    @property
+    def flight_s(self) -> float:
+        """Ballistic flight time of the hop height: T_F = sqrt(8 h / g)."""
+        return math.sqrt(8.0 * self.hop_height_m / GRAVITY)
+
+    @property
+    def liftoff_speed_mps(self) -> float:
+        """Vertical CoM speed at lift-off for the hop height: sqrt(2 g h)."""
+        return math.sqrt(2.0 * GRAVITY * self.hop_height_m)
+
+
+@dataclass(frozen=True, slots=True)
+class GaitParams:
+    """Constants of the three rules and of the swing (lengths in metres, gains in SI)."""
+
+    stance_s: float = 0.245
+    """Planned stance time T_S (50 % of a 2.13 Hz stride with the default hop height)."""
+    touchdown_leg_m: float = 0.62
+    """Distance from the centre of mass to the foot at touchdown."""
+    max_leg_m: float = 0.65
+    """Guard against full extension in stance: the push ends when the leg is this long."""
+    retract_m: float = 0.05
+    """How far the swing lifts the foot towards the body at mid-flight."""
+    k_speed_s: float = 0.06
+    """Raibert's gain: foot placed this many seconds x speed error further ahead."""
+    k_speed_stance: float = 1.5
+    """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
+    k_home_per_s: float = 0.5
+    """Hopping in place: speed asked for per metre away from the start (at most 0.2 m/s)."""
+    swing_kp: float = 400.0
+    """Foot position gain in flight [1/s^2]."""
+    swing_kd: float = 40.0
+    """Foot velocity gain in flight [1/s]."""
+    pitch_kp: float = 60.0
+    """Free robot: centroidal torque per radian of pitch error [Nm/rad]."""
+    pitch_kd: float = 20.0
+    """Free robot: centroidal torque per unit angular momentum [1/s]."""
+    pitch_lean_rad: float = 0.0
+    """Desired body pitch (the seed's theta_b0)."""
+    knee_ratchet: bool = True
+    """Stance: the knee rotor only winds its spring further (no negative rotor work)."""
+    stand_s: float = 0.4
+    """Time holding the start pose before the first push."""
+    torque_limit_nm: float = 62.0
+    """Commanded joint torques are clipped here (the HypoSEA-v2 tested 65 Nm)."""
+    peak_bounds: tuple[float, float] = (0.6, 1.5)
+    """The re-planned peak force stays within these multiples of the formula's."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool):
+                continue
+            values = value if isinstance(value, tuple) else (value,)
+            if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in values):
+                raise BalanceError(f"gait {f.name} must be finite, got {value!r}")
+            if f.name != "pitch_lean_rad" and any(x < 0.0 for x in values):
+                raise BalanceError(f"gait {f.name} must be >= 0, got {value!r}")
+        if not 0.1 <= self.stance_s <= 0.5:
+            raise BalanceError(f"stance_s must lie in [0.1, 0.5] s, got {self.stance_s!r}")
+        if not 0.3 <= self.touchdown_leg_m < self.max_leg_m <= 0.69:
+            raise BalanceError(
+                "need 0.3 <= touchdown_leg_m < max_leg_m <= 0.69 m (the leg is 0.67 m), got "
+                f"{self.touchdown_leg_m!r} and {self.max_leg_m!r}"
+            )
