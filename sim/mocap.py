@@ -7,8 +7,8 @@ tens of milliseconds (the irregular latency seed 000 complains of), so frames ca
 out of order. A little seeded noise is added to every pose.
 
 ``MocapStream`` is the pure part (capture and delivery queues on an injected time);
-``MocapSender`` runs it in a thread on the host's monotonic clock and sends each frame as a
-UDP datagram on loopback. Datagram layout (little-endian, 40 bytes)::
+``MocapSender`` sends its frames as UDP datagrams on loopback, pumped from the emulator's
+real-time loop on the host's monotonic clock. Datagram layout (little-endian, 40 bytes)::
 
     magic "JMOC" | u32 seq | i64 t_capture_us | f64 x_m | f64 z_m | f64 pitch_rad
 
@@ -22,11 +22,8 @@ import math
 import random
 import socket
 import struct
-import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Final, Protocol
 
 from backend.balance.state import MocapSample
@@ -154,10 +151,11 @@ class MocapStream:
 
 
 class MocapSender:
-    """A ``MocapStream`` in a thread on the host's monotonic clock, sent over UDP to ``target``.
+    """A ``MocapStream`` whose frames leave as UDP datagrams to ``target`` on loopback.
 
-    The pose callable is read from this thread while the emulator's loop steps the plant:
-    a frame may mix two consecutive physics steps (0.5 ms apart), far below the noise.
+    ``pump(now_ns)`` is called from the emulator's real-time loop after every physics step
+    (the pose is then read between steps, never torn), on the host's monotonic clock, which
+    is the boards' clock too: capture stamps and board timestamps compare directly.
     """
 
     def __init__(
@@ -170,43 +168,23 @@ class MocapSender:
             raise MocapError(
                 f"the emulated motion capture sends on loopback only, not {target[0]!r}"
             )
-        self._stream = MocapStream(pose, settings)
+        self.stream = MocapStream(pose, settings)
         self._target = target
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
         self.sent = 0
+        """Datagrams sent."""
         self.errors = 0
+        """Send errors (each frame lost alone)."""
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            for data in self._stream.poll(time.monotonic_ns()):
-                try:
-                    self._sock.sendto(data, self._target)
-                    self.sent += 1
-                except OSError:
-                    self.errors += 1
-            self._stop.wait(0.0005)
+    def pump(self, now_ns: int) -> None:
+        """Capture what is due and send what has waited out its latency."""
+        for data in self.stream.poll(now_ns):
+            try:
+                self._sock.sendto(data, self._target)
+                self.sent += 1
+            except OSError:
+                self.errors += 1
 
-    def start(self) -> None:
-        """Start sending."""
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop sending and close the socket."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+    def close(self) -> None:
+        """Close the socket."""
         self._sock.close()
-
-    def __enter__(self) -> MocapSender:
-        self.start()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()

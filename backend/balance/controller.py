@@ -39,7 +39,8 @@ from backend.balance.rules import (
     touchdown_foot_offset_m,
 )
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
-from backend.control.sea import RAD_PER_COUNT, rotor_setpoint
+from backend.balance.torque import SeaTorqueMap
+from backend.control.sea import RAD_PER_COUNT
 from backend.hyposea import HypoSeaParams
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.errors import RobotModelError
@@ -94,6 +95,7 @@ class HopController:
         self.thresholds = thresholds or ContactThresholds()
         self.estimator = estimator or StateEstimator(dyn)
         self._data: Any = dyn.create_data()
+        self._torque_map = SeaTorqueMap(self.sea)
         self._free = dyn.scenario.mount is Mount.FREE
         self._mass = dyn.total_mass_kg
         self.phase = Phase.STAND
@@ -170,8 +172,8 @@ class HopController:
         est: RobotState | None,
         knee_rotor_rad: float | None = None,
     ) -> ControlOutput:
-        hip = rotor_setpoint(tau[0], links[0], self.sea, saturate=True).counts
-        knee = rotor_setpoint(tau[1], links[1], self.sea, saturate=True).counts
+        hip = self._torque_map.rotor_counts(tau[0], links[0])
+        knee = self._torque_map.rotor_counts(tau[1], links[1])
         compressing = est is not None and est.com_v_xz[1] < 0.0
         if self.phase is Phase.STANCE and self.gait.knee_ratchet and compressing:
             # While the leg compresses, the knee rotor only winds its spring further (towards

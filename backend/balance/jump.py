@@ -1,0 +1,168 @@
+"""The squat jump: from standing, crouch, push as hard as the actuators allow, fly, land.
+
+Same parts as hopping (estimator, stance and flight inverse dynamics, HypoSEA torque map);
+the centre of mass follows a smooth crouch, then the push asks for more vertical force than
+the knee can give (the torque limit clips it, the knee rotor winds its spring at full speed),
+until the leg is nearly straight. In flight the foot is held under the centre of mass at the
+landing length; the landing is a damped stance back to the standing height.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.balance.controller import ControlOutput
+from backend.balance.errors import BalanceError
+from backend.balance.estimator import StateEstimator
+from backend.balance.rules import GRAVITY
+from backend.balance.state import JointSample, MocapSample, Phase, RobotState
+from backend.balance.torque import SeaTorqueMap
+from backend.hyposea import HypoSeaParams
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.errors import RobotModelError
+from backend.robot.inverse_dynamics import flight_inverse_dynamics, stance_inverse_dynamics
+from backend.robot.scenario import Mount
+
+
+@dataclass(frozen=True, slots=True)
+class JumpParams:
+    """Timing and depth of the squat jump."""
+
+    stand_s: float = 0.4
+    """Hold the start pose this long."""
+    squat_m: float = 0.12
+    """How far the centre of mass goes down before the push."""
+    squat_s: float = 0.8
+    """Duration of the crouch."""
+    hold_s: float = 0.3
+    """Pause at the bottom."""
+    push_bw: float = 4.0
+    """Vertical force asked for in the push, in body weights (more than the knee can give)."""
+    max_leg_m: float = 0.655
+    """The push ends at this centre-of-mass-to-foot distance."""
+    landing_leg_m: float = 0.60
+    """Foot held this far below the centre of mass in flight."""
+    kp: float = 150.0
+    """Centre-of-mass height gain while standing, crouching and landing [1/s^2]."""
+    kd: float = 25.0
+    """Centre-of-mass velocity gain [1/s]."""
+    torque_limit_nm: float = 62.0
+
+    def __post_init__(self) -> None:
+        for name in ("stand_s", "squat_m", "squat_s", "hold_s", "push_bw", "kp", "kd"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise BalanceError(f"jump {name} must be a finite number > 0, got {value!r}")
+        if not 0.0 < self.squat_m <= 0.2:
+            raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
+
+
+class JumpController:
+    """One squat jump; ``update`` once per telemetry tick, like ``HopController``."""
+
+    def __init__(
+        self, dyn: JimiDynamics, sea: HypoSeaParams, params: JumpParams | None = None
+    ) -> None:
+        if dyn.scenario.mount is Mount.STAND:
+            raise BalanceError("jumping needs a floating base: the boom or the free robot")
+        self.dyn = dyn
+        self.params = params or JumpParams()
+        self.estimator = StateEstimator(dyn)
+        self._map = SeaTorqueMap(sea)
+        self._data: Any = dyn.create_data()
+        self._mass = dyn.total_mass_kg
+        self.phase = Phase.STAND
+        self.stage = "stand"
+        """stand, squat, hold, push, flight, land."""
+        self._t0: float | None = None
+        self._z0 = 0.0
+        self._x0 = 0.0
+        self._t_stage = 0.0
+
+    def _stage(self, name: str, t: float) -> None:
+        self.stage = name
+        self._t_stage = t
+        self.phase = {"push": Phase.STANCE, "flight": Phase.FLIGHT}.get(name, Phase.STANCE)
+
+    def update(
+        self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
+    ) -> ControlOutput:
+        """One tick: estimate, advance the stage, torques, rotor setpoints."""
+        est = self.estimator.update(hip, knee, mocap, stance=self.stage != "flight")
+        if est is None:
+            counts = (
+                self._map.rotor_counts(0.0, hip.link_rad),
+                self._map.rotor_counts(0.0, knee.link_rad),
+            )
+            return ControlOutput(Phase.STAND, (0.0, 0.0), counts, (0.0, 0.0), (0.0, 0.0), None)
+        t = est.t_s
+        if self._t0 is None:
+            self._t0, self._z0, self._x0 = t, est.com_xz[1], est.com_xz[0]
+            self._t_stage = t
+        self._advance(est, t)
+        grf = (0.0, 0.0)
+        try:
+            if self.stage == "flight":
+                tau = self._flight(est)
+            else:
+                grf = self._stance_force(est, t - self._t_stage)
+                sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
+                tau = (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+        except RobotModelError:
+            tau = (0.0, 0.0)
+        lim = self.params.torque_limit_nm
+        tau = (min(max(tau[0], -lim), lim), min(max(tau[1], -lim), lim))
+        counts = (
+            self._map.rotor_counts(tau[0], float(est.q[-2])),
+            self._map.rotor_counts(tau[1], float(est.q[-1])),
+        )
+        return ControlOutput(self.phase, tau, counts, grf, (0.0, 0.0), est)
+
+    def _advance(self, est: RobotState, t: float) -> None:
+        p = self.params
+        since = t - self._t_stage
+        leg = math.hypot(est.com_xz[0] - est.foot_xz[0], est.com_xz[1] - est.foot_xz[1])
+        if self.stage == "stand" and since >= p.stand_s:
+            self._stage("squat", t)
+        elif self.stage == "squat" and since >= p.squat_s:
+            self._stage("hold", t)
+        elif self.stage == "hold" and since >= p.hold_s:
+            self._stage("push", t)
+        elif self.stage == "push" and (leg >= p.max_leg_m or since > 0.6):
+            self._stage("flight", t)
+        elif self.stage == "flight" and since > 0.1 and est.foot_xz[1] < 0.025:
+            self._stage("land", t)
+
+    def _stance_force(self, est: RobotState, since: float) -> tuple[float, float]:
+        p, m = self.params, self._mass
+        z_ref, vz_ref, az_ref = self._z0, 0.0, 0.0
+        if self.stage == "squat":
+            s = min(since / p.squat_s, 1.0)
+            z_ref = self._z0 - p.squat_m * 0.5 * (1.0 - math.cos(math.pi * s))
+            vz_ref = -p.squat_m * 0.5 * math.pi * math.sin(math.pi * s) / p.squat_s
+            az_ref = -p.squat_m * 0.5 * math.pi**2 * math.cos(math.pi * s) / p.squat_s**2
+        elif self.stage == "hold":
+            z_ref = self._z0 - p.squat_m
+        if self.stage == "push":
+            fz = p.push_bw * m * GRAVITY
+        else:
+            acc = az_ref + p.kp * (z_ref - est.com_xz[1]) + p.kd * (vz_ref - est.com_v_xz[1])
+            fz = max(m * (GRAVITY + acc), 0.0)
+        # Keep the centre of mass over the foot and the body where it started.
+        ax = 0.5 * p.kp * (self._x0 - est.com_xz[0]) - p.kd * est.com_v_xz[0]
+        dz = est.com_xz[1] - est.foot_xz[1]
+        fx = (est.com_xz[0] - est.foot_xz[0]) * fz / dz + m * ax if dz > 0.05 else 0.0
+        return min(max(fx, -0.5 * fz), 0.5 * fz), fz
+
+    def _flight(self, est: RobotState) -> tuple[float, float]:
+        p = self.params
+        px, pz = est.com_xz[0], est.com_xz[1] - p.landing_leg_m
+        ax = 300.0 * (px - est.foot_xz[0]) + 35.0 * (est.com_v_xz[0] - est.foot_v_xz[0])
+        az = -GRAVITY + 300.0 * (pz - est.foot_xz[1]) + 35.0 * (est.com_v_xz[1] - est.foot_v_xz[1])
+        sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))
+        return float(sol.tau_nm[0]), float(sol.tau_nm[1])
