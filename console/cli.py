@@ -350,7 +350,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 # -- parser ---------------------------------------------------------------------------------
 
 # Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("console.hop_run",)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,14 +14,10 @@ capture sent over loopback UDP.
 
 from __future__ import annotations
 
-import asyncio
+import json
 import math
-import multiprocessing
-import socket
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
-from multiprocessing.connection import Connection
 from typing import Any, Final, Protocol
 
 import mujoco
@@ -36,14 +32,13 @@ from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
 from console.errors import ConsoleError
-from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
+from drivers.errors import JimiError
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, Command, InputMode, Telemetry
 from drivers.protocol import decode
 from sim.emulator import Emulator, LocalHost
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
-from sim.mocap import MocapError, MocapSender, MocapSettings, MocapStream, decode_mocap
+from sim.mocap import MocapSettings, MocapStream, decode_mocap
 from sim.params import TrueParams
-from sim.server import EmulatorServer
 
 SCENARIOS: Final = ("jimi", "boom")
 TRANSPORTS: Final = ("local", "udp")
@@ -93,14 +88,15 @@ def joint_sample(t: Telemetry, timestamp_us: int) -> JointSample:
     )
 
 
-def _check(scenario: str, seconds: float) -> None:
+def check_run(scenario: str, seconds: float) -> None:
+    """Refuse a scenario other than jimi or boom, or a duration outside [1, 600] s."""
     if scenario not in SCENARIOS:
         raise HopRunError(f"--scenario must be one of {SCENARIOS}, got {scenario!r}")
     if not (math.isfinite(seconds) and 1.0 <= seconds <= 600.0):
         raise HopRunError(f"--seconds must lie in [1, 600], got {seconds!r}")
 
 
-class _Truth:
+class PlantTruth:
     """Reads the plant for the report (never for the controller)."""
 
     def __init__(self, emulator: Emulator, plant: JimiSeaPlant, recorder: HopRecorder) -> None:
@@ -152,9 +148,10 @@ def hop_params() -> TrueParams:
     return TrueParams(hyposea=HypoSeaParams(pretension_m=HOP_PRETENSION_M))
 
 
-def _controller(
+def hop_controller(
     scenario: str, sea: HypoSeaParams, command: HopCommand, gait: GaitParams | None
 ) -> HopController:
+    """The controller for a scenario, on the elastic robot's rigid-link model."""
     mount = Mount.BOOM if scenario == "boom" else Mount.FREE
     dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(mount))
     # The controller's belief of the springs is the plant's truth here (no identification).
@@ -187,7 +184,7 @@ def _local_loop(
     for k, fw in enumerate(emulator.firmwares):
         host.arm(k, hop_board_config(fw.loop.position))
     host.drain()
-    truth = _Truth(emulator, plant, recorder)
+    truth = PlantTruth(emulator, plant, recorder)
     clock = emulator.clock
     names = emulator.names
     frames: list[tuple[int, Telemetry] | None] = [None, None]
@@ -243,13 +240,13 @@ def run_local(
     ``control_every`` runs the controller on every n-th telemetry frame (1: at 1 kHz);
     ``on_tick(output, plant)`` is called after every controller tick (tests and plots).
     """
-    _check(scenario, seconds)
+    check_run(scenario, seconds)
     command = command or HopCommand()
     emulator = Emulator(scenario, params=params or hop_params())
     plant = emulator.plant
     if not isinstance(plant, JimiSeaPlant):
         raise HopRunError(f"scenario {scenario!r} did not build the robot")
-    ctrl = _controller(scenario, plant.params.hyposea, command, gait)
+    ctrl = hop_controller(scenario, plant.params.hyposea, command, gait)
     stream = MocapStream(plant.body_pose, mocap or MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
     fell = _local_loop(emulator, ctrl, seconds, stream, recorder, control_every, on_tick)
@@ -331,225 +328,78 @@ def _context(
     }
 
 
-# ------------------------------------------------------------------------------------- UDP
-#: Time allowed for the emulator process to come up (imports MuJoCo and builds the plant).
-_START_TIMEOUT_S: Final = 60.0
-
-
-def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) -> None:
-    """Child process: the emulator over UDP in real time, the motion capture pumped from its
-    loop, and the plant's truth recorded at 1 kHz for the report until told to stop."""
-    server = EmulatorServer(scenario, host="127.0.0.1", port=0, params=hop_params(), flash_dir=None)
-    emulator = server.emulator
-    plant = emulator.plant
-    assert isinstance(plant, JimiSeaPlant)
-    recorder = HopRecorder(
-        rate_hz=1.0 / (2 * plant.dt), mass_kg=float(plant.model.body_subtreemass[1])
+# ------------------------------------------------------------------------------------- CLI
+def _print_hop(report: dict[str, Any]) -> None:
+    print(
+        f"{report['scenario']} over {report['transport']}, {report['seconds']:.1f} s: "
+        f"{'FELL' if report['fell'] else 'no fall'}, {report['hop_hz']:.3f} hops/s, "
+        f"stance {100 * report['stance_fraction']:.1f} %"
     )
-    truth = _Truth(emulator, plant, recorder)
-    sender = MocapSender(plant.body_pose, ("127.0.0.1", mocap_port), MocapSettings(seed=seed))
-    step = emulator.step
-    steps = 0
-    recording = False
-    hip_low = False
-
-    def step_and_watch() -> None:
-        # Runs in the server's loop thread, after every physics step.
-        nonlocal steps, hip_low
-        step()
-        steps += 1
-        sender.pump(time.monotonic_ns())
-        if recording and steps % 2 == 0 and truth.record() < FALLEN_HIP_Z_M:
-            hip_low = True
-
-    emulator.step = step_and_watch  # type: ignore[method-assign]
-    with server:
-        conn.send(server.endpoints)
-        while True:
-            message = conn.recv()
-            if message == "record":
-                recording = True
-            elif message == "fallen?":
-                conn.send(hip_low)
-            else:
-                break
-    sender.close()
-    stats = server.stats()
-    conn.send(
-        {
-            "columns": recorder.columns,
-            "faults": {fw.name: fw.faults for fw in emulator.firmwares},
-            "latencies_s": sender.stream.latencies_s,
-            "loop": {
-                "overruns": stats.overruns,
-                "late_max_us": stats.late_max_us,
-                "step_mean_us": stats.step_mean_us,
-            },
-        }
+    print(
+        f"  peak GRF {report['peak_grf_bw']:.2f} BW (formula {report['formula_peak_grf_bw']:.2f}),"
+        f" speed {report['mean_speed_mps']:.3f} m/s, apex {report['apex_height_m']['mean']:.3f}"
+        f" +- {report['apex_height_m']['std']:.4f} m"
     )
-    conn.close()
+    print(f"  peak torque {report['peak_torque_nm']} Nm, speed {report['peak_speed_rad_s']} rad/s")
+    print(f"  margins {report['margins']}")
 
 
-class _UdpHop:
-    """The host side over UDP: a BoardClient per board, the mocap socket, the controller."""
-
-    def __init__(self, ctrl: HopController, clients: list[BoardClient], control_every: int) -> None:
-        self.ctrl = ctrl
-        self.clients = clients
-        self.control_every = control_every
-        self.pending: list[MocapSample] = []
-        self.latest: list[TelemetryFrame | None] = [None, None]
-        self.fresh = 0
-        self.ticks = 0
-        self.fallen = False
-        self.malformed_mocap = 0
-
-    def on_frame(self, frame: TelemetryFrame) -> None:
-        """A board's frame arrived: tick once both boards have spoken since the last tick."""
-        index = KNEE if frame.board == "Knee" else HIP
-        self.latest[index] = frame
-        self.fresh += 1
-        knee, hip = self.latest
-        if knee is None or hip is None or self.fresh < 2 * self.control_every:
-            return
-        self.fresh = 0
-        out = self.ctrl.update(
-            joint_sample(hip.telemetry, hip.board_time_us),
-            joint_sample(knee.telemetry, knee.board_time_us),
-            self.pending,
-        )
-        self.pending = []
-        self.ticks += 1
-        hip_counts, knee_counts = out.rotor_counts_hip_knee
-        self.clients[KNEE].command(InputMode.POSITION, position=knee_counts)
-        self.clients[HIP].command(InputMode.POSITION, position=hip_counts)
-        if out.phase is Phase.FALLEN:
-            self.fallen = True
-
-    def on_mocap(self, sock: socket.socket) -> None:
-        """Read every waiting motion-capture datagram."""
-        while True:
-            try:
-                data = sock.recv(256)
-            except BlockingIOError:
-                return
-            except OSError:
-                self.malformed_mocap += 1
-                return
-            try:
-                self.pending.append(decode_mocap(data)[1])
-            except MocapError:
-                self.malformed_mocap += 1
-
-
-async def _host(
-    endpoints: list[tuple[str, str, int]],
-    mocap_sock: socket.socket,
-    conn: Connection,
-    ctrl: HopController,
-    seconds: float,
-    control_every: int,
-) -> tuple[bool, int]:
-    network = await BoardNetwork.open("127.0.0.1")
-    loop = asyncio.get_running_loop()
+def cmd_hop(args: Any) -> int:
+    """``jimi hop``: hop (or run with --speed) and report."""
     try:
-        clients = [network.board(host, port, name=name) for name, host, port in endpoints]
-        for client in clients:
-            client.start()
-        for client in clients:
-            frame = await client.next_frame(timeout_s=5.0)
-            await client.write_config(hop_board_config(frame.telemetry.position))
-            await client.move()
-        hop = _UdpHop(ctrl, clients, control_every)
-        loop.add_reader(mocap_sock.fileno(), hop.on_mocap, mocap_sock)
-        for client in clients:
-            client.subscribe(hop.on_frame)
-        conn.send("record")
-        end = loop.time() + seconds
-        fell = False
-        while loop.time() < end and not fell:
-            await asyncio.sleep(0.25)
-            conn.send("fallen?")
-            fell = hop.fallen or bool(conn.recv())
-        loop.remove_reader(mocap_sock.fileno())
-        for client in clients:
-            await client.stop()
-        return fell, hop.ticks
-    finally:
-        await network.close()
+        command = HopCommand(speed_mps=args.speed, hop_height_m=args.height)
+    except JimiError as err:
+        raise HopRunError(str(err)) from err
+    if args.transport not in TRANSPORTS:
+        raise HopRunError(f"--transport must be one of {TRANSPORTS}, got {args.transport!r}")
+    every = {1000: 1, 500: 2}.get(args.control_hz)
+    if every is None:
+        raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
+    if args.transport == "udp":
+        from console.hop_udp import run_udp  # the child process only when asked for
+
+        run = run_udp
+    else:
+        run = run_local
+    report = run(args.scenario, args.seconds, command, seed=args.seed, control_every=every)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_hop(report)
+    return 0
 
 
-def run_udp(
-    scenario: str = "jimi",
-    seconds: float = 10.0,
-    command: HopCommand | None = None,
-    *,
-    gait: GaitParams | None = None,
-    seed: int = 0,
-    control_every: int = 1,
-) -> dict[str, Any]:
-    """Hop over loopback UDP against the emulator in real time (a child process)."""
-    _check(scenario, seconds)
-    command = command or HopCommand()
-    mocap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    mocap_sock.bind(("127.0.0.1", 0))
-    mocap_sock.setblocking(False)
-    parent, child = multiprocessing.get_context("spawn").Pipe()
-    process = multiprocessing.get_context("spawn").Process(
-        target=_plant_process,
-        args=(scenario, mocap_sock.getsockname()[1], seed, child),
-        name="hop-emulator",
-        daemon=True,
-    )
-    process.start()
-    try:
-        if not parent.poll(_START_TIMEOUT_S):
-            raise HopRunError("the emulator process did not start")
-        endpoints = parent.recv()
-        ctrl = _controller(scenario, hop_params().hyposea, command, gait)
-        wall = time.perf_counter()
-        cpu = time.process_time()
-        fell, ticks = asyncio.run(
-            _host(endpoints, mocap_sock, parent, ctrl, seconds, control_every)
+def cmd_jump(args: Any) -> int:
+    """``jimi jump``: one squat jump and its height."""
+    report = run_jump(args.scenario, seed=args.seed)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(
+            f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
+            f"({'fell' if report['fell'] else 'landed'})"
         )
-        wall = time.perf_counter() - wall
-        cpu = time.process_time() - cpu
-        parent.send("stop")
-        result = parent.recv() if parent.poll(30.0) else None
-    finally:
-        process.join(timeout=30.0)
-        if process.is_alive():
-            process.kill()
-        mocap_sock.close()
-    if result is None:
-        raise HopRunError("the emulator process sent no record")
-    recorder = HopRecorder(rate_hz=1000.0, mass_kg=ctrl.dyn.total_mass_kg)
-    recorder.columns = result["columns"]
-    faults = result["faults"]
-    report = recorder.summary(
-        fell=fell or any(faults.values()), spring_r_m=hop_params().hyposea.spring_r_m
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``jimi hop`` and ``jimi jump`` to the CLI."""
+    hop = subparsers.add_parser("hop", help="hop or run with the balance controller")
+    hop.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
+    hop.add_argument("--seconds", type=float, default=10.0)
+    hop.add_argument("--speed", type=float, default=0.0, help="forward speed command [m/s]")
+    hop.add_argument(
+        "--height", type=float, default=HopCommand().hop_height_m, help="hop height [m]"
     )
-    est = ctrl.estimator.counters()
-    lat = sorted(result["latencies_s"])
-    report.update(
-        {
-            "scenario": scenario,
-            "transport": "udp",
-            "seconds": seconds,
-            "command": {"speed_mps": command.speed_mps, "hop_height_m": command.hop_height_m},
-            "formula_peak_grf_bw_planned": ctrl.formula_peak_n / (ctrl.dyn.total_mass_kg * 9.81),
-            "faults": faults,
-            "control_hz": ticks / wall if wall > 0 else 0.0,
-            "host_cpu_fraction": cpu / wall if wall > 0 else 0.0,
-            "emulator_loop": result["loop"],
-            "mocap": {
-                "fused": est.fused,
-                "dropped_old": est.too_old,
-                "latency_ms": {
-                    "p50": 1e3 * lat[len(lat) // 2] if lat else 0.0,
-                    "max": 1e3 * lat[-1] if lat else 0.0,
-                },
-            },
-        }
+    hop.add_argument(
+        "--transport", default="udp", help="udp (emulator process, real time) or local (fast)"
     )
-    return report
+    hop.add_argument("--control-hz", type=int, default=1000, help="controller rate: 1000 or 500")
+    hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
+    hop.add_argument("--json", action="store_true", help="print the report as JSON")
+    hop.set_defaults(run=cmd_hop)
+    jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
+    jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
+    jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument("--json", action="store_true", help="print the report as JSON")
+    jump.set_defaults(run=cmd_jump)

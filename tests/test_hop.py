@@ -1,0 +1,108 @@
+"""JIMI hops: 10 s on the boom with the balance controller, the squat jump, and ``jimi hop``.
+
+The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
+and controller as over UDP, on the emulator's simulated clock, so the result does not depend
+on how busy the machine is. Cost: about 10 s of CPU for the hop, 4 s for the jump.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import pytest
+
+from backend.balance.state import Phase
+from console.cli import main as jimi
+from console.hop_run import HopRunError, run_jump, run_local
+from sim.mocap import MocapSender, MocapSettings, decode_mocap
+
+HOP_KEYS = {
+    "fell",
+    "hop_hz",
+    "stance_fraction",
+    "peak_grf_bw",
+    "mean_speed_mps",
+    "apex_height_m",
+    "peak_torque_nm",
+    "peak_speed_rad_s",
+    "rotor_energy_j_per_hop",
+    "spring_energy_j_per_hop",
+    "electrical_energy_j_per_m",
+}
+
+
+def test_boom_hops_for_ten_seconds_in_the_band() -> None:
+    phases: list[Phase] = []
+    report = run_local("boom", 10.0, on_tick=lambda out, _plant: phases.append(out.phase))
+    assert not report["fell"]
+    assert 2.0 <= report["hop_hz"] <= 2.2
+    assert 0.45 <= report["stance_fraction"] <= 0.55
+    assert abs(report["peak_grf_bw"] / report["formula_peak_grf_bw"] - 1.0) < 0.15
+    assert report["max_drift_m"] < 0.5
+    assert report["faults"] == {"Knee": 0, "Hip": 0}
+    assert report["margins"]["torque_nm"] > 0 and report["margins"]["spring_stroke_m"] > 0
+    # The controller saw the hops too (from the boards' data), about one stance per stride.
+    stances = sum(1 for a, b in zip(phases, phases[1:], strict=False) if b != a == Phase.FLIGHT)
+    assert abs(stances - report["hops"] * 10.0 / report["window_s"]) <= 3
+    assert report["mocap"]["fused"] > 1900  # 200 Hz for 10 s, late frames included
+
+
+def test_squat_jump_on_the_boom() -> None:
+    report = run_jump("boom")
+    assert not report["fell"]
+    # The seed's robot cleared 0.36 m; this twin's actuators reach about 0.27 m (see the doc).
+    assert report["jump_height_m"] > 0.2
+    assert report["peak_torque_nm"]["knee"] <= 65.0
+
+
+def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-untyped-def]
+    code = jimi(["hop", "--scenario", "boom", "--seconds", "3", "--transport", "local", "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert HOP_KEYS <= set(report)
+    assert set(report["apex_height_m"]) == {"mean", "std"}
+    assert report["transport"] == "local" and report["scenario"] == "boom"
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["hop", "--speed", "5", "--transport", "local"], "speed_mps"),
+        (["hop", "--seconds", "0.5", "--transport", "local"], "--seconds"),
+        (["hop", "--transport", "carrier-pigeon"], "--transport"),
+        (["hop", "--control-hz", "300", "--transport", "local"], "--control-hz"),
+    ],
+)
+def test_cli_refuses_bad_requests(argv: list[str], says: str, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert jimi(argv) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_run_refuses_the_stand() -> None:
+    with pytest.raises(HopRunError, match="--scenario"):
+        run_local("stand", 2.0)
+
+
+class _Pose:
+    x_m = 0.0
+    z_m = 0.54
+    pitch_rad = 0.0
+
+
+def test_mocap_sender_delivers_frames_over_loopback() -> None:
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(1.0)
+    sender = MocapSender(lambda: _Pose(), receiver.getsockname(), MocapSettings(seed=1))
+    try:
+        for step in range(400):  # 0.2 s of a 2 kHz loop, in simulated nanoseconds
+            sender.pump(step * 500_000)
+        frames = []
+        for _ in range(sender.sent):
+            frames.append(decode_mocap(receiver.recv(256))[1])
+    finally:
+        sender.close()
+        receiver.close()
+    assert 25 <= len(frames) <= 40
+    assert all(f.z_m == pytest.approx(0.54, abs=0.01) for f in frames)
