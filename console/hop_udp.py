@@ -11,6 +11,7 @@ otherwise.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import multiprocessing
 import socket
 import time
@@ -197,10 +198,9 @@ async def _host(
             fell = hop.fallen or plant_low
         loop.remove_reader(mocap_sock.fileno())
         for client in clients:
-            try:
+            # The emulator is stopped next anyway; its loop may be behind on a busy machine.
+            with contextlib.suppress(DriverError):
                 await client.stop()
-            except DriverError:
-                pass  # the emulator is stopped next anyway; its loop may be behind
         return fell, hop.ticks
     finally:
         await network.close()

@@ -3,6 +3,7 @@ capture codec and stream, the estimator's fusion of late frames, the report's fi
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -162,7 +163,7 @@ def test_mocap_frames_arrive_late_irregular_and_sometimes_out_of_order() -> None
     assert min(delays) >= stream.settings.base_latency_s - 5e-4  # arrival is seen at a step
     assert max(delays) > 0.015  # stalls
     captures = [s.t_capture_s for _, s in arrivals]
-    assert any(b < a for a, b in zip(captures, captures[1:], strict=False))  # reordered
+    assert any(b < a for a, b in itertools.pairwise(captures))  # reordered
     again = MocapStream(lambda: _Pose(), MocapSettings(seed=3))
     assert again.poll(10**9) == MocapStream(lambda: _Pose(), MocapSettings(seed=3)).poll(10**9)
 

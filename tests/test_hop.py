@@ -7,6 +7,7 @@ on how busy the machine is. Cost: about 10 s of CPU for the hop, 4 s for the jum
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 
@@ -43,7 +44,7 @@ def test_boom_hops_for_ten_seconds_in_the_band() -> None:
     assert report["faults"] == {"Knee": 0, "Hip": 0}
     assert report["margins"]["torque_nm"] > 0 and report["margins"]["spring_stroke_m"] > 0
     # The controller saw the hops too (from the boards' data), about one stance per stride.
-    stances = sum(1 for a, b in zip(phases, phases[1:], strict=False) if b != a == Phase.FLIGHT)
+    stances = sum(1 for a, b in itertools.pairwise(phases) if b != a == Phase.FLIGHT)
     assert abs(stances - report["hops"] * 10.0 / report["window_s"]) <= 3
     assert report["mocap"]["fused"] > 1900  # 200 Hz for 10 s, late frames included
 
@@ -60,7 +61,7 @@ def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-u
     code = jimi(["hop", "--scenario", "boom", "--seconds", "3", "--transport", "local", "--json"])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    assert HOP_KEYS <= set(report)
+    assert set(report) >= HOP_KEYS
     assert set(report["apex_height_m"]) == {"mean", "std"}
     assert report["transport"] == "local" and report["scenario"] == "boom"
 
