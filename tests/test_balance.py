@@ -233,3 +233,24 @@ def test_short_gaps_in_contact_are_a_bounce_not_a_flight() -> None:
     contact = np.array([0, 1, 1, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 1], dtype=bool)
     merged = _debounced(contact, 3)
     assert merged.tolist() == [0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1]
+
+
+def test_stance_pitch_task_gives_the_asked_force_and_pitch_acceleration() -> None:
+    from backend.balance.pitch import stance_pitch_dynamics
+
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
+    data = dyn.create_data()
+    q = dyn.home()
+    v = np.array([0.1, -0.3, 0.2, 0.0, 0.0])
+    jac = np.asarray(dyn.world_J_foot(data, q))[[0, 2]]
+    v[3:] = -np.linalg.solve(jac[:, 3:], jac[:, :3] @ v[:3])  # the foot at rest
+    qdd, f, tau = stance_pitch_dynamics(dyn, data, q, v, 200.0, -3.0)
+    assert f[1] == pytest.approx(200.0)
+    assert qdd[2] == pytest.approx(-3.0)
+    jdot_v = np.asarray(dyn.world_Jdot_v_foot(data, q, v))[[0, 2]]
+    assert jac @ qdd + jdot_v == pytest.approx(np.zeros(2), abs=1e-9)  # the foot stays put
+    terms = dyn.terms(data, q, v)
+    residual = (
+        terms.mass_matrix @ qdd + terms.coriolis_v + terms.gravity - jac.T @ f - dyn.selection @ tau
+    )
+    assert residual == pytest.approx(np.zeros(5), abs=1e-9)

@@ -29,6 +29,7 @@ from backend.balance.contact import ContactThresholds, foot_force_n, joint_torqu
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
+from backend.balance.pitch import stance_pitch_dynamics
 from backend.balance.rules import (
     GRAVITY,
     centroidal_torque_nm,
@@ -107,6 +108,8 @@ class HopController:
         self._last_tau = (0.0, 0.0)
         self._foot_target: tuple[float, float] | None = None
         self._ratchet: int | None = None
+        self.pitch_acc_pred = 0.0
+        """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
         """Estimated touchdown times (board clock)."""
         self.liftoffs: list[float] = []
@@ -126,7 +129,13 @@ class HopController:
         self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
     ) -> ControlOutput:
         """One tick: estimate, switch phase, compute torques and rotor setpoints."""
-        est = self.estimator.update(hip, knee, mocap, stance=self.phase is not Phase.FLIGHT)
+        est = self.estimator.update(
+            hip,
+            knee,
+            mocap,
+            stance=self.phase is not Phase.FLIGHT,
+            pitch_acc=self.pitch_acc_pred,
+        )
         tau_meas = (
             joint_torque_nm(hip.deflection_rad, self.sea),
             joint_torque_nm(knee.deflection_rad, self.sea),
@@ -146,10 +155,10 @@ class HopController:
         try:
             if self.phase is Phase.STAND:
                 grf = (0.0, self._mass * GRAVITY)
-                tau = self._stance_torques(est, grf)
+                grf, tau = self._stance_torques(est, grf)
             elif self.phase is Phase.STANCE:
                 grf = self._stance_force(est, t - self._t_phase)
-                tau = self._stance_torques(est, grf)
+                grf, tau = self._stance_torques(est, grf)
             elif self.phase is Phase.FLIGHT:
                 tau = self._flight_torques(est, t - self._t_phase)
             else:
@@ -277,9 +286,30 @@ class HopController:
         fx = min(max(fx, -0.6 * fz), 0.6 * fz)
         return fx, fz
 
-    def _stance_torques(self, est: RobotState, grf: tuple[float, float]) -> tuple[float, float]:
+    def _stance_torques(
+        self, est: RobotState, grf: tuple[float, float]
+    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(grf, torques): the seed's stance inverse dynamics on the boom; on the free robot
+        the vertical force and the body's pitch acceleration (``backend.balance.pitch``)."""
+        if self._free and self.gait.pitch_task:
+            g = self.gait
+            err = float(est.q[2]) - g.pitch_lean_rad
+            pitch_acc = -g.pitch_kp * err - g.pitch_kd * float(est.v[2])
+            qdd, f, tau = stance_pitch_dynamics(
+                self.dyn, self._data, est.q, est.v, grf[1], pitch_acc
+            )
+            self.pitch_acc_pred = float(qdd[2])
+            fx = min(max(float(f[0]), -0.6 * grf[1]), 0.6 * grf[1])
+            if fx != float(f[0]):  # outside the friction cone: the seed's rule instead
+                sol = stance_inverse_dynamics(
+                    self.dyn, self._data, est.q, est.v, np.array([fx, grf[1]])
+                )
+                self.pitch_acc_pred = float(sol.qdd[2])
+                return (fx, grf[1]), (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+            return (fx, grf[1]), (float(tau[0]), float(tau[1]))
         sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
-        return float(sol.tau_nm[0]), float(sol.tau_nm[1])
+        self.pitch_acc_pred = float(sol.qdd[2]) if self._free else 0.0
+        return grf, (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
 
     # ------------------------------------------------------------------------ flight
     def _swing_target(

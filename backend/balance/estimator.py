@@ -134,8 +134,10 @@ class StateEstimator:
         mocap: Iterable[MocapSample] = (),
         *,
         stance: bool = False,
+        pitch_acc: float = 0.0,
     ) -> RobotState | None:
-        """One tick at the boards' rate; ``stance`` says the foot is taken as pinned.
+        """One tick at the boards' rate; ``stance`` says the foot is taken as pinned,
+        ``pitch_acc`` is the body's pitch acceleration the controller's model predicts.
 
         Returns the new estimate, or None before the first motion-capture frame.
         """
@@ -160,6 +162,8 @@ class StateEstimator:
         if dt > 0.0:
             self._advance_joints(hip.link_rad, knee.link_rad, dt)
         self._t = t
+        if self._free and math.isfinite(pitch_acc):
+            self._pitch_rate += pitch_acc * dt
         base_v = self._predict(dt, stance)
         for frame in frames:
             self._fuse(frame, stance)

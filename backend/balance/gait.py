@@ -67,10 +67,14 @@ class GaitParams:
     """Foot position gain in flight [1/s^2]."""
     swing_kd: float = 40.0
     """Foot velocity gain in flight [1/s]."""
-    pitch_kp: float = 60.0
-    """Free robot: centroidal torque per radian of pitch error [Nm/rad]."""
+    pitch_task: bool = True
+    """Free robot: stance fixes the body's pitch acceleration instead of the horizontal GRF."""
+    pitch_kp: float = 100.0
+    """Free robot: pitch acceleration per radian of pitch error [1/s^2] (or, without the
+    pitch task, centroidal torque per radian [Nm/rad])."""
     pitch_kd: float = 20.0
-    """Free robot: centroidal torque per unit angular momentum [1/s]."""
+    """Free robot: pitch acceleration per rad/s of pitch rate [1/s] (or centroidal torque per
+    unit angular momentum)."""
     pitch_lean_rad: float = 0.0
     """Desired body pitch (the seed's theta_b0)."""
     knee_ratchet: bool = True

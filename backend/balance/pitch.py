@@ -1,0 +1,55 @@
+"""Stance inverse dynamics with the body's pitch as a task: the free robot's attitude rule.
+
+With the foot pinned, the free robot has three degrees of freedom and two torques; the
+seed's stance rule fixes both GRF components and lets the body's pitch follow. The body's
+pitch is driven by the hip torque long before the centroidal moment acts on the whole robot,
+so on the free robot we fix the vertical GRF and the body's pitch acceleration instead, and
+the horizontal GRF comes out of the solve (the seed's ``tau_c`` is then what the solution
+implies, reported, not imposed)::
+
+    [M   -J^T  -S] [qdd]   [ -C v - g ]
+    [J    0     0] [ f ] = [ -Jdot v  ]
+    [0   e_z^T  0] [tau]   [   F_z    ]
+    [e_p^T 0    0]         [ pitch_dd ]
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from backend.robot.dynamics import FloatArray, JimiDynamics, frozen
+from backend.robot.errors import RobotModelError
+
+_XZ = [0, 2]
+#: Index of the body pitch in the free robot's coordinates (x, z, pitch, hip, knee).
+PITCH = 2
+
+
+def stance_pitch_dynamics(
+    dyn: JimiDynamics,
+    data: Any,
+    q: FloatArray,
+    v: FloatArray,
+    vertical_n: float,
+    pitch_acc: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(qdd, grf (x, z), tau (hip, knee)) giving F_z and the body's pitch acceleration."""
+    terms = dyn.terms(data, q, v)
+    jac = np.asarray(dyn.world_J_foot(data, q))[_XZ]
+    jdot_v = np.asarray(dyn.world_Jdot_v_foot(data, q, v))[_XZ]
+    n = dyn.nv
+    a = np.zeros((n + 4, n + 4))
+    a[:n, :n] = terms.mass_matrix
+    a[:n, n : n + 2] = -jac.T
+    a[:n, n + 2 :] = -dyn.selection
+    a[n : n + 2, :n] = jac
+    a[n + 2, n + 1] = 1.0
+    a[n + 3, PITCH] = 1.0
+    b = np.concatenate((-(terms.coriolis_v + terms.gravity), -jdot_v, [vertical_n, pitch_acc]))
+    try:
+        x = np.asarray(np.linalg.solve(a, b), dtype=np.float64)
+    except np.linalg.LinAlgError as err:
+        raise RobotModelError(f"stance pitch dynamics is singular here: {err}") from err
+    return frozen(x[:n]), frozen(x[n : n + 2]), frozen(x[n + 2 :])
