@@ -254,3 +254,21 @@ def test_stance_pitch_task_gives_the_asked_force_and_pitch_acceleration() -> Non
         terms.mass_matrix @ qdd + terms.coriolis_v + terms.gravity - jac.T @ f - dyn.selection @ tau
     )
     assert residual == pytest.approx(np.zeros(5), abs=1e-9)
+
+
+def test_flight_solve_without_pitch_weight_is_the_seeds_flight_dynamics() -> None:
+    from backend.balance.pitch import flight_weighted_torques
+    from backend.robot.inverse_dynamics import flight_inverse_dynamics
+
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
+    data = dyn.create_data()
+    q = dyn.home()
+    v = np.array([0.1, 0.8, 0.3, -1.0, 2.0])
+    seed = flight_inverse_dynamics(dyn, data, q, v, np.array([2.0, -5.0]))
+    ours = flight_weighted_torques(dyn, data, q, v, (2.0, -5.0), 40.0, (1.0, 1.0, 0.0))
+    assert ours == pytest.approx(seed.tau_nm, abs=1e-8)
+    # All weight on the pitch: the body's pitch acceleration is what was asked for.
+    tau = flight_weighted_torques(dyn, data, q, v, (0.0, 0.0), -7.0, (0.0, 0.0, 1.0))
+    terms = dyn.terms(data, q, v)
+    qdd = np.linalg.solve(terms.mass_matrix, dyn.selection @ tau - terms.coriolis_v - terms.gravity)
+    assert qdd[2] == pytest.approx(-7.0)

@@ -29,7 +29,7 @@ from backend.balance.contact import ContactThresholds, foot_force_n, joint_torqu
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
-from backend.balance.pitch import stance_pitch_dynamics
+from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
 from backend.balance.rules import (
     GRAVITY,
     centroidal_torque_nm,
@@ -105,6 +105,7 @@ class HopController:
         self._t_phase = 0.0
         self._peak_n = 0.0
         self._liftoff_rel = (0.0, -self.gait.touchdown_leg_m)
+        self._liftoff_rel_v = (0.0, 0.0)
         self._last_tau = (0.0, 0.0)
         self._foot_target: tuple[float, float] | None = None
         self._ratchet: int | None = None
@@ -245,6 +246,10 @@ class HopController:
             est.foot_xz[0] - est.com_xz[0],
             est.foot_xz[1] - est.com_xz[1],
         )
+        self._liftoff_rel_v = (
+            est.foot_v_xz[0] - est.com_v_xz[0],
+            est.foot_v_xz[1] - est.com_v_xz[1],
+        )
         self.liftoffs.append(t)
 
     def _speed_target(self, est: RobotState) -> float:
@@ -329,14 +334,23 @@ class HopController:
         sigma = swing_phase(t_f, flight * _SWING_DONE)
         s = min((sigma - 0.5 * math.pi) / math.pi, 1.0)
         ds = 1.0 / (flight * _SWING_DONE) if s < 1.0 else 0.0
-        blend = 0.5 * (1.0 - math.cos(math.pi * s))
-        dblend = 0.5 * math.pi * math.sin(math.pi * s) * ds
+        # Cubic Hermite from the lift-off place *and velocity* to the touchdown place at
+        # rest: a reference that starts where the foot is going asks for no torque spike at
+        # lift-off (a spike the free robot's light body would turn with).
+        span = flight * _SWING_DONE
+        vx0, vz0 = self._liftoff_rel_v
+        h00, h10, h01 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2
+        d00, d10, d01 = (
+            (6 * s**2 - 6 * s) * ds,
+            (3 * s**2 - 4 * s + 1) * ds,
+            (6 * s - 6 * s**2) * ds,
+        )
         lift = g.retract_m * math.sin(math.pi * s)
         dlift = g.retract_m * math.pi * math.cos(math.pi * s) * ds
-        x = x0 + (x1 - x0) * blend
-        z = z0 + (z1 - z0) * blend + lift
-        vx = (x1 - x0) * dblend
-        vz = (z1 - z0) * dblend + dlift
+        x = h00 * x0 + h10 * span * vx0 + h01 * x1
+        z = h00 * z0 + h10 * span * vz0 + h01 * z1 + lift
+        vx = d00 * x0 + d10 * span * vx0 + d01 * x1
+        vz = d00 * z0 + d10 * span * vz0 + d01 * z1 + dlift
         return (x, z), (vx, vz)
 
     def _flight_torques(self, est: RobotState, t_f: float) -> tuple[float, float]:
@@ -347,5 +361,13 @@ class HopController:
         vx, vz = est.com_v_xz[0] + rvx, est.com_v_xz[1] + rvz
         ax = g.swing_kp * (px - est.foot_xz[0]) + g.swing_kd * (vx - est.foot_v_xz[0])
         az = -GRAVITY + g.swing_kp * (pz - est.foot_xz[1]) + g.swing_kd * (vz - est.foot_v_xz[1])
+        if self._free and g.pitch_task:
+            pitch_acc = -g.flight_pitch_kp * (float(est.q[2]) - g.pitch_lean_rad) - (
+                g.flight_pitch_kd * float(est.v[2])
+            )
+            tau = flight_weighted_torques(
+                self.dyn, self._data, est.q, est.v, (ax, az), pitch_acc, g.flight_weights
+            )
+            return float(tau[0]), float(tau[1])
         sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))
         return float(sol.tau_nm[0]), float(sol.tau_nm[1])

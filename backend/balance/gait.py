@@ -75,6 +75,12 @@ class GaitParams:
     pitch_kd: float = 20.0
     """Free robot: pitch acceleration per rad/s of pitch rate [1/s] (or centroidal torque per
     unit angular momentum)."""
+    flight_pitch_kp: float = 60.0
+    """Free robot: flight pitch acceleration per radian of pitch error [1/s^2]."""
+    flight_pitch_kd: float = 15.0
+    """Free robot: flight pitch acceleration per rad/s of pitch rate [1/s]."""
+    flight_weights: tuple[float, float, float] = (1.0, 1.0, 0.3)
+    """Free robot: weights of foot x, foot z and pitch acceleration in the flight solve."""
     pitch_lean_rad: float = 0.0
     """Desired body pitch (the seed's theta_b0)."""
     knee_ratchet: bool = True

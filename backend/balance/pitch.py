@@ -53,3 +53,31 @@ def stance_pitch_dynamics(
     except np.linalg.LinAlgError as err:
         raise RobotModelError(f"stance pitch dynamics is singular here: {err}") from err
     return frozen(x[:n]), frozen(x[n : n + 2]), frozen(x[n + 2 :])
+
+
+def flight_weighted_torques(
+    dyn: JimiDynamics,
+    data: Any,
+    q: FloatArray,
+    v: FloatArray,
+    foot_acc: tuple[float, float],
+    pitch_acc: float,
+    weights: tuple[float, float, float],
+) -> FloatArray:
+    """Flight torques (hip, knee) for three tasks with two torques, in weighted least squares:
+    the foot's world acceleration (x, z) and the body's pitch acceleration.
+
+    In flight ``M qdd + C v + g = S tau``; each task is affine in tau through
+    ``qdd = M^-1 (S tau - C v - g)``. The free robot's body is light in pitch, so a swing that
+    ignores it turns the body by tenths of a radian in one flight.
+    """
+    terms = dyn.terms(data, q, v)
+    jac = np.asarray(dyn.world_J_foot(data, q))[_XZ]
+    jdot_v = np.asarray(dyn.world_Jdot_v_foot(data, q, v))[_XZ]
+    m_inv_s = np.linalg.solve(terms.mass_matrix, dyn.selection)
+    drift = np.linalg.solve(terms.mass_matrix, -(terms.coriolis_v + terms.gravity))
+    rows = np.vstack((jac @ m_inv_s, m_inv_s[PITCH]))
+    rhs = np.array([*foot_acc, pitch_acc]) - np.concatenate((jac @ drift + jdot_v, [drift[PITCH]]))
+    w = np.asarray(weights, dtype=np.float64)
+    tau, *_ = np.linalg.lstsq(rows * w[:, None], rhs * w, rcond=None)
+    return frozen(tau)
