@@ -52,8 +52,7 @@ def test_boom_hops_for_ten_seconds_in_the_band() -> None:
 def test_squat_jump_on_the_boom() -> None:
     report = run_jump("boom")
     assert not report["fell"]
-    # The seed's robot cleared 0.36 m; this twin's actuators reach about 0.27 m (see the doc).
-    assert report["jump_height_m"] > 0.2
+    assert report["jump_height_m"] >= 0.36  # the seed's robot cleared 36 cm
     assert report["peak_torque_nm"]["knee"] <= 65.0
 
 

@@ -1,9 +1,12 @@
 """The squat jump: from standing, crouch, push as hard as the actuators allow, fly, land.
 
 Same parts as hopping (estimator, stance and flight inverse dynamics, HypoSEA torque map);
-the centre of mass follows a smooth crouch, then the push asks for more vertical force than
-the knee can give (the torque limit clips it, the knee rotor winds its spring at full speed),
-until the leg is nearly straight. In flight the foot is held under the centre of mass at the
+the centre of mass follows a quick crouch (a countermovement: 12 cm in 0.18 s, with no pause
+at the bottom), then the push asks for more vertical force than the knee can give (the
+torque limit clips it, the knee rotor winds its spring at full speed), until the leg is
+nearly straight. The quick crouch matters: stopping the fall winds the knee spring, and
+the push starts from a loaded spring instead of from a rotor that must first catch up
+(0.27 m after a slow 0.8 s crouch and a pause, 0.38 m this way, on the boom). In flight the foot is held under the centre of mass at the
 landing length; the landing is a damped stance back to the standing height.
 """
 
@@ -37,10 +40,10 @@ class JumpParams:
     """Hold the start pose this long."""
     squat_m: float = 0.12
     """How far the centre of mass goes down before the push."""
-    squat_s: float = 0.8
+    squat_s: float = 0.18
     """Duration of the crouch."""
-    hold_s: float = 0.3
-    """Pause at the bottom."""
+    hold_s: float = 0.02
+    """Pause at the bottom (short: the wound spring must not wait)."""
     push_bw: float = 4.0
     """Vertical force asked for in the push, in body weights (more than the knee can give)."""
     max_leg_m: float = 0.655
