@@ -6,8 +6,9 @@ at the bottom), then the push asks for more vertical force than the knee can giv
 torque limit clips it, the knee rotor winds its spring at full speed), until the leg is
 nearly straight. The quick crouch matters: stopping the fall winds the knee spring, and
 the push starts from a loaded spring instead of from a rotor that must first catch up
-(0.27 m after a slow 0.8 s crouch and a pause, 0.38 m this way, on the boom). In flight the foot is held under the centre of mass at the
-landing length; the landing is a damped stance back to the standing height.
+(0.27 m after a slow 0.8 s crouch and a pause, 0.38 m this way, on the boom). In flight the
+foot is held under the centre of mass at the landing length; the landing is a damped stance
+back to the standing height.
 """
 
 from __future__ import annotations
