@@ -320,6 +320,7 @@ def _context(
         "mocap": {
             "fused": est.fused,
             "dropped_old": est.too_old,
+            "dropped_future": est.from_future,
             "latency_ms": {
                 "p50": 1e3 * lat[len(lat) // 2] if lat else 0.0,
                 "max": 1e3 * lat[-1] if lat else 0.0,

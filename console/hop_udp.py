@@ -32,15 +32,19 @@ from console.hop_run import (
     hop_params,
     joint_sample,
 )
-from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
+from drivers.client import BoardClient, BoardNetwork, TelemetryFrame, monotonic_us
 from drivers.errors import DriverError
-from drivers.messages import InputMode
+from drivers.messages import Fault, InputMode
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapError, MocapSender, MocapSettings, decode_mocap
 from sim.server import EmulatorServer
 
 #: Time allowed for the emulator process to come up (imports MuJoCo and builds the plant).
 _START_TIMEOUT_S: Final = 60.0
+#: The run ends with a STOP of our own: that latched bit is not a failure.
+_OUR_STOP: Final = int(Fault.EMERGENCY_STOP)
+#: Telemetry older than this when read does not trigger a controller tick [us].
+_STALE_US: Final = 3_000
 
 
 def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) -> None:
@@ -122,11 +126,18 @@ class _UdpHop:
         self.ticks = 0
         self.fallen = False
         self.malformed_mocap = 0
+        self.stale = 0
+        """Frames skipped because they were already stale when read."""
 
     def on_frame(self, frame: TelemetryFrame) -> None:
         """A board's frame arrived: tick once both boards have spoken since the last tick."""
         index = KNEE if frame.board == "Knee" else HIP
         self.latest[index] = frame
+        # Latest wins: a busy host reads telemetry in bursts; frames already older than a
+        # few milliseconds (board clock = this host's monotonic clock) are not worth a tick.
+        if monotonic_us() - frame.board_time_us > _STALE_US:
+            self.stale += 1
+            return
         self.fresh += 1
         knee, hip = self.latest
         if knee is None or hip is None or self.fresh < 2 * self.control_every:
@@ -169,7 +180,7 @@ async def _host(
     ctrl: HopController,
     seconds: float,
     control_every: int,
-) -> tuple[bool, int]:
+) -> tuple[bool, int, int]:
     network = await BoardNetwork.open("127.0.0.1")
     loop = asyncio.get_running_loop()
     try:
@@ -201,7 +212,7 @@ async def _host(
             # The emulator is stopped next anyway; its loop may be behind on a busy machine.
             with contextlib.suppress(DriverError):
                 await client.stop()
-        return fell, hop.ticks
+        return fell, hop.ticks, hop.stale
     finally:
         await network.close()
 
@@ -236,7 +247,7 @@ def run_udp(
         ctrl = hop_controller(scenario, hop_params().hyposea, command, gait)
         wall = time.perf_counter()
         cpu = time.process_time()
-        fell, ticks = asyncio.run(
+        fell, ticks, stale = asyncio.run(
             _host(endpoints, positions, mocap_sock, parent, ctrl, seconds, control_every)
         )
         wall = time.perf_counter() - wall
@@ -254,7 +265,8 @@ def run_udp(
     recorder.columns = result["columns"]
     faults = result["faults"]
     report = recorder.summary(
-        fell=fell or any(faults.values()), spring_r_m=hop_params().hyposea.spring_r_m
+        fell=fell or any(bits & ~_OUR_STOP for bits in faults.values()),
+        spring_r_m=hop_params().hyposea.spring_r_m,
     )
     est = ctrl.estimator.counters()
     lat = sorted(result["latencies_s"])
@@ -267,11 +279,13 @@ def run_udp(
             "formula_peak_grf_bw_planned": ctrl.formula_peak_n / (ctrl.dyn.total_mass_kg * 9.81),
             "faults": faults,
             "control_hz": ticks / wall if wall > 0 else 0.0,
+            "stale_frames_skipped": stale,
             "host_cpu_fraction": cpu / wall if wall > 0 else 0.0,
             "emulator_loop": result["loop"],
             "mocap": {
                 "fused": est.fused,
                 "dropped_old": est.too_old,
+                "dropped_future": est.from_future,
                 "latency_ms": {
                     "p50": 1e3 * lat[len(lat) // 2] if lat else 0.0,
                     "max": 1e3 * lat[-1] if lat else 0.0,

@@ -205,17 +205,23 @@ def test_estimator_fuses_late_frames_by_capture_time() -> None:
     assert counters.fused > 60 and counters.latency_s_max > 0.02
 
 
-def test_estimator_drops_frames_too_old_or_from_the_future() -> None:
+def test_estimator_drops_old_frames_and_holds_early_ones() -> None:
     dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.BOOM))
     est = StateEstimator(dyn)
     z = float(dyn.home()[1])
     for k in range(100):
         hip, knee = _joints(1.0 + k * 1e-3, dyn)
         est.update(hip, knee, [MocapSample(1.0 + k * 1e-3, 0.0, z, 0.0)], stance=True)
-    hip, knee = _joints(1.1, dyn)
-    est.update(hip, knee, [MocapSample(0.5, 0.0, z, 0.0), MocapSample(2.0, 0.0, z, 0.0)])
+    fused = est.counters().fused
+    # One frame older than the history, one 50 ms ahead of the joint data (a host reading
+    # a backlog of telemetry), and 60 more ahead: the queue keeps 50.
+    early = [MocapSample(1.15 + k * 1e-3, 0.0, z, 0.0) for k in range(61)]
+    est.update(*_joints(1.1, dyn), [MocapSample(0.5, 0.0, z, 0.0), *early], stance=True)
     c = est.counters()
-    assert (c.too_old, c.from_future) == (1, 1)
+    assert (c.too_old, c.from_future, c.fused) == (1, 11, fused)
+    for k in range(1, 120):  # the joint data catch up: the waiting frames are fused
+        est.update(*_joints(1.1 + k * 1e-3, dyn), stance=True)
+    assert est.counters().fused == fused + 50
     with pytest.raises(BalanceError, match="back in time"):
         est.update(*_joints(1.05, dyn))
 

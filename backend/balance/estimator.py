@@ -11,7 +11,8 @@ to tens of milliseconds. The estimator runs at the boards' rate:
 - each motion-capture frame is compared with the estimate *at its capture time* (kept in a
   short history) and the error is added to the present estimate and to the history after
   that time, with fixed alpha-beta gains. Late and out-of-order frames are thus fused by
-  timestamp; frames older than the history or from the future are dropped and counted.
+  timestamp; frames older than the history are dropped and counted, frames stamped ahead of
+  the joint data wait (a bounded queue) until the joint data catch up.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from backend.robot.scenario import Mount
 
 #: Rows of the 3-D quantities in the sagittal plane (world x and z).
 _XZ = [0, 2]
+#: Frames from ahead of the joint data kept waiting at most (0.25 s at 200 Hz).
+_MAX_WAITING = 50
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +54,8 @@ class EstimatorGains:
     """Cut-off of the low-pass on the joint velocities."""
     history_s: float = 0.2
     """How far back a motion-capture frame may be fused."""
+    future_tolerance_s: float = 0.003
+    """A frame stamped up to this much after the newest joint data is taken as of now."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.stance_velocity_blend <= 1.0:
@@ -63,7 +68,7 @@ class EstimatorGains:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise BalanceError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name in ("joint_velocity_hz", "history_s"):
+        for name in ("joint_velocity_hz", "history_s", "future_tolerance_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise BalanceError(f"{name} must be a finite number > 0, got {value!r}")
@@ -78,7 +83,7 @@ class EstimatorCounters:
     too_old: int
     """Frames older than the history (dropped)."""
     from_future: int
-    """Frames stamped after the newest joint data (dropped)."""
+    """Frames that waited for the joint data to catch up and were dropped unused."""
     latency_s_max: float
     """Largest capture-to-fusion delay seen."""
 
@@ -107,6 +112,7 @@ class StateEstimator:
         self._hist: list[list[float]] = []
         self._fused = self._old = self._future = 0
         self._latency_max = 0.0
+        self._waiting: list[MocapSample] = []
         self.state: RobotState | None = None
         """The latest estimate (None until the first motion-capture frame)."""
 
@@ -165,6 +171,9 @@ class StateEstimator:
         if self._free and math.isfinite(pitch_acc):
             self._pitch_rate += pitch_acc * dt
         base_v = self._predict(dt, stance)
+        if self._waiting:
+            frames = [*self._waiting, *frames]
+            self._waiting = []
         for frame in frames:
             self._fuse(frame, stance)
         self._remember()
@@ -215,9 +224,18 @@ class StateEstimator:
     def _fuse(self, frame: MocapSample, stance: bool) -> None:
         g = self.gains
         t_c = frame.t_capture_s
-        if t_c > self._t + 1e-6:
-            self._future += 1
-            return
+        if t_c > self._t:
+            # Stamped after the newest joint data: by less than the tolerance it is the same
+            # instant seen by two clocks (over UDP the capture is stamped after the step whose
+            # telemetry is the newest); beyond it the joint data lag (a busy host reading a
+            # backlog of telemetry): the frame waits until they catch up.
+            if t_c > self._t + self.gains.future_tolerance_s:
+                if len(self._waiting) >= _MAX_WAITING:
+                    self._waiting.pop(0)
+                    self._future += 1
+                self._waiting.append(frame)
+                return
+            t_c = self._t
         i = bisect.bisect_right(self._hist_t, t_c) - 1
         if i < 0 or t_c < self._t - g.history_s:
             self._old += 1
