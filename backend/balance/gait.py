@@ -55,7 +55,7 @@ class GaitParams:
     """Distance from the centre of mass to the foot at touchdown."""
     max_leg_m: float = 0.65
     """Guard against full extension in stance: the push ends when the leg is this long."""
-    retract_m: float = 0.05
+    retract_m: float = 0.02
     """How far the swing lifts the foot towards the body at mid-flight."""
     k_speed_s: float = 0.06
     """Raibert's gain: foot placed this many seconds x speed error further ahead."""
