@@ -41,6 +41,10 @@ from sim.server import EmulatorServer
 
 #: Time allowed for the emulator process to come up (imports MuJoCo and builds the plant).
 _START_TIMEOUT_S: Final = 60.0
+#: The child records the plant every this many physics steps (500 Hz at 2 kHz): recording
+#: costs as much as a physics step, and the real-time loop has no time to spare.
+_RECORD_EVERY: Final = 4
+_RECORD_HZ: Final = 500.0
 #: The run ends with a STOP of our own: that latched bit is not a failure.
 _OUR_STOP: Final = int(Fault.EMERGENCY_STOP)
 #: Telemetry older than this when read does not trigger a controller tick [us].
@@ -55,7 +59,7 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
     plant = emulator.plant
     assert isinstance(plant, JimiSeaPlant)
     recorder = HopRecorder(
-        rate_hz=1.0 / (2 * plant.dt), mass_kg=float(plant.model.body_subtreemass[1])
+        rate_hz=1.0 / (_RECORD_EVERY * plant.dt), mass_kg=float(plant.model.body_subtreemass[1])
     )
     truth = PlantTruth(emulator, plant, recorder)
     sender = MocapSender(plant.body_pose, ("127.0.0.1", mocap_port), MocapSettings(seed=seed))
@@ -70,7 +74,7 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
         step()
         steps += 1
         sender.pump(time.monotonic_ns())
-        if recording and steps % 2 == 0 and truth.record() < FALLEN_HIP_Z_M:
+        if recording and steps % _RECORD_EVERY == 0 and truth.record() < FALLEN_HIP_Z_M:
             hip_low = True
 
     emulator.step = step_and_watch  # type: ignore[method-assign]
@@ -261,7 +265,7 @@ def run_udp(
         mocap_sock.close()
     if result is None:
         raise HopRunError("the emulator process sent no record")
-    recorder = HopRecorder(rate_hz=1000.0, mass_kg=ctrl.dyn.total_mass_kg)
+    recorder = HopRecorder(rate_hz=_RECORD_HZ, mass_kg=ctrl.dyn.total_mass_kg)
     recorder.columns = result["columns"]
     faults = result["faults"]
     report = recorder.summary(
