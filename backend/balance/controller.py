@@ -109,6 +109,8 @@ class HopController:
         self._last_tau = (0.0, 0.0)
         self._foot_target: tuple[float, float] | None = None
         self._ratchet: int | None = None
+        self._speed_ref = 0.0
+        self._t_speed = 0.0
         self.pitch_acc_pred = 0.0
         """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
@@ -147,7 +149,7 @@ class HopController:
             )
         t = est.t_s
         if self._t0 is None:
-            self._t0 = t
+            self._t0 = self._t_speed = t
             self._x0 = est.com_xz[0]
         force = foot_force_n(self.dyn, self._data, est.q, tau_meas)
         self._check_fallen(est)
@@ -253,10 +255,15 @@ class HopController:
         self.liftoffs.append(t)
 
     def _speed_target(self, est: RobotState) -> float:
-        """The commanded speed; hopping in place also pulls back towards the start."""
+        """The commanded speed, reached at ``speed_ramp_mps2``; hopping in place also pulls
+        back towards the start."""
         cmd = self.command
         if cmd.speed_mps != 0.0 or self._x0 is None:
-            return cmd.speed_mps
+            step = self.gait.speed_ramp_mps2 * max(est.t_s - self._t_speed, 0.0)
+            self._t_speed = est.t_s
+            ref = self._speed_ref
+            self._speed_ref = ref + min(max(cmd.speed_mps - ref, -step), step)
+            return self._speed_ref
         pull = self.gait.k_home_per_s * (self._x0 - est.com_xz[0])
         return min(max(pull, -0.2), 0.2)
 

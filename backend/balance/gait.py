@@ -61,6 +61,8 @@ class GaitParams:
     """Raibert's gain: foot placed this many seconds x speed error further ahead."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
+    speed_ramp_mps2: float = 0.15
+    """A new speed command is approached at this rate (a step of 1 m/s would trip it up)."""
     k_home_per_s: float = 0.5
     """Hopping in place: speed asked for per metre away from the start (at most 0.2 m/s)."""
     swing_kp: float = 400.0
