@@ -369,7 +369,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 # -- parser ---------------------------------------------------------------------------------
 
 # Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("console.hop_run",)
 
 
 _STAND_HEIGHT_HELP = "--scenario stand: hip height of the clamp [m] (default: knee at 1.4 rad)"

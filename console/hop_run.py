@@ -1,0 +1,406 @@
+"""``jimi hop`` and ``jimi jump``: the balance controller on the emulated JIMI.
+
+The controller (``backend.balance``) only ever sees what a real one would: decoded board
+telemetry (link angle, spring deflection, rotor angle, board timestamps) and the emulated
+motion-capture frames (``sim.mocap``), late and irregular. It answers with one POSITION
+COMMAND per board per telemetry frame (the HypoSEA torque loop turns its torques into rotor
+setpoints). The report is measured on the plant itself (``backend.balance.metrics``).
+
+Two transports, the same controller: ``local`` steps the emulator in-process on its
+simulated clock, every datagram encoded and decoded as on the wire (fast, deterministic);
+``udp`` runs ``EmulatorServer`` in real time with a ``BoardClient`` per board and the motion
+capture sent over loopback UDP.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from typing import Any, Final, Protocol
+
+import mujoco
+
+from backend.balance.controller import ControlOutput, HopController
+from backend.balance.gait import GaitParams, HopCommand
+from backend.balance.jump import JumpController, JumpParams
+from backend.balance.metrics import HopRecorder
+from backend.balance.state import JointSample, MocapSample, Phase
+from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
+from backend.robot.description import jimi_description
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.scenario import Mount, Scenario
+from console.errors import ConsoleError
+from drivers.errors import JimiError
+from drivers.messages import COUNTS_PER_RAD, BoardConfig, Command, InputMode, Telemetry
+from drivers.protocol import decode
+from sim.emulator import Emulator, LocalHost
+from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
+from sim.mocap import MocapSettings, MocapStream, decode_mocap
+from sim.params import TrueParams
+
+SCENARIOS: Final = ("jimi", "boom")
+TRANSPORTS: Final = ("local", "udp")
+#: The plant counts as fallen when the hip axis is this low (it stands at 0.54 m).
+FALLEN_HIP_Z_M: Final = 0.3
+_POSITION: Final = int(InputMode.POSITION)
+#: Spring pretension of both HypoSEAs when hopping (the HypoSEA-v2 allows 0 to 20 mm).
+HOP_PRETENSION_M: Final = 0.020
+
+
+class HopRunError(ConsoleError):
+    """A hop or jump run was asked for something it cannot do."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("HOP_RUN", message)
+
+
+def hop_board_config(position: int) -> BoardConfig:
+    """POSITION mode with a stiff rotor loop (the spring is the compliance) at 1 kHz telemetry.
+
+    P = 1e6: 0.01 rad of rotor error asks for the full bus; the current limiter then holds
+    12 A (61 Nm at the joint). The 500 ms watchdog stops the robot if the host goes quiet
+    (a loaded machine can starve the host for a hundred milliseconds; the client heartbeats
+    every 100 ms besides).
+    """
+    return replace(
+        BoardConfig(),
+        input_mode=InputMode.POSITION,
+        bcast_period=2,
+        min_position=-50_000_000,
+        max_position=50_000_000,
+        pos_p_gain=1_000_000,
+        pos_d_gain=0,
+        desired_position=position,
+        watchdog_ms=500,
+        stall_ms=2_000,
+    )
+
+
+def joint_sample(t: Telemetry, timestamp_us: int) -> JointSample:
+    """A decoded telemetry frame as the controller's joint sample."""
+    return JointSample(
+        timestamp_us * 1e-6,
+        t.twin_pos / COUNTS_PER_RAD,
+        t.deflection / COUNTS_PER_RAD,
+        t.position / COUNTS_PER_RAD,
+    )
+
+
+def check_run(scenario: str, seconds: float) -> None:
+    """Refuse a scenario other than jimi or boom, or a duration outside [1, 600] s."""
+    if scenario not in SCENARIOS:
+        raise HopRunError(f"--scenario must be one of {SCENARIOS}, got {scenario!r}")
+    if not (math.isfinite(seconds) and 1.0 <= seconds <= 600.0):
+        raise HopRunError(f"--seconds must lie in [1, 600], got {seconds!r}")
+
+
+class PlantTruth:
+    """Reads the plant for the report (never for the controller)."""
+
+    def __init__(self, emulator: Emulator, plant: JimiSeaPlant, recorder: HopRecorder) -> None:
+        self.emulator = emulator
+        self.plant = plant
+        self.recorder = recorder
+        self._body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+        p = plant.params.hyposea
+        self._k, self._r, self._p = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
+        self._kt = p.k_t_nm_per_a
+
+    def record(self) -> float:
+        """One sample; returns the hip axis height."""
+        plant = self.plant
+        knee_e, hip_e = plant.deflections()
+        s_knee, s_hip = plant.sense(KNEE), plant.sense(HIP)
+        p_elec = 0.0
+        for board, s in ((KNEE, s_knee), (HIP, s_hip)):
+            loop = self.emulator.firmwares[board].loop
+            p_elec += loop.pwm * 1e-4 * s.v_bus_v * s.current_a
+        pose = plant.body_pose()
+        k, r, p = self._k, self._r, self._p
+        self.recorder.add(
+            t=plant.time_s,
+            grf_z=plant.foot_normal_force(),
+            body_x=pose.x_m,
+            com_z=float(plant.data.subtree_com[self._body][2]),
+            tau_hip=spring_torque(hip_e, k, r, p),
+            tau_knee=spring_torque(knee_e, k, r, p),
+            w_hip=s_hip.w_l_rad_s,
+            w_knee=s_knee.w_l_rad_s,
+            q_e_hip=hip_e,
+            q_e_knee=knee_e,
+            p_elec=p_elec,
+            p_rotor=self._kt
+            * (s_knee.current_a * s_knee.w_r_rad_s + s_hip.current_a * s_hip.w_r_rad_s),
+            e_spring=spring_energy(knee_e, k, r, p) + spring_energy(hip_e, k, r, p),
+        )
+        return pose.z_m
+
+
+def hop_params() -> TrueParams:
+    """The plant for hopping: both HypoSEAs with their springs at the full 20 mm pretension.
+
+    The hypocycloid is soft near zero deflection (2 r K_e p: 15 Nm/rad at the default 10 mm,
+    30 at 20 mm); a touchdown loads the knee from zero in a few milliseconds, faster than a
+    rotor limited to about 5 rad/s at the joint can wind it, so the stiffer start matters.
+    """
+    return TrueParams(hyposea=HypoSeaParams(pretension_m=HOP_PRETENSION_M))
+
+
+def hop_controller(
+    scenario: str, sea: HypoSeaParams, command: HopCommand, gait: GaitParams | None
+) -> HopController:
+    """The controller for a scenario, on the elastic robot's rigid-link model."""
+    mount = Mount.BOOM if scenario == "boom" else Mount.FREE
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(mount))
+    # The controller's belief of the springs is the plant's truth here (no identification).
+    return HopController(dyn, sea=sea, command=command, gait=gait)
+
+
+class _Controller(Protocol):
+    """What the loops drive: ``HopController`` or ``JumpController``."""
+
+    def update(
+        self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
+    ) -> ControlOutput: ...
+
+
+def _local_loop(
+    emulator: Emulator,
+    ctrl: _Controller,
+    seconds: float,
+    stream: MocapStream,
+    recorder: HopRecorder,
+    control_every: int,
+    on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None,
+) -> bool:
+    """Step boards, plant, motion capture and controller together; True if it fell."""
+    if not 1 <= control_every <= 10:
+        raise HopRunError(f"control_every must lie in [1, 10], got {control_every!r}")
+    plant = emulator.plant
+    assert isinstance(plant, JimiSeaPlant)
+    host = LocalHost(emulator)
+    for k, fw in enumerate(emulator.firmwares):
+        host.arm(k, hop_board_config(fw.loop.position))
+    host.drain()
+    truth = PlantTruth(emulator, plant, recorder)
+    clock = emulator.clock
+    names = emulator.names
+    frames: list[tuple[int, Telemetry] | None] = [None, None]
+    pending: list[MocapSample] = []
+    fresh_frames = 0
+    for n in range(round(seconds / plant.dt)):
+        emulator.step()
+        for data in stream.poll(clock.monotonic_ns()):
+            pending.append(decode_mocap(data)[1])
+        fresh = False
+        for k, name in enumerate(names):
+            for data, _addr in emulator.outbox(name):
+                packet = decode(data, from_board=True)
+                if isinstance(packet.message, Telemetry):
+                    frames[k] = (packet.timestamp_us, packet.message)
+                    fresh = True
+        knee_f, hip_f = frames[KNEE], frames[HIP]
+        fresh_frames += fresh
+        if fresh and knee_f is not None and hip_f is not None and fresh_frames >= control_every:
+            fresh_frames = 0
+            out = ctrl.update(
+                joint_sample(hip_f[1], hip_f[0]), joint_sample(knee_f[1], knee_f[0]), pending
+            )
+            pending = []
+            if on_tick is not None:
+                on_tick(out, plant)
+            hip_counts, knee_counts = out.rotor_counts_hip_knee
+            host.send(KNEE, Command(_POSITION, knee_counts, 0.0, 0))
+            host.send(HIP, Command(_POSITION, hip_counts, 0.0, 0))
+            if out.phase is Phase.FALLEN:
+                return True
+        if n % 2 == 1 and truth.record() < FALLEN_HIP_Z_M:
+            return True
+        if any(fw.faults for fw in emulator.firmwares):
+            return True
+    return False
+
+
+def run_local(
+    scenario: str = "jimi",
+    seconds: float = 10.0,
+    command: HopCommand | None = None,
+    *,
+    gait: GaitParams | None = None,
+    seed: int = 0,
+    mocap: MocapSettings | None = None,
+    params: TrueParams | None = None,
+    control_every: int = 1,
+    on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None = None,
+) -> dict[str, Any]:
+    """Hop in-process on the emulator's simulated clock; returns the report (JSON-ready).
+
+    ``control_every`` runs the controller on every n-th telemetry frame (1: at 1 kHz);
+    ``on_tick(output, plant)`` is called after every controller tick (tests and plots).
+    """
+    check_run(scenario, seconds)
+    command = command or HopCommand()
+    emulator = Emulator(scenario, params=params or hop_params())
+    plant = emulator.plant
+    if not isinstance(plant, JimiSeaPlant):
+        raise HopRunError(f"scenario {scenario!r} did not build the robot")
+    ctrl = hop_controller(scenario, plant.params.hyposea, command, gait)
+    stream = MocapStream(plant.body_pose, mocap or MocapSettings(seed=seed))
+    recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
+    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, control_every, on_tick)
+    report = recorder.summary(fell=fell, spring_r_m=plant.params.hyposea.spring_r_m)
+    report.update(_context(scenario, "local", command, ctrl, emulator, stream))
+    return report
+
+
+def run_jump(
+    scenario: str = "jimi",
+    *,
+    params: JumpParams | None = None,
+    seed: int = 0,
+    on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None = None,
+) -> dict[str, Any]:
+    """``jimi jump``: one squat jump in-process; ``jump_height_m`` is the rise of the centre of
+    mass from standing (before the crouch) to the apex, measured on the plant."""
+    if scenario not in SCENARIOS:
+        raise HopRunError(f"--scenario must be one of {SCENARIOS}, got {scenario!r}")
+    emulator = Emulator(scenario, params=hop_params())
+    plant = emulator.plant
+    if not isinstance(plant, JimiSeaPlant):
+        raise HopRunError(f"scenario {scenario!r} did not build the robot")
+    mount = Mount.BOOM if scenario == "boom" else Mount.FREE
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(mount))
+    ctrl = JumpController(dyn, plant.params.hyposea, params)
+    stream = MocapStream(plant.body_pose, MocapSettings(seed=seed))
+    recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=dyn.total_mass_kg)
+    p = ctrl.params
+    seconds = p.stand_s + p.squat_s + p.hold_s + 2.0
+    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, on_tick)
+    com_z = recorder.array("com_z")
+    t = recorder.array("t")
+    standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
+    grf = recorder.array("grf_z")
+    weight = dyn.total_mass_kg * 9.81
+    return {
+        "jump_height_m": float(com_z.max()) - standing,
+        "standing_com_z_m": standing,
+        "apex_com_z_m": float(com_z.max()),
+        "peak_grf_bw": float(grf.max()) / weight,
+        "peak_torque_nm": {
+            j: float(abs(recorder.array(f"tau_{j}")).max()) for j in ("hip", "knee")
+        },
+        "peak_speed_rad_s": {
+            j: float(abs(recorder.array(f"w_{j}")).max()) for j in ("hip", "knee")
+        },
+        "fell": fell,
+        "scenario": scenario,
+        "faults": {fw.name: fw.faults for fw in emulator.firmwares},
+    }
+
+
+def _context(
+    scenario: str,
+    transport: str,
+    command: HopCommand,
+    ctrl: HopController,
+    emulator: Emulator,
+    stream: MocapStream,
+) -> dict[str, Any]:
+    est = ctrl.estimator.counters()
+    lat = sorted(stream.latencies_s)
+    return {
+        "scenario": scenario,
+        "transport": transport,
+        "seconds": emulator.plant.time_s,
+        "command": {"speed_mps": command.speed_mps, "hop_height_m": command.hop_height_m},
+        "formula_peak_grf_bw_planned": ctrl.formula_peak_n / (ctrl.dyn.total_mass_kg * 9.81),
+        "faults": {fw.name: fw.faults for fw in emulator.firmwares},
+        "mocap": {
+            "fused": est.fused,
+            "dropped_old": est.too_old,
+            "dropped_future": est.from_future,
+            "latency_ms": {
+                "p50": 1e3 * lat[len(lat) // 2] if lat else 0.0,
+                "max": 1e3 * lat[-1] if lat else 0.0,
+            },
+        },
+    }
+
+
+# ------------------------------------------------------------------------------------- CLI
+def _print_hop(report: dict[str, Any]) -> None:
+    print(
+        f"{report['scenario']} over {report['transport']}, {report['seconds']:.1f} s: "
+        f"{'FELL' if report['fell'] else 'no fall'}, {report['hop_hz']:.3f} hops/s, "
+        f"stance {100 * report['stance_fraction']:.1f} %"
+    )
+    print(
+        f"  peak GRF {report['peak_grf_bw']:.2f} BW (formula {report['formula_peak_grf_bw']:.2f}),"
+        f" speed {report['mean_speed_mps']:.3f} m/s, apex {report['apex_height_m']['mean']:.3f}"
+        f" +- {report['apex_height_m']['std']:.4f} m"
+    )
+    print(f"  peak torque {report['peak_torque_nm']} Nm, speed {report['peak_speed_rad_s']} rad/s")
+    print(f"  margins {report['margins']}")
+
+
+def cmd_hop(args: Any) -> int:
+    """``jimi hop``: hop (or run with --speed) and report."""
+    try:
+        command = HopCommand(speed_mps=args.speed, hop_height_m=args.height)
+    except JimiError as err:
+        raise HopRunError(str(err)) from err
+    if args.transport not in TRANSPORTS:
+        raise HopRunError(f"--transport must be one of {TRANSPORTS}, got {args.transport!r}")
+    every = {1000: 1, 500: 2}.get(args.control_hz)
+    if every is None:
+        raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
+    if args.transport == "udp":
+        from console.hop_udp import run_udp  # the child process only when asked for
+
+        run = run_udp
+    else:
+        run = run_local
+    report = run(args.scenario, args.seconds, command, seed=args.seed, control_every=every)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_hop(report)
+    return 0
+
+
+def cmd_jump(args: Any) -> int:
+    """``jimi jump``: one squat jump and its height."""
+    report = run_jump(args.scenario, seed=args.seed)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(
+            f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
+            f"({'fell' if report['fell'] else 'landed'})"
+        )
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``jimi hop`` and ``jimi jump`` to the CLI."""
+    hop = subparsers.add_parser("hop", help="hop or run with the balance controller")
+    hop.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
+    hop.add_argument("--seconds", type=float, default=10.0)
+    hop.add_argument("--speed", type=float, default=0.0, help="forward speed command [m/s]")
+    hop.add_argument(
+        "--height", type=float, default=HopCommand().hop_height_m, help="hop height [m]"
+    )
+    hop.add_argument(
+        "--transport", default="udp", help="udp (emulator process, real time) or local (fast)"
+    )
+    hop.add_argument("--control-hz", type=int, default=1000, help="controller rate: 1000 or 500")
+    hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
+    hop.add_argument("--json", action="store_true", help="print the report as JSON")
+    hop.set_defaults(run=cmd_hop)
+    jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
+    jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
+    jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument("--json", action="store_true", help="print the report as JSON")
+    jump.set_defaults(run=cmd_jump)
