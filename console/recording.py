@@ -13,6 +13,7 @@ import numpy as np
 
 from backend.observer import ObserverParams, power_terms, smooth_run
 from backend.observer.identify import identify_run
+from backend.observer.smoother import min_samples
 from console.recorder import Recorder, RecordingError, read_recording
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
 from drivers.discovery import discover
@@ -217,9 +218,10 @@ def identify_recording(
                 continue
         segments[-1].append(now)
     # The board's first half second armed (arming, the first commands) is left out; a
-    # segment shorter than the smoother's window and its edges carries nothing.
+    # segment shorter than the smoother's window and its edges carries nothing (and the
+    # smoother refuses it).
     segments[0] = segments[0][round(0.5 / dt) :]
-    usable = [s for s in segments if len(s) * dt > 0.25]
+    usable = [s for s in segments if len(s) >= min_samples()]
     if sum(len(s) for s in usable) * dt < 2.0:
         raise RecordingError(f"{board}: less than 2 s of armed, unbroken frames to identify from")
     belief = params or ObserverParams()

@@ -1,4 +1,4 @@
-"""Record a sine-bouncing bench to an .rrd file, then identify the actuator from it.
+"""Record a chirp-excited bench to an .rrd file, then identify the actuator from it.
 
     python examples/03_record_and_identify.py [OUT.rrd]
 
@@ -22,7 +22,7 @@ def main(argv: list[str]) -> int:
         out = Path(argv[0]) if argv else Path(scratch) / "bench.rrd"
         with EmulatorServer("bench", port=0, flash_dir=Path(scratch)) as server:
             _, host, port = server.endpoints[0]
-            summary = asyncio.run(record([(host, port)], 4.0, "sine", out))
+            summary = asyncio.run(record([(host, port)], 8.0, "chirp", out))
         board = summary["boards"]["Bench"]
         print(f"recorded {board['frames']} frames to {out.name}, {board['lost_frames']} lost")
         result = identify_recording(out)

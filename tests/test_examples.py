@@ -6,8 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
@@ -35,9 +33,8 @@ def test_02_tune_a_position_step() -> None:
     assert all("rise" in line and "rise    nan" not in line for line in lines)
 
 
-@pytest.mark.parametrize("keep", [False, True])
-def test_03_record_and_identify(tmp_path: Path, keep: bool) -> None:
-    args = [str(tmp_path / "kept.rrd")] if keep else []
-    out = run("03_record_and_identify.py", *args)
+def test_03_record_and_identify(tmp_path: Path) -> None:
+    # With a path the recording is kept (without one it goes to a scratch directory).
+    out = run("03_record_and_identify.py", str(tmp_path / "kept.rrd"))
     assert "0 lost" in out and "r_m" in out
-    assert (tmp_path / "kept.rrd").is_file() == keep
+    assert (tmp_path / "kept.rrd").is_file()

@@ -139,7 +139,10 @@ def weighted_least_squares(
         return np.asarray(phi, dtype=np.float64), np.asarray(half, dtype=np.float64)
     blocks = n // block
     if block < 1 or blocks < 3:
-        raise ObserverError(f"block covariance needs at least 3 blocks of {block}, got {n}")
+        raise ObserverError(
+            f"block covariance needs at least 3 blocks of {block} samples, got {n} samples: "
+            "record a longer run"
+        )
     scores = (uq * residual[:, None])[: blocks * block].reshape(blocks, block, k).sum(axis=1)
     # The tail shorter than a block joins the last block.
     scores[-1] += (uq * residual[:, None])[blocks * block :].sum(axis=0)

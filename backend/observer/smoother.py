@@ -99,6 +99,15 @@ def derivative(x: NDArray[np.float64], h: float) -> NDArray[np.float64]:
     return out
 
 
+#: Samples on each side of the smoothed one, by default (the smoother's delay, or window).
+DEFAULT_LAG = 150
+
+
+def min_samples(lag: int = DEFAULT_LAG) -> int:
+    """The shortest run ``smooth`` takes with a kernel of ``lag``: the window and its edges."""
+    return 2 * lag + 9
+
+
 @dataclass(frozen=True, slots=True)
 class Smoothed:
     """One smoothed channel: value, rate and acceleration at every sample."""
@@ -114,8 +123,10 @@ def smooth(
     """Smooth one channel; the first and last ``lag + 4`` samples see the padding."""
     values = np.asarray(y, dtype=np.float64)
     lag = len(kernel) // 2
-    if len(values) < 2 * lag + 9:
-        raise ObserverError(f"need at least {2 * lag + 9} samples to smooth, got {len(values)}")
+    if len(values) < min_samples(lag):
+        raise ObserverError(
+            f"need at least {min_samples(lag)} samples to smooth, got {len(values)}"
+        )
     padded = np.pad(values, lag, mode="edge")
     x = np.convolve(padded, kernel[::-1], mode="valid")
     dx = derivative(x, h)
@@ -128,7 +139,7 @@ def smooth_run(
     params: ObserverParams,
     *,
     bandwidth_hz: float = 10.0,
-    lag: int = 150,
+    lag: int = DEFAULT_LAG,
     ext_time_constant_s: float = 0.2,
     electrical_lead: int = 0,
 ) -> list[Estimate]:
@@ -218,7 +229,7 @@ class FixedLagSmoother:
         dt: float,
         *,
         bandwidth_hz: float = 10.0,
-        lag: int = 150,
+        lag: int = DEFAULT_LAG,
         ext_time_constant_s: float = 0.2,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
