@@ -111,6 +111,13 @@ class PlantSampler:
         self._stop.set()
         self._thread.join(timeout=2)
 
+    def wait_past(self, time_us: float, timeout_s: float = 5.0) -> None:
+        """Sample until the plant has been seen after ``time_us`` (the thread may be late)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.rows or self.rows[-1][0] <= time_us:
+            assert time.monotonic() < deadline, "the plant sampler fell behind"
+            time.sleep(0.01)
+
     def at(self, time_us: float) -> tuple[float, float]:
         """(hip, knee) interpolated at ``time_us`` (the boards' clock is the host's)."""
         rows = np.asarray(self.rows)
@@ -224,9 +231,13 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             assert time.monotonic() < deadline, "the twin never drew a frame"
             time.sleep(0.05)
 
-        # At rest: the drawing is the plant's pose to encoder resolution.
-        state = twin_state(server)
-        knee, hip = plant.joint_angles()
+        # Not armed, the preloaded leg creeps: the drawing is the plant's pose at the drawn
+        # frame's time, to encoder resolution.
+        with PlantSampler(plant) as still:
+            time.sleep(0.1)
+            state = twin_state(server)
+            still.wait_past(state["board_time_us"])
+        hip, knee = still.at(state["board_time_us"])
         drawn = viser_world_points(state["links"], "jimi", foot_m)
         assert drawn == pytest.approx(truth(hip, knee), abs=1e-4)
         ghost = viser_world_points(state["links"], "ghost", foot_m)
@@ -275,7 +286,7 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
                 for _ in range(30):
                     samples.append(twin_state(server))
                     time.sleep(0.04)
-                time.sleep(0.05)
+                sampler.wait_past(max(s["board_time_us"] for s in samples))
         finally:
             op.close()
 
