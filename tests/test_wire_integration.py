@@ -79,9 +79,11 @@ async def test_position_command_moves_the_bench(client: BoardClient) -> None:
         client, lambda t: abs(t.position - target) < 0.05 * COUNTS_PER_RAD * 17
     )
     assert frame.telemetry.mode is InputMode.POSITION
-    # The link follows through the soft spring, held back by the 2 kg pendulum's weight.
-    assert frame.telemetry.twin_pos > start.telemetry.twin_pos + 0.1 * COUNTS_PER_RAD
-    assert frame.telemetry.deflection > 0
+    # The link follows through the soft spring, held back by the 2 kg pendulum's weight (it
+    # lags the rotor, so it is waited for rather than read off the rotor's frame).
+    moved = start.telemetry.twin_pos + 0.1 * COUNTS_PER_RAD
+    followed = await frame_where(client, lambda t: t.twin_pos > moved)
+    assert followed.telemetry.deflection > 0
     last = client.counters().last_command_seq
     await frame_where(client, lambda t: t.last_cmd_seq == last)  # the board applied them all
     await client.stop()
