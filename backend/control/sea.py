@@ -17,8 +17,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from backend.control.errors import ControlError
 from backend.hyposea import HypoSeaParams, spring_stiffness, spring_torque
+from drivers.messages import Command, InputMode
 
 #: Rotor position resolution of the motor board's setpoint.
 RAD_PER_COUNT = 1e-5
@@ -71,32 +75,53 @@ class DeflectionCommand:
 
 def reachable_torque_nm(params: HypoSeaParams) -> float:
     """Largest |torque| the spring can give: peak or mechanical limit, whichever is lower."""
-    peak = spring_peak(params)
-    q_max = min(peak.deflection_rad, params.max_deflection_rad)
-    return spring_torque(q_max, params.spring_k_n_per_m, params.spring_r_m, params.pretension_m)
+    return SpringLimit.of(params).torque_nm
+
+
+@dataclass(frozen=True, slots=True)
+class SpringLimit:
+    """What the spring can give: the deflection and torque the inverse may reach."""
+
+    peak: SpringPeak
+    """Where the curve peaks."""
+    deflection_rad: float
+    """The lower of the peak's deflection and the mechanical limit."""
+    torque_nm: float
+    """tau_e there: the reachable torque."""
+
+    @classmethod
+    def of(cls, params: HypoSeaParams) -> SpringLimit:
+        """The limit of one actuator (a bisection: compute once, reuse every tick)."""
+        peak = spring_peak(params)
+        q_max = min(peak.deflection_rad, params.max_deflection_rad)
+        k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
+        return cls(peak, q_max, spring_torque(q_max, k, r, p))
 
 
 def deflection_for_torque(
-    tau_nm: float, params: HypoSeaParams, *, saturate: bool = False
+    tau_nm: float,
+    params: HypoSeaParams,
+    *,
+    saturate: bool = False,
+    limit: SpringLimit | None = None,
 ) -> DeflectionCommand:
     """Invert tau_e below the peak: safeguarded Newton (bisection fallback) on spring_torque.
 
     Odd in the torque. Refuses (ControlError) beyond the reachable torque, or clamps with
-    ``saturate``.
+    ``saturate``. ``limit`` is ``SpringLimit.of(params)``, passed in by loops that run often.
     """
     if not math.isfinite(tau_nm):
         raise ControlError(f"desired torque must be finite, got {tau_nm!r}")
     k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
-    peak = spring_peak(params)
-    q_max = min(peak.deflection_rad, params.max_deflection_rad)
-    tau_max = spring_torque(q_max, k, r, p)
+    lim = SpringLimit.of(params) if limit is None else limit
+    peak, q_max, tau_max = lim.peak, lim.deflection_rad, lim.torque_nm
     target = abs(tau_nm)
     saturated = False
     if target > tau_max:
         if not saturate:
-            limit = "peak" if q_max == peak.deflection_rad else "deflection limit"
+            where = "peak" if q_max == peak.deflection_rad else "deflection limit"
             raise ControlError(
-                f"torque {tau_nm:.6g} Nm is beyond the spring's {limit}: |tau| <= "
+                f"torque {tau_nm:.6g} Nm is beyond the spring's {where}: |tau| <= "
                 f"{tau_max:.6g} Nm (peak {peak.torque_nm:.6g} Nm at "
                 f"{math.degrees(peak.deflection_rad):.2f} deg)"
             )
@@ -132,12 +157,17 @@ class RotorSetpoint:
 
 
 def rotor_setpoint(
-    tau_nm: float, link_rad: float, params: HypoSeaParams, *, saturate: bool = False
+    tau_nm: float,
+    link_rad: float,
+    params: HypoSeaParams,
+    *,
+    saturate: bool = False,
+    limit: SpringLimit | None = None,
 ) -> RotorSetpoint:
     """Desired joint torque at link angle q_l -> rotor setpoint for the board."""
     if not math.isfinite(link_rad):
         raise ControlError(f"link angle must be finite, got {link_rad!r}")
-    d = deflection_for_torque(tau_nm, params, saturate=saturate)
+    d = deflection_for_torque(tau_nm, params, saturate=saturate, limit=limit)
     q_r = params.gear_ratio * (link_rad + d.deflection_rad)
     return RotorSetpoint(d, q_r, round(q_r / RAD_PER_COUNT))
 
@@ -154,3 +184,51 @@ def leg_rotor_setpoints(
         rotor_setpoint(tau_nm[0], link_rad[0], params, saturate=saturate),
         rotor_setpoint(tau_nm[1], link_rad[1], params, saturate=saturate),
     )
+
+
+class TorqueLoop:
+    """The torque loop of the leg's two HypoSEAs: (hip, knee) torques -> board COMMANDs.
+
+    Each desired joint torque becomes a rotor position setpoint (``rotor_setpoint``) sent in
+    POSITION mode: the board's position loop on the rotor then winds the spring to the
+    deflection that gives the torque. Requests beyond what the spring can give are clamped
+    (a control loop must not stop on one large torque) and counted.
+    """
+
+    __slots__ = ("_limit", "params", "saturations")
+
+    def __init__(self, params: HypoSeaParams) -> None:
+        self.params = params
+        self._limit = SpringLimit.of(params)
+        self.saturations = 0
+        """Requests clamped to the reachable torque so far."""
+
+    @property
+    def reachable_torque_nm(self) -> float:
+        """Largest |torque| either joint can be given."""
+        return self._limit.torque_nm
+
+    def setpoints(
+        self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike
+    ) -> tuple[RotorSetpoint, RotorSetpoint]:
+        """(hip, knee) torques at (hip, knee) link angles -> (hip, knee) rotor setpoints."""
+        tau = np.asarray(tau_nm, dtype=np.float64)
+        q = np.asarray(link_rad, dtype=np.float64)
+        if tau.shape != (2,) or q.shape != (2,):
+            raise ControlError(
+                f"torques and link angles must be (hip, knee), got shapes {tau.shape}, {q.shape}"
+            )
+        out = tuple(
+            rotor_setpoint(
+                float(tau[j]), float(q[j]), self.params, saturate=True, limit=self._limit
+            )
+            for j in range(2)
+        )
+        self.saturations += sum(s.deflection.saturated for s in out)
+        return out[0], out[1]
+
+    def commands(self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike) -> tuple[Command, Command]:
+        """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques."""
+        hip, knee = self.setpoints(tau_nm, link_rad)
+        mode = int(InputMode.POSITION)
+        return Command(mode, hip.counts, 0.0, 0), Command(mode, knee.counts, 0.0, 0)
