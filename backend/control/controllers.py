@@ -1,0 +1,350 @@
+"""The named controllers of ``jimi control``: each law of the library, with its gains and memory,
+behind one call ``torque(reading, task, ref) -> (hip, knee) torques``.
+
+Joint-space laws follow the task's joint reference (inverse kinematics of a foot task),
+Cartesian laws its foot reference (forward kinematics of a joint task). The force laws need
+the plate's force on the foot: they estimate it from the springs' torques
+(``sensing.contact_force_estimate``), as the real leg would, and act at the sole's lowest
+point. Gains are chosen for the stand through the HypoSEA torque loop (about 12 ms of rotor
+lag at the board's default position gain): written once here, with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Final, Protocol
+
+import numpy as np
+
+from backend.control.cartesian import (
+    inverse_jacobian_control,
+    operational_space,
+    operational_space_control,
+    resolved_acceleration,
+    transpose_jacobian_control,
+)
+from backend.control.compliance import (
+    ConstraintFrame,
+    ForceGains,
+    ForceState,
+    HybridGains,
+    Impedance,
+    explicit_force_control,
+    hybrid_control,
+    impedance_control,
+    stiffness_control,
+)
+from backend.control.errors import ControlError
+from backend.control.joint import (
+    PdGains,
+    PdVariant,
+    PidGains,
+    PidState,
+    computed_torque,
+    pd_torque,
+    pid_step,
+)
+from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.sensing import LegReading, contact_force_estimate
+from backend.control.tasks import CONTACT_TASKS, Reference, StandTask, TaskName
+
+#: Joint PD gains of the five study variants and of the PID [Nm/rad, Nm s/rad]: about 15 rad/s
+#: on each joint's own inertia, the stiffest the spring's lag leaves well damped.
+STUDY_KP: Final = (15.0, 5.0)
+STUDY_KV: Final = (1.0, 0.3)
+#: Natural frequency of the model-based servos [rad/s] (computed torque, resolved acceleration,
+#: operational space, the hybrid's position axis).
+SERVO_RAD_S: Final = 30.0
+#: Default prescribed foot stiffness of ``stiffness`` and ``impedance`` [N/m]. Across the
+#: shank the foot weighs only about 55 g (the knee's inertia over l2^2): at 300 N/m that is
+#: 70 rad/s, near what the spring's torque loop follows; 600 N/m already rings and diverges.
+STIFFNESS_N_PER_M: Final = 300.0
+#: The foot mass the stiffness law's damping is critical for [kg].
+STIFFNESS_MASS_KG: Final = 0.3
+#: Task-space PD of the transpose-Jacobian scheme [N/m, N s/m]: as stiff as the stiffness law.
+TRANSPOSE_KP: Final = STIFFNESS_N_PER_M
+TRANSPOSE_KV: Final = 2.0 * math.sqrt(STIFFNESS_N_PER_M * STIFFNESS_MASS_KG)
+#: Joint PD of the inverse-Jacobian scheme: 30 rad/s on the hip, 60 rad/s on the light knee.
+INVERSE_JACOBIAN_KP: Final = (60.0, 15.0)
+INVERSE_JACOBIAN_KV: Final = (2.0, 0.5)
+#: Force loop: 20 rad/s, critically damped, a slow integral (the spring is the lag to respect).
+FORCE_GAINS: Final = ForceGains(kp_per_s2=400.0, ki_per_s3=2000.0, kv_per_s=40.0)
+#: The plate's stiffness as first guessed by the force laws (learnt online) [N/m].
+PLATE_GUESS_N_PER_M: Final = 2e4
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerOptions:
+    """What a user may change about a controller from the command line."""
+
+    model_error: float = 1.0
+    """The model-based laws believe every mass and inertia is this factor of the truth."""
+    integral_gain: float = 0.0
+    """Computed torque: Ki of an integral of the joint error [1/s^3] (0: none)."""
+    stiffness_n_per_m: float = STIFFNESS_N_PER_M
+    """Prescribed foot stiffness of ``stiffness`` and ``impedance``."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.model_error) and self.model_error > 0.0):
+            raise ControlError(f"model_error must be a number > 0, got {self.model_error!r}")
+        if not (math.isfinite(self.integral_gain) and self.integral_gain >= 0.0):
+            raise ControlError(f"integral_gain must be >= 0, got {self.integral_gain!r}")
+        if not (math.isfinite(self.stiffness_n_per_m) and self.stiffness_n_per_m > 0.0):
+            raise ControlError(f"stiffness must be > 0 N/m, got {self.stiffness_n_per_m!r}")
+
+
+class LegController(Protocol):
+    """A control law with its gains and memory."""
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """(hip, knee) joint torques for this tick [Nm]."""
+        ...
+
+
+class PdStudy:
+    """One of the five PD variants of the direct-drive-arm study on the joint reference."""
+
+    def __init__(self, variant: PdVariant, model: StandLeg) -> None:
+        self.variant, self.model = variant, model
+        self.gains = PdGains.make(STUDY_KP, STUDY_KV)
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The variant's law."""
+        joint = task.joint_reference(reading.t_s, ref.foot)
+        return pd_torque(self.variant, self.gains, self.model, joint, reading.q, reading.v)
+
+
+class Pid:
+    """Independent-joint PID (no model at all), with anti-windup at 30 Nm."""
+
+    def __init__(self) -> None:
+        self.gains = PidGains.make(STUDY_KP, (120.0, 36.0), STUDY_KV, 30.0)
+        self.state = PidState.zero()
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """u = Kp e + Ki int e + Kd e_dot."""
+        joint = task.joint_reference(reading.t_s, ref.foot)
+        out = pid_step(
+            self.gains,
+            self.state,
+            joint.position - reading.q,
+            joint.velocity - reading.v,
+            reading.dt_s,
+        )
+        self.state = out.state
+        return out.output
+
+
+class ComputedTorque:
+    """Computed torque on the joint reference, with an optional integral of the error.
+
+    With the integral the servo is qdd_d + Kv e' + Kp e + Ki int e: the model error's
+    steady-state error (eq. 10.25 at rest) is integrated away.
+    """
+
+    def __init__(self, model: StandLeg, integral_gain: float) -> None:
+        self.model = model
+        self.gains = PdGains.critically_damped(SERVO_RAD_S)
+        self.ki = integral_gain
+        self.integral = np.zeros(2)
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """tau = M(q) (qdd_d + Kv e' + Kp e + Ki int e) + C qd + g + F."""
+        joint = task.joint_reference(reading.t_s, ref.foot)
+        if self.ki:
+            self.integral = self.integral + (joint.position - reading.q) * reading.dt_s
+            # The integral enters as an extra acceleration: fold it into the reference's.
+            joint = type(joint)(
+                joint.t_s,
+                joint.position,
+                joint.velocity,
+                frozen(joint.acceleration + self.ki * self.integral),
+            )
+        return computed_torque(self.gains, self.model, joint, reading.q, reading.v)
+
+
+class Cartesian:
+    """A Cartesian law of the foot reference (resolved acceleration, inverse or transpose
+    Jacobian, operational space)."""
+
+    def __init__(self, law: str, model: StandLeg) -> None:
+        self.law, self.model = law, model
+        w = SERVO_RAD_S
+        self.kp, self.kv = w * w, 2.0 * w
+        self.joint = PdGains.make(INVERSE_JACOBIAN_KP, INVERSE_JACOBIAN_KV)
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The chosen law."""
+        m, q, v, foot = self.model, reading.q, reading.v, ref.foot
+        if self.law == "resolved_acceleration":
+            return resolved_acceleration(m, self.kp, self.kv, foot, q, v)
+        if self.law == "operational_space":
+            return operational_space_control(m, self.kp, self.kv, foot, q, v)
+        if self.law == "inverse_jacobian":
+            return inverse_jacobian_control(m, self.joint, foot, q, v)
+        return transpose_jacobian_control(m, TRANSPOSE_KP, TRANSPOSE_KV, foot, q, v)
+
+
+class Stiffness:
+    """Active stiffness about the foot reference: tau = -J^T (K dx + D xd) + g."""
+
+    def __init__(self, model: StandLeg, stiffness: float) -> None:
+        self.model, self.k = model, stiffness
+        self.d = 2.0 * math.sqrt(stiffness * STIFFNESS_MASS_KG)
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The spring law."""
+        return stiffness_control(
+            self.model, self.k, self.d, ref.foot.position, reading.q, reading.v
+        )
+
+
+class ImpedanceLaw:
+    """Impedance control on the estimated contact force: the prescribed stiffness, the foot's
+    own operational-space mass at the start (so that free motion needs no force feedback,
+    which the estimate's lag would destabilize) and critical damping."""
+
+    def __init__(self, model: StandLeg, stiffness: float) -> None:
+        self.model, self.k = model, stiffness
+        self.impedance: Impedance | None = None
+        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The impedance law."""
+        if self.impedance is None:
+            mass = operational_space(self.model, reading.q, np.zeros(2)).mass_matrix
+            w, vec = np.linalg.eigh(mass)
+            root = vec @ np.diag(np.sqrt(w)) @ vec.T  # M_d^(1/2): B_d = 2 sqrt(K) M_d^(1/2)
+            self.impedance = Impedance.make(mass, 2.0 * math.sqrt(self.k) * root, self.k)
+        f = contact_force_estimate(self.model, reading, self.offset)
+        return impedance_control(self.model, self.impedance, ref.foot, f, reading.q, reading.v)
+
+
+class ForceLaw:
+    """Explicit force control (``force``, both axes) or hybrid position/force (``hybrid``:
+    x position, z force) of the foot on the plate, on the estimated contact force."""
+
+    def __init__(self, model: StandLeg, hybrid: bool) -> None:
+        self.model, self.hybrid = model, hybrid
+        self.state = ForceState.start(PLATE_GUESS_N_PER_M)
+        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+        w = SERVO_RAD_S
+        self.gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
+        self.frame = ConstraintFrame.make(0.0, (True, False))
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The force (or hybrid) law."""
+        m, q, v, dt = self.model, reading.q, reading.v, reading.dt_s
+        f = contact_force_estimate(m, reading, self.offset)
+        wanted = (0.0, ref.normal_force_n)
+        if self.hybrid:
+            out = hybrid_control(
+                m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
+                contact_offset_m=self.offset,
+            )  # fmt: skip
+        else:
+            out = explicit_force_control(m, FORCE_GAINS, wanted, f, self.state, q, v, dt)
+        self.state = out.state
+        return out.tau_nm
+
+
+Factory = Callable[[StandLeg, ControllerOptions], LegController]
+_PD_NAMES: Final = {
+    "pd": PdVariant.POSITION,
+    "pd_gravity": PdVariant.POSITION_GRAVITY,
+    "pd_velocity": PdVariant.VELOCITY,
+    "pd_velocity_gravity": PdVariant.VELOCITY_GRAVITY,
+    "pd_full_dynamics": PdVariant.FULL_DYNAMICS,
+}
+#: The five PD variants by their ``jimi compare-pd`` names, plainest first.
+PD_VARIANTS: Final = tuple(_PD_NAMES)
+
+
+def _pd(variant: PdVariant) -> Factory:
+    return lambda model, options: PdStudy(variant, model)
+
+
+def _cartesian(law: str) -> Factory:
+    return lambda model, options: Cartesian(law, model)
+
+
+#: Every controller: name -> (what it is, the tasks it runs, factory of the model and options).
+CONTROLLERS: Final[Mapping[str, tuple[str, frozenset[TaskName], Factory]]] = MappingProxyType(
+    {
+        **{
+            name: (f"PD study variant ({variant.value})", frozenset(), _pd(variant))
+            for name, variant in _PD_NAMES.items()
+        },
+        "pid": ("independent-joint PID with anti-windup", frozenset(), lambda m, o: Pid()),
+        "computed_torque": (
+            "model-based partitioned control (--model-error, --integral-gain)",
+            frozenset(),
+            lambda m, o: ComputedTorque(m, o.integral_gain),
+        ),
+        "resolved_acceleration": (
+            "resolved acceleration control of the foot",
+            frozenset(),
+            _cartesian("resolved_acceleration"),
+        ),
+        "operational_space": (
+            "operational-space (M_x, V_x, G_x) control of the foot",
+            frozenset(),
+            _cartesian("operational_space"),
+        ),
+        "inverse_jacobian": (
+            "inverse-Jacobian scheme",
+            frozenset(),
+            _cartesian("inverse_jacobian"),
+        ),
+        "transpose_jacobian": (
+            "transpose-Jacobian scheme",
+            frozenset(),
+            _cartesian("transpose_jacobian"),
+        ),
+        "stiffness": (
+            "active stiffness -J^T K dx (--stiffness)",
+            frozenset({TaskName.HOLD, TaskName.PUSH}),
+            lambda m, o: Stiffness(m, o.stiffness_n_per_m),
+        ),
+        "impedance": (
+            "impedance control on the estimated contact force (--stiffness)",
+            frozenset({TaskName.HOLD, TaskName.PUSH}),
+            lambda m, o: ImpedanceLaw(m, o.stiffness_n_per_m),
+        ),
+        "force": (
+            "explicit force control of the foot on the plate",
+            frozenset({TaskName.PRESS}),
+            lambda m, o: ForceLaw(m, hybrid=False),
+        ),
+        "hybrid": (
+            "hybrid position (x) / force (z) control with selection matrices",
+            frozenset(CONTACT_TASKS),
+            lambda m, o: ForceLaw(m, hybrid=True),
+        ),
+    }
+)
+#: Tasks of the motion controllers (an empty task set in CONTROLLERS means these).
+MOTION_TASKS: Final = frozenset({TaskName.HOLD, TaskName.LINE, TaskName.SWING})
+
+
+def controller_tasks(name: str) -> frozenset[TaskName]:
+    """The tasks controller ``name`` runs."""
+    return CONTROLLERS[name][1] or MOTION_TASKS
+
+
+def make_controller(
+    name: str, task: TaskName, model: StandLeg, options: ControllerOptions
+) -> LegController:
+    """Controller ``name`` for ``task``; ControlError names what is known or allowed."""
+    if name not in CONTROLLERS:
+        raise ControlError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
+    allowed = controller_tasks(name)
+    if task not in allowed:
+        raise ControlError(
+            f"controller {name!r} does not run task {task.value!r}; its tasks: "
+            f"{sorted(t.value for t in allowed)}"
+        )
+    return CONTROLLERS[name][2](model, options)

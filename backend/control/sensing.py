@@ -1,0 +1,99 @@
+"""What the leg controllers know of the stand: joint state and spring torques from telemetry.
+
+The Knee and Hip boards each report their link encoder (``twin_pos``) and spring deflection;
+the link velocity is the encoder's difference over the boards' own timestamps, low-pass
+filtered (1e-5 rad counts at 1 kHz quantize the raw difference to 0.01 rad/s). The spring
+torque tau_e(q_e) is the torque the actuator really puts on the joint: with the model's
+gravity and velocity terms it gives the force the environment exerts on the foot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from backend.control.compliance import contact_jacobian
+from backend.control.errors import ControlError
+from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.hyposea import HypoSeaParams, spring_torque
+from drivers.messages import Telemetry
+
+#: Cut-off of the link velocity filter [Hz]: well above the leg's motions, below the noise.
+VELOCITY_FILTER_HZ = 150.0
+#: Frames further apart than this [s] restart the velocity estimate (a gap, not a tick).
+MAX_GAP_S = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class LegReading:
+    """The leg's state at one control tick, in (hip, knee) order."""
+
+    t_s: float
+    """Board time since the first frame [s]."""
+    dt_s: float
+    """Time since the previous reading [s]."""
+    q: FloatArray
+    """Link angles [rad]."""
+    v: FloatArray
+    """Link velocities, filtered [rad/s]."""
+    spring_torque_nm: FloatArray
+    """tau_e of each spring: the torque the actuator puts on its joint [Nm]."""
+
+
+class LegSensing:
+    """Turns (hip, knee) telemetry frames into ``LegReading``s (keeps the velocity filter)."""
+
+    __slots__ = ("_first_us", "_last_q", "_last_us", "_nominal_dt", "_params", "_v")
+
+    def __init__(self, params: HypoSeaParams, nominal_dt_s: float = 1e-3) -> None:
+        if not (math.isfinite(nominal_dt_s) and nominal_dt_s > 0.0):
+            raise ControlError(f"nominal_dt_s must be a finite number > 0, got {nominal_dt_s!r}")
+        self._params = params
+        self._nominal_dt = nominal_dt_s
+        self._first_us: int | None = None
+        self._last_us = 0
+        self._last_q = np.zeros(2)
+        self._v = np.zeros(2)
+
+    def read(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> LegReading:
+        """One reading from the latest frame of each board, stamped with the board time."""
+        q = np.array([hip.twin_pos, knee.twin_pos], dtype=np.float64) * 1e-5
+        if self._first_us is None:
+            self._first_us = board_time_us
+            dt = self._nominal_dt
+            self._v = np.zeros(2)
+        else:
+            dt = (board_time_us - self._last_us) * 1e-6
+            if dt <= 0.0:  # the same frame again: nothing new to differentiate
+                dt = self._nominal_dt
+            elif dt > MAX_GAP_S:
+                self._v = np.zeros(2)
+            else:
+                alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
+                self._v = self._v + alpha * ((q - self._last_q) / dt - self._v)
+        self._last_us = board_time_us
+        self._last_q = q
+        p = self._params
+        k, r, pre = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
+        tau = [spring_torque(t.deflection * 1e-5, k, r, pre) for t in (hip, knee)]
+        return LegReading(
+            (board_time_us - self._first_us) * 1e-6, dt, frozen(q), frozen(self._v), frozen(tau)
+        )
+
+
+def contact_force_estimate(
+    leg: StandLeg, reading: LegReading, contact_offset_m: npt.ArrayLike
+) -> FloatArray:
+    """The environment's force on the foot, world (x, z), from the springs' torques.
+
+    Quasi-static: M qdd + C qd + g = tau_e + J_c^T f, with qdd left out (a differentiated
+    velocity is too noisy, and the contact tasks move slowly), so f = J_c^-T (g + C qd - tau_e)
+    with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre.
+    """
+    q, v = reading.q, reading.v
+    rhs = leg.gravity(q) + leg.coriolis_v(q, v) + leg.friction(v) - reading.spring_torque_nm
+    jac = contact_jacobian(leg, q, contact_offset_m)
+    return frozen(np.linalg.solve(jac.T, rhs))
