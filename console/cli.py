@@ -286,11 +286,18 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _bench_control(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.control import run_control_bench
+
+    return run_control_bench(seconds=args.seconds)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
+    "control": _bench_control,
 }
 
 
@@ -350,7 +357,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 # -- parser ---------------------------------------------------------------------------------
 
 # Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("console.control_run", "console.compare_pd")
 
 
 def build_parser() -> argparse.ArgumentParser:
