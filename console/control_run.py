@@ -150,6 +150,7 @@ class _Run:
 
     def __init__(self, loop: StandLoop, instruments: Instruments) -> None:
         self.loop, self.instruments = loop, instruments
+        self.pushing = loop.task.name is TaskName.PUSH
         self.ticks = 0
         self.peak_torque = np.zeros(2)
         self.skipped_frames = 0
@@ -159,7 +160,8 @@ class _Run:
 
     def tick(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> StandTick:
         out = self.loop.step(hip, knee, board_time_us)
-        self.instruments.push(out.reference.push_n)
+        if self.pushing:
+            self.instruments.push(out.reference.push_n)
         self.loop.score.add(out.reading, self.instruments.normal_force_n())
         self.ticks += 1
         self.peak_torque = np.maximum(self.peak_torque, np.abs(out.torque_nm))

@@ -88,6 +88,8 @@ class StandTask:
 
     __slots__ = (
         "_joint",
+        "_joint_memo",
+        "_memo",
         "_q_guess",
         "_stages",
         "duration_s",
@@ -111,6 +113,9 @@ class StandTask:
         self.start: FloatArray = leg.foot(q0)
         """Foot centre at the start, world (x, z)."""
         self._q_guess = q0
+        # The last reference and joint reference: a tick asks for both more than once.
+        self._memo: tuple[float, Reference] | None = None
+        self._joint_memo: tuple[float, TrajectorySample] | None = None
         up = self.start + np.array([0.0, LIFT_M])
         lift = quintic(self.start, up, LIFT_S)
         self._joint: Polynomial | None = None
@@ -149,6 +154,9 @@ class StandTask:
 
     def reference(self, t_s: float) -> Reference:
         """The foot reference, normal force and push at ``t_s``."""
+        memo = self._memo
+        if memo is not None and memo[0] == t_s:
+            return memo[1]
         if self._joint is not None and t_s >= self._joint.t_start_s:
             foot = self._forward(self._joint.sample(t_s))
         else:
@@ -157,14 +165,22 @@ class StandTask:
         push = np.zeros(2)
         if self.name is TaskName.PUSH:
             push = np.array(PUSH_N) * _ramp(t_s, START_S, PUSH_RAMP_S)
-        return Reference(foot, force, frozen(push))
+        ref = Reference(foot, force, frozen(push))
+        self._memo = (t_s, ref)
+        return ref
 
     def joint_reference(self, t_s: float, foot: TrajectorySample) -> TrajectorySample:
-        """The joint reference at ``t_s``: the task's own in joint space, else by IK of ``foot``."""
+        """The joint reference at ``t_s``: the task's own in joint space, else by IK of ``foot``
+        (the foot reference at the same ``t_s``)."""
+        memo = self._joint_memo
+        if memo is not None and memo[0] == t_s:
+            return memo[1]
         if self._joint is not None and t_s >= self._joint.t_start_s:
-            return self._joint.sample(t_s)
-        ref = joint_reference(self.leg, foot, self._q_guess)
-        self._q_guess = ref.position  # the next solve starts here: one or two Newton steps
+            ref = self._joint.sample(t_s)
+        else:
+            ref = joint_reference(self.leg, foot, self._q_guess)
+            self._q_guess = ref.position  # the next solve starts here: one or two Newton steps
+        self._joint_memo = (t_s, ref)
         return ref
 
     def _forward(self, joint: TrajectorySample) -> TrajectorySample:

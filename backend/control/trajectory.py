@@ -18,6 +18,8 @@ import numpy.typing as npt
 from backend.control.errors import ControlError
 
 FloatArray = npt.NDArray[np.float64]
+#: Exponents 0, 1, 2, ... of the polynomial segments (quintics need six).
+_POWERS = np.arange(16, dtype=np.float64)
 
 
 def _frozen(a: npt.ArrayLike) -> FloatArray:
@@ -98,19 +100,17 @@ class Polynomial:
         return self.t0_s + self.duration_s
 
     def sample(self, t_s: float) -> TrajectorySample:
-        """Evaluate by Horner's rule at the clamped local time."""
+        """Evaluate position, velocity and acceleration at the clamped local time."""
         tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
         c = self.coefficients
-        order = c.shape[0] - 1
-        pos = np.zeros(c.shape[1])
-        vel = np.zeros(c.shape[1])
-        acc = np.zeros(c.shape[1])
-        for k in range(order, -1, -1):
-            pos = pos * tau + c[k]
-            if k >= 1:
-                vel = vel * tau + k * c[k]
-            if k >= 2:
-                acc = acc * tau + k * (k - 1) * c[k]
+        n = c.shape[0]
+        # Powers of tau times the derivative factors, one small matrix product each (a
+        # servo loop samples every tick: fewer numpy calls than Horner's rule per power).
+        k = _POWERS[:n]
+        powers = tau**k
+        pos = powers @ c
+        vel = (k[1:] * powers[: n - 1]) @ c[1:] if n > 1 else np.zeros(c.shape[1])
+        acc = (k[2:] * k[1:-1] * powers[: n - 2]) @ c[2:] if n > 2 else np.zeros(c.shape[1])
         return TrajectorySample(t_s, _frozen(pos), _frozen(vel), _frozen(acc))
 
 
