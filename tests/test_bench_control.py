@@ -1,0 +1,31 @@
+"""``jimi bench control``: its JSON keys (a contract for scripts, not timings) and refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from backend.control import ControlError
+from backend.control.controllers import CONTROLLERS
+from console.cli import main
+
+
+def test_control_bench_reports_every_controller(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "control", "--seconds", "0.1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["tick_us"]) == set(CONTROLLERS)
+    for name, stats in result["tick_us"].items():
+        assert set(stats) == {"p50", "p99"}
+        assert 0.0 < stats["p50"] <= stats["p99"], name
+        assert result["cpu_tick_mean_us"][name] > 0.0
+    assert result["target_us"] == 100.0
+    assert result["worst_p50_us"] == max(s["p50"] for s in result["tick_us"].values())
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0, float("nan"), 1e4])
+def test_control_bench_refuses_a_bad_duration(seconds: float) -> None:
+    from bench.control import run_control_bench
+
+    with pytest.raises(ControlError, match="seconds"):
+        run_control_bench(seconds=seconds)

@@ -1,0 +1,132 @@
+"""The control library on the stand: the HypoSEA plant driven by its emulated boards.
+
+Every run goes telemetry -> controller -> torque loop -> POSITION commands to the Knee and
+Hip boards, every datagram encoded and decoded (``console.control_run.run_headless`` on
+simulated time; ``test_control_udp`` runs the same loop over UDP). Each run costs 2-6 s.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.control.controllers import SERVO_RAD_S, ControllerOptions
+from backend.control.stand import sea_leg
+from backend.control.tasks import LINE_M, PRESS_N, StandTask
+from console.cli import main
+from sim.emulator import Emulator
+from sim.params import TrueParams
+
+
+@pytest.mark.parametrize("controller", ["computed_torque", "resolved_acceleration"])
+def test_the_foot_follows_a_10_cm_line_in_1_s_within_5_mm(controller: str) -> None:
+    result = run(controller, "line")
+    assert result["faults"] == {"Knee": 0, "Hip": 0}
+    assert result["saturated_torque_requests"] == 0
+    assert result["peak_error_mm"] < 5.0
+    assert result["rms_error_mm"] < result["peak_error_mm"]
+
+
+def test_the_five_pd_variants_rank_as_the_study_found(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plot = tmp_path / "pd.png"
+    assert main(["compare-pd", "--headless", "--json", "--plot", str(plot)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    names = [row["name"] for row in report["variants"]]
+    assert sorted(names) == sorted(
+        ["pd", "pd_gravity", "pd_velocity", "pd_velocity_gravity", "pd_full_dynamics"]
+    )
+    rms = {row["name"]: row["rms_error_rad"] for row in report["variants"]}
+    # Best first: full-dynamics feedforward; worst: PD on position alone.
+    assert names[0] == "pd_full_dynamics" and names[-1] == "pd"
+    assert rms == dict(sorted(rms.items(), key=lambda item: item[1]))
+    # The velocity reference and the gravity term each help (the study's two steps).
+    assert rms["pd_velocity_gravity"] < min(rms["pd_velocity"], rms["pd_gravity"])
+    assert rms["pd_velocity_gravity"] < rms["pd"] / 5
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_computed_torque_with_a_20_percent_mass_error_keeps_the_predicted_error() -> None:
+    """At rest the closed loop of eq. 10.25 leaves M^ Kp e = g - g^: e = Kp^-1 M^-1 (g - g^).
+
+    The model believes every mass is 1.2 times the truth (M^ = 1.2 M, g^ = 1.2 g); an
+    integral of the joint error removes what is left.
+    """
+    params = TrueParams().hyposea
+    biased = run("computed_torque", "hold", ControllerOptions(model_error=1.2))
+    leg, model = sea_leg(params), sea_leg(params, 1.2)
+    emulator = Emulator("stand")
+    hip, knee = emulator.firmwares[1].telemetry(), emulator.firmwares[0].telemetry()
+    task = StandTask("hold", leg, np.array([hip.twin_pos, knee.twin_pos]) * 1e-5)
+    t_end = task.duration_s
+    q = task.joint_reference(t_end, task.reference(t_end).foot).position
+    predicted = np.linalg.solve(model.mass_matrix(q), leg.gravity(q) - model.gravity(q))
+    predicted /= SERVO_RAD_S**2
+    measured = np.array(biased["final_error_rad"])
+    assert np.abs(predicted).max() > 5e-3  # large enough to tell from the loop's own error
+    np.testing.assert_allclose(measured, predicted, rtol=0.05)
+    exact = run("computed_torque", "hold")
+    assert np.abs(exact["final_error_rad"]).max() < np.abs(predicted).max() / 10
+    integral = run(
+        "computed_torque", "hold", ControllerOptions(model_error=1.2, integral_gain=4000)
+    )
+    assert np.abs(integral["final_error_rad"]).max() < np.abs(predicted).max() / 100
+
+
+@pytest.mark.parametrize("controller", ["force", "hybrid"])
+def test_the_foot_presses_40_n_on_the_plate_within_5_percent(controller: str) -> None:
+    result = run(controller, "press")
+    assert result["peak_force_error_n"] < 0.05 * PRESS_N
+    assert abs(result["mean_force_n"] - PRESS_N) < 0.05 * PRESS_N
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="stick-slip: through the springs' torque lag the foot sticks and jumps while "
+    "sliding (brief lift-offs), at mu 0.3 as at 1.0",
+)
+@pytest.mark.parametrize("friction", [1.0])
+def test_hybrid_scraping_holds_40_n_while_sliding_10_cm(friction: float) -> None:
+    emulator = Emulator("stand")
+    emulator.plant.model.geom_friction[:, 0] = friction
+    result = run("hybrid", "scrape", emulator=emulator)
+    assert result["peak_force_error_n"] < 0.05 * PRESS_N
+    assert result["peak_error_mm"] < 5.0
+
+
+@pytest.mark.parametrize("controller", ["stiffness", "impedance"])
+def test_stiffness_control_holds_the_prescribed_stiffness_within_10_percent(
+    controller: str,
+) -> None:
+    """The plant pushes the lifted foot with (6, 6) N; the foot gives way by K^-1 f."""
+    result = run(controller, "push", ControllerOptions(stiffness_n_per_m=250.0))
+    assert result["prescribed_stiffness_n_per_m"] == 250.0
+    assert all(abs(d) > 10.0 for d in result["displacement_mm"])  # a push the loop must resist
+    assert result["stiffness_error_ratio"] < 0.10
+
+
+def test_the_line_is_really_10_cm_long() -> None:
+    """The task moves the reference 10 cm forward, 4 cm above the plate, in 1 s."""
+    leg = sea_leg(TrueParams().hyposea)
+    q0 = leg.dynamics.home()
+    task = StandTask("line", leg, q0)
+    start, end = task.reference(1.0).foot.position, task.reference(2.0).foot.position
+    np.testing.assert_allclose(end - start, [LINE_M, 0.0], atol=1e-12)
+    np.testing.assert_allclose(start - task.start, [0.0, 0.04], atol=1e-12)
+    np.testing.assert_allclose(task.reference(2.0).foot.velocity, 0.0, atol=1e-12)
+
+
+def run(
+    controller: str,
+    task: str,
+    options: ControllerOptions | None = None,
+    emulator: Emulator | None = None,
+) -> dict[str, object]:
+    """One headless run, through the CLI's own runner."""
+    from console.control_run import run_headless
+
+    return run_headless(controller, task, options, emulator=emulator)
