@@ -323,6 +323,7 @@ async def _udp_loop(
     fresh = asyncio.Event()
     unsubscribe = knee.subscribe(lambda _frame: fresh.set())
     last_seq = None
+    seq0: int | None = None
     try:
         async with asyncio.timeout(UDP_SLACK_S) as deadline:
             while True:
@@ -343,7 +344,13 @@ async def _udp_loop(
                 last_seq = frame.seq
                 applied = frame.telemetry.last_cmd_seq
                 lags.append(len(sent) - bisect.bisect_right(sent, applied))
-                out = run.tick(latest_hip.telemetry, frame.telemetry, frame.board_time_us)
+                if seq0 is None:
+                    seq0 = frame.seq
+                # Time by the board's frames (one every broadcast period of its own control
+                # ticks), not its clock: an emulator that cannot keep real time on a busy
+                # machine still stamps the wall clock, while its physics runs slower.
+                board_us = ((frame.seq - seq0) & 0xFFFFFFFF) * RUN_CONFIG.bcast_period * 500
+                out = run.tick(latest_hip.telemetry, frame.telemetry, board_us)
                 hip.command(InputMode(out.hip.mode), position=out.hip.position)
                 sent.append(knee.command(InputMode(out.knee.mode), position=out.knee.position))
                 if run.loop.sensing_time_s >= run.loop.duration_s:
