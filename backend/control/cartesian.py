@@ -38,15 +38,17 @@ class JacobianInverse:
     """True when damping was needed (the inverse is then not exact)."""
 
 
-def damped_inverse(leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False) -> JacobianInverse:
+def damped_inverse(
+    leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False, jacobian: FloatArray | None = None
+) -> JacobianInverse:
     """Damped least-squares inverse of the foot Jacobian.
 
     The damping ramps from 0 at ``SINGULAR_MANIPULABILITY`` to ``MAX_DAMPING_M2`` at the
     singularity, so the inverse is exact away from it and bounded near it. With ``strict``,
     a near-singular pose raises ControlError instead.
     """
-    jac = leg.jacobian(q)
-    w = leg.manipulability(q)
+    jac = leg.jacobian(q) if jacobian is None else jacobian
+    w = leg.manipulability(q, jac)
     near = w < SINGULAR_MANIPULABILITY
     if near and strict:
         raise ControlError(
@@ -178,7 +180,7 @@ def resolved_acceleration(
     e = foot_ref.position - leg.foot(qa)
     ed = foot_ref.velocity - jac @ va
     xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
-    qdd = damped_inverse(leg, qa).inverse @ (xdd - leg.jdot_v(qa, va))
+    qdd = damped_inverse(leg, qa, jacobian=jac).inverse @ (xdd - leg.jdot_v(qa, va))
     return leg.inverse_dynamics(qa, va, qdd)
 
 
@@ -196,6 +198,10 @@ class OperationalSpace:
     """J used."""
     near_singular: bool
     """Near the straight leg: M_x grows without bound along the leg; refused unless damped."""
+    foot: FloatArray
+    """Foot centre (x, z) at q (the terms were computed there anyway)."""
+    foot_velocity: FloatArray
+    """J qd."""
 
 
 def operational_space(leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike) -> OperationalSpace:
@@ -204,7 +210,7 @@ def operational_space(leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike) -> Oper
     Near the straight leg J^-T is the damped inverse's transpose and the flag is set.
     """
     t = leg.terms(q, v)
-    inv = damped_inverse(leg, q)
+    inv = damped_inverse(leg, q, jacobian=t.jacobian)
     lam_inv = t.jacobian @ np.linalg.solve(t.mass_matrix, t.jacobian.T)
     if inv.near_singular:
         lam_inv = lam_inv + inv.damping_m2 * np.eye(2)
@@ -213,7 +219,13 @@ def operational_space(leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike) -> Oper
     jinv_t = inv.inverse.T
     v_x = jinv_t @ (t.coriolis_v + t.friction) - m_x @ t.jdot_v
     return OperationalSpace(
-        frozen(m_x), frozen(v_x), frozen(jinv_t @ t.gravity), t.jacobian, inv.near_singular
+        frozen(m_x),
+        frozen(v_x),
+        frozen(jinv_t @ t.gravity),
+        t.jacobian,
+        inv.near_singular,
+        t.foot,
+        t.foot_velocity,
     )
 
 
@@ -228,8 +240,8 @@ def operational_space_control(
     """Cartesian model-based control (fig. 10.14): F = M_x (xdd_d + Kv e_dot + Kp e) + V_x
     + G_x, tau = J^T F."""
     ops = operational_space(leg, q, v)
-    e = foot_ref.position - leg.foot(q)
-    ed = foot_ref.velocity - ops.jacobian @ np.asarray(v, dtype=np.float64)
+    e = foot_ref.position - ops.foot
+    ed = foot_ref.velocity - ops.foot_velocity
     xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
     force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity
     return frozen(ops.jacobian.T @ force)

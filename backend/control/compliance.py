@@ -20,17 +20,24 @@ from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.trajectory import TrajectorySample
 
 
-def contact_jacobian(leg: StandLeg, q: npt.ArrayLike, offset_m: npt.ArrayLike) -> FloatArray:
+def contact_jacobian(
+    leg: StandLeg,
+    q: npt.ArrayLike,
+    offset_m: npt.ArrayLike,
+    jacobian: FloatArray | None = None,
+) -> FloatArray:
     """Jacobian of the shank point at ``offset_m`` (world x, z) from the foot centre.
 
     A contact force acts where the sphere touches (``(0, -foot radius)`` on a flat plate),
     not at its centre: a tangential force there also twists the shank, whose angular
-    velocity about +y is qd_hip + qd_knee; v_point = v_centre + w x d.
+    velocity about +y is qd_hip + qd_knee; v_point = v_centre + w x d. ``jacobian``: the
+    foot centre's J(q), if already known.
     """
     d = np.asarray(offset_m, dtype=np.float64)
     if d.shape != (2,) or not np.isfinite(d).all():
         raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")
-    return frozen(leg.jacobian(q) + np.array([[d[1], d[1]], [-d[0], -d[0]]]))
+    jac = leg.jacobian(q) if jacobian is None else jacobian
+    return frozen(jac + np.array([[d[1], d[1]], [-d[0], -d[0]]]))
 
 
 def stiffness_control(
@@ -93,8 +100,8 @@ def impedance_control(
     """
     f = np.asarray(contact_force, dtype=np.float64)
     ops = operational_space(leg, q, v)
-    e = leg.foot(q) - foot_ref.position
-    ed = ops.jacobian @ np.asarray(v, dtype=np.float64) - foot_ref.velocity
+    e = ops.foot - foot_ref.position
+    ed = ops.foot_velocity - foot_ref.velocity
     rhs = f - impedance.damping @ ed - impedance.stiffness @ e
     xdd = foot_ref.acceleration + np.linalg.solve(impedance.mass, rhs)
     force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity - f
@@ -270,8 +277,8 @@ def hybrid_control(
     rot, sel, fsel = frame.rotation, frame.selection, frame.force_selection
     qa, va = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
     ops = operational_space(leg, qa, va)
-    x_c = rot.T @ leg.foot(qa)
-    xd_c = rot.T @ (ops.jacobian @ va)
+    x_c = rot.T @ ops.foot
+    xd_c = rot.T @ ops.foot_velocity
     m_c = rot.T @ ops.mass_matrix @ rot
     # Position law along S.
     e = rot.T @ foot_ref.position - x_c
@@ -296,7 +303,10 @@ def hybrid_control(
     # M_x xdd + V_x + G_x - f would, where it acts: the position loop then sees free space.
     f_cancel = rot @ (-contact_cancel_gain * (sel @ f_c))
     force = rot @ (m_c @ acc + f_force) + ops.velocity_forces + ops.gravity
-    tau = ops.jacobian.T @ force + contact_jacobian(leg, qa, contact_offset_m).T @ f_cancel
+    tau = (
+        ops.jacobian.T @ force
+        + contact_jacobian(leg, qa, contact_offset_m, ops.jacobian).T @ f_cancel
+    )
     return HybridOutput(
         frozen(tau),
         ForceState(frozen(integral), estimates),

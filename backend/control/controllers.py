@@ -97,7 +97,8 @@ class ControllerOptions:
 
 
 class LegController(Protocol):
-    """A control law with its gains and memory."""
+    """A control law with its gains and memory (``joint_space``: it follows the joint
+    reference, so the task plans one)."""
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """(hip, knee) joint torques for this tick [Nm]."""
@@ -106,6 +107,8 @@ class LegController(Protocol):
 
 class PdStudy:
     """One of the five PD variants of the direct-drive-arm study on the joint reference."""
+
+    joint_space = True
 
     def __init__(self, variant: PdVariant, model: StandLeg) -> None:
         self.variant, self.model = variant, model
@@ -119,6 +122,8 @@ class PdStudy:
 
 class Pid:
     """Independent-joint PID (no model at all), with anti-windup at 30 Nm."""
+
+    joint_space = True
 
     def __init__(self) -> None:
         self.gains = PidGains.make(STUDY_KP, (120.0, 36.0), STUDY_KV, 30.0)
@@ -144,6 +149,8 @@ class ComputedTorque:
     With the integral the servo is qdd_d + Kv e' + Kp e + Ki int e: the model error's
     steady-state error (eq. 10.25 at rest) is integrated away.
     """
+
+    joint_space = True
 
     def __init__(self, model: StandLeg, integral_gain: float) -> None:
         self.model = model

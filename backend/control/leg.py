@@ -164,9 +164,12 @@ class StandLeg:
             frozen(jac @ np.asarray(v, dtype=np.float64)),
         )
 
-    def manipulability(self, q: npt.ArrayLike) -> float:
-        """|det J| / (l1 l2) = |sin(knee)|: 1 with the knee at a right angle, 0 leg straight."""
+    def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:
+        """|det J| / (l1 l2) = |sin(knee)|: 1 with the knee at a right angle, 0 leg straight.
+
+        ``jacobian``: J(q) when the caller has it already (saves a pinocchio pass).
+        """
         desc = self.dynamics.description
-        return abs(float(np.linalg.det(self.jacobian(q)))) / (
-            desc.thigh_length_m * desc.shank_length_m
-        )
+        jac = self.jacobian(q) if jacobian is None else jacobian
+        det = jac[0, 0] * jac[1, 1] - jac[0, 1] * jac[1, 0]
+        return abs(float(det)) / (desc.thigh_length_m * desc.shank_length_m)

@@ -104,11 +104,13 @@ def deflection_for_torque(
     *,
     saturate: bool = False,
     limit: SpringLimit | None = None,
+    guess_rad: float | None = None,
 ) -> DeflectionCommand:
     """Invert tau_e below the peak: safeguarded Newton (bisection fallback) on spring_torque.
 
     Odd in the torque. Refuses (ControlError) beyond the reachable torque, or clamps with
-    ``saturate``. ``limit`` is ``SpringLimit.of(params)``, passed in by loops that run often.
+    ``saturate``. ``limit`` is ``SpringLimit.of(params)``, passed in by loops that run often;
+    ``guess_rad`` (the last tick's deflection) starts Newton next to the answer.
     """
     if not math.isfinite(tau_nm):
         raise ControlError(f"desired torque must be finite, got {tau_nm!r}")
@@ -127,7 +129,10 @@ def deflection_for_torque(
             )
         target, saturated = SATURATION_FRACTION * tau_max, True
     lo, hi = 0.0, q_max
-    q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair first guess
+    if guess_rad is not None and math.isfinite(guess_rad) and 0.0 < abs(guess_rad) < q_max:
+        q = abs(guess_rad)
+    else:
+        q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair guess
     for _ in range(100):
         f = spring_torque(q, k, r, p) - target
         if abs(f) <= 1e-12 * max(tau_max, 1.0):
@@ -163,11 +168,12 @@ def rotor_setpoint(
     *,
     saturate: bool = False,
     limit: SpringLimit | None = None,
+    guess_rad: float | None = None,
 ) -> RotorSetpoint:
     """Desired joint torque at link angle q_l -> rotor setpoint for the board."""
     if not math.isfinite(link_rad):
         raise ControlError(f"link angle must be finite, got {link_rad!r}")
-    d = deflection_for_torque(tau_nm, params, saturate=saturate, limit=limit)
+    d = deflection_for_torque(tau_nm, params, saturate=saturate, limit=limit, guess_rad=guess_rad)
     q_r = params.gear_ratio * (link_rad + d.deflection_rad)
     return RotorSetpoint(d, q_r, round(q_r / RAD_PER_COUNT))
 
@@ -195,11 +201,12 @@ class TorqueLoop:
     (a control loop must not stop on one large torque) and counted.
     """
 
-    __slots__ = ("_limit", "params", "saturations")
+    __slots__ = ("_last", "_limit", "params", "saturations")
 
     def __init__(self, params: HypoSeaParams) -> None:
         self.params = params
         self._limit = SpringLimit.of(params)
+        self._last: list[float | None] = [None, None]  # each joint's last deflection
         self.saturations = 0
         """Requests clamped to the reachable torque so far."""
 
@@ -220,10 +227,16 @@ class TorqueLoop:
             )
         out = tuple(
             rotor_setpoint(
-                float(tau[j]), float(q[j]), self.params, saturate=True, limit=self._limit
+                float(tau[j]),
+                float(q[j]),
+                self.params,
+                saturate=True,
+                limit=self._limit,
+                guess_rad=self._last[j],
             )
             for j in range(2)
         )
+        self._last = [s.deflection.deflection_rad for s in out]
         self.saturations += sum(s.deflection.saturated for s in out)
         return out[0], out[1]
 

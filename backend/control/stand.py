@@ -90,6 +90,8 @@ class StandLoop:
         q0 = np.array([hip.twin_pos, knee.twin_pos], dtype=np.float64) * 1e-5
         self.task = StandTask(task, self.leg, q0)
         self.controller = make_controller(controller, self.task.name, self.model, opts)
+        if self.task.scores_joints or getattr(self.controller, "joint_space", False):
+            self.task.plan_joints()
         self.sensing = LegSensing(params)
         self.torque_loop = TorqueLoop(params)
         self.score = TaskScore(self.task)

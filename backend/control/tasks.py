@@ -40,6 +40,8 @@ PRESS_N: Final = 40.0
 #: The push on the foot in the ``push`` task, world (x, z) [N], ramped in over 0.2 s.
 PUSH_N: Final = (6.0, 6.0)
 PUSH_RAMP_S: Final = 0.2
+#: Step of the planned joint conversion of the foot plan [s].
+GRID_S: Final = 1e-3
 #: Time left after the motion for the tail of the error to show [s].
 SETTLE_S: Final = 0.5
 
@@ -87,6 +89,7 @@ class StandTask:
     """One task planned from the leg's start pose; samples references (and joint ones)."""
 
     __slots__ = (
+        "_grid",
         "_joint",
         "_joint_memo",
         "_memo",
@@ -119,6 +122,7 @@ class StandTask:
         up = self.start + np.array([0.0, LIFT_M])
         lift = quintic(self.start, up, LIFT_S)
         self._joint: Polynomial | None = None
+        self._grid: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self.measure_from_s = START_S
         """Errors count from here (the lift or the loading of the plate is over)."""
         stages: list[Polynomial] = [lift]
@@ -169,17 +173,52 @@ class StandTask:
         self._memo = (t_s, ref)
         return ref
 
+    @property
+    def scores_joints(self) -> bool:
+        """The score of this task needs the joint reference (``hold`` and ``swing``)."""
+        return self.name in (TaskName.HOLD, TaskName.SWING)
+
+    def plan_joints(self) -> None:
+        """Convert the foot plan to joints once, on a ``GRID_S`` grid, by inverse kinematics.
+
+        Trajectory generation belongs to the planner, not the servo tick: the joint laws
+        then interpolate the plan (1 ms steps: a position error of acc dt^2 / 8, below
+        1e-7 rad) instead of solving the inverse kinematics every tick.
+        """
+        if self._grid is not None:
+            return
+        count = math.ceil(self.duration_s / GRID_S) + 2
+        pos, vel, acc = np.zeros((count, 2)), np.zeros((count, 2)), np.zeros((count, 2))
+        q_guess = self._q_guess
+        for k in range(count):
+            t = k * GRID_S
+            if self._joint is not None and t >= self._joint.t_start_s:
+                ref = self._joint.sample(t)
+            else:
+                ref = joint_reference(self.leg, self._foot_plan(t), q_guess)
+                q_guess = ref.position  # the next solve starts here: one or two Newton steps
+            pos[k], vel[k], acc[k] = ref.position, ref.velocity, ref.acceleration
+        self._grid = (frozen(pos), frozen(vel), frozen(acc))
+
     def joint_reference(self, t_s: float, foot: TrajectorySample) -> TrajectorySample:
-        """The joint reference at ``t_s``: the task's own in joint space, else by IK of ``foot``
-        (the foot reference at the same ``t_s``)."""
+        """The joint reference at ``t_s``: the task's own in joint space, else the planned
+        conversion of the foot plan (``plan_joints``; ``foot`` is the foot reference at the
+        same time, solved directly when no plan was made)."""
         memo = self._joint_memo
         if memo is not None and memo[0] == t_s:
             return memo[1]
+        grid = self._grid
         if self._joint is not None and t_s >= self._joint.t_start_s:
             ref = self._joint.sample(t_s)
+        elif grid is not None:
+            x = min(max(t_s / GRID_S, 0.0), grid[0].shape[0] - 1.000001)
+            k = int(x)
+            w = x - k
+            pos, vel, acc = (g[k] + w * (g[k + 1] - g[k]) for g in grid)
+            ref = TrajectorySample(t_s, frozen(pos), frozen(vel), frozen(acc))
         else:
             ref = joint_reference(self.leg, foot, self._q_guess)
-            self._q_guess = ref.position  # the next solve starts here: one or two Newton steps
+            self._q_guess = ref.position
         self._joint_memo = (t_s, ref)
         return ref
 
