@@ -36,7 +36,6 @@ from backend.control.controllers import (
 from backend.control.errors import ControlError
 from backend.control.stand import HIP_BOARD, KNEE_BOARD, StandLoop, StandTick
 from backend.control.tasks import TaskName
-from backend.hyposea import HypoSeaParams
 from console.errors import ConsoleError
 from drivers.client import BoardClient, BoardNetwork
 from drivers.errors import DriverError
@@ -252,12 +251,10 @@ def run_headless(
     return run.report("headless", faults, time.perf_counter() - started, keep_series)
 
 
-async def _arm(client: BoardClient) -> Telemetry:
-    client.start()
-    frame = await client.next_frame(timeout_s=2.0)
-    await client.write_config(replace(RUN_CONFIG, desired_position=frame.telemetry.position))
+async def _arm(client: BoardClient, telemetry: Telemetry) -> None:
+    """Config for the run, then MOVE, holding the rotor where it is."""
+    await client.write_config(replace(RUN_CONFIG, desired_position=telemetry.position))
     await client.move()
-    return frame.telemetry
 
 
 async def run_udp_async(
@@ -280,15 +277,24 @@ async def run_udp_async(
         try:
             hip = network.board("127.0.0.1", ports[HIP_BOARD], name=HIP_BOARD)
             knee = network.board("127.0.0.1", ports[KNEE_BOARD], name=KNEE_BOARD)
-            await _arm(hip)
-            await _arm(knee)
+            hip.start()
+            knee.start()
+            first = [(await c.next_frame(timeout_s=2.0)).telemetry for c in (hip, knee)]
+            # Planned before MOVE (the watchdog starts there) and off the event loop, which
+            # keeps reading the boards meanwhile (no backlog of stale frames afterwards).
+            loop = await asyncio.to_thread(
+                StandLoop, controller, task, params, first[0], first[1], options
+            )
+            for client, telemetry in zip((hip, knee), first, strict=True):
+                await _arm(client, telemetry)
             started = time.perf_counter()
             try:
-                result = await _udp_loop(controller, task, options, params, stand, hip, knee)
+                result = await _udp_loop(loop, stand, hip, knee)
             except TimeoutError:
                 raise ControlRunError(
                     f"the run did not finish within {UDP_SLACK_S} times its length: telemetry "
-                    f"came too slowly (Knee frames {knee.counters().frames})"
+                    f"came too slowly or the boards disarmed (Knee frames "
+                    f"{knee.counters().frames}; {_board_states(hip, knee)})"
                 ) from None
             faults = {c.name: c.latest.telemetry.faults if c.latest else -1 for c in (hip, knee)}
             wall = time.perf_counter() - started
@@ -303,14 +309,22 @@ async def run_udp_async(
     return report
 
 
+def _board_states(*clients: BoardClient) -> str:
+    """Each board's armed flag and faults from its latest frame, for error messages."""
+    states = []
+    for client in clients:
+        frame = client.latest
+        if frame is None:
+            states.append(f"{client.name}: no telemetry")
+        else:
+            t = frame.telemetry
+            names = [f.name for f in t.fault_set if f.name] or ["none"]
+            states.append(f"{client.name}: armed {t.armed}, faults {', '.join(names)}")
+    return "; ".join(states)
+
+
 async def _udp_loop(
-    controller: str,
-    task: str,
-    options: ControllerOptions | None,
-    params: HypoSeaParams,
-    instruments: Instruments,
-    hip: BoardClient,
-    knee: BoardClient,
+    loop: StandLoop, instruments: Instruments, hip: BoardClient, knee: BoardClient
 ) -> _Run:
     run: _Run | None = None
     budget = None
@@ -333,8 +347,6 @@ async def _udp_loop(
                 if frame is None or latest_hip is None or not frame.telemetry.armed:
                     continue
                 if run is None:
-                    loop = StandLoop(controller, task, params, latest_hip.telemetry,
-                                     frame.telemetry, options)  # fmt: skip
                     run = _Run(loop, instruments)
                     # A loaded machine runs the emulator slower than real time: allow for it.
                     budget = asyncio.get_running_loop().time() + UDP_SLACK_S * loop.duration_s

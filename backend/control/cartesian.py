@@ -117,10 +117,11 @@ def inverse_jacobian_control(
 
     The velocity loop acts on J^-1 xd_d - qd, so a moving target is followed without lag.
     """
-    inv = damped_inverse(leg, q).inverse
-    dq = inv @ (foot_ref.position - leg.foot(q))
+    t = leg.terms(q, v)
+    inv = damped_inverse(leg, q, jacobian=t.jacobian).inverse
+    dq = inv @ (foot_ref.position - t.foot)
     dqd = inv @ foot_ref.velocity - np.asarray(v, dtype=np.float64)
-    return frozen(joint_gains.kp * dq + joint_gains.kv * dqd + leg.gravity(q))
+    return frozen(joint_gains.kp * dq + joint_gains.kv * dqd + t.gravity)
 
 
 def transpose_jacobian_control(
@@ -137,12 +138,11 @@ def transpose_jacobian_control(
 
     No inverse is needed, so it stays defined at the singularity; g(q) is added when asked.
     """
-    jac = leg.jacobian(q)
-    xd = jac @ np.asarray(v, dtype=np.float64)
-    force = task_gain("kp", kp) @ (foot_ref.position - leg.foot(q))
-    force = force + task_gain("kv", kv) @ (foot_ref.velocity - xd)
-    tau = jac.T @ force
-    return frozen(tau + leg.gravity(q) if gravity else tau)
+    t = leg.terms(q, v)
+    force = task_gain("kp", kp) @ (foot_ref.position - t.foot)
+    force = force + task_gain("kv", kv) @ (foot_ref.velocity - t.foot_velocity)
+    tau = t.jacobian.T @ force
+    return frozen(tau + t.gravity if gravity else tau)
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,14 +174,13 @@ def resolved_acceleration(
 ) -> FloatArray:
     """Resolved acceleration control: qdd = J^-1 (xdd_d + Kv e_dot + Kp e - Jdot qd), then
     computed torque tau = M qdd + C qd + g + F (the model-based part of fig. 5)."""
-    qa = np.asarray(q, dtype=np.float64)
-    va = np.asarray(v, dtype=np.float64)
-    jac = leg.jacobian(qa)
-    e = foot_ref.position - leg.foot(qa)
-    ed = foot_ref.velocity - jac @ va
+    t = leg.terms(q, v)
+    e = foot_ref.position - t.foot
+    ed = foot_ref.velocity - t.foot_velocity
     xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
-    qdd = damped_inverse(leg, qa, jacobian=jac).inverse @ (xdd - leg.jdot_v(qa, va))
-    return leg.inverse_dynamics(qa, va, qdd)
+    qdd = damped_inverse(leg, q, jacobian=t.jacobian).inverse @ (xdd - t.jdot_v)
+    # M qdd + C v + g + F from the same pass (what RNEA with this qdd gives, plus friction).
+    return frozen(t.mass_matrix @ qdd + t.coriolis_v + t.gravity + t.friction)
 
 
 @dataclass(frozen=True, slots=True)

@@ -55,12 +55,13 @@ def stiffness_control(
     The foot then behaves as a spring of stiffness K_p about the target: a steady external
     force f displaces it by K_p^-1 f.
     """
-    jac = leg.jacobian(q)
-    dx = leg.foot(q) - np.asarray(foot_target, dtype=np.float64)
-    xd = jac @ np.asarray(v, dtype=np.float64)
-    force = -task_gain("stiffness", stiffness) @ dx - task_gain("damping", damping) @ xd
-    tau = jac.T @ force
-    return frozen(tau + leg.gravity(q) if gravity else tau)
+    t = leg.terms(q, v)
+    dx = t.foot - np.asarray(foot_target, dtype=np.float64)
+    force = (
+        -task_gain("stiffness", stiffness) @ dx - task_gain("damping", damping) @ t.foot_velocity
+    )
+    tau = t.jacobian.T @ force
+    return frozen(tau + t.gravity if gravity else tau)
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from backend.control.errors import ControlError
 from backend.robot.description import JimiDescription, Link, jimi_description
@@ -26,6 +27,7 @@ from backend.robot.scenario import Mount, Scenario
 FloatArray = npt.NDArray[np.float64]
 #: Rows of the world foot position/Jacobian that span the leg plane: x and z.
 TASK_ROWS = (0, 2)
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def frozen(a: npt.ArrayLike) -> FloatArray:
@@ -83,7 +85,7 @@ class LegTerms:
 class StandLeg:
     """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
 
-    __slots__ = ("_data", "damping", "dynamics")
+    __slots__ = ("_data", "_foot_id", "_zero", "damping", "dynamics")
 
     def __init__(self, dynamics: JimiDynamics) -> None:
         if dynamics.scenario.mount is not Mount.STAND:
@@ -93,6 +95,8 @@ class StandLeg:
             )
         self.dynamics = dynamics
         self._data: Any = dynamics.create_data()
+        self._foot_id: int = dynamics.model.getFrameId("foot")
+        self._zero = np.zeros(dynamics.nv)
         desc = dynamics.description
         self.damping: FloatArray = frozen([desc.hip.damping_nms, desc.knee.damping_nms])
         """b: viscous friction of (hip, knee) [Nm s/rad]."""
@@ -151,17 +155,33 @@ class StandLeg:
         return frozen(self.dynamics.world_Jdot_v_foot(self._data, q, v)[list(TASK_ROWS)])
 
     def terms(self, q: npt.ArrayLike, v: npt.ArrayLike) -> LegTerms:
-        """Everything at one state."""
-        jac = self.jacobian(q)
+        """Everything at one state, in two pinocchio passes (the control tick's path).
+
+        ``computeAllTerms`` gives M (armature included), C v + g, g and the joint Jacobians;
+        a forward pass with qdd = 0 gives the foot's dJ/dt v. The separate queries above
+        would take eight passes and eight state checks.
+        """
+        qa, va = self.dynamics.check_state(q, v)
+        model, data, foot = self.dynamics.model, self._data, self._foot_id
+        pin.computeAllTerms(model, data, qa, va)
+        pin.updateFramePlacements(model, data)
+        rows = list(TASK_ROWS)
+        mass = frozen(data.M)
+        gravity = frozen(data.g)
+        coriolis = frozen(data.nle - data.g)
+        p_foot = frozen(data.oMf[foot].translation[rows])
+        jac = frozen(pin.getFrameJacobian(model, data, foot, _LWA)[rows])
+        pin.forwardKinematics(model, data, qa, va, self._zero)
+        jdot_v = frozen(pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear[rows])
         return LegTerms(
-            self.mass_matrix(q),
-            self.coriolis_v(q, v),
-            self.gravity(q),
-            self.friction(v),
-            self.foot(q),
+            mass,
+            coriolis,
+            gravity,
+            frozen(self.damping * va),
+            p_foot,
             jac,
-            self.jdot_v(q, v),
-            frozen(jac @ np.asarray(v, dtype=np.float64)),
+            jdot_v,
+            frozen(jac @ va),
         )
 
     def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:

@@ -94,6 +94,7 @@ def contact_force_estimate(
     with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre.
     """
     q, v = reading.q, reading.v
-    rhs = leg.gravity(q) + leg.coriolis_v(q, v) + leg.friction(v) - reading.spring_torque_nm
-    jac = contact_jacobian(leg, q, contact_offset_m)
+    t = leg.terms(q, v)
+    rhs = t.gravity + t.coriolis_v + t.friction - reading.spring_torque_nm
+    jac = contact_jacobian(leg, q, contact_offset_m, t.jacobian)
     return frozen(np.linalg.solve(jac.T, rhs))
