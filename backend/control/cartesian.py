@@ -56,7 +56,11 @@ def damped_inverse(
             f"{SINGULAR_MANIPULABILITY}"
         )
     damping = MAX_DAMPING_M2 * (1.0 - w / SINGULAR_MANIPULABILITY) ** 2 if near else 0.0
-    inv = jac.T @ np.linalg.inv(jac @ jac.T + damping * np.eye(2))
+    # A = J J^T + lambda^2 I is 2 x 2: its inverse written out costs a tenth of linalg.inv's.
+    (a, b), (c, d) = (jac @ jac.T).tolist()
+    a, d = a + damping, d + damping
+    det = a * d - b * c
+    inv = jac.T @ np.array([[d, -b], [-c, a]]) / det
     return JacobianInverse(frozen(inv), damping, w, near)
 
 
@@ -97,7 +101,18 @@ def joint_reference(
 
 
 def task_gain(name: str, value: npt.ArrayLike) -> FloatArray:
-    """A 2 x 2 task-space gain (or desired impedance) from a scalar, a diagonal or a matrix."""
+    """A 2 x 2 task-space gain (or desired impedance) from a scalar, a diagonal or a matrix.
+
+    A gain this function made already (read-only, 2 x 2 float64) passes straight through:
+    controllers convert their gains once, not every tick.
+    """
+    if (
+        type(value) is np.ndarray
+        and value.shape == (2, 2)
+        and value.dtype == np.float64
+        and not value.flags.writeable
+    ):
+        return value
     a = np.asarray(value, dtype=np.float64)
     if a.ndim == 0 or a.shape == (2,):
         a = np.diag(np.broadcast_to(a, (2,)))

@@ -24,6 +24,7 @@ from backend.control.cartesian import (
     operational_space,
     operational_space_control,
     resolved_acceleration,
+    task_gain,
     transpose_jacobian_control,
 )
 from backend.control.compliance import (
@@ -180,7 +181,9 @@ class Cartesian:
     def __init__(self, law: str, model: StandLeg) -> None:
         self.law, self.model = law, model
         w = SERVO_RAD_S
-        self.kp, self.kv = w * w, 2.0 * w
+        self.kp, self.kv = task_gain("kp", w * w), task_gain("kv", 2.0 * w)
+        self.transpose_kp = task_gain("kp", TRANSPOSE_KP)
+        self.transpose_kv = task_gain("kv", TRANSPOSE_KV)
         self.joint = PdGains.make(INVERSE_JACOBIAN_KP, INVERSE_JACOBIAN_KV)
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
@@ -192,15 +195,16 @@ class Cartesian:
             return operational_space_control(m, self.kp, self.kv, foot, q, v)
         if self.law == "inverse_jacobian":
             return inverse_jacobian_control(m, self.joint, foot, q, v)
-        return transpose_jacobian_control(m, TRANSPOSE_KP, TRANSPOSE_KV, foot, q, v)
+        return transpose_jacobian_control(m, self.transpose_kp, self.transpose_kv, foot, q, v)
 
 
 class Stiffness:
     """Active stiffness about the foot reference: tau = -J^T (K dx + D xd) + g."""
 
     def __init__(self, model: StandLeg, stiffness: float) -> None:
-        self.model, self.k = model, stiffness
-        self.d = 2.0 * math.sqrt(stiffness * STIFFNESS_MASS_KG)
+        self.model = model
+        self.k = task_gain("stiffness", stiffness)
+        self.d = task_gain("damping", 2.0 * math.sqrt(stiffness * STIFFNESS_MASS_KG))
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The spring law."""
