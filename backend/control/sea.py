@@ -225,20 +225,16 @@ class TorqueLoop:
             raise ControlError(
                 f"torques and link angles must be (hip, knee), got shapes {tau.shape}, {q.shape}"
             )
-        out = tuple(
-            rotor_setpoint(
-                float(tau[j]),
-                float(q[j]),
-                self.params,
-                saturate=True,
-                limit=self._limit,
-                guess_rad=self._last[j],
-            )
-            for j in range(2)
+        lim, last, p = self._limit, self._last, self.params
+        hip = rotor_setpoint(
+            float(tau[0]), float(q[0]), p, saturate=True, limit=lim, guess_rad=last[0]
         )
-        self._last = [s.deflection.deflection_rad for s in out]
-        self.saturations += sum(s.deflection.saturated for s in out)
-        return out[0], out[1]
+        knee = rotor_setpoint(
+            float(tau[1]), float(q[1]), p, saturate=True, limit=lim, guess_rad=last[1]
+        )
+        self._last = [hip.deflection.deflection_rad, knee.deflection.deflection_rad]
+        self.saturations += int(hip.deflection.saturated) + int(knee.deflection.saturated)
+        return hip, knee
 
     def commands(self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike) -> tuple[Command, Command]:
         """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques."""

@@ -122,7 +122,7 @@ class StandTask:
         up = self.start + np.array([0.0, LIFT_M])
         lift = quintic(self.start, up, LIFT_S)
         self._joint: Polynomial | None = None
-        self._grid: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._grid: FloatArray | None = None
         self.measure_from_s = START_S
         """Errors count from here (the lift or the loading of the plate is over)."""
         stages: list[Polynomial] = [lift]
@@ -188,7 +188,7 @@ class StandTask:
         if self._grid is not None:
             return
         count = math.ceil(self.duration_s / GRID_S) + 2
-        pos, vel, acc = np.zeros((count, 2)), np.zeros((count, 2)), np.zeros((count, 2))
+        grid = np.zeros((count, 3, 2))  # per step: position, velocity, acceleration
         q_guess = self._q_guess
         for k in range(count):
             t = k * GRID_S
@@ -197,8 +197,8 @@ class StandTask:
             else:
                 ref = joint_reference(self.leg, self._foot_plan(t), q_guess)
                 q_guess = ref.position  # the next solve starts here: one or two Newton steps
-            pos[k], vel[k], acc[k] = ref.position, ref.velocity, ref.acceleration
-        self._grid = (frozen(pos), frozen(vel), frozen(acc))
+            grid[k] = (ref.position, ref.velocity, ref.acceleration)
+        self._grid = frozen(grid)
 
     def joint_reference(self, t_s: float, foot: TrajectorySample) -> TrajectorySample:
         """The joint reference at ``t_s``: the task's own in joint space, else the planned
@@ -211,11 +211,11 @@ class StandTask:
         if self._joint is not None and t_s >= self._joint.t_start_s:
             ref = self._joint.sample(t_s)
         elif grid is not None:
-            x = min(max(t_s / GRID_S, 0.0), grid[0].shape[0] - 1.000001)
+            x = min(max(t_s / GRID_S, 0.0), grid.shape[0] - 1.000001)
             k = int(x)
-            w = x - k
-            pos, vel, acc = (g[k] + w * (g[k + 1] - g[k]) for g in grid)
-            ref = TrajectorySample(t_s, frozen(pos), frozen(vel), frozen(acc))
+            row = grid[k] + (x - k) * (grid[k + 1] - grid[k])  # (position, velocity, acc.)
+            row.flags.writeable = False
+            ref = TrajectorySample(t_s, row[0], row[1], row[2])
         else:
             ref = joint_reference(self.leg, foot, self._q_guess)
             self._q_guess = ref.position

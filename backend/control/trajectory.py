@@ -18,8 +18,6 @@ import numpy.typing as npt
 from backend.control.errors import ControlError
 
 FloatArray = npt.NDArray[np.float64]
-#: Exponents 0, 1, 2, ... of the polynomial segments (quintics need six).
-_POWERS = np.arange(16, dtype=np.float64)
 
 
 def _frozen(a: npt.ArrayLike) -> FloatArray:
@@ -102,15 +100,19 @@ class Polynomial:
     def sample(self, t_s: float) -> TrajectorySample:
         """Evaluate position, velocity and acceleration at the clamped local time."""
         tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
-        c = self.coefficients
-        n = c.shape[0]
-        # Powers of tau times the derivative factors, one small matrix product each (a
-        # servo loop samples every tick: fewer numpy calls than Horner's rule per power).
-        k = _POWERS[:n]
-        powers = tau**k
-        pos = powers @ c
-        vel = (k[1:] * powers[: n - 1]) @ c[1:] if n > 1 else np.zeros(c.shape[1])
-        acc = (k[2:] * k[1:-1] * powers[: n - 2]) @ c[2:] if n > 2 else np.zeros(c.shape[1])
+        # Horner's rule on Python floats: for a few coefficients of a few axes it is several
+        # times faster than numpy's per-call overhead (a servo loop samples every tick).
+        rows = self.coefficients.tolist()
+        dim = len(rows[0])
+        pos, vel, acc = [0.0] * dim, [0.0] * dim, [0.0] * dim
+        for k in range(len(rows) - 1, -1, -1):
+            row = rows[k]
+            for j in range(dim):
+                pos[j] = pos[j] * tau + row[j]
+                if k >= 1:
+                    vel[j] = vel[j] * tau + k * row[j]
+                if k >= 2:
+                    acc[j] = acc[j] * tau + k * (k - 1) * row[j]
         return TrajectorySample(t_s, _frozen(pos), _frozen(vel), _frozen(acc))
 
 
