@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from backend.control.errors import ControlError
 from backend.control.joint import PdGains
-from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen, inverse2
 from backend.control.trajectory import TrajectorySample
 
 #: Below this manipulability (|sin(knee)|, about 3 degrees from straight) inverses are damped.
@@ -218,17 +218,20 @@ class OperationalSpace:
     """J qd."""
 
 
-def operational_space(leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike) -> OperationalSpace:
+def operational_space(
+    leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike, terms: LegTerms | None = None
+) -> OperationalSpace:
     """M_x, V_x, G_x at (q, v) (notes: M_x = J^-T M J^-1 = (J M^-1 J^T)^-1).
 
     Near the straight leg J^-T is the damped inverse's transpose and the flag is set.
+    ``terms``: ``leg.terms(q, v)`` when the caller has them already.
     """
-    t = leg.terms(q, v)
+    t = leg.terms(q, v) if terms is None else terms
     inv = damped_inverse(leg, q, jacobian=t.jacobian)
-    lam_inv = t.jacobian @ np.linalg.solve(t.mass_matrix, t.jacobian.T)
+    lam_inv = t.jacobian @ inverse2(t.mass_matrix) @ t.jacobian.T
     if inv.near_singular:
         lam_inv = lam_inv + inv.damping_m2 * np.eye(2)
-    m_x = np.linalg.inv(lam_inv)
+    m_x = inverse2(lam_inv)
     m_x = 0.5 * (m_x + m_x.T)  # symmetric by construction; remove round-off asymmetry
     jinv_t = inv.inverse.T
     v_x = jinv_t @ (t.coriolis_v + t.friction) - m_x @ t.jdot_v

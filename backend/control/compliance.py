@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from backend.control.cartesian import operational_space, task_gain
 from backend.control.errors import ControlError
-from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen
 from backend.control.trajectory import TrajectorySample
 
 
@@ -258,6 +258,7 @@ def hybrid_control(
     *,
     contact_cancel_gain: float = 1.0,
     contact_offset_m: npt.ArrayLike = (0.0, 0.0),
+    terms: LegTerms | None = None,
 ) -> HybridOutput:
     """Hybrid position/force control (notes fig. 11.12) in the constraint frame.
 
@@ -269,7 +270,8 @@ def hybrid_control(
     Along the position axes the measured contact force (friction) is cancelled, scaled by
     ``contact_cancel_gain`` (0 turns it off), through the Jacobian of the contact point
     ``contact_offset_m`` from the foot centre (``(0, -foot radius)`` on the plate): the notes'
-    scheme assumes the natural constraint f = 0 there. The cancellation holds for sliding
+    scheme assumes the natural constraint f = 0 there (``terms``: ``leg.terms(q, v)`` if the
+    caller has them). The cancellation holds for sliding
     friction well below the normal force (tested at mu = 0.2 on MuJoCo's plate; at mu >= 0.5
     the foot sticks, slips and lifts off for a step).
     """
@@ -277,7 +279,7 @@ def hybrid_control(
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
     rot, sel, fsel = frame.rotation, frame.selection, frame.force_selection
     qa, va = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    ops = operational_space(leg, qa, va)
+    ops = operational_space(leg, qa, va, terms)
     x_c = rot.T @ ops.foot
     xd_c = rot.T @ ops.foot_velocity
     m_c = rot.T @ ops.mass_matrix @ rot
@@ -324,10 +326,17 @@ def explicit_force_control(
     q: npt.ArrayLike,
     v: npt.ArrayLike,
     dt_s: float,
+    terms: LegTerms | None = None,
 ) -> HybridOutput:
-    """Explicit force control of the whole foot force (both axes force-controlled, S = 0)."""
+    """Explicit force control of the whole foot force (both axes force-controlled, S = 0).
+
+    ``terms``: ``leg.terms(q, v)`` when the caller has them already.
+    """
     zero = np.zeros(2)
     frame = ConstraintFrame.make(0.0, (False, False))
     hybrid = HybridGains(frozen(zero), frozen(zero), gains)
-    ref = TrajectorySample(0.0, leg.foot(q), frozen(zero), frozen(zero))
-    return hybrid_control(leg, hybrid, frame, ref, desired_force, contact_force, state, q, v, dt_s)
+    foot = leg.foot(q) if terms is None else terms.foot
+    ref = TrajectorySample(0.0, foot, frozen(zero), frozen(zero))
+    return hybrid_control(
+        leg, hybrid, frame, ref, desired_force, contact_force, state, q, v, dt_s, terms=terms
+    )

@@ -249,15 +249,18 @@ class ForceLaw:
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The force (or hybrid) law."""
         m, q, v, dt = self.model, reading.q, reading.v, reading.dt_s
-        f = contact_force_estimate(m, reading, self.offset)
+        terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
+        f = contact_force_estimate(m, reading, self.offset, terms)
         wanted = (0.0, ref.normal_force_n)
         if self.hybrid:
             out = hybrid_control(
                 m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-                contact_offset_m=self.offset,
+                contact_offset_m=self.offset, terms=terms,
             )  # fmt: skip
         else:
-            out = explicit_force_control(m, FORCE_GAINS, wanted, f, self.state, q, v, dt)
+            out = explicit_force_control(
+                m, FORCE_GAINS, wanted, f, self.state, q, v, dt, terms=terms
+            )
         self.state = out.state
         return out.tau_nm
 

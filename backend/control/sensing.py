@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from backend.control.compliance import contact_jacobian
 from backend.control.errors import ControlError
-from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen, inverse2
 from backend.hyposea import HypoSeaParams, spring_torque
 from drivers.messages import Telemetry
 
@@ -85,16 +85,20 @@ class LegSensing:
 
 
 def contact_force_estimate(
-    leg: StandLeg, reading: LegReading, contact_offset_m: npt.ArrayLike
+    leg: StandLeg,
+    reading: LegReading,
+    contact_offset_m: npt.ArrayLike,
+    terms: LegTerms | None = None,
 ) -> FloatArray:
     """The environment's force on the foot, world (x, z), from the springs' torques.
 
     Quasi-static: M qdd + C qd + g = tau_e + J_c^T f, with qdd left out (a differentiated
     velocity is too noisy, and the contact tasks move slowly), so f = J_c^-T (g + C qd - tau_e)
-    with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre.
+    with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre
+    (``terms``: ``leg.terms`` at the reading, if the caller has them).
     """
     q, v = reading.q, reading.v
-    t = leg.terms(q, v)
+    t = leg.terms(q, v) if terms is None else terms
     rhs = t.gravity + t.coriolis_v + t.friction - reading.spring_torque_nm
     jac = contact_jacobian(leg, q, contact_offset_m, t.jacobian)
-    return frozen(np.linalg.solve(jac.T, rhs))
+    return frozen(inverse2(jac.T) @ rhs)
