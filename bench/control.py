@@ -20,7 +20,7 @@ import numpy as np
 from backend.control.controllers import CONTROLLERS, controller_tasks
 from backend.control.errors import ControlError
 from backend.control.stand import StandLoop
-from console.control_run import PHYSICS_HZ, RUN_CONFIG
+from console.stand_run import PHYSICS_HZ, RUN_CONFIG
 from drivers.messages import Heartbeat
 from sim.emulator import Emulator, LocalHost
 

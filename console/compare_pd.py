@@ -13,11 +13,8 @@ import json
 from pathlib import Path
 from typing import Any, Final
 
-import numpy as np
-
-from backend.control.controllers import PD_VARIANTS
-from backend.control.tasks import TaskName
-from console.control_run import ControlRunError, run_headless, run_udp
+from backend.control.names import PD_VARIANTS, TaskName
+from console.control_run import ControlRunError
 
 #: Plot size [px] and the colour of each variant's curve.
 PLOT_SIZE: Final = (900, 500)
@@ -26,6 +23,8 @@ COLOURS: Final = ((200, 30, 30), (230, 140, 20), (40, 120, 200), (120, 60, 180),
 
 def compare_pd(*, headless: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run the five variants; returns (JSON report, error series by name for the plot)."""
+    from console.stand_run import run_headless, run_udp
+
     runner = run_headless if headless else run_udp
     rows, series = [], {}
     for name in PD_VARIANTS:
@@ -51,6 +50,8 @@ def compare_pd(*, headless: bool = False) -> tuple[dict[str, Any], dict[str, Any
 
 def write_plot(path: Path, series: dict[str, Any]) -> None:
     """Draw |q_d - q| over time of every variant to a PNG (log scale of the error)."""
+    import numpy as np
+
     try:
         from PIL import Image, ImageDraw
     except ImportError as err:  # Pillow comes with rerun-sdk; say so if it is missing
@@ -65,7 +66,7 @@ def write_plot(path: Path, series: dict[str, Any]) -> None:
     lo = float(np.log10(max(e_all.min(), 1e-6)))
     hi = float(np.log10(max(e_all.max(), 1e-6))) + 1e-9
 
-    def xy(t: np.ndarray, e: np.ndarray) -> list[tuple[float, float]]:
+    def xy(t: Any, e: Any) -> list[tuple[float, float]]:
         x = left + (t - t0) / max(t1 - t0, 1e-9) * (width - left - right)
         y = top + (hi - np.log10(np.maximum(e, 1e-6))) / (hi - lo) * (height - top - bottom)
         return list(zip(x.tolist(), y.tolist(), strict=True))

@@ -37,7 +37,7 @@ def _serve(
     conn: Connection, shared: SynchronizedArray[float], stop: Any, scenario: str, hz: float
 ) -> None:
     """The child: serve the boards, mirror the instruments until ``stop``, report stats."""
-    from console.control_run import StandInstruments, stand_plant
+    from console.stand_run import StandInstruments, stand_plant
     from sim.server import EmulatorServer
 
     try:

@@ -10,10 +10,10 @@ import pytest
 
 from backend.control import ControlError
 from backend.control.controllers import CONTROLLERS, ControllerOptions, make_controller
+from backend.control.names import TaskName
 from backend.control.sea import TorqueLoop, reachable_torque_nm
 from backend.control.sensing import LegReading, LegSensing, contact_force_estimate
 from backend.control.stand import sea_leg
-from backend.control.tasks import TaskName
 from backend.hyposea import HypoSeaParams, spring_torque
 from console.cli import main
 from console.control_run import ControlRunError, check_request

@@ -127,6 +127,6 @@ def run(
     emulator: Emulator | None = None,
 ) -> dict[str, object]:
     """One headless run, through the CLI's own runner."""
-    from console.control_run import run_headless
+    from console.stand_run import run_headless
 
     return run_headless(controller, task, options, emulator=emulator)

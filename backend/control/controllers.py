@@ -49,8 +49,9 @@ from backend.control.joint import (
     pid_step,
 )
 from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.names import CONTROLLER_INFO, PD_VARIANTS, TaskName, controller_tasks
 from backend.control.sensing import LegReading, contact_force_estimate
-from backend.control.tasks import CONTACT_TASKS, Reference, StandTask, TaskName
+from backend.control.tasks import Reference, StandTask
 
 #: Joint PD gains of the five study variants and of the PID [Nm/rad, Nm s/rad]: about 15 rad/s
 #: on each joint's own inertia, the stiffest the spring's lag leaves well damped.
@@ -266,15 +267,7 @@ class ForceLaw:
 
 
 Factory = Callable[[StandLeg, ControllerOptions], LegController]
-_PD_NAMES: Final = {
-    "pd": PdVariant.POSITION,
-    "pd_gravity": PdVariant.POSITION_GRAVITY,
-    "pd_velocity": PdVariant.VELOCITY,
-    "pd_velocity_gravity": PdVariant.VELOCITY_GRAVITY,
-    "pd_full_dynamics": PdVariant.FULL_DYNAMICS,
-}
-#: The five PD variants by their ``jimi compare-pd`` names, plainest first.
-PD_VARIANTS: Final = tuple(_PD_NAMES)
+_PD_LAWS: Final = dict(zip(PD_VARIANTS, PdVariant, strict=True))
 
 
 def _pd(variant: PdVariant) -> Factory:
@@ -285,68 +278,25 @@ def _cartesian(law: str) -> Factory:
     return lambda model, options: Cartesian(law, model)
 
 
+_FACTORIES: Final[dict[str, Factory]] = {
+    **{name: _pd(variant) for name, variant in _PD_LAWS.items()},
+    "pid": lambda m, o: Pid(),
+    "computed_torque": lambda m, o: ComputedTorque(m, o.integral_gain),
+    "resolved_acceleration": _cartesian("resolved_acceleration"),
+    "operational_space": _cartesian("operational_space"),
+    "inverse_jacobian": _cartesian("inverse_jacobian"),
+    "transpose_jacobian": _cartesian("transpose_jacobian"),
+    "stiffness": lambda m, o: Stiffness(m, o.stiffness_n_per_m),
+    "impedance": lambda m, o: ImpedanceLaw(m, o.stiffness_n_per_m),
+    "force": lambda m, o: ForceLaw(m, hybrid=False),
+    "hybrid": lambda m, o: ForceLaw(m, hybrid=True),
+}
+if set(_FACTORIES) != set(CONTROLLER_INFO):  # one list of names, checked at import
+    raise ControlError(f"controller laws {sorted(_FACTORIES)} != names {sorted(CONTROLLER_INFO)}")
 #: Every controller: name -> (what it is, the tasks it runs, factory of the model and options).
 CONTROLLERS: Final[Mapping[str, tuple[str, frozenset[TaskName], Factory]]] = MappingProxyType(
-    {
-        **{
-            name: (f"PD study variant ({variant.value})", frozenset(), _pd(variant))
-            for name, variant in _PD_NAMES.items()
-        },
-        "pid": ("independent-joint PID with anti-windup", frozenset(), lambda m, o: Pid()),
-        "computed_torque": (
-            "model-based partitioned control (--model-error, --integral-gain)",
-            frozenset(),
-            lambda m, o: ComputedTorque(m, o.integral_gain),
-        ),
-        "resolved_acceleration": (
-            "resolved acceleration control of the foot",
-            frozenset(),
-            _cartesian("resolved_acceleration"),
-        ),
-        "operational_space": (
-            "operational-space (M_x, V_x, G_x) control of the foot",
-            frozenset(),
-            _cartesian("operational_space"),
-        ),
-        "inverse_jacobian": (
-            "inverse-Jacobian scheme",
-            frozenset(),
-            _cartesian("inverse_jacobian"),
-        ),
-        "transpose_jacobian": (
-            "transpose-Jacobian scheme",
-            frozenset(),
-            _cartesian("transpose_jacobian"),
-        ),
-        "stiffness": (
-            "active stiffness -J^T K dx (--stiffness)",
-            frozenset({TaskName.HOLD, TaskName.PUSH}),
-            lambda m, o: Stiffness(m, o.stiffness_n_per_m),
-        ),
-        "impedance": (
-            "impedance control on the estimated contact force (--stiffness)",
-            frozenset({TaskName.HOLD, TaskName.PUSH}),
-            lambda m, o: ImpedanceLaw(m, o.stiffness_n_per_m),
-        ),
-        "force": (
-            "explicit force control of the foot on the plate",
-            frozenset({TaskName.PRESS}),
-            lambda m, o: ForceLaw(m, hybrid=False),
-        ),
-        "hybrid": (
-            "hybrid position (x) / force (z) control with selection matrices",
-            frozenset(CONTACT_TASKS),
-            lambda m, o: ForceLaw(m, hybrid=True),
-        ),
-    }
+    {name: (*CONTROLLER_INFO[name], _FACTORIES[name]) for name in CONTROLLER_INFO}
 )
-#: Tasks of the motion controllers (an empty task set in CONTROLLERS means these).
-MOTION_TASKS: Final = frozenset({TaskName.HOLD, TaskName.LINE, TaskName.SWING})
-
-
-def controller_tasks(name: str) -> frozenset[TaskName]:
-    """The tasks controller ``name`` runs."""
-    return CONTROLLERS[name][1] or MOTION_TASKS
 
 
 def make_controller(

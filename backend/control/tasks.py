@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Any, Final
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy.typing as npt
 from backend.control.cartesian import inverse_kinematics, joint_reference
 from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.names import CONTACT_TASKS, TaskName
 from backend.control.sensing import LegReading
 from backend.control.trajectory import Polynomial, TrajectorySample, quintic
 
@@ -44,27 +44,6 @@ PUSH_RAMP_S: Final = 0.2
 GRID_S: Final = 1e-3
 #: Time left after the motion for the tail of the error to show [s].
 SETTLE_S: Final = 0.5
-
-
-class TaskName(StrEnum):
-    """The tasks ``jimi control --task`` knows."""
-
-    HOLD = "hold"
-    """Lift the foot 4 cm and hold it there (position regulation)."""
-    LINE = "line"
-    """Lift, then a 10 cm Cartesian line forward in 1 s (quintic timing)."""
-    SWING = "swing"
-    """Lift, then the PD study's 1.3 s quintic joint motion (hip -0.5 rad, knee +0.6 rad)."""
-    PRESS = "press"
-    """Press the plate with 40 N, the foot kept in place."""
-    SCRAPE = "scrape"
-    """Press with 40 N while sliding 10 cm forward along the plate in 1 s."""
-    PUSH = "push"
-    """Lift, then the plant pushes the foot with (6, 6) N: the foot's stiffness is measured."""
-
-
-#: Tasks with the foot on the plate (the force controllers' tasks).
-CONTACT_TASKS: Final = frozenset({TaskName.PRESS, TaskName.SCRAPE})
 
 
 def _ramp(t_s: float, t0_s: float, duration_s: float) -> float:
