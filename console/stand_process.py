@@ -5,7 +5,7 @@ the controller, and on a busy machine each starves the other (telemetry then arr
 bursts, ten times slower than real time). In its own process it is a separate board on the
 network, as a real stand is. The stand's instruments (the force plate's normal force and the
 pusher of the ``push`` task) are shared through three floats of shared memory, copied every
-half millisecond by a helper thread beside the emulator's loop.
+half millisecond by a second thread beside the emulator's loop.
 """
 
 from __future__ import annotations
