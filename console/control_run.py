@@ -16,7 +16,7 @@ import json
 from dataclasses import replace
 from typing import Any, Final
 
-from backend.control.names import CONTROLLER_INFO, TaskName, controller_tasks
+from backend.control.names import CONTROLLER_INFO, TASK_INFO, TaskName, controller_tasks
 from console.errors import ConsoleError
 
 #: The scenarios the controllers run on.
@@ -59,7 +59,7 @@ def _controllers_help() -> str:
 
 
 def _tasks_help() -> str:
-    return "\n".join(f"  {t.value:8} {(t.__doc__ or '').strip()}" for t in TaskName)
+    return "\n".join(f"  {t.value:8} {TASK_INFO[t]}" for t in TaskName)
 
 
 def cmd_control(args: argparse.Namespace) -> int:

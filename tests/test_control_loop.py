@@ -103,3 +103,4 @@ def test_help_lists_every_controller_and_task(capsys: pytest.CaptureFixture[str]
         assert name in text
     for task in TaskName:
         assert task.value in text
+    assert "10 cm line forward in 1 s" in text  # each task says what it does

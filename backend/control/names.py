@@ -27,6 +27,17 @@ class TaskName(StrEnum):
     """Lift, then the plant pushes the foot with (6, 6) N: the foot's stiffness is measured."""
 
 
+#: What each task does, for help texts (attribute docstrings do not exist at run time).
+TASK_INFO: Final[Mapping[TaskName, str]] = MappingProxyType(
+    {
+        TaskName.HOLD: "lift the foot 4 cm and hold it there",
+        TaskName.LINE: "lift, then a 10 cm line forward in 1 s (quintic timing)",
+        TaskName.SWING: "lift, then the PD study's 1.3 s quintic joint motion",
+        TaskName.PRESS: "press the plate with 40 N, the foot kept in place",
+        TaskName.SCRAPE: "press with 40 N while sliding 10 cm forward along the plate in 1 s",
+        TaskName.PUSH: "lift, then the plant pushes the foot with (6, 6) N: stiffness measured",
+    }
+)
 #: Tasks with the foot on the plate (the force controllers' tasks).
 CONTACT_TASKS: Final = frozenset({TaskName.PRESS, TaskName.SCRAPE})
 #: Tasks of the motion controllers.
