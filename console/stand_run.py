@@ -119,6 +119,8 @@ class _Run:
         self.pushing = loop.task.name is TaskName.PUSH
         self.ticks = 0
         self.peak_torque = np.zeros(2)
+        self.longest_tick_s = 0.0
+        """The longest board time between two ticks."""
         self.skipped_frames = 0
         """Knee frames that arrived while a tick computed (UDP runs: latest wins)."""
         self.command_lags: list[int] = []
@@ -131,6 +133,8 @@ class _Run:
         self.loop.score.add(out.reading, self.instruments.normal_force_n())
         self.ticks += 1
         self.peak_torque = np.maximum(self.peak_torque, np.abs(out.torque_nm))
+        if self.ticks > 1:
+            self.longest_tick_s = max(self.longest_tick_s, out.reading.dt_s)
         return out
 
     def report(
@@ -162,6 +166,12 @@ class _Run:
                 "p99": float(np.percentile(lags, 99)),
                 "max": int(lags.max()),
             }
+            # Board time per tick, and how long a command took to act at the 99th percentile
+            # (its own tick plus the ticks it waited): the loop's delay as the leg saw it.
+            tick_ms = 1000.0 * loop.sensing_time_s / max(self.ticks - 1, 1)
+            out["tick_interval_ms"] = tick_ms
+            out["tick_interval_ms_max"] = 1000.0 * self.longest_tick_s
+            out["command_delay_ms_p99"] = (out["command_lag_ticks"]["p99"] + 1.0) * tick_ms
         if keep_series:
             t, e = loop.score.joint_error_series()
             out["joint_error_series"] = (t.tolist(), e.tolist())

@@ -15,11 +15,12 @@ import pytest
 
 from console.cli import main
 
-#: The figure is asserted when the loop ticked at least every 8 ms of board time on average
-#: and no command waited more than 5 ticks: headless runs held the line within about 1 mm at
-#: either (a tick every 8 ms, or 5 ticks of delay at 1 ms), so slower means a starved machine.
-MAX_TICK_MS = 8.0
-MAX_COMMAND_LAG = 5
+#: The figure is asserted when a command acted within 12 ms of board time (its tick plus the
+#: ticks it waited, 99th percentile) and no two ticks were more than 50 ms apart: headless
+#: runs held the line within 2 mm at 12 ms (2 ticks of wait at a 4 ms tick) and diverged at
+#: 20 ms, and within 2.4 mm across one 50 ms stall (9.7 mm across 100 ms).
+MAX_COMMAND_DELAY_MS = 12.0
+MAX_TICK_GAP_MS = 50.0
 
 
 def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str]) -> None:
@@ -33,10 +34,11 @@ def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str
     lag = result["command_lag_ticks"]
     assert lag["max"] < 50  # commands reach the boards and are applied
     assert {"rms_error_mm", "peak_error_mm"} <= result.keys()
-    per_tick_ms = result["seconds"] * 1000.0 / result["ticks"]
-    if per_tick_ms > MAX_TICK_MS or lag["p99"] > MAX_COMMAND_LAG:
+    delay_ms, gap_ms = result["command_delay_ms_p99"], result["tick_interval_ms_max"]
+    if delay_ms > MAX_COMMAND_DELAY_MS or gap_ms > MAX_TICK_GAP_MS:
         pytest.skip(
-            f"not real time on this machine: a tick every {per_tick_ms:.1f} ms of board time, "
-            f"command lag p99 {lag['p99']} ticks; peak error {result['peak_error_mm']:.1f} mm"
+            f"not real time on this machine: commands acted after {delay_ms:.1f} ms, ticks "
+            f"up to {gap_ms:.0f} ms apart (every {result['tick_interval_ms']:.1f} ms of board "
+            f"time on average); peak error {result['peak_error_mm']:.1f} mm"
         )
     assert result["peak_error_mm"] < 5.0
