@@ -297,12 +297,19 @@ def _bench_console(args: argparse.Namespace) -> dict[str, Any]:
     return run_console_bench(seconds=args.seconds, host=args.host)
 
 
+def _bench_control(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.control import run_control_bench
+
+    return run_control_bench(seconds=args.seconds)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
     "console": _bench_console,
+    "control": _bench_control,
 }
 
 
@@ -369,7 +376,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 # -- parser ---------------------------------------------------------------------------------
 
 # Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ("console.hop_run",)
+COMMAND_MODULES: tuple[str, ...] = ("console.hop_run", "console.control_run", "console.compare_pd")
 
 
 _STAND_HEIGHT_HELP = "--scenario stand: hip height of the clamp [m] (default: knee at 1.4 rad)"

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from backend.control.errors import ControlError
 from backend.control.joint import PdGains
-from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen, inverse2
 from backend.control.trajectory import TrajectorySample
 
 #: Below this manipulability (|sin(knee)|, about 3 degrees from straight) inverses are damped.
@@ -38,15 +38,17 @@ class JacobianInverse:
     """True when damping was needed (the inverse is then not exact)."""
 
 
-def damped_inverse(leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False) -> JacobianInverse:
+def damped_inverse(
+    leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False, jacobian: FloatArray | None = None
+) -> JacobianInverse:
     """Damped least-squares inverse of the foot Jacobian.
 
     The damping ramps from 0 at ``SINGULAR_MANIPULABILITY`` to ``MAX_DAMPING_M2`` at the
     singularity, so the inverse is exact away from it and bounded near it. With ``strict``,
     a near-singular pose raises ControlError instead.
     """
-    jac = leg.jacobian(q)
-    w = leg.manipulability(q)
+    jac = leg.jacobian(q) if jacobian is None else jacobian
+    w = leg.manipulability(q, jac)
     near = w < SINGULAR_MANIPULABILITY
     if near and strict:
         raise ControlError(
@@ -54,7 +56,11 @@ def damped_inverse(leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False) -> 
             f"{SINGULAR_MANIPULABILITY}"
         )
     damping = MAX_DAMPING_M2 * (1.0 - w / SINGULAR_MANIPULABILITY) ** 2 if near else 0.0
-    inv = jac.T @ np.linalg.inv(jac @ jac.T + damping * np.eye(2))
+    # A = J J^T + lambda^2 I is 2 x 2: its inverse written out costs a tenth of linalg.inv's.
+    (a, b), (c, d) = (jac @ jac.T).tolist()
+    a, d = a + damping, d + damping
+    det = a * d - b * c
+    inv = jac.T @ np.array([[d, -b], [-c, a]]) / det
     return JacobianInverse(frozen(inv), damping, w, near)
 
 
@@ -95,7 +101,18 @@ def joint_reference(
 
 
 def task_gain(name: str, value: npt.ArrayLike) -> FloatArray:
-    """A 2 x 2 task-space gain (or desired impedance) from a scalar, a diagonal or a matrix."""
+    """A 2 x 2 task-space gain (or desired impedance) from a scalar, a diagonal or a matrix.
+
+    A gain this function made already (read-only, 2 x 2 float64) passes straight through:
+    controllers convert their gains once, not every tick.
+    """
+    if (
+        type(value) is np.ndarray
+        and value.shape == (2, 2)
+        and value.dtype == np.float64
+        and not value.flags.writeable
+    ):
+        return value
     a = np.asarray(value, dtype=np.float64)
     if a.ndim == 0 or a.shape == (2,):
         a = np.diag(np.broadcast_to(a, (2,)))
@@ -115,10 +132,11 @@ def inverse_jacobian_control(
 
     The velocity loop acts on J^-1 xd_d - qd, so a moving target is followed without lag.
     """
-    inv = damped_inverse(leg, q).inverse
-    dq = inv @ (foot_ref.position - leg.foot(q))
+    t = leg.terms(q, v)
+    inv = damped_inverse(leg, q, jacobian=t.jacobian).inverse
+    dq = inv @ (foot_ref.position - t.foot)
     dqd = inv @ foot_ref.velocity - np.asarray(v, dtype=np.float64)
-    return frozen(joint_gains.kp * dq + joint_gains.kv * dqd + leg.gravity(q))
+    return frozen(joint_gains.kp * dq + joint_gains.kv * dqd + t.gravity)
 
 
 def transpose_jacobian_control(
@@ -135,12 +153,11 @@ def transpose_jacobian_control(
 
     No inverse is needed, so it stays defined at the singularity; g(q) is added when asked.
     """
-    jac = leg.jacobian(q)
-    xd = jac @ np.asarray(v, dtype=np.float64)
-    force = task_gain("kp", kp) @ (foot_ref.position - leg.foot(q))
-    force = force + task_gain("kv", kv) @ (foot_ref.velocity - xd)
-    tau = jac.T @ force
-    return frozen(tau + leg.gravity(q) if gravity else tau)
+    t = leg.terms(q, v)
+    force = task_gain("kp", kp) @ (foot_ref.position - t.foot)
+    force = force + task_gain("kv", kv) @ (foot_ref.velocity - t.foot_velocity)
+    tau = t.jacobian.T @ force
+    return frozen(tau + t.gravity if gravity else tau)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,14 +189,13 @@ def resolved_acceleration(
 ) -> FloatArray:
     """Resolved acceleration control: qdd = J^-1 (xdd_d + Kv e_dot + Kp e - Jdot qd), then
     computed torque tau = M qdd + C qd + g + F (the model-based part of fig. 5)."""
-    qa = np.asarray(q, dtype=np.float64)
-    va = np.asarray(v, dtype=np.float64)
-    jac = leg.jacobian(qa)
-    e = foot_ref.position - leg.foot(qa)
-    ed = foot_ref.velocity - jac @ va
+    t = leg.terms(q, v)
+    e = foot_ref.position - t.foot
+    ed = foot_ref.velocity - t.foot_velocity
     xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
-    qdd = damped_inverse(leg, qa).inverse @ (xdd - leg.jdot_v(qa, va))
-    return leg.inverse_dynamics(qa, va, qdd)
+    qdd = damped_inverse(leg, q, jacobian=t.jacobian).inverse @ (xdd - t.jdot_v)
+    # M qdd + C v + g + F from the same pass (what RNEA with this qdd gives, plus friction).
+    return frozen(t.mass_matrix @ qdd + t.coriolis_v + t.gravity + t.friction)
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,24 +212,37 @@ class OperationalSpace:
     """J used."""
     near_singular: bool
     """Near the straight leg: M_x grows without bound along the leg; refused unless damped."""
+    foot: FloatArray
+    """Foot centre (x, z) at q (the terms were computed there anyway)."""
+    foot_velocity: FloatArray
+    """J qd."""
 
 
-def operational_space(leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike) -> OperationalSpace:
+def operational_space(
+    leg: StandLeg, q: npt.ArrayLike, v: npt.ArrayLike, terms: LegTerms | None = None
+) -> OperationalSpace:
     """M_x, V_x, G_x at (q, v) (notes: M_x = J^-T M J^-1 = (J M^-1 J^T)^-1).
 
     Near the straight leg J^-T is the damped inverse's transpose and the flag is set.
+    ``terms``: ``leg.terms(q, v)`` when the caller has them already.
     """
-    t = leg.terms(q, v)
-    inv = damped_inverse(leg, q)
-    lam_inv = t.jacobian @ np.linalg.solve(t.mass_matrix, t.jacobian.T)
+    t = leg.terms(q, v) if terms is None else terms
+    inv = damped_inverse(leg, q, jacobian=t.jacobian)
+    lam_inv = t.jacobian @ inverse2(t.mass_matrix) @ t.jacobian.T
     if inv.near_singular:
         lam_inv = lam_inv + inv.damping_m2 * np.eye(2)
-    m_x = np.linalg.inv(lam_inv)
+    m_x = inverse2(lam_inv)
     m_x = 0.5 * (m_x + m_x.T)  # symmetric by construction; remove round-off asymmetry
     jinv_t = inv.inverse.T
     v_x = jinv_t @ (t.coriolis_v + t.friction) - m_x @ t.jdot_v
     return OperationalSpace(
-        frozen(m_x), frozen(v_x), frozen(jinv_t @ t.gravity), t.jacobian, inv.near_singular
+        frozen(m_x),
+        frozen(v_x),
+        frozen(jinv_t @ t.gravity),
+        t.jacobian,
+        inv.near_singular,
+        t.foot,
+        t.foot_velocity,
     )
 
 
@@ -228,8 +257,8 @@ def operational_space_control(
     """Cartesian model-based control (fig. 10.14): F = M_x (xdd_d + Kv e_dot + Kp e) + V_x
     + G_x, tau = J^T F."""
     ops = operational_space(leg, q, v)
-    e = foot_ref.position - leg.foot(q)
-    ed = foot_ref.velocity - ops.jacobian @ np.asarray(v, dtype=np.float64)
+    e = foot_ref.position - ops.foot
+    ed = foot_ref.velocity - ops.foot_velocity
     xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
     force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity
     return frozen(ops.jacobian.T @ force)

@@ -16,21 +16,28 @@ import numpy.typing as npt
 
 from backend.control.cartesian import operational_space, task_gain
 from backend.control.errors import ControlError
-from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen
 from backend.control.trajectory import TrajectorySample
 
 
-def contact_jacobian(leg: StandLeg, q: npt.ArrayLike, offset_m: npt.ArrayLike) -> FloatArray:
+def contact_jacobian(
+    leg: StandLeg,
+    q: npt.ArrayLike,
+    offset_m: npt.ArrayLike,
+    jacobian: FloatArray | None = None,
+) -> FloatArray:
     """Jacobian of the shank point at ``offset_m`` (world x, z) from the foot centre.
 
     A contact force acts where the sphere touches (``(0, -foot radius)`` on a flat plate),
     not at its centre: a tangential force there also twists the shank, whose angular
-    velocity about +y is qd_hip + qd_knee; v_point = v_centre + w x d.
+    velocity about +y is qd_hip + qd_knee; v_point = v_centre + w x d. ``jacobian``: the
+    foot centre's J(q), if already known.
     """
     d = np.asarray(offset_m, dtype=np.float64)
     if d.shape != (2,) or not np.isfinite(d).all():
         raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")
-    return frozen(leg.jacobian(q) + np.array([[d[1], d[1]], [-d[0], -d[0]]]))
+    jac = leg.jacobian(q) if jacobian is None else jacobian
+    return frozen(jac + np.array([[d[1], d[1]], [-d[0], -d[0]]]))
 
 
 def stiffness_control(
@@ -48,12 +55,13 @@ def stiffness_control(
     The foot then behaves as a spring of stiffness K_p about the target: a steady external
     force f displaces it by K_p^-1 f.
     """
-    jac = leg.jacobian(q)
-    dx = leg.foot(q) - np.asarray(foot_target, dtype=np.float64)
-    xd = jac @ np.asarray(v, dtype=np.float64)
-    force = -task_gain("stiffness", stiffness) @ dx - task_gain("damping", damping) @ xd
-    tau = jac.T @ force
-    return frozen(tau + leg.gravity(q) if gravity else tau)
+    t = leg.terms(q, v)
+    dx = t.foot - np.asarray(foot_target, dtype=np.float64)
+    force = (
+        -task_gain("stiffness", stiffness) @ dx - task_gain("damping", damping) @ t.foot_velocity
+    )
+    tau = t.jacobian.T @ force
+    return frozen(tau + t.gravity if gravity else tau)
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,8 +101,8 @@ def impedance_control(
     """
     f = np.asarray(contact_force, dtype=np.float64)
     ops = operational_space(leg, q, v)
-    e = leg.foot(q) - foot_ref.position
-    ed = ops.jacobian @ np.asarray(v, dtype=np.float64) - foot_ref.velocity
+    e = ops.foot - foot_ref.position
+    ed = ops.foot_velocity - foot_ref.velocity
     rhs = f - impedance.damping @ ed - impedance.stiffness @ e
     xdd = foot_ref.acceleration + np.linalg.solve(impedance.mass, rhs)
     force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity - f
@@ -250,6 +258,7 @@ def hybrid_control(
     *,
     contact_cancel_gain: float = 1.0,
     contact_offset_m: npt.ArrayLike = (0.0, 0.0),
+    terms: LegTerms | None = None,
 ) -> HybridOutput:
     """Hybrid position/force control (notes fig. 11.12) in the constraint frame.
 
@@ -261,7 +270,8 @@ def hybrid_control(
     Along the position axes the measured contact force (friction) is cancelled, scaled by
     ``contact_cancel_gain`` (0 turns it off), through the Jacobian of the contact point
     ``contact_offset_m`` from the foot centre (``(0, -foot radius)`` on the plate): the notes'
-    scheme assumes the natural constraint f = 0 there. The cancellation holds for sliding
+    scheme assumes the natural constraint f = 0 there (``terms``: ``leg.terms(q, v)`` if the
+    caller has them). The cancellation holds for sliding
     friction well below the normal force (tested at mu = 0.2 on MuJoCo's plate; at mu >= 0.5
     the foot sticks, slips and lifts off for a step).
     """
@@ -269,9 +279,9 @@ def hybrid_control(
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
     rot, sel, fsel = frame.rotation, frame.selection, frame.force_selection
     qa, va = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    ops = operational_space(leg, qa, va)
-    x_c = rot.T @ leg.foot(qa)
-    xd_c = rot.T @ (ops.jacobian @ va)
+    ops = operational_space(leg, qa, va, terms)
+    x_c = rot.T @ ops.foot
+    xd_c = rot.T @ ops.foot_velocity
     m_c = rot.T @ ops.mass_matrix @ rot
     # Position law along S.
     e = rot.T @ foot_ref.position - x_c
@@ -296,7 +306,10 @@ def hybrid_control(
     # M_x xdd + V_x + G_x - f would, where it acts: the position loop then sees free space.
     f_cancel = rot @ (-contact_cancel_gain * (sel @ f_c))
     force = rot @ (m_c @ acc + f_force) + ops.velocity_forces + ops.gravity
-    tau = ops.jacobian.T @ force + contact_jacobian(leg, qa, contact_offset_m).T @ f_cancel
+    tau = (
+        ops.jacobian.T @ force
+        + contact_jacobian(leg, qa, contact_offset_m, ops.jacobian).T @ f_cancel
+    )
     return HybridOutput(
         frozen(tau),
         ForceState(frozen(integral), estimates),
@@ -313,10 +326,17 @@ def explicit_force_control(
     q: npt.ArrayLike,
     v: npt.ArrayLike,
     dt_s: float,
+    terms: LegTerms | None = None,
 ) -> HybridOutput:
-    """Explicit force control of the whole foot force (both axes force-controlled, S = 0)."""
+    """Explicit force control of the whole foot force (both axes force-controlled, S = 0).
+
+    ``terms``: ``leg.terms(q, v)`` when the caller has them already.
+    """
     zero = np.zeros(2)
     frame = ConstraintFrame.make(0.0, (False, False))
     hybrid = HybridGains(frozen(zero), frozen(zero), gains)
-    ref = TrajectorySample(0.0, leg.foot(q), frozen(zero), frozen(zero))
-    return hybrid_control(leg, hybrid, frame, ref, desired_force, contact_force, state, q, v, dt_s)
+    foot = leg.foot(q) if terms is None else terms.foot
+    ref = TrajectorySample(0.0, foot, frozen(zero), frozen(zero))
+    return hybrid_control(
+        leg, hybrid, frame, ref, desired_force, contact_force, state, q, v, dt_s, terms=terms
+    )

@@ -98,19 +98,21 @@ class Polynomial:
         return self.t0_s + self.duration_s
 
     def sample(self, t_s: float) -> TrajectorySample:
-        """Evaluate by Horner's rule at the clamped local time."""
+        """Evaluate position, velocity and acceleration at the clamped local time."""
         tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
-        c = self.coefficients
-        order = c.shape[0] - 1
-        pos = np.zeros(c.shape[1])
-        vel = np.zeros(c.shape[1])
-        acc = np.zeros(c.shape[1])
-        for k in range(order, -1, -1):
-            pos = pos * tau + c[k]
-            if k >= 1:
-                vel = vel * tau + k * c[k]
-            if k >= 2:
-                acc = acc * tau + k * (k - 1) * c[k]
+        # Horner's rule on Python floats: for a few coefficients of a few axes it is several
+        # times faster than numpy's per-call overhead (a servo loop samples every tick).
+        rows = self.coefficients.tolist()
+        dim = len(rows[0])
+        pos, vel, acc = [0.0] * dim, [0.0] * dim, [0.0] * dim
+        for k in range(len(rows) - 1, -1, -1):
+            row = rows[k]
+            for j in range(dim):
+                pos[j] = pos[j] * tau + row[j]
+                if k >= 1:
+                    vel[j] = vel[j] * tau + k * row[j]
+                if k >= 2:
+                    acc[j] = acc[j] * tau + k * (k - 1) * row[j]
         return TrajectorySample(t_s, _frozen(pos), _frozen(vel), _frozen(acc))
 
 
