@@ -31,6 +31,8 @@ class BoardEndpoint:
 
     host: str
     port: int
+    stop_port: int | None = None
+    """The board's STOP-only port, when it has one (STOP is sent there first)."""
 
 
 class BoardHub:
@@ -57,7 +59,9 @@ class BoardHub:
         candidates = [(e.host, e.port) for e in self._endpoints]
         found = {(b.host, b.port) for b in await discover(self._network, candidates, retries=2)}
         for endpoint in self._endpoints:
-            client = self._network.board(endpoint.host, endpoint.port, options=self._options)
+            client = self._network.board(
+                endpoint.host, endpoint.port, options=self._options, stop_port=endpoint.stop_port
+            )
             online = (client.address[0], endpoint.port) in found
             name = client.name if online else f"{endpoint.host}:{endpoint.port}"
             # Two boards may share a name (two benches called "Bench"): keep names unique.

@@ -77,8 +77,10 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             link = LossyLink(link_spec, fronts, host=args.host, port=args.port)
             stack.enter_context(link)
             fronts = link.endpoints
-        for (name, _, board_port), (host, port) in zip(boards, fronts, strict=True):
+        stops = server.stop_endpoints
+        for (name, _, board_port), (host, port), stop in zip(boards, fronts, stops, strict=True):
             record: dict[str, Any] = {"board": name, "host": host, "port": port}
+            record["stop_port"] = stop[2]
             if link_spec is not None:
                 record["link"] = args.link
                 record["board_port"] = board_port
@@ -287,10 +289,17 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
+def _bench_stop(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.stop import run_stop_bench
+
+    return run_stop_bench(boards=args.boards, trials=args.trials, rate_hz=args.rate, host=args.host)
+
+
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
     "flow": _bench_flow,
     "sim": _bench_sim,
+    "stop": _bench_stop,
 }
 
 
@@ -328,7 +337,12 @@ def cmd_console(args: argparse.Namespace) -> int:
                 flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
             )
             stack.enter_context(emulator)
-            endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
+            endpoints = tuple(
+                BoardEndpoint(host, port, stop[2])
+                for (_, host, port), stop in zip(
+                    emulator.endpoints, emulator.stop_endpoints, strict=True
+                )
+            )
             description = f"emulator: {args.scenario}"
             truth = emulator_truth(emulator)
         settings = ConsoleSettings(
@@ -425,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
     bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
+    bench.add_argument("--trials", type=int, default=100, help="stop: trials to time")
     bench.set_defaults(run=cmd_bench)
 
     console = sub.add_parser("console", help="serve the web console (default: on the emulator)")

@@ -177,16 +177,30 @@ class BoardNetwork:
             self._datagram(data, addr)
 
     def board(
-        self, host: str, port: int, *, name: str | None = None, options: ClientOptions | None = None
+        self,
+        host: str,
+        port: int,
+        *,
+        name: str | None = None,
+        options: ClientOptions | None = None,
+        stop_port: int | None = None,
     ) -> BoardClient:
-        """The client of the board at host:port (made on first use)."""
-        if not 0 < port < 65536:
-            raise DriverError(f"board port must be in 1..65535, got {port}")
+        """The client of the board at host:port (made on first use).
+
+        ``stop_port``: the board's STOP-only port, if it has one; STOP goes there first.
+        """
+        for what, value in (("board port", port), ("STOP port", stop_port)):
+            if value is not None and not 0 < value < 65536:
+                raise DriverError(f"{what} must be in 1..65535, got {value}")
         addr = (resolve_host(host), port)
         client = self._clients.get(addr)
         if client is None:
             client = BoardClient(self, addr, name or f"{host}:{port}", options or ClientOptions())
             self._clients[addr] = client
+        if stop_port is not None:
+            client.stop_address = (addr[0], stop_port)
+            # A board may answer a STOP from that port: route it to the same client.
+            self._clients.setdefault(client.stop_address, client)
         return client
 
     @property
@@ -277,6 +291,8 @@ class BoardClient:
         """The config the board last reported or acknowledged."""
         self.info: BoardInfo | None = None
         """The board's identity, once requested."""
+        self.stop_address: Address | None = None
+        """The board's STOP-only port, if it has one (see ``BoardNetwork.board``)."""
         self._board_id = 0
         self._seq = itertools.count(1)
         self._request_ids = itertools.count(1)
@@ -379,13 +395,19 @@ class BoardClient:
 
     # -- sending ---------------------------------------------------------------------------
 
-    def _send(self, message: Message) -> int:
+    def _send(self, message: Message, to: Address | None = None) -> int:
         seq = _next_u32(self._seq)
         packet = Packet(self._board_id, seq, self.network.now_us(), message)
-        self.network.send(encode(packet), self.address)
+        self.network.send(encode(packet), to or self.address)
         return seq
 
-    async def _request(self, make: Callable[[int], Message], what: str, copies: int = 1) -> Message:
+    async def _request(
+        self,
+        make: Callable[[int], Message],
+        what: str,
+        copies: int = 1,
+        ahead: Address | None = None,
+    ) -> Message:
         request_id = _next_u32(self._request_ids)
         message = make(request_id)
         loop = asyncio.get_running_loop()
@@ -397,6 +419,9 @@ class BoardClient:
                 if attempt:
                     self._retries += 1
                 sent = time.perf_counter()
+                if ahead is not None:
+                    # The priority port first: it is never queued behind a flood.
+                    self._send(message, ahead)
                 for _ in range(copies if attempt == 0 else 1):
                     self._send(message)
                 try:
@@ -418,8 +443,14 @@ class BoardClient:
             f"of {self.options.request_timeout_s * 1000:.0f} ms"
         )
 
-    async def _acked(self, make: Callable[[int], Message], what: str, copies: int = 1) -> Ack:
-        answer = await self._request(make, what, copies)
+    async def _acked(
+        self,
+        make: Callable[[int], Message],
+        what: str,
+        copies: int = 1,
+        ahead: Address | None = None,
+    ) -> Ack:
+        answer = await self._request(make, what, copies, ahead)
         if not isinstance(answer, Ack):
             raise DriverError(f"{what}: expected ACK, got {type(answer).__name__}")
         if answer.status != ErrorCode.OK:
@@ -458,10 +489,13 @@ class BoardClient:
         self._wake.set()
 
     async def stop(self) -> None:
-        """Emergency stop: two copies at once, then retried until acknowledged."""
+        """Emergency stop: to the STOP-only port if known, two copies to the main port, then
+        retried until acknowledged."""
         self._holding = False
         # Two copies up front: on a lossy link the first may be the one lost.
-        await self._acked(lambda rid: Request(MsgType.STOP, rid), "STOP", copies=2)
+        await self._acked(
+            lambda rid: Request(MsgType.STOP, rid), "STOP", copies=2, ahead=self.stop_address
+        )
 
     async def clear_faults(self) -> None:
         """Clear latched faults (refused while a cause persists)."""

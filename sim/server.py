@@ -6,6 +6,11 @@ the host's monotonic clock by deadlines (``next += dt``): it waits for the next 
 ``select`` on all sockets, so a datagram - above all a STOP - is handled the moment it
 arrives rather than at the next tick. A loop more than 50 ms behind resyncs and counts an
 overrun instead of racing to catch up forever.
+
+Each board also listens on a STOP-only port (``stop_endpoints``): a STOP sent there never
+waits behind, or is dropped with, a flood of queued datagrams on the board's main port. It
+is read before the main sockets at every wake-up and between small batches of a drain
+(docs/protocol.md, "STOP ahead of a full queue").
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Final
 
+from drivers.messages import MsgType
 from drivers.protocol import MAX_DATAGRAM
 from sim.clock import MonotonicClock
 from sim.control import FirmwareConstants
@@ -34,6 +40,11 @@ MAX_LAG_NS: Final = 50_000_000
 _DRAIN_MAX: Final = 256
 _RECV_BYTES: Final = 4 * MAX_DATAGRAM
 _RCVBUF_BYTES: Final = 1 << 20
+#: Datagrams handled from a main socket between two looks at the STOP-only sockets.
+_STOP_POLL_EVERY: Final = 16
+#: With a fixed base port, board i's STOP-only port is ``port + STOP_PORT_OFFSET + i``.
+STOP_PORT_OFFSET: Final = 1000
+_STOP_TYPE: Final = int(MsgType.STOP)
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,6 +67,10 @@ class LoopStats:
     """Times the loop fell more than 50 ms behind and resynced."""
     rx_datagrams: int
     rx_errors: int
+    stop_port_stops: int
+    """STOPs that came in on a STOP-only port (handled ahead of the main ports)."""
+    stop_port_refused: int
+    """Datagrams on a STOP-only port that were not a STOP (dropped unread)."""
     tx_errors: int
     loop_errors: int
     """Exceptions caught around a step (the loop kept running)."""
@@ -105,24 +120,32 @@ class EmulatorServer:
     ) -> None:
         # One socket per board: a robot scenario has several boards for count=1.
         boards = len(get_scenario(scenario).board_names(count))
-        if not 0 <= port <= 65535 or (port and port + boards - 1 > 65535):
-            raise SimError(f"ports {port}..{port + boards - 1} do not fit in 0..65535")
+        last = port + STOP_PORT_OFFSET + boards - 1
+        if not 0 <= port <= 65535 or (port and last > 65535):
+            raise SimError(f"ports {port}..{last} do not fit in 0..65535")
         self.host = host
         self.realtime = realtime
         self._sockets: list[socket.socket] = []
+        self._stop_sockets: list[socket.socket] = []
+        binding = port
         try:
             for k in range(boards):
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 self._sockets.append(sock)
                 # Room for a burst of commands, so a STOP behind them is not dropped.
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
-                sock.bind((host, port + k if port else 0))
+                binding = port + k if port else 0
+                sock.bind((host, binding))
+                sock.setblocking(False)
+            for k in range(boards):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._stop_sockets.append(sock)
+                binding = port + STOP_PORT_OFFSET + k if port else 0
+                sock.bind((host, binding))
                 sock.setblocking(False)
         except OSError as err:
             self._close_sockets()
-            raise SimError(
-                f"cannot bind UDP {host}:{port + len(self._sockets) - 1}: {err}"
-            ) from err
+            raise SimError(f"cannot bind UDP {host}:{binding}: {err}") from err
         self._senders = [_SocketSender(s) for s in self._sockets]
         try:
             self.emulator = Emulator(
@@ -150,6 +173,8 @@ class EmulatorServer:
         self._overruns = 0
         self._rx = 0
         self._rx_errors = 0
+        self._stop_refused = 0
+        self._stop_rx = 0
         self._loop_errors = 0
         self._last_error = ""
 
@@ -160,6 +185,14 @@ class EmulatorServer:
         return [
             (name, self.host, sock.getsockname()[1])
             for name, sock in zip(self.emulator.names, self._sockets, strict=True)
+        ]
+
+    @property
+    def stop_endpoints(self) -> list[tuple[str, str, int]]:
+        """(board name, host, STOP-only port) of every board, in the order of ``endpoints``."""
+        return [
+            (name, self.host, sock.getsockname()[1])
+            for name, sock in zip(self.emulator.names, self._stop_sockets, strict=True)
         ]
 
     @property
@@ -215,6 +248,8 @@ class EmulatorServer:
             overruns=self._overruns,
             rx_datagrams=self._rx,
             rx_errors=self._rx_errors,
+            stop_port_stops=self._stop_rx,
+            stop_port_refused=self._stop_refused,
             tx_errors=sum(s.errors for s in self._senders),
             loop_errors=self._loop_errors,
             last_loop_error=self._last_error,
@@ -222,13 +257,15 @@ class EmulatorServer:
 
     # ----------------------------------------------------------------------- the loop
     def _close_sockets(self) -> None:
-        for sock in self._sockets:
+        for sock in (*self._sockets, *self._stop_sockets):
             sock.close()
 
     def _run(self) -> None:
         emulator = self.emulator
-        sockets = self._sockets
-        board_of = {sock.fileno(): k for k, sock in enumerate(sockets)}
+        main = self._sockets
+        stops = self._stop_sockets
+        sockets = [*stops, *main]
+        board_of = {sock.fileno(): k for k, sock in enumerate(main)}
         dt_ns = emulator.dt_ns
         clock = time.monotonic_ns
         wait = select.select
@@ -243,8 +280,13 @@ class EmulatorServer:
                 self._loop_errors += 1
                 self._last_error = f"select: {err}"
                 return
-            for sock in readable:
-                self._drain(sock, board_of[sock.fileno()])
+            if readable:
+                # STOP-only sockets first, then the main ones (which look again as they go).
+                self._poll_stops()
+                for sock in readable:
+                    board = board_of.get(sock.fileno())
+                    if board is not None:
+                        self._drain(sock, board)
             start = clock()
             if realtime and start < next_ns:
                 continue
@@ -268,9 +310,30 @@ class EmulatorServer:
                 self._overruns += 1
                 next_ns = end + dt_ns
 
+    def _poll_stops(self) -> None:
+        receive = self.emulator.receive
+        for board, sock in enumerate(self._stop_sockets):
+            while True:
+                try:
+                    data, addr = sock.recvfrom(_RECV_BYTES)
+                except BlockingIOError:
+                    break
+                except OSError:
+                    self._rx_errors += 1
+                    break
+                self._rx += 1
+                # STOP only: any other message there would jump the queue it must wait in.
+                if len(data) > 3 and data[3] == _STOP_TYPE:
+                    self._stop_rx += 1
+                    receive(board, data, addr)
+                else:
+                    self._stop_refused += 1
+
     def _drain(self, sock: socket.socket, board: int) -> None:
         receive = self.emulator.receive
-        for _ in range(_DRAIN_MAX):
+        for n in range(_DRAIN_MAX):
+            if n and n % _STOP_POLL_EVERY == 0:
+                self._poll_stops()
             try:
                 data, addr = sock.recvfrom(_RECV_BYTES)
             except BlockingIOError:
