@@ -141,6 +141,8 @@ class Firmware:
         """Newest datagram seq from the holder that fed the watchdog."""
         self._armed_by = 0
         self._last_feed_ns = 0
+        self.watchdog_trip_ns = 0
+        """The board clock's time of the last watchdog trip (0: never)."""
         self._mode_start_ns = 0
         # Counters.
         self._rx_valid = 0
@@ -164,6 +166,11 @@ class Firmware:
     def bridge_on(self) -> bool:
         """True while the power stage drives the motor."""
         return self.armed and self.loop.bridge_on
+
+    @property
+    def last_feed_ns(self) -> int:
+        """The board clock's time of the last datagram that fed the watchdog (or armed it)."""
+        return self._last_feed_ns
 
     @property
     def subscribers(self) -> tuple[Address, ...]:
@@ -397,6 +404,7 @@ class Firmware:
         if self.armed:
             now = self._clock.monotonic_ns()
             if now - self._last_feed_ns > self.config.watchdog_ms * 1_000_000:
+                self.watchdog_trip_ns = now
                 self.latch(Fault.WATCHDOG)
         if self.armed:
             voltage = loop.run(
