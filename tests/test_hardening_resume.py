@@ -92,9 +92,7 @@ def _assert_still(fw: Firmware, applied: int, position: int) -> None:
 
 
 @pytest.mark.parametrize("how", ["timeout", "stop"])
-def test_nothing_moves_until_clear_and_move(
-    bench: tuple[EmulatorServer, Host], how: str
-) -> None:
+def test_nothing_moves_until_clear_and_move(bench: tuple[EmulatorServer, Host], how: str) -> None:
     server, host = bench
     fw = server.firmware("Bench")
     assert host.request(MsgType.MOVE).status == ErrorCode.OK

@@ -1,0 +1,171 @@
+"""Kill -9 at 200 random points during saves: every file we write is afterwards the old or
+the new version, never partial; a hand-corrupted file is refused with a clear message.
+
+What we write ourselves: board flash files (``sim/flash.py``, with their ``.bak``) and
+observer parameter files (``ObserverParams.save``). Recordings are streamed by the rerun
+library, not saved by us, and configs are saved by the browser as downloads, so neither is
+here. The writer is a forked child that saves in a loop, telling the parent on a pipe which
+version it starts before each save; the parent SIGKILLs it after a random delay.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from backend.observer import ObserverParams
+from backend.observer.errors import ObserverError
+from drivers.messages import BoardConfig, ErrorCode, Fault, MsgType, Packet, Request
+from drivers.protocol import decode, encode
+from sim.emulator import Emulator
+from sim.errors import FlashError
+from sim.flash import FlashStore, decode_flash
+
+KILLS = 200
+
+
+def _config(version: int) -> BoardConfig:
+    """Version ``version`` of the saved config (its P gain carries the number)."""
+    return replace(BoardConfig(), pos_p_gain=1_000 + version)
+
+
+def _params(version: int) -> ObserverParams:
+    return ObserverParams().with_changes(k_t=0.3 + version * 1e-6)
+
+
+def _version_of_params(params: ObserverParams) -> int:
+    return round((params.k_t - 0.3) / 1e-6)
+
+
+def _writer(directory: Path, start: int, pipe: int) -> None:
+    """The child: save flash and params, versions start + 1, start + 2, ... until killed,
+    writing ``2 version + kind`` (0 flash, 1 params) on the pipe before each save."""
+    store = FlashStore(directory, "Bench")
+    params_path = directory / "observer.toml"
+    version = start
+    while True:
+        version += 1
+        os.write(pipe, (2 * version).to_bytes(4, "little"))
+        store.save(_config(version))
+        os.write(pipe, (2 * version + 1).to_bytes(4, "little"))
+        _params(version).save(params_path)
+
+
+def _last_started(pipe: int) -> int:
+    data = b""
+    while chunk := os.read(pipe, 65536):
+        data += chunk
+    return int.from_bytes(data[-4:], "little") if len(data) >= 4 else 0
+
+
+def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> None:
+    rng = random.Random(9)
+    store = FlashStore(tmp_path, "Bench")
+    params_path = tmp_path / "observer.toml"
+    store.save(_config(0))
+    store.save(_config(0))  # a backup from the start
+    _params(0).save(params_path)
+    version = 0
+    on_disk = {"flash": 0, "params": 0}
+    kills_in: dict[str, set[bool]] = {"flash": set(), "params": set()}
+    for _ in range(KILLS):
+        read_end, write_end = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child never returns into pytest
+            try:
+                os.close(read_end)
+                _writer(tmp_path, version, write_end)
+            finally:
+                os._exit(1)
+        os.close(write_end)
+        time.sleep(rng.uniform(0.0, 0.05))  # a flash save takes ~15 ms, params ~5 ms here
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        marker = _last_started(read_end)
+        os.close(read_end)
+        if marker == 0:
+            continue  # killed before its first save began: nothing to check
+        started, in_params = divmod(marker, 2)
+        # The save under way holds the old version or the new one; every save before it is
+        # complete, so the other file holds its last version exactly.
+        flash = store.load()
+        assert flash is not None
+        flash_version = flash.pos_p_gain - 1_000
+        params = _version_of_params(ObserverParams.load(params_path))
+        # "Old" is what this child saved last, or what was on disk before its first save.
+        first = started == version + 1
+        old = on_disk if first else {"flash": started - 1, "params": started - 1}
+        if in_params:
+            assert flash_version == started
+            assert params in (started, old["params"])
+            kills_in["params"].add(params == started)
+        else:
+            assert flash_version in (started, old["flash"])
+            assert params == old["params"]
+            kills_in["flash"].add(flash_version == started)
+        backup = decode_flash(store.backup_path.read_bytes()).pos_p_gain - 1_000
+        assert backup <= flash_version
+        on_disk = {"flash": flash_version, "params": params}
+        # The next child goes on from the last version whose flash and params both began.
+        version = started if in_params else started - 1
+    # Kills landed in both kinds of save, and in flash saves both before and after the
+    # rename (a params save is over the moment its rename is: "new" there is rare).
+    assert kills_in["flash"] == {True, False}
+    assert kills_in["params"]
+
+
+def test_hand_corrupted_flash_is_refused_and_the_board_will_not_arm(tmp_path: Path) -> None:
+    store = FlashStore(tmp_path, "Bench")
+    store.save(_config(1))
+    store.save(_config(2))  # version 1 is now the backup
+    image = bytearray(store.path.read_bytes())
+    image[12] ^= 0x40  # one bit inside the config block
+    store.path.write_bytes(bytes(image))
+    with pytest.raises(FlashError, match=r"Bench\.flash: flash CRC-32 does not match"):
+        store.load()
+
+    emulator = Emulator("bench", flash_dir=tmp_path)
+    fw = emulator.firmware("Bench")
+    assert fw.faults & Fault.FLASH_CORRUPT
+    assert "CRC-32" in fw.flash_error
+    assert fw.config == BoardConfig()  # defaults, not the corrupt bytes
+    packet = Packet(0, 1, 0, Request(MsgType.MOVE, 1))
+    emulator.receive(0, encode(packet), ("127.0.0.1", 40_000))
+    (reply, _), *_ = emulator.outbox("Bench")
+    assert decode(reply, from_board=True).message.status == ErrorCode.FAULT_LATCHED  # type: ignore[union-attr]
+    assert not fw.armed
+    # The corrupt file and the last good backup are both still there for a person to look at.
+    assert bytes(image) == store.path.read_bytes()
+    assert decode_flash(store.backup_path.read_bytes()) == _config(1)
+
+
+def test_hand_corrupted_observer_params_are_refused_by_name(tmp_path: Path) -> None:
+    path = tmp_path / "observer.toml"
+    _params(1).save(path)
+    text = path.read_text()
+    path.write_text(text.replace("k_t = ", "k_t = 'x' # "))
+    with pytest.raises(ObserverError, match="k_t"):
+        ObserverParams.load(path)
+    path.write_text(text[: text.index("k_t = ") + 7])  # cut inside a number: k_t = 0
+    with pytest.raises(ObserverError, match="k_t must be > 0"):
+        ObserverParams.load(path)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="observer parameter files carry no version or checksum, and names left out take "
+    "their defaults: a file cut at a line boundary loads silently (backend/observer/params.py)",
+)
+def test_observer_params_cut_at_a_line_boundary_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "observer.toml"
+    _params(1).save(path)
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2]))
+    with pytest.raises(ObserverError):
+        ObserverParams.load(path)
