@@ -1,0 +1,1 @@
+"""Coverage-guided fuzz targets (atheris) and their seed corpora, kept in the repository."""
