@@ -364,7 +364,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 # -- parser ---------------------------------------------------------------------------------
 
 # Sub-commands kept in modules of their own; each module has ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("console.soak",)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,433 @@
+"""``jimi soak``: the console against the emulator under a lossy link, with a scripted operator.
+
+The emulated bench and the lossy link run in this process, the console in its own (``jimi
+console --boards``, as in the lab), and two scripted operators talk to it over its websocket
+as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes, STOP, a link
+blackout and takeovers by the other session. A monitor samples the board's firmware every
+millisecond, so every figure is the board's own:
+
+- ``false_trips``: watchdog trips while an operator held the board and fed it;
+- ``missed_trips``: a blackout or a takeover (the board released) that did not disarm the
+  board within its timeout + one heartbeat period of the last packet that fed it;
+- ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
+  drops stale ones; ``firmware.rx_stale`` counts those drops);
+- memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
+  STOP sent to board disarmed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import Any
+
+from console.errors import ConsoleError
+from drivers.messages import Fault
+from drivers.protocol import seq_newer
+from sim.firmware import Firmware
+from sim.link import LinkSpec, LossyLink
+from sim.server import EmulatorServer
+
+#: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
+HEARTBEAT_FRACTION = 0.2
+_WATCHDOG = int(Fault.WATCHDOG)
+
+
+class SoakError(ConsoleError):
+    """The soak could not run (bad arguments, the console did not start)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("SOAK", message)
+
+
+def _percentiles(samples: list[float]) -> dict[str, float]:
+    ordered = sorted(samples)
+    if not ordered:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    n = len(ordered)
+    return {"p50": ordered[n // 2], "p99": ordered[min(n - 1, n * 99 // 100)], "max": ordered[-1]}
+
+
+@dataclass
+class Monitor:
+    """Samples one board's firmware every 2 ms (a thread) and keeps what it saw: the trip
+    times are the firmware's own, only noticed at that rate."""
+
+    fw: Firmware
+    trips: list[tuple[int, int]] = field(default_factory=list)
+    """(board time of the trip, board time of the last feed before it) [ns]."""
+    stale_applied: int = 0
+    feed_gaps_ms: list[float] = field(default_factory=list)
+    """Gaps between successive watchdog feeds while armed, over 50 ms (the feeder's jitter)."""
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Start sampling."""
+        self._thread = threading.Thread(target=self._run, name="soak-monitor", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop sampling."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+    def _run(self) -> None:
+        fw = self.fw
+        seen_trip = fw.watchdog_trip_ns
+        last_seq = fw.last_cmd_seq
+        last_feed = fw.last_feed_ns
+        while not self._stop.wait(0.002):
+            feed = fw.last_feed_ns
+            if feed != last_feed:
+                gap_ms = (feed - last_feed) / 1e6
+                if fw.armed and 50.0 < gap_ms < 10_000.0:
+                    self.feed_gaps_ms.append(gap_ms)
+                last_feed = feed
+            trip = fw.watchdog_trip_ns
+            if trip != seen_trip:
+                seen_trip = trip
+                self.trips.append((trip, fw.last_feed_ns))
+            seq = fw.last_cmd_seq
+            # MOVE resets it to 0; any other step must go forward (serial arithmetic).
+            if seq != last_seq and seq != 0 and last_seq != 0 and not seq_newer(seq, last_seq):
+                self.stale_applied += 1
+            last_seq = seq
+
+
+class Operator:
+    """A browser stand-in on the console's websocket (every wait bounded)."""
+
+    def __init__(self, url: str) -> None:
+        from websockets.sync.client import connect
+
+        # The console prints its URL before it listens: retry a refused connection briefly.
+        deadline = time.monotonic() + 20.0
+        while True:
+            try:
+                self.ws = connect(url, proxy=None, open_timeout=10)
+                break
+            except ConnectionRefusedError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        self._id = 0
+        self.reply_ms: list[float] = []
+        self.refused: list[str] = []
+
+    def close(self) -> None:
+        """Leave (as a closed tab does)."""
+        self.ws.close()
+
+    def request(self, kind: str, timeout_s: float = 5.0, **fields: Any) -> dict[str, Any]:
+        """Send a request and return its reply; a refusal is kept in ``refused``."""
+        self._id += 1
+        rid = self._id
+        sent = time.perf_counter()
+        self.ws.send(json.dumps({"type": kind, "id": rid, **fields}))
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                msg: dict[str, Any] = json.loads(self.ws.recv(timeout=left))
+            except TimeoutError:
+                break
+            if msg.get("type") == "reply" and msg.get("id") == rid:
+                self.reply_ms.append((time.perf_counter() - sent) * 1e3)
+                if not msg["ok"]:
+                    self.refused.append(f"{kind}: {msg['error']['message']}")
+                return msg
+        self.refused.append(f"{kind}: no reply within {timeout_s} s")
+        return {"ok": False}
+
+
+def _wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def _fds(pid: int) -> int:
+    try:
+        return len(os.listdir(f"/proc/{pid}/fd"))
+    except OSError:
+        return -1
+
+
+def _start_console(port: int, audit: Path) -> tuple[subprocess.Popen[str], str]:
+    cmd = [
+        sys.executable, "-m", "console.cli", "console", "--boards", f"127.0.0.1:{port}",
+        "--port", "0", "--audit-log", str(audit),
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    for _ in range(5):
+        line = proc.stdout.readline()
+        if line.startswith("http://"):
+            host_port, _, token = line.strip().partition("/?token=")
+            return proc, f"ws://{host_port.removeprefix('http://')}/ws?token={token}"
+        if not line:
+            break
+    proc.kill()
+    raise SoakError(f"the console did not start: {' '.join(cmd)}")
+
+
+class Soak:
+    """One soak run (see the module docstring); ``run`` returns the report."""
+
+    def __init__(self, seconds: float, spec: LinkSpec, flash_dir: Path) -> None:
+        self.seconds = seconds
+        self.spec = spec
+        self.flash_dir = flash_dir
+        self.expected_trips = 0
+        self.missed_trips = 0
+        self.missed: list[str] = []
+        self.late_trips_ms: list[float] = []
+        self.stop_ms: list[float] = []
+        self.cycles = 0
+        self._held: list[tuple[int, int]] = []
+        """Board-clock windows [start, end) in which an operator held and fed the board."""
+
+    def run(self) -> dict[str, Any]:
+        """Run for ``seconds`` and report."""
+        with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=self.flash_dir) as server:
+            name, host, port = server.endpoints[0]
+            fw = server.firmware(name)
+            with LossyLink(self.spec, [(host, port)]) as link:
+                proc, url = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
+                monitor = Monitor(fw)
+                monitor.start()
+                try:
+                    return self._run(server, fw, link, proc, url, monitor)
+                finally:
+                    monitor.close()
+                    proc.terminate()
+                    try:
+                        proc.wait(10)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+
+    def _run(
+        self,
+        server: EmulatorServer,
+        fw: Firmware,
+        link: LossyLink,
+        proc: subprocess.Popen[str],
+        url: str,
+        monitor: Monitor,
+    ) -> dict[str, Any]:
+        first, second = Operator(url), Operator(url)
+        try:
+            time.sleep(1.0)  # the console's start-up, before the first figures
+            rss = [_rss_mb(proc.pid)]
+            fds = [_fds(proc.pid)]
+            start = time.monotonic()
+            next_sample = start + 10.0
+            board = fw.name
+            operators = (first, second)
+            while time.monotonic() - start < self.seconds:
+                active = operators[self.cycles % 2]
+                self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board)
+                self.cycles += 1
+                if time.monotonic() >= next_sample:
+                    rss.append(_rss_mb(proc.pid))
+                    fds.append(_fds(proc.pid))
+                    next_sample += 10.0
+            rss.append(_rss_mb(proc.pid))
+            fds.append(_fds(proc.pid))
+            elapsed = time.monotonic() - start
+        finally:
+            first.close()
+            second.close()
+        false_trips = sum(
+            1 for trip, _ in monitor.trips if any(a <= trip < b for a, b in self._held)
+        )
+        counters = fw.counters()
+        return {
+            "minutes": elapsed / 60.0,
+            "link": self.spec_text(),
+            "cycles": self.cycles,
+            "false_trips": false_trips,
+            "missed_trips": self.missed_trips,
+            "expected_trips": self.expected_trips,
+            "missed": self.missed[:20],
+            "stale_commands_applied": monitor.stale_applied,
+            "watchdog_trips": len(monitor.trips),
+            "trip_after_timeout_ms": _percentiles(self.late_trips_ms),
+            "feed_gaps_over_50ms": len(monitor.feed_gaps_ms),
+            "feed_gap_max_ms": max(monitor.feed_gaps_ms, default=0.0),
+            "rss_mb": {
+                "start": rss[0],
+                "end": rss[-1],
+                "max": max(rss),
+                "growth": rss[-1] - rss[0],
+            },
+            "fds": {"start": fds[0], "end": fds[-1], "max": max(fds), "growth": fds[-1] - fds[0]},
+            "latency_ms": {
+                "ws_reply": _percentiles(first.reply_ms + second.reply_ms),
+                "stop_to_disarmed": _percentiles(self.stop_ms),
+            },
+            "refused": (first.refused + second.refused)[:20],
+            "refused_count": len(first.refused) + len(second.refused),
+            "firmware": {
+                "commands_applied": counters.commands_applied,
+                "rx_stale": counters.rx_stale,
+                "rx_malformed": counters.rx_malformed,
+                "rx_ignored": counters.rx_ignored,
+            },
+            "link_counters": {
+                "to_board": vars(link.to_board).copy(),
+                "to_host": vars(link.to_host).copy(),
+            },
+            "emulator_overruns": server.stats().overruns,
+        }
+
+    def spec_text(self) -> str:
+        """The link as its fields (for the report)."""
+        s = self.spec
+        return (
+            f"loss={s.loss:.1%},delay={s.delay_s * 1e3:g}ms±{s.jitter_s * 1e3:g}ms,"
+            f"dup={s.dup:.1%},reorder={s.reorder:.1%},corrupt={s.corrupt:.1%},seed={s.seed}"
+        )
+
+    # -------------------------------------------------------------------- the script
+    def _arm(self, op: Operator, fw: Firmware, board: str) -> int | None:
+        """Take control, clear, MOVE: the board time the hold starts (None if refused)."""
+        op.request("take_control", force=True)
+        op.request("clear_faults", board=board)
+        if not op.request("move", board=board).get("ok"):
+            return None
+        if not _wait_for(lambda: fw.armed, 1.0):
+            return None
+        return time.monotonic_ns()
+
+    def _commands(self, op: Operator, fw: Firmware, board: str, seconds: float) -> None:
+        base = fw.loop.position
+        t0 = time.monotonic()
+        while (t := time.monotonic() - t0) < seconds:
+            position = base + round(20_000 * math.sin(2 * math.pi * t))
+            op.request("command", board=board, mode="POSITION", position=position)
+            time.sleep(0.02)
+
+    def _expect_trip(self, fw: Firmware, since_trip_ns: int, why: str, armed: bool) -> None:
+        """A cause of a trip was set (the board ``armed`` then): it must disarm itself in time."""
+        if not armed:
+            return  # it had tripped already, while held: counted as a false trip
+        self.expected_trips += 1
+        timeout_ms = fw.config.watchdog_ms
+        bound_ms = timeout_ms * (1 + HEARTBEAT_FRACTION)
+        if not _wait_for(lambda: fw.watchdog_trip_ns != since_trip_ns, 3 * bound_ms / 1000):
+            self.missed_trips += 1
+            fed_ms = (time.monotonic_ns() - fw.last_feed_ns) / 1e6
+            self.missed.append(
+                f"{why}: no trip within {3 * bound_ms:g} ms (armed {fw.armed}, "
+                f"last fed {fed_ms:.0f} ms ago, faults 0x{fw.faults:02x})"
+            )
+            return
+        after_ms = (fw.watchdog_trip_ns - fw.last_feed_ns) / 1e6
+        self.late_trips_ms.append(after_ms - timeout_ms)
+        if after_ms > bound_ms:
+            self.missed_trips += 1
+            self.missed.append(f"{why}: tripped {after_ms:.1f} ms after the last feed")
+
+    def _cycle(
+        self, op: Operator, other: Operator, fw: Firmware, link: LossyLink, board: str
+    ) -> None:
+        # 1. Arm, command, write a config, STOP.
+        held = self._arm(op, fw, board)
+        if held is None:
+            return
+        self._commands(op, fw, board, 1.5)
+        reply = op.request("request_config", board=board)
+        if reply.get("ok"):
+            config = dict(reply["result"]["config"])
+            config["pos_p_gain"] = config["pos_p_gain"] + (1 if self.cycles % 2 else -1)
+            op.request("write_config", board=board, config=config)
+        self._commands(op, fw, board, 0.5)
+        self._held.append((held, time.monotonic_ns()))
+        sent = time.perf_counter()
+        op.request("stop")
+        if _wait_for(lambda: not fw.armed, 2.0):
+            self.stop_ms.append((time.perf_counter() - sent) * 1e3)
+        # 2. Arm again, then the link goes dark: the board must trip by itself.
+        held = self._arm(op, fw, board)
+        if held is None:
+            return
+        self._commands(op, fw, board, 0.5)
+        trip, armed = fw.watchdog_trip_ns, fw.armed
+        self._held.append((held, time.monotonic_ns()))
+        link.blackout(True)
+        self._expect_trip(fw, trip, "blackout", armed)
+        time.sleep(0.1)
+        link.blackout(False)
+        # 3. Arm again, then the other session takes over: released, the board must trip.
+        held = self._arm(op, fw, board)
+        if held is None:
+            return
+        self._commands(op, fw, board, 0.5)
+        trip, armed = fw.watchdog_trip_ns, fw.armed
+        self._held.append((held, time.monotonic_ns()))
+        other.request("take_control", force=True)
+        self._expect_trip(fw, trip, "takeover", armed)
+
+
+def run_soak(seconds: float, spec: LinkSpec) -> dict[str, Any]:
+    """Soak for ``seconds`` under ``spec``; the report (see the module docstring)."""
+    if not 5.0 <= seconds <= 24 * 3600:
+        raise SoakError(f"the soak must last 5 s to 24 h, got {seconds:g} s")
+    with TemporaryDirectory(prefix="jimi-soak-") as tmp:
+        return Soak(seconds, spec, Path(tmp)).run()
+
+
+def cmd_soak(args: argparse.Namespace) -> int:
+    """Run the soak and print its report."""
+    spec = LinkSpec.parse(args.link)
+    report = run_soak(args.minutes * 60.0, spec)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for key, value in report.items():
+            print(f"{key:24} {value}")
+    healthy = not (
+        report["false_trips"] or report["missed_trips"] or report["stale_commands_applied"]
+    )
+    return 0 if healthy else 1
+
+
+def register(subparsers: Any) -> None:
+    """Add ``jimi soak`` to the command line."""
+    soak = subparsers.add_parser(
+        "soak", help="the console and emulator under a lossy link with a scripted operator"
+    )
+    soak.add_argument("--minutes", type=float, default=10.0, help="how long (default 10)")
+    soak.add_argument(
+        "--link",
+        default="loss=5%,delay=20ms±10ms,dup=1%,reorder=1%",
+        help="link impairments, as for jimi emulate --link",
+    )
+    soak.add_argument("--json", action="store_true", help="print the report as JSON")
+    soak.set_defaults(run=cmd_soak)
