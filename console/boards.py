@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 from console.config_json import config_to_json
 from console.errors import ConsoleError, UnknownBoardError
 from console.fields import fault_names
+from console.setpoints import SetpointGuard
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame, resolve_host
 from drivers.discovery import discover
 from drivers.errors import BoardRefused, BoardTimeout, DriverError
@@ -49,6 +50,7 @@ class BoardHub:
         self._network: BoardNetwork | None = None
         self._clients: dict[str, BoardClient] = {}
         self._online: dict[str, bool] = {}
+        self._setpoints = SetpointGuard()
 
     # -- lifetime ----------------------------------------------------------------------------
 
@@ -130,7 +132,10 @@ class BoardHub:
 
     async def move(self, name: str) -> None:
         """Arm the board and hold it (heartbeats at the watchdog rate from now on)."""
-        await _guard("MOVE", self.client(name).move())
+        client = self.client(name)
+        await _guard("MOVE", client.move())
+        if client.latest is not None:  # MOVE holds the present position: steps count from it
+            self._setpoints.armed(name, client.latest.telemetry.position)
 
     async def stop(self, name: str) -> None:
         """Emergency stop of one board."""
@@ -157,6 +162,7 @@ class BoardHub:
         client = self.client(name)
         if not client.holding:
             raise ConsoleError("NOT_ARMED", f"{name} is not held by this console: press MOVE first")
+        self._setpoints.check(name, client.config, mode, position, torque_nm, pwm_offset)
         try:
             return client.command(
                 mode, position=position, torque_nm=torque_nm, pwm_offset=pwm_offset
