@@ -24,10 +24,11 @@ MAX_TORQUE_NM: Final = 65.0
 MAX_PWM: Final = 10_000
 #: Max joint velocity of the HypoSEA-v2 (seed 000), at the rotor [counts/s].
 MAX_ROTOR_COUNTS_PER_S: Final = 10.6 * HypoSeaParams().gear_ratio * COUNTS_PER_RAD
-#: A position step may use at most this much time since the last one (so a pause does not
-#: buy a jump), and at least this much (so two commands in one instant may still differ).
-MAX_STEP_S: Final = 0.1
-MIN_STEP_S: Final = 0.001
+#: The position setpoint may run ahead of top speed by what top speed covers in this long:
+#: a step (a new torque Mode, a jog) is fine, a stream faster than the actuator is not.
+BURST_S: Final = 0.1
+#: That allowance [counts]: a token bucket refilled at top speed, this deep.
+BURST_COUNTS: Final = round(MAX_ROTOR_COUNTS_PER_S * BURST_S)
 
 
 class SetpointError(ConsoleError):
@@ -41,6 +42,8 @@ class SetpointError(ConsoleError):
 class _Last:
     position: int
     at_s: float
+    budget: float
+    """Counts the setpoint may still move right now (refills at top speed)."""
 
 
 class SetpointGuard:
@@ -52,7 +55,7 @@ class SetpointGuard:
 
     def armed(self, board: str, position: int) -> None:
         """The board was just armed at ``position``: steps are measured from there."""
-        self._last[board] = _Last(position, self._clock())
+        self._last[board] = _Last(position, self._clock(), BURST_COUNTS)
 
     def check(
         self,
@@ -80,16 +83,20 @@ class SetpointGuard:
             raise SetpointError(
                 f"pwm_offset {pwm_offset} is outside ±{MAX_PWM} (1e-4)", "pwm_offset"
             )
+        if mode != InputMode.POSITION:
+            return
         now = self._clock()
         last = self._last.get(board)
-        if mode == InputMode.POSITION and last is not None:
-            dt = min(max(now - last.at_s, MIN_STEP_S), MAX_STEP_S)
-            allowed = round(MAX_ROTOR_COUNTS_PER_S * dt)
-            if abs(position - last.position) > allowed:
+        budget = float(BURST_COUNTS)
+        if last is not None:
+            budget = min(budget, last.budget + MAX_ROTOR_COUNTS_PER_S * (now - last.at_s))
+            step = abs(position - last.position)
+            if step > budget:
                 raise SetpointError(
-                    f"position step of {position - last.position} counts in {dt * 1e3:.0f} ms "
-                    f"exceeds {allowed} (the actuator's {MAX_ROTOR_COUNTS_PER_S:.0f} counts/s)",
+                    f"position step of {position - last.position} counts exceeds the "
+                    f"{budget:.0f} allowed now: setpoints may not outrun the actuator's "
+                    f"{MAX_ROTOR_COUNTS_PER_S:.0f} counts/s by more than {BURST_COUNTS}",
                     "position",
                 )
-        if mode == InputMode.POSITION:
-            self._last[board] = _Last(position, now)
+            budget -= step
+        self._last[board] = _Last(position, now, budget)

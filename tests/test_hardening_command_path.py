@@ -18,8 +18,8 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from console.setpoints import MAX_PWM, MAX_ROTOR_COUNTS_PER_S, MAX_STEP_S, MAX_TORQUE_NM
-from drivers.messages import Command
+from console.setpoints import BURST_COUNTS, MAX_PWM, MAX_ROTOR_COUNTS_PER_S, MAX_TORQUE_NM
+from drivers.messages import Command, Fault
 from drivers.protocol import decode
 from tests.console_harness import WsClient, running_console
 
@@ -39,7 +39,7 @@ NUMBERS = st.one_of(
 def _fields(base: int) -> st.SearchStrategy[dict[str, Any]]:
     """Command fields: all plausible (near ``base``), or any mix with hostile ones."""
     mode = st.sampled_from(["POSITION", "TORQUE", "PWM", "IDLE"])
-    near = st.integers(min_value=base - 30_000, max_value=base + 30_000)
+    near = st.integers(min_value=base - 200_000, max_value=base + 200_000)
     torque = st.floats(-60.0, 60.0)
     pwm = st.integers(-9_000, 9_000)
     plausible = st.fixed_dictionaries(
@@ -115,14 +115,20 @@ def test_every_emitted_setpoint_is_within_limits_and_rate(tmp_path: Path) -> Non
         with lock:
             commands = list(received)
         assert commands
+        # The rate bound, replayed on arrival times: the setpoint never outruns top speed by
+        # more than the burst allowance (each step granted 20 ms of arrival jitter).
         previous: tuple[float, int] | None = None
+        budget = float(BURST_COUNTS)
         for at, _, cmd in commands:
             assert config.min_position <= cmd.position <= config.max_position
             assert math.isfinite(cmd.torque_nm) and abs(cmd.torque_nm) <= MAX_TORQUE_NM
             assert abs(cmd.pwm_offset) <= MAX_PWM
-            if cmd.mode == 1:  # POSITION: never faster than the actuator (20 ms of jitter)
+            if cmd.mode == 1:  # POSITION
                 if previous is not None:
-                    dt = min(at - previous[0], MAX_STEP_S) + 0.02
-                    assert abs(cmd.position - previous[1]) <= MAX_ROTOR_COUNTS_PER_S * dt
+                    refill = MAX_ROTOR_COUNTS_PER_S * (at - previous[0] + 0.02)
+                    budget = min(BURST_COUNTS, budget + refill) - abs(cmd.position - previous[1])
+                    assert budget >= 0, (cmd, budget)
                 previous = (at, cmd.position)
-        assert fw.armed  # no refused input disturbed the board
+        # Nothing refused stopped the board or starved its watchdog (steps the board took may
+        # still trip a stall or overcurrent of its own: that is the board doing its job).
+        assert not fw.faults & (Fault.WATCHDOG | Fault.EMERGENCY_STOP), fw.faults
