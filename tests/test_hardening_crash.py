@@ -1,11 +1,12 @@
 """Kill -9 at 200 random points during saves: every file we write is afterwards the old or
 the new version, never partial; a hand-corrupted file is refused with a clear message.
 
-What we write ourselves: board flash files (``sim/flash.py``, with their ``.bak``) and
-observer parameter files (``ObserverParams.save``). Recordings are streamed by the rerun
-library, not saved by us, and configs are saved by the browser as downloads, so neither is
-here. The writer is a forked child that saves in a loop, telling the parent on a pipe which
-version it starts before each save; the parent SIGKILLs it after a random delay.
+What we write ourselves: board flash files (``sim/flash.py``, with their ``.bak``), observer
+parameter files (``ObserverParams.save``) and the console's state file (``StateStore``: the
+observer beliefs kept between starts, with a checksum and a backup). Recordings are streamed
+by the rerun library, not saved by us, and configs are saved by the browser as downloads, so
+neither is here. The writer is a forked child that saves in a loop, telling the parent on
+a pipe which save it starts; the parent SIGKILLs it after a random delay.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pytest
 
 from backend.observer import ObserverParams
 from backend.observer.errors import ObserverError
+from console.state_store import StateStore
 from drivers.messages import BoardConfig, ErrorCode, Fault, MsgType, Packet, Request
 from drivers.protocol import decode, encode
 from sim.emulator import Emulator
@@ -43,37 +45,56 @@ def _version_of_params(params: ObserverParams) -> int:
     return round((params.k_t - 0.3) / 1e-6)
 
 
+KINDS = ("flash", "params", "state")
+
+
 def _writer(directory: Path, start: int, pipe: int) -> None:
-    """The child: save flash and params, versions start + 1, start + 2, ... until killed,
-    writing ``2 version + kind`` (0 flash, 1 params) on the pipe before each save."""
+    """The child: save every kind of file, versions start + 1, start + 2, ... until killed,
+    writing ``3 version + kind`` (0 flash, 1 params, 2 state) on the pipe before each save."""
     store = FlashStore(directory, "Bench")
     params_path = directory / "observer.toml"
+    state = StateStore(directory)
     version = start
     while True:
         version += 1
-        os.write(pipe, (2 * version).to_bytes(4, "little"))
+        os.write(pipe, (3 * version).to_bytes(4, "little"))
         store.save(_config(version))
-        os.write(pipe, (2 * version + 1).to_bytes(4, "little"))
+        os.write(pipe, (3 * version + 1).to_bytes(4, "little"))
         _params(version).save(params_path)
+        os.write(pipe, (3 * version + 2).to_bytes(4, "little"))
+        state.save({"Bench": _params(version)})
 
 
 def _last_started(pipe: int) -> int:
     data = b""
     while chunk := os.read(pipe, 65536):
         data += chunk
-    return int.from_bytes(data[-4:], "little") if len(data) >= 4 else 0
+    return int.from_bytes(data[-4:], "little") if len(data) >= 4 else -1
+
+
+def _on_disk(directory: Path) -> dict[str, int]:
+    """The version each file holds now, read as its loader reads it (raises if partial)."""
+    flash = FlashStore(directory, "Bench").load()
+    assert flash is not None
+    state = StateStore(directory).load()
+    assert not state.problems or state.source is not None, state.problems
+    return {
+        "flash": flash.pos_p_gain - 1_000,
+        "params": _version_of_params(ObserverParams.load(directory / "observer.toml")),
+        "state": _version_of_params(state.beliefs["Bench"]),
+    }
 
 
 def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> None:
     rng = random.Random(9)
     store = FlashStore(tmp_path, "Bench")
-    params_path = tmp_path / "observer.toml"
     store.save(_config(0))
     store.save(_config(0))  # a backup from the start
-    _params(0).save(params_path)
+    _params(0).save(tmp_path / "observer.toml")
+    StateStore(tmp_path).save({"Bench": _params(0)})
     version = 0
-    on_disk = {"flash": 0, "params": 0}
-    kills_in: dict[str, set[bool]] = {"flash": set(), "params": set()}
+    before = _on_disk(tmp_path)
+    kills_in: dict[str, set[bool]] = {kind: set() for kind in KINDS}
     for _ in range(KILLS):
         read_end, write_end = os.pipe()
         pid = os.fork()
@@ -84,40 +105,35 @@ def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> 
             finally:
                 os._exit(1)
         os.close(write_end)
-        time.sleep(rng.uniform(0.0, 0.05))  # a flash save takes ~15 ms, params ~5 ms here
+        # A flash save takes ~15 ms here, the others ~5 ms each.
+        time.sleep(rng.uniform(0.0, 0.06))
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
         marker = _last_started(read_end)
         os.close(read_end)
-        if marker == 0:
+        if marker < 0:
             continue  # killed before its first save began: nothing to check
-        started, in_params = divmod(marker, 2)
-        # The save under way holds the old version or the new one; every save before it is
-        # complete, so the other file holds its last version exactly.
-        flash = store.load()
-        assert flash is not None
-        flash_version = flash.pos_p_gain - 1_000
-        params = _version_of_params(ObserverParams.load(params_path))
+        started, kind = divmod(marker, 3)
+        now = _on_disk(tmp_path)
         # "Old" is what this child saved last, or what was on disk before its first save.
-        first = started == version + 1
-        old = on_disk if first else {"flash": started - 1, "params": started - 1}
-        if in_params:
-            assert flash_version == started
-            assert params in (started, old["params"])
-            kills_in["params"].add(params == started)
-        else:
-            assert flash_version in (started, old["flash"])
-            assert params == old["params"]
-            kills_in["flash"].add(flash_version == started)
+        old = before if started == version + 1 else dict.fromkeys(KINDS, started - 1)
+        for k, name in enumerate(KINDS):
+            if k < kind:  # saved completely before the kill
+                assert now[name] == started, (name, now, started)
+            elif k == kind:  # under way: old or new, never partial
+                assert now[name] in (started, old[name]), (name, now, started, old)
+                kills_in[name].add(now[name] == started)
+            else:  # not begun
+                assert now[name] == old[name], (name, now, old)
         backup = decode_flash(store.backup_path.read_bytes()).pos_p_gain - 1_000
-        assert backup <= flash_version
-        on_disk = {"flash": flash_version, "params": params}
-        # The next child goes on from the last version whose flash and params both began.
-        version = started if in_params else started - 1
-    # Kills landed in both kinds of save, and in flash saves both before and after the
-    # rename (a params save is over the moment its rename is: "new" there is rare).
+        assert backup <= now["flash"]
+        before = now
+        # The next child goes on from the last version every kind of save began.
+        version = started if kind == len(KINDS) - 1 else started - 1
+    # Kills landed in every kind of save, and in flash saves both before and after the
+    # rename (the others are over the moment their rename is: "new" there is rare).
     assert kills_in["flash"] == {True, False}
-    assert kills_in["params"]
+    assert kills_in["params"] and kills_in["state"]
 
 
 def test_hand_corrupted_flash_is_refused_and_the_board_will_not_arm(tmp_path: Path) -> None:
