@@ -67,7 +67,7 @@ def start_emulator(
 
 
 async def _stopped_frame(client: BoardClient, after_us: int, timeout_s: float) -> int | None:
-    """The board time of the first frame sent after ``after_us``, if it shows the board
+    """The board time of the first frame sent after ``after_us`` (strictly), if it shows the board
     disarmed with Emerg. Stop latched; None otherwise."""
     deadline = time.monotonic() + timeout_s
     async with client.frames() as stream:
@@ -78,7 +78,7 @@ async def _stopped_frame(client: BoardClient, after_us: int, timeout_s: float) -
             except TimeoutError:
                 return None
             t = frame.telemetry
-            if frame.board_time_us >= after_us:
+            if frame.board_time_us > after_us:
                 stopped = not t.motor_state & _ARMED and bool(t.faults & _ESTOP)
                 return frame.board_time_us if stopped else None
     return None
@@ -109,14 +109,15 @@ class StopButton:
 
     async def stop_all(
         self, addresses: list[tuple[str, int]], resend_s: float = 0.02, tries: int = 25
-    ) -> tuple[float, float] | None:
+    ) -> tuple[float, float, dict[tuple[str, int], int]] | None:
         """STOP every address at once: (ms until the last ACK, ms until the last board's
-        own time of handling it), or None when some board never acknowledged."""
+        own time of handling it, each address's board time of it [us]), or None when some
+        board never acknowledged."""
         loop = asyncio.get_running_loop()
         waiting: dict[int, tuple[str, int]] = {}
         start_us = time.monotonic_ns() // 1000
         t0 = time.perf_counter()
-        board_us = start_us
+        handled: dict[tuple[str, int], int] = {}
         for address in addresses:
             self._seq += 1
             waiting[self._seq] = address
@@ -138,12 +139,14 @@ class StopButton:
                 message = answer.message
                 if not isinstance(message, Ack) or message.for_type != MsgType.STOP:
                     continue
-                if waiting.pop(message.request_id, None) is not None:
+                address = waiting.pop(message.request_id, None)
+                if address is not None:
                     if message.status != ErrorCode.OK:
                         return None
-                    board_us = max(board_us, answer.timestamp_us)
+                    handled[address] = answer.timestamp_us
             if not waiting:
-                return (time.perf_counter() - t0) * 1e3, (board_us - start_us) / 1e3
+                board_ms = (max(handled.values()) - start_us) / 1e3
+                return (time.perf_counter() - t0) * 1e3, board_ms, handled
         return None
 
 
@@ -157,10 +160,15 @@ async def _trial(
         position = frame.telemetry.position
         for _ in range(queued):
             client.command(InputMode.POSITION, position=position)
-    start_us = time.monotonic_ns() // 1000
     timing = await button.stop_all(addresses)
-    seen = await asyncio.gather(*(_stopped_frame(c, start_us, 2.0) for c in clients))
-    return None if timing is None or None in seen else timing
+    if timing is None:
+        return None
+    ack_ms, board_ms, handled = timing
+    # Every frame a board sends after it handled the STOP must show it stopped.
+    seen = await asyncio.gather(
+        *(_stopped_frame(c, handled[a], 2.0) for c, a in zip(clients, addresses, strict=True))
+    )
+    return None if None in seen else (ack_ms, board_ms)
 
 
 async def _measure(
