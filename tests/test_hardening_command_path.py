@@ -12,6 +12,7 @@ import json
 import math
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +74,9 @@ def test_every_emitted_setpoint_is_within_limits_and_rate(tmp_path: Path) -> Non
             real_receive(board, data, addr)
 
         emu.emulator.receive = spy  # type: ignore[method-assign]
+        # A long watchdog: the console's heartbeats (every 20 ms) must not be what trips the
+        # board on a busy machine; the refused input is what is under test.
+        fw.config = replace(fw.config, watchdog_ms=2000)
         ws = WsClient(server)
         assert ws.request("take_control")["ok"]
         assert ws.request("move", board="Bench")["ok"]

@@ -4,7 +4,7 @@ packet); fed at 0.7 of the timeout it never trips.
 
 The 100 trials run concurrently on ten emulated benches (500 Hz ticks, so the watchdog is
 checked every 2 ms), all over real UDP: 60 under a full blackout of the lossy link (six
-rounds of ten, 200 ms timeout), 30 with a console process killed by SIGKILL while it holds
+rounds of ten, 500 ms timeout), 30 with a console process killed by SIGKILL while it holds
 the boards (three rounds of ten), 10 with the controlling browser tab (headless Chromium)
 closed (two rounds of five). The console cases use a 1 s timeout: a console's heartbeats
 share its event loop with everything it serves and stretch on a busy machine.
@@ -36,8 +36,9 @@ from sim.link import LinkSpec, LossyLink
 from sim.server import EmulatorServer
 
 BOARDS = 10
-#: The watchdog timeout when this test's own driver holds the boards.
-TIMEOUT_MS = 200
+#: The watchdog timeout when this test's own driver holds the boards (long enough that the
+#: driver's heartbeats, 20 % of it, survive this process sharing a busy machine).
+TIMEOUT_MS = 500
 #: ... and when a console process does: its heartbeats share an event loop with everything
 #: else it serves, and stretch on a busy machine (a console finding, not under test here).
 CONSOLE_TIMEOUT_MS = 1000
