@@ -3,7 +3,7 @@
 The emulated bench and the lossy link run in this process, the console in its own (``jimi
 console --boards``, as in the lab), and two scripted operators talk to it over its websocket
 as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes, STOP, a link
-blackout and takeovers by the other session. A monitor samples the board's firmware every
+blackout and takeovers by the other operator. A monitor samples the board's firmware every
 millisecond, so every figure is the board's own:
 
 - ``false_trips``: watchdog trips while an operator held the board and fed it;
@@ -384,7 +384,7 @@ class Soak:
         self._expect_trip(fw, trip, "blackout", armed)
         time.sleep(0.1)
         link.blackout(False)
-        # 3. Arm again, then the other session takes over: released, the board must trip.
+        # 3. Arm again, then the other operator takes over: released, the board must trip.
         held = self._arm(op, fw, board)
         if held is None:
             return
