@@ -23,6 +23,7 @@ from typing import Any, Final, TypeVar
 from console.config_json import config_to_json
 from console.errors import ConsoleError, UnknownBoardError
 from console.fields import fault_names
+from console.setpoints import SetpointGuard
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame, resolve_host
 from drivers.discovery import discover
 from drivers.errors import BoardRefused, BoardTimeout, DriverError
@@ -44,6 +45,8 @@ class BoardEndpoint:
 
     host: str
     port: int
+    stop_port: int | None = None
+    """The board's STOP-only port, when it has one (STOP is sent there first)."""
 
 
 class BoardHub:
@@ -63,6 +66,7 @@ class BoardHub:
         self._answered: dict[str, float] = {}
         """When each board last answered a request (monotonic seconds)."""
         self._probed: dict[str, float] = {}
+        self._setpoints = SetpointGuard()
 
     # -- lifetime ----------------------------------------------------------------------------
 
@@ -73,7 +77,9 @@ class BoardHub:
         candidates = [(e.host, e.port) for e in self._endpoints]
         found = {(b.host, b.port) for b in await discover(self._network, candidates, retries=2)}
         for endpoint in self._endpoints:
-            client = self._network.board(endpoint.host, endpoint.port, options=self._options)
+            client = self._network.board(
+                endpoint.host, endpoint.port, options=self._options, stop_port=endpoint.stop_port
+            )
             # Discovery made the client with its own short timeouts: ours from now on.
             client.options = self._options
             online = (client.address[0], endpoint.port) in found
@@ -200,7 +206,10 @@ class BoardHub:
 
     async def move(self, name: str) -> None:
         """Arm the board and hold it (heartbeats at the watchdog rate from now on)."""
-        await _guard("MOVE", self.client(name).move())
+        client = self.client(name)
+        await _guard("MOVE", client.move())
+        if client.latest is not None:  # MOVE holds the present position: steps count from it
+            self._setpoints.armed(name, client.latest.telemetry.position)
 
     async def stop(self, name: str) -> None:
         """Emergency stop of one board."""
@@ -227,6 +236,7 @@ class BoardHub:
         client = self.client(name)
         if not client.holding:
             raise ConsoleError("NOT_ARMED", f"{name} is not held by this console: press MOVE first")
+        self._setpoints.check(name, client.config, mode, position, torque_nm, pwm_offset)
         try:
             return client.command(
                 mode, position=position, torque_nm=torque_nm, pwm_offset=pwm_offset
