@@ -56,6 +56,11 @@ class EstimatorGains:
     """How far back a motion-capture frame may be fused."""
     future_tolerance_s: float = 0.003
     """A frame stamped up to this much after the newest joint data is taken as of now."""
+    momentum_pitch_rate: bool = True
+    """Free robot: predict the pitch rate from the robot's angular momentum (conserved about
+    the centre of mass in flight, changed only by gravity's moment about the pinned foot in
+    stance) instead of integrating the controller's predicted pitch acceleration, which
+    assumes the torques it asked for were delivered."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.stance_velocity_blend <= 1.0:
@@ -165,10 +170,17 @@ class StateEstimator:
         dt = t - self._t
         if dt < 0.0:
             raise BalanceError(f"joint samples went back in time by {-dt:.6f} s")
+        by_momentum = self._free and self.gains.momentum_pitch_rate
+        if by_momentum:
+            momentum = self._momentum(self._pitch_rate, stance)
         if dt > 0.0:
             self._advance_joints(hip.link_rad, knee.link_rad, dt)
         self._t = t
-        if self._free and math.isfinite(pitch_acc):
+        if by_momentum:
+            if stance:  # gravity's moment about the foot; the GRF has none
+                momentum += dt * self._mass * GRAVITY * self._momentum_lever()
+            self._pitch_rate = self._rate_for_momentum(momentum, stance)
+        elif self._free and math.isfinite(pitch_acc):
             self._pitch_rate += pitch_acc * dt
         base_v = self._predict(dt, stance)
         if self._waiting:
@@ -186,6 +198,38 @@ class StateEstimator:
             raw = (angle - self._joints[k]) / dt
             self._joint_v[k] += a * (raw - self._joint_v[k])
             self._joints[k] = angle
+
+    def _momentum_lever(self) -> float:
+        """x of the centre of mass relative to the foot (gravity's lever about the foot)."""
+        q = self._q()
+        com = self.dyn.world_p_com(self._data, q)
+        foot = self.dyn.world_p_foot(self._data, q)
+        return float(com[0] - foot[0])
+
+    def _momentum(self, pitch_rate: float, stance: bool) -> float:
+        """Angular momentum about +y at this pitch rate and the present joint state: about
+        the centre of mass in flight, about the (pinned) foot in stance."""
+        q = self._q()
+        if not stance:
+            v = self._v((0.0, 0.0, pitch_rate))  # L_c does not depend on the translation
+            return float(self.dyn.centroidal_momentum(self._data, q, v)[4])
+        jac = np.asarray(self.dyn.world_J_foot(self._data, q))[_XZ]
+        rhs = -(jac[:, 3:] @ np.asarray(self._joint_v)) - jac[:, 2] * pitch_rate
+        v = self._v((float(rhs[0]), float(rhs[1]), pitch_rate))
+        h = np.asarray(self.dyn.centroidal_momentum(self._data, q, v))
+        com = self.dyn.world_p_com(self._data, q)
+        foot = self.dyn.world_p_foot(self._data, q)
+        # L_foot = L_c + ((c - f) x m v_c)_y, with (a x b)_y = a_z b_x - a_x b_z.
+        rx, rz = float(com[0] - foot[0]), float(com[2] - foot[2])
+        return float(h[4]) + rz * float(h[0]) - rx * float(h[2])
+
+    def _rate_for_momentum(self, momentum: float, stance: bool) -> float:
+        """The pitch rate that gives this angular momentum (it is affine in the rate)."""
+        at0 = self._momentum(0.0, stance)
+        slope = self._momentum(1.0, stance) - at0
+        if abs(slope) < 1e-6:  # cannot happen with a body of finite inertia; keep the rate
+            return self._pitch_rate
+        return (momentum - at0) / slope
 
     def _relative_com_v(self, q: list[float]) -> tuple[float, float]:
         # CoM velocity from the joints and pitch rate alone (base translation at rest): the
