@@ -311,8 +311,19 @@ class HopController:
                 self.dyn, self._data, est.q, est.v, grf[1], pitch_acc
             )
             self.pitch_acc_pred = float(qdd[2])
-            fx = min(max(float(f[0]), -0.6 * grf[1]), 0.6 * grf[1])
-            if fx != float(f[0]):  # outside the friction cone: the seed's rule instead
+            fx_pitch = float(f[0])
+            beta = self._momentum_share(est)
+            if beta > 0.0:
+                # The seed's centroidal rule drives the whole robot's angular momentum to
+                # zero; what is left at lift-off turns the body in flight (it is conserved).
+                tau_c = -g.momentum_k_per_s * est.angular_momentum_nms
+                try:
+                    fx_l = horizontal_grf_n(grf[1], tau_c, est.com_xz, est.foot_xz)
+                except BalanceError:
+                    fx_l = fx_pitch
+                fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
+            fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
+            if fx != float(f[0]):  # a blended or clipped force: the seed's stance solve
                 sol = stance_inverse_dynamics(
                     self.dyn, self._data, est.q, est.v, np.array([fx, grf[1]])
                 )
@@ -322,6 +333,13 @@ class HopController:
         sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
         self.pitch_acc_pred = float(sol.qdd[2]) if self._free else 0.0
         return grf, (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+
+    def _momentum_share(self, est: RobotState) -> float:
+        """Share of the momentum rule in the stance's horizontal force, linear in time from
+        ``momentum_blend[0]`` at touchdown to ``momentum_blend[1]`` at T_S."""
+        b0, b1 = self.gait.momentum_blend
+        s = min(max((est.t_s - self._t_phase) / self.gait.stance_s, 0.0), 1.0)
+        return min(max(b0 + (b1 - b0) * s, 0.0), 1.0)
 
     # ------------------------------------------------------------------------ flight
     def _swing_target(

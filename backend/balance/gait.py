@@ -81,8 +81,13 @@ class GaitParams:
     """Free robot: flight pitch acceleration per radian of pitch error [1/s^2]."""
     flight_pitch_kd: float = 15.0
     """Free robot: flight pitch acceleration per rad/s of pitch rate [1/s]."""
-    flight_weights: tuple[float, float, float] = (1.0, 1.0, 0.3)
+    flight_weights: tuple[float, float, float] = (1.0, 1.0, 0.1)
     """Free robot: weights of foot x, foot z and pitch acceleration in the flight solve."""
+    momentum_blend: tuple[float, float] = (0.5, 1.0)
+    """Free robot: share of the centroidal momentum rule in the stance's horizontal force at
+    touchdown and at T_S (the rest follows the pitch task)."""
+    momentum_k_per_s: float = 20.0
+    """Free robot: the momentum rule's tau_c = -k L_c [Nm per N m s]."""
     pitch_lean_rad: float = 0.0
     """Desired body pitch (the seed's theta_b0)."""
     knee_ratchet: bool = True
