@@ -2,7 +2,7 @@
 
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
-on how busy the machine is. Cost: about 10 s of CPU for the hop, 4 s for the jump.
+on how busy the machine is. Cost: about 10 s of CPU for each 10 s hop, 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import itertools
 import json
 import socket
 
+import mujoco
 import pytest
 
 from backend.balance.state import Phase
@@ -47,6 +48,31 @@ def test_boom_hops_for_ten_seconds_in_the_band() -> None:
     stances = sum(1 for a, b in itertools.pairwise(phases) if b != a == Phase.FLIGHT)
     assert abs(stances - report["hops"] * 10.0 / report["window_s"]) <= 3
     assert report["mocap"]["fused"] > 1900  # 200 Hz for 10 s, late frames included
+
+
+def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
+    # The free robot (pitch free) with its pitch from motion capture only; at every phase
+    # change the estimated angular momentum about the CoM is compared with the plant's.
+    errors: list[float] = []
+    last: list[Phase] = []
+
+    def tick(out, plant) -> None:  # type: ignore[no-untyped-def]
+        if out.state is None or (last and last[-1] is out.phase):
+            return
+        last.append(out.phase)
+        body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+        mujoco.mj_subtreeVel(plant.model, plant.data)
+        errors.append(abs(out.state.angular_momentum_nms - plant.data.subtree_angmom[body][1]))
+
+    report = run_local("jimi", 10.0, on_tick=tick)
+    assert not report["fell"]
+    assert 2.0 <= report["hop_hz"] <= 2.2
+    assert 0.45 <= report["stance_fraction"] <= 0.55
+    assert abs(report["peak_grf_bw"] / report["formula_peak_grf_bw"] - 1.0) < 0.15
+    assert report["max_drift_m"] < 0.5
+    assert last.count(Phase.STANCE) >= 18  # about 2 hops/s from the boards' data too
+    errors.sort()
+    assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
 
 
 def test_squat_jump_on_the_boom() -> None:
