@@ -53,6 +53,8 @@ FALLEN_COM_Z_M = 0.3
 FALLEN_PITCH_RAD = 0.7
 #: Replan the stance peak up to this fraction of T_S (later the sinusoid's tail is too short).
 _REPLAN_UNTIL = 0.6
+#: Largest hop-to-hop correction of the lift-off momentum [N m s].
+_MAX_MOMENTUM_BIAS = 0.2
 #: The swing reaches its touchdown place at this fraction of the expected flight.
 _SWING_DONE = 0.75
 
@@ -111,6 +113,8 @@ class HopController:
         self._ratchet: int | None = None
         self._speed_ref = 0.0
         self._t_speed = 0.0
+        self._momentum_aim: float | None = None
+        self._momentum_bias = 0.0
         self.pitch_acc_pred = 0.0
         """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
@@ -253,6 +257,14 @@ class HopController:
             est.foot_v_xz[1] - est.com_v_xz[1],
         )
         self.liftoffs.append(t)
+        if self._free and self._momentum_aim is not None:
+            # Hop to hop: the unloading at the end of the stance (where the spring's torque
+            # lags the sinusoid's tail) adds momentum the rule cannot see coming; aim that
+            # much lower next time.
+            miss = est.angular_momentum_nms - self._momentum_aim
+            bias = self._momentum_bias + self.gait.momentum_bias_gain * miss
+            self._momentum_bias = min(max(bias, -_MAX_MOMENTUM_BIAS), _MAX_MOMENTUM_BIAS)
+            self._momentum_aim = None
 
     def _speed_target(self, est: RobotState) -> float:
         """The commanded speed, reached at ``speed_ramp_mps2``; hopping in place also pulls
@@ -316,7 +328,10 @@ class HopController:
             if beta > 0.0:
                 # The seed's centroidal rule drives the whole robot's angular momentum to
                 # zero; what is left at lift-off turns the body in flight (it is conserved).
-                tau_c = -g.momentum_k_per_s * est.angular_momentum_nms
+                target = self._liftoff_momentum(est) if g.momentum_plan else 0.0
+                self._momentum_aim = target
+                target -= self._momentum_bias
+                tau_c = -g.momentum_k_per_s * (est.angular_momentum_nms - target)
                 try:
                     fx_l = horizontal_grf_n(grf[1], tau_c, est.com_xz, est.foot_xz)
                 except BalanceError:
@@ -333,6 +348,36 @@ class HopController:
         sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
         self.pitch_acc_pred = float(sol.qdd[2]) if self._free else 0.0
         return grf, (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+
+    def _liftoff_momentum(self, est: RobotState) -> float:
+        """The angular momentum to lift off with, so that the next flight turns the body back
+        to upright while the leg swings to its touchdown place.
+
+        In flight L_c is conserved and affine in the rates, L = I theta_b' + A_h q_h' (+ the
+        knee's share, small in a swing that keeps the leg's length); over the flight
+        L T_F = I d(theta_b) + A_h d(q_h), with the thigh's world angle theta_b + q_h turning
+        by d(phi) = -(x_TD - x_LO) / l as the foot moves from its lift-off place x_LO to its
+        touchdown place x_TD relative to the centre of mass.
+        """
+        g = self.gait
+        q = est.q
+        unit = np.zeros(self.dyn.nv)
+        unit[2] = 1.0
+        inertia = float(self.dyn.centroidal_momentum(self._data, q, unit)[4])
+        unit[2], unit[3] = 0.0, 1.0
+        a_hip = float(self.dyn.centroidal_momentum(self._data, q, unit)[4])
+        left = max(g.stance_s - (est.t_s - self._t_phase), 0.0)
+        vx = est.com_v_xz[0]
+        x_lo = est.foot_xz[0] - est.com_xz[0] - vx * left
+        x_td = min(
+            max(
+                touchdown_foot_offset_m(vx, self._speed_target(est), g.stance_s, g.k_speed_s), -0.25
+            ),
+            0.25,
+        )
+        d_phi = -(x_td - x_lo) / g.touchdown_leg_m
+        d_pitch = g.pitch_lean_rad - float(q[2])
+        return (inertia * d_pitch + a_hip * (d_phi - d_pitch)) / self.command.flight_s
 
     def _momentum_share(self, est: RobotState) -> float:
         """Share of the momentum rule in the stance's horizontal force, linear in time from

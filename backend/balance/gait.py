@@ -88,6 +88,11 @@ class GaitParams:
     touchdown and at T_S (the rest follows the pitch task)."""
     momentum_k_per_s: float = 20.0
     """Free robot: the momentum rule's tau_c = -k L_c [Nm per N m s]."""
+    momentum_plan: bool = True
+    """Free robot: the momentum rule aims at the lift-off momentum that turns the body back
+    upright over the next flight while the leg swings (zero momentum otherwise)."""
+    momentum_bias_gain: float = 0.5
+    """Free robot: share of a hop's lift-off momentum miss taken off the next hop's aim."""
     pitch_lean_rad: float = 0.0
     """Desired body pitch (the seed's theta_b0)."""
     knee_ratchet: bool = True
