@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, Final, Protocol
 
 import mujoco
@@ -138,6 +138,32 @@ class PlantTruth:
         return pose.z_m
 
 
+@dataclass(frozen=True, slots=True)
+class Push:
+    """An external push on the body: the environment's, applied through the plant (the
+    controller only feels it through its sensors)."""
+
+    at_s: float
+    """Start of the push on the plant's clock."""
+    impulse_ns: float
+    """Horizontal impulse (world +x forward, negative backward)."""
+    duration_s: float = 0.1
+    """The impulse is spread evenly over this long."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.at_s) and self.at_s >= 0.0):
+            raise HopRunError(f"push at_s must be a finite time >= 0 s, got {self.at_s!r}")
+        if not (math.isfinite(self.impulse_ns) and abs(self.impulse_ns) <= 100.0):
+            raise HopRunError(f"push impulse must lie in [-100, 100] N s, got {self.impulse_ns!r}")
+        if not (math.isfinite(self.duration_s) and 0.001 <= self.duration_s <= 1.0):
+            raise HopRunError(f"push duration must lie in [0.001, 1] s, got {self.duration_s!r}")
+
+    def force_n(self, t_s: float) -> float:
+        """The push's force at plant time t_s (zero outside the push)."""
+        inside = self.at_s <= t_s < self.at_s + self.duration_s
+        return self.impulse_ns / self.duration_s if inside else 0.0
+
+
 def hop_params() -> TrueParams:
     """The plant for hopping: both HypoSEAs with their springs at the full 20 mm pretension.
 
@@ -174,6 +200,7 @@ def _local_loop(
     recorder: HopRecorder,
     control_every: int,
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None,
+    push: Push | None = None,
 ) -> bool:
     """Step boards, plant, motion capture and controller together; True if it fell."""
     if not 1 <= control_every <= 10:
@@ -190,7 +217,10 @@ def _local_loop(
     frames: list[tuple[int, Telemetry] | None] = [None, None]
     pending: list[MocapSample] = []
     fresh_frames = 0
+    body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
     for n in range(round(seconds / plant.dt)):
+        if push is not None:
+            plant.data.xfrc_applied[body, 0] = push.force_n(plant.time_s)
         emulator.step()
         for data in stream.poll(clock.monotonic_ns()):
             pending.append(decode_mocap(data)[1])
@@ -234,11 +264,13 @@ def run_local(
     params: TrueParams | None = None,
     control_every: int = 1,
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None = None,
+    push: Push | None = None,
 ) -> dict[str, Any]:
     """Hop in-process on the emulator's simulated clock; returns the report (JSON-ready).
 
     ``control_every`` runs the controller on every n-th telemetry frame (1: at 1 kHz);
-    ``on_tick(output, plant)`` is called after every controller tick (tests and plots).
+    ``on_tick(output, plant)`` is called after every controller tick (tests and plots);
+    ``push`` pushes the body once (the environment, through the plant).
     """
     check_run(scenario, seconds)
     command = command or HopCommand()
@@ -249,9 +281,15 @@ def run_local(
     ctrl = hop_controller(scenario, plant.params.hyposea, command, gait)
     stream = MocapStream(plant.body_pose, mocap or MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
-    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, control_every, on_tick)
+    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, control_every, on_tick, push)
     report = recorder.summary(fell=fell, spring_r_m=plant.params.hyposea.spring_r_m)
     report.update(_context(scenario, "local", command, ctrl, emulator, stream))
+    if push is not None:
+        report["push"] = {
+            "at_s": push.at_s,
+            "impulse_ns": push.impulse_ns,
+            "duration_s": push.duration_s,
+        }
     return report
 
 
@@ -356,13 +394,17 @@ def cmd_hop(args: Any) -> int:
     every = {1000: 1, 500: 2}.get(args.control_hz)
     if every is None:
         raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
+    push = None if args.push == 0.0 else Push(args.push_at, args.push)
     if args.transport == "udp":
+        if push is not None:
+            raise HopRunError("--push needs --transport local (the push acts on the plant)")
         from console.hop_udp import run_udp  # the child process only when asked for
 
-        run = run_udp
+        report = run_udp(args.scenario, args.seconds, command, seed=args.seed, control_every=every)
     else:
-        run = run_local
-    report = run(args.scenario, args.seconds, command, seed=args.seed, control_every=every)
+        report = run_local(
+            args.scenario, args.seconds, command, seed=args.seed, control_every=every, push=push
+        )
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -397,6 +439,8 @@ def register(subparsers: Any) -> None:
     )
     hop.add_argument("--control-hz", type=int, default=1000, help="controller rate: 1000 or 500")
     hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
+    hop.add_argument("--push", type=float, default=0.0, help="push the body by this [N s]")
+    hop.add_argument("--push-at", type=float, default=10.0, help="when to push [s]")
     hop.add_argument("--json", action="store_true", help="print the report as JSON")
     hop.set_defaults(run=cmd_hop)
     jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
