@@ -2,7 +2,8 @@
 
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
-on how busy the machine is. Cost: about 10 s of CPU for each 10 s hop, 4 s for the jump.
+on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
+10 s hops, one 8 s pushed hop), 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pytest
 
 from backend.balance.state import Phase
 from console.cli import main as jimi
-from console.hop_run import HopRunError, run_jump, run_local
+from console.hop_run import HopRunError, Push, run_jump, run_local
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
 HOP_KEYS = {
@@ -73,6 +74,27 @@ def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
     assert last.count(Phase.STANCE) >= 18  # about 2 hops/s from the boards' data too
     errors.sort()
     assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
+
+
+def test_free_robot_recovers_a_push() -> None:
+    # 2 N s forward on the body (0.24 m/s of the centre of mass's speed), through the plant.
+    report = run_local("jimi", 8.0, push=Push(at_s=5.0, impulse_ns=2.0))
+    assert not report["fell"]
+    assert report["push"]["impulse_ns"] == 2.0
+    assert 0.1 < report["max_drift_m"] < 0.5  # unpushed it stays within about 6 cm
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"at_s": -1.0, "impulse_ns": 2.0}, "at_s"),
+        ({"at_s": 1.0, "impulse_ns": float("nan")}, "impulse"),
+        ({"at_s": 1.0, "impulse_ns": 2.0, "duration_s": 0.0}, "duration"),
+    ],
+)
+def test_push_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
+    with pytest.raises(HopRunError, match=says):
+        Push(**kwargs)
 
 
 def test_squat_jump_on_the_boom() -> None:
