@@ -120,6 +120,8 @@ def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-u
         (["hop", "--seconds", "0.5", "--transport", "local"], "--seconds"),
         (["hop", "--transport", "carrier-pigeon"], "--transport"),
         (["hop", "--control-hz", "300", "--transport", "local"], "--control-hz"),
+        (["hop", "--push", "2", "--transport", "udp"], "--push needs --transport local"),
+        (["hop", "--push", "500", "--transport", "local"], "push impulse"),
     ],
 )
 def test_cli_refuses_bad_requests(argv: list[str], says: str, capsys) -> None:  # type: ignore[no-untyped-def]
