@@ -22,7 +22,7 @@ import numpy as np
 
 from backend.balance.controller import ControlOutput
 from backend.balance.errors import BalanceError
-from backend.balance.estimator import StateEstimator
+from backend.balance.estimator import EstimatorGains, StateEstimator
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -76,7 +76,11 @@ class JumpController:
             raise BalanceError("jumping needs a floating base: the boom or the free robot")
         self.dyn = dyn
         self.params = params or JumpParams()
-        self.estimator = StateEstimator(dyn)
+        # The jump's stance fixes both GRF components and leaves the body's pitch free. With
+        # the momentum-based pitch rate the free robot's squat turned the body by 1.4 rad and
+        # it tumbled after take-off; it was tuned on the motion-capture rate alone, which
+        # keeps it on its feet (a pitch rule for the jump is still to do).
+        self.estimator = StateEstimator(dyn, EstimatorGains(momentum_pitch_rate=False))
         self._map = SeaTorqueMap(sea)
         self._data: Any = dyn.create_data()
         self._mass = dyn.total_mass_kg
