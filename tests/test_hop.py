@@ -2,7 +2,8 @@
 
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
-on how busy the machine is. Cost: about 10 s of CPU for the hop, 4 s for the jump.
+on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
+10 s hops, one 8 s pushed hop), 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -11,11 +12,12 @@ import itertools
 import json
 import socket
 
+import mujoco
 import pytest
 
 from backend.balance.state import Phase
 from console.cli import main as jimi
-from console.hop_run import HopRunError, run_jump, run_local
+from console.hop_run import HopRunError, Push, run_jump, run_local
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
 HOP_KEYS = {
@@ -49,6 +51,52 @@ def test_boom_hops_for_ten_seconds_in_the_band() -> None:
     assert report["mocap"]["fused"] > 1900  # 200 Hz for 10 s, late frames included
 
 
+def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
+    # The free robot (pitch free) with its pitch from motion capture only; at every phase
+    # change the estimated angular momentum about the CoM is compared with the plant's.
+    errors: list[float] = []
+    last: list[Phase] = []
+
+    def tick(out, plant) -> None:  # type: ignore[no-untyped-def]
+        if out.state is None or (last and last[-1] is out.phase):
+            return
+        last.append(out.phase)
+        body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+        mujoco.mj_subtreeVel(plant.model, plant.data)
+        errors.append(abs(out.state.angular_momentum_nms - plant.data.subtree_angmom[body][1]))
+
+    report = run_local("jimi", 10.0, on_tick=tick)
+    assert not report["fell"]
+    assert 2.0 <= report["hop_hz"] <= 2.2
+    assert 0.45 <= report["stance_fraction"] <= 0.55
+    assert abs(report["peak_grf_bw"] / report["formula_peak_grf_bw"] - 1.0) < 0.15
+    assert report["max_drift_m"] < 0.5
+    assert last.count(Phase.STANCE) >= 18  # about 2 hops/s from the boards' data too
+    errors.sort()
+    assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
+
+
+def test_free_robot_recovers_a_push() -> None:
+    # 2 N s forward on the body (0.24 m/s of the centre of mass's speed), through the plant.
+    report = run_local("jimi", 8.0, push=Push(at_s=5.0, impulse_ns=2.0))
+    assert not report["fell"]
+    assert report["push"]["impulse_ns"] == 2.0
+    assert 0.1 < report["max_drift_m"] < 0.5  # unpushed it stays within about 6 cm
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"at_s": -1.0, "impulse_ns": 2.0}, "at_s"),
+        ({"at_s": 1.0, "impulse_ns": float("nan")}, "impulse"),
+        ({"at_s": 1.0, "impulse_ns": 2.0, "duration_s": 0.0}, "duration"),
+    ],
+)
+def test_push_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
+    with pytest.raises(HopRunError, match=says):
+        Push(**kwargs)
+
+
 def test_squat_jump_on_the_boom() -> None:
     report = run_jump("boom")
     assert not report["fell"]
@@ -72,6 +120,8 @@ def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-u
         (["hop", "--seconds", "0.5", "--transport", "local"], "--seconds"),
         (["hop", "--transport", "carrier-pigeon"], "--transport"),
         (["hop", "--control-hz", "300", "--transport", "local"], "--control-hz"),
+        (["hop", "--push", "2", "--transport", "udp"], "--push needs --transport local"),
+        (["hop", "--push", "500", "--transport", "local"], "push impulse"),
     ],
 )
 def test_cli_refuses_bad_requests(argv: list[str], says: str, capsys) -> None:  # type: ignore[no-untyped-def]
