@@ -3,6 +3,11 @@
 One JSON object per line, written and flushed as each request finishes (accepted or refused,
 with the reason), so the log is complete up to the last finished request even if the
 console is killed. Reads (ping, config and parameter requests) are not logged.
+
+A jog renews its lease about 50 times a second, so accepted ``Jog`` messages are not logged
+one by one: the jog driver writes one ``JogStart`` entry when a lease starts (who, boards,
+limits) and one ``JogEnd`` when it ends (why, how far each board moved, how many renewals).
+A refused ``Jog`` is still logged like any other refusal.
 """
 
 from __future__ import annotations
@@ -10,7 +15,8 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, is_dataclass
+from collections.abc import Mapping
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -18,6 +24,8 @@ from console.errors import ConsoleError
 
 #: Requests that only read: no need to account for them.
 _READS = frozenset({"Ping", "RequestConfig", "ObserverParamsRequest"})
+#: Accepted requests that a coalesced entry accounts for instead (see ``event``).
+_COALESCED = frozenset({"Jog"})
 
 
 class AuditLog:
@@ -44,10 +52,22 @@ class AuditLog:
     ) -> None:
         """Log one finished request (``outcome``: accepted or refused)."""
         kind = type(request).__name__
-        if kind in _READS or self._file is None:
+        if kind in _READS or (kind in _COALESCED and outcome == "accepted"):
             return
-        fields = asdict(request) if is_dataclass(request) else {}
-        fields.pop("id", None)
+        self.event(session, client, kind, _arguments(request), outcome, error)
+
+    def event(
+        self,
+        session: str,
+        client: str,
+        kind: str,
+        args: Mapping[str, Any],
+        outcome: str = "accepted",
+        error: ConsoleError | None = None,
+    ) -> None:
+        """Log one entry of ``kind`` with ``args`` (e.g. the start or end of a jog lease)."""
+        if self._file is None:
+            return
         now_ns = time.time_ns()
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now_ns // 10**9))
         entry = {
@@ -55,7 +75,7 @@ class AuditLog:
             "session": session,
             "client": client,
             "request": kind,
-            "args": fields,
+            "args": dict(args),
             "outcome": outcome,
         }
         if error is not None:
@@ -72,3 +92,16 @@ class AuditLog:
             os.fsync(self._file.fileno())
             self._file.close()
             self._file = None
+
+
+def _arguments(request: Any) -> dict[str, Any]:
+    """A request's fields but its id; mappings as plain dicts (``asdict`` cannot copy a
+    read-only ``MappingProxyType``, such as a jog's axes)."""
+    if not is_dataclass(request):
+        return {}
+    out: dict[str, Any] = {}
+    for f in fields(request):
+        value = getattr(request, f.name)
+        out[f.name] = dict(value) if isinstance(value, Mapping) else value
+    out.pop("id", None)
+    return out

@@ -54,10 +54,10 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             control.release(sid)
             return {"operator": control.operator}
         case Stop(board=None):
-            _end_servos(runtime, hub.names)
+            _end_servos(runtime, hub.names, "STOP")
             return {"stopped": await _stop_all(runtime)}
         case Stop(board=str(board)):
-            _end_servos(runtime, [board])
+            _end_servos(runtime, [board], "STOP")
             await hub.stop(board)
             return {"stopped": [board]}
         case RequestConfig(board=board):
@@ -75,7 +75,7 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return _config_result(runtime, board, await hub.write_config(board, config))
         case Move(board=board):
             control.require(sid, "MOVE")
-            _end_servos(runtime, [board])  # a new MOVE never resumes an old torque Mode
+            _end_servos(runtime, [board], "MOVE")  # a new MOVE never resumes an old torque Mode
             await hub.move(board)
             if not control.is_operator(sid):
                 # Control changed while MOVE was in flight: do not hold for a gone operator.
@@ -95,7 +95,7 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return _config_result(runtime, board, await hub.load_flash(board))
         case SendCommand(board=board, mode=mode, position=pos, torque_nm=tau, pwm_offset=pwm):
             control.require(sid, "Command")
-            _end_servos(runtime, [board])
+            _end_servos(runtime, [board], "a setpoint command")
             return {"seq": hub.command(board, InputMode[mode], pos, tau, pwm)}
         case WriteObserverParams(board=board, params=params):
             control.require(sid, "Apply observer parameters")
@@ -121,12 +121,12 @@ def _config_result(runtime: ConsoleRuntime, board: str, config: BoardConfig) -> 
     return {"board": board, "config": as_json}
 
 
-def _end_servos(runtime: ConsoleRuntime, boards: list[str]) -> None:
-    """End the observer panel's torque Mode on ``boards`` (other setpoints take over)."""
+def _end_servos(runtime: ConsoleRuntime, boards: list[str], why: str) -> None:
+    """End the observer panel's torque Mode and the jog on ``boards`` (``why`` takes over)."""
     if runtime.flows is not None:
         for board in boards:
             runtime.flows.set_goal(board, None)
-    end_jog(runtime, boards, "STOP, MOVE or a setpoint ended the jog")
+    end_jog(runtime, boards, f"{why} ended the jog")
 
 
 async def _stop_all(runtime: ConsoleRuntime) -> list[str]:

@@ -8,6 +8,9 @@ then asks the limiter for this period's setpoints, within the board's min/max po
 the observer's q_l limits at the present deflection, and sends them as POSITION commands.
 So whatever goes wrong upstream, the jog stops within one command period, holding the last
 setpoint. The flow's value (``JogState``) and statistics show in the flows panel.
+
+The audit log gets one entry when a lease starts and one when it ends (``_LeaseRecord``),
+not one per renewal.
 """
 
 from __future__ import annotations
@@ -43,6 +46,19 @@ class JogState:
     """Why the previous lease ended."""
 
 
+@dataclass(slots=True)
+class _LeaseRecord:
+    """What the audit log says about one lease: who, from where, how far, how often renewed."""
+
+    session: str
+    client: str
+    lease: int
+    started_s: float
+    renewals: int = 0
+    start_counts: dict[str, int] = field(default_factory=dict)
+    last_counts: dict[str, int] = field(default_factory=dict)
+
+
 class JogDriver:
     """The function of the jog flow, and the request side of the same lease."""
 
@@ -54,6 +70,8 @@ class JogDriver:
         self._start_q_e: dict[str, float] = {}
         """The deflection of each board when the lease ``_deflection_key`` started [rad]."""
         self._deflection_key: tuple[str | None, int | None] = (None, None)
+        self._record: _LeaseRecord | None = None
+        """The lease the audit log has seen start and not yet end."""
 
     # -- requests ------------------------------------------------------------------------------
 
@@ -71,14 +89,16 @@ class JogDriver:
                 self.limits(board)  # no range to jog in: refused before anything moves
         limiter.accept(JogInput(session.id, msg.lease, msg.deadman, msg.axes, self._clock.now()))
         active = self._lease_key() == (session.id, msg.lease)
+        self._audit_ended()
         if active:
             self._started(msg.axes)
+            self._audit_started(session, msg.lease)
         return {
             "lease": msg.lease,
             "active": active,
             "ended": None if active else limiter.last_ended,
             "setpoints": {b: limiter.setpoint(b) for b in limiter.boards} if active else {},
-            "limits": {b: _limits_json(self.limits(b)) for b in msg.axes} if active else {},
+            "limits": {b: limits_json(self.limits(b)) for b in msg.axes} if active else {},
         }
 
     def _lease_key(self) -> tuple[str | None, int | None]:
@@ -98,7 +118,37 @@ class JogDriver:
 
     def end(self, reason: str, boards: Iterable[str] | None = None) -> bool:
         """End the lease (if it moves one of ``boards``, when given): the boards hold."""
-        return self.limiter.end(reason, None if boards is None else tuple(boards))
+        ended = self.limiter.end(reason, None if boards is None else tuple(boards))
+        self._audit_ended()
+        return ended
+
+    # -- the audit log: one entry per lease start and end ----------------------------------------
+
+    def _audit_started(self, session: Session, lease: int) -> None:
+        record = self._record
+        if record is not None and (record.session, record.lease) == (session.id, lease):
+            record.renewals += 1
+            return
+        self._record = _LeaseRecord(session.id, session.client, lease, self._clock.now())
+        limits = {b: limits_json(self.limits(b)) for b in self.limiter.boards}
+        args = {"lease": lease, "boards": list(self.limiter.boards), "limits": limits}
+        self._runtime.audit.event(session.id, session.client, "JogStart", args)
+
+    def _audit_ended(self) -> None:
+        """Log the end of the recorded lease once the limiter no longer jogs it."""
+        record = self._record
+        if record is None or self._lease_key() == (record.session, record.lease):
+            return
+        self._record = None
+        moved = {b: record.last_counts[b] - record.start_counts[b] for b in record.last_counts}
+        args = {
+            "lease": record.lease,
+            "reason": self.limiter.last_ended,
+            "renewals": record.renewals,
+            "moved_counts": moved,
+            "seconds": round(self._clock.now() - record.started_s, 3),
+        }
+        self._runtime.audit.event(record.session, record.client, "JogEnd", args)
 
     def limits(self, board: str) -> JogLimits:
         """The jog range and rate of ``board`` now: its config, the observer's belief, the
@@ -136,11 +186,17 @@ class JogDriver:
             except JogError as err:
                 limiter.end(f"{board}: {err}")
         step = limiter.step(self._clock.now(), here, limits)
+        record = self._record
         for board, setpoint in step.setpoints.items():
+            if record is not None and (record.session, record.lease) == (sid, step.lease):
+                measured = here.get(board)
+                record.start_counts.setdefault(board, setpoint if measured is None else measured)
+                record.last_counts[board] = setpoint
             try:
                 runtime.hub.command(board, InputMode.POSITION, setpoint, 0.0, 0)
             except ConsoleError as err:
                 limiter.end(f"{board}: {err}")
+        self._audit_ended()
         return JogState(step.lease, sid, step.setpoints, limiter.last_ended)
 
 
@@ -164,7 +220,8 @@ def end_jog(runtime: ConsoleRuntime, boards: Iterable[str] | None, reason: str) 
         cast(JogDriver, flows.graph[JOG_FLOW].fn).end(reason, boards)
 
 
-def _limits_json(lim: JogLimits) -> dict[str, Any]:
+def limits_json(lim: JogLimits) -> dict[str, Any]:
+    """A board's jog limits as the page reads them."""
     return {
         "low": lim.low_counts,
         "high": lim.high_counts,

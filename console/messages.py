@@ -167,8 +167,9 @@ class ObserverMode:
     ``mode``: ``hold`` (POSITION at the present rotor position), ``sine_bounce`` (SINE_BOUNCE
     about it), ``torque`` (the spring held at the deflection of ``torque_nm`` through the
     inverse of the hypocycloid curve, or at ``q_e`` when no torque is given: POSITION setpoints
-    at 100 Hz that follow the link, until another mode, command, MOVE or STOP). ``joystick`` is
-    refused: it arrives with the jog step.
+    at 100 Hz that follow the link, until another mode, command, MOVE or STOP). ``joystick``
+    sends nothing: it checks the board may be jogged and returns its jog limits; the page's
+    ``jog`` messages then move its output desired position (console/jog.py).
     """
 
     board: str

@@ -112,7 +112,7 @@ ERROR_LABELS: Final = (
     ("link", "Link"),
 )
 
-#: Panel modes -> what they send. "joystick" arrives with the jog step.
+#: Panel modes. "joystick" sends nothing itself: the jog lease moves the output position.
 MODES: Final = ("joystick", "sine_bounce", "torque", "hold")
 
 

@@ -1,5 +1,9 @@
 """What the observer panel's requests do: read and replace the belief, and the panel's Mode.
 
+The Mode ``joystick`` drives the board's output desired position (the POSITION setpoint in
+counts) with the page's jog stick, keys or gamepad: only through ``jog`` messages, so the
+deadman lease and the server's rate and range limits of console/jog.py apply unchanged.
+
 Permissions are checked by ``console.handlers``; these functions assume the caller may act.
 A new belief is broadcast as ``observer_params`` so that every page shows what the observer
 now uses.
@@ -13,6 +17,7 @@ from typing import Any
 from backend.observer import ObserverParams
 from console.errors import ConsoleError
 from console.flows import ConsoleFlows
+from console.jog_actions import jog_driver, limits_json
 from console.observer import params_from_json, rotor_target, torque_goal
 from console.runtime import ConsoleRuntime
 from drivers.messages import InputMode
@@ -68,7 +73,7 @@ def observer_mode(
         raise ConsoleError("NO_TELEMETRY", f"{board} has sent no telemetry yet")
     here = latest.telemetry.position
     if mode == "joystick":
-        raise ConsoleError("NOT_AVAILABLE", "joystick mode arrives with the jog step", field="mode")
+        return _joystick(runtime, board, here)
     if mode == "hold":
         flows.set_goal(board, None)
         return {
@@ -90,6 +95,20 @@ def observer_mode(
     seq = _send(runtime, board, "POSITION", target)
     flows.set_goal(board, q_des)
     return {"mode": "POSITION", "torque_nm": tau, "q_e": q_des, "position": target, "seq": seq}
+
+
+def _joystick(runtime: ConsoleRuntime, board: str, here: int) -> dict[str, Any]:
+    """Joystick: the page's jog stick moves this board's output desired position.
+
+    Nothing is sent here: the setpoints come only from ``jog`` messages, through the jog
+    lease and limiter (deadman, rate and range on the server). This checks that the board
+    may be jogged now, ends the torque Mode, and tells the page the range and rate.
+    """
+    if not runtime.hub.client(board).holding:
+        raise ConsoleError("NOT_ARMED", f"{board} is not held by this console: press MOVE first")
+    limits = jog_driver(runtime).limits(board)  # NO_CONFIG, NO_JOG_RANGE refuse here
+    _flows(runtime).set_goal(board, None)
+    return {"mode": "JOYSTICK", "position": here, "limits": limits_json(limits)}
 
 
 def _send(runtime: ConsoleRuntime, board: str, mode: str, position: int) -> int:

@@ -34,6 +34,7 @@ export class JogPanel {
     this.sent = boards.map(() => 0);
     this.limits = {};
     this.setpoints = {};
+    this.only = null; // the board of an observer panel's Joystick mode (null: every board)
     this.stick = new JogStick(() => this.tick());
     this.el = this.build();
     this.setState("idle", "hold Shift and press ←/→ (↑/↓), or hold and drag the stick");
@@ -138,12 +139,22 @@ export class JogPanel {
     return null;
   }
 
+  /** Joystick mode of an observer panel: both axes drive only ``name`` (null: every board). */
+  focus(name) {
+    if (name === this.only) return;
+    if (this.active) this.release("the joystick target changed");
+    this.only = name;
+    for (const [board, cells] of this.rows) cells.stick.parentElement.classList.toggle("muted", name !== null && board !== name);
+    this.setState("idle", name ? `joystick mode: the stick drives ${name}'s output position` : "every board: x and y axes");
+  }
+
   /** The stick of each board to send: clamped, slewed, and zero outwards at a limit. */
   sticks(axes) {
     const out = {};
     this.boards.forEach((name, i) => {
-      // With one board both axes move it.
-      let want = this.boards.length === 1 ? axes[0] + axes[1] : (axes[i] ?? 0);
+      if (this.only !== null && name !== this.only) return; // not jogged in joystick mode
+      // With one board, or in an observer panel's joystick mode, both axes move it.
+      let want = this.boards.length === 1 || this.only !== null ? axes[0] + axes[1] : (axes[i] ?? 0);
       want = Math.max(-1, Math.min(1, Number.isFinite(want) ? want : 0));
       const lim = this.limits[name];
       const sp = this.setpoints[name];
@@ -240,6 +251,7 @@ function start() {
   }
   const panel = new JogPanel(app, [...app.panels.keys()]);
   slot.replaceWith(panel.el);
+  app.jog = panel; // the observer panels' Joystick mode points it at one board
   window.jimiJog = panel;
 }
 

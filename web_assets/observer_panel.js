@@ -1,11 +1,16 @@
 // One board's "HypoSEA Observer" block, after the seed's panel: Mode and setpoints, the
 // observer's parameters (the console's belief, Load Cfg / Save Cfg / Apply), the estimated
 // values, and every power term and balance as a number and a signed bar centred on zero.
+//
+// Mode joystick points the page's jog (web_assets/jog.js: keys, on-screen stick, gamepad,
+// each with its deadman) at this board: the stick then moves its output desired position
+// through the same jog lease, whose rate and range the console limits. Another mode, sent
+// from any panel, gives the stick back to every board.
 
 import { h, setText, fmtFloat, labelWithUnit } from "./dom.js";
 
 const MODE_LABELS = {
-  joystick: "joystick (arrives with the jog step)",
+  joystick: "joystick",
   sine_bounce: "sine bounce",
   torque: "torque",
   hold: "hold",
@@ -50,7 +55,7 @@ export class ObserverPanel {
 
   buildMode() {
     this.mode = h("select", { class: "obs-mode" }, this.schema.modes.map((m) =>
-      h("option", { value: m, disabled: m === "joystick" }, MODE_LABELS[m] ?? m)));
+      h("option", { value: m }, MODE_LABELS[m] ?? m)));
     this.mode.value = "hold";
     this.qe = h("input", { type: "text", inputmode: "decimal", value: "0.00000", title: "desired deflection [rad] (torque mode without a torque)" });
     this.torque = h("input", { type: "text", inputmode: "decimal", value: "0", title: "desired spring torque [Nm] (torque mode)" });
@@ -250,6 +255,16 @@ export class ObserverPanel {
       else fields.q_e = value;
     }
     const reply = await this.request("observer_mode", `Mode ${MODE_LABELS[mode]}`, fields);
+    const jog = this.board.app.jog;
+    if (reply.ok && jog) {
+      if (mode === "joystick") {
+        jog.focus(this.name);
+        jog.limits[this.name] = reply.result.limits;
+        this.board.say(`Mode joystick: ok — hold the deadman (Shift + arrows, the stick, a gamepad shoulder) to move ${this.name}`, "ok");
+      } else if (jog.only === this.name) {
+        jog.focus(null);
+      }
+    }
     if (reply.ok && reply.result.q_e !== undefined) {
       this.qe.value = fmtFloat(reply.result.q_e, 5);
       this.torque.value = fmtFloat(reply.result.torque_nm, 3);
