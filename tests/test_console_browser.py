@@ -12,6 +12,7 @@ import asyncio
 import json
 import os
 import sys
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,8 @@ from tests.console_harness import (
     real_time_kept,
     running_console,
 )
+from tests.test_console_jog import fresh, wait_still
+from tests.test_console_jog_browser import MOVED, long_watchdog, position, until
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.skipif(
@@ -296,9 +299,6 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         await button(page, "MOVE").click()
         await expect(page.locator(f"{PANEL} .chips")).to_contain_text("ARMED")
         await page.select_option(f"{PANEL} select.obs-mode", "sine_bounce")
-        await expect(
-            page.locator(f"{PANEL} select.obs-mode option[value=joystick]")
-        ).to_be_disabled()
         await button(page, "Send mode").click()
         await expect(status).to_have_text("Mode sine bounce: ok")
 
@@ -352,6 +352,54 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         mean_total = sum(abs(s["total"]) for s in samples) / len(samples)
         assert mean_ps > 0.5, samples  # the motor works: the bound means something
         assert mean_total < 0.02 * mean_ps, (mean_total, mean_ps)
+        await page.close()
+
+
+async def test_observer_joystick_mode_moves_only_while_the_deadman_is_held(
+    browser: Browser, tmp_path: Path
+) -> None:
+    with running_console(tmp_path / "flash") as (server, _emu):
+        long_watchdog(server)
+        page = await open_console(browser, server)
+        watcher = WsClient(server)
+        status = page.locator(f"{PANEL} .status")
+        jog = page.locator("#jog-panel")
+        await page.click("#take-control")
+        # Not held yet: the console refuses the mode and nothing is aimed.
+        await page.select_option(f"{PANEL} select.obs-mode", "joystick")
+        await button(page, "Send mode").click()
+        await expect(status).to_contain_text("refused NOT_ARMED")
+        await button(page, "MOVE").click()
+        await expect(page.locator(f"{PANEL} .chips")).to_contain_text("ARMED")
+        await button(page, "Send mode").click()
+        await expect(status).to_contain_text("Mode joystick: ok")
+        await expect(jog.locator(".jog-status")).to_contain_text("drives Bench's output position")
+        start = wait_still(watcher)
+
+        # The arrow alone (no deadman) moves nothing.
+        await page.keyboard.down("ArrowUp")
+        time.sleep(0.3)
+        assert fresh(watcher)["frame"]["values"]["target_pos"] == start
+        # With the deadman (Shift) the output desired position rises, and the panel shows it.
+        await page.keyboard.down("Shift")
+        await expect(jog).to_have_attribute("data-state", "jogging")
+        await until(lambda: position(watcher) > start + MOVED, "the actuator moves up")
+        # Release the deadman (the arrow stays down): it stops where it is and holds.
+        await page.keyboard.up("Shift")
+        held = wait_still(watcher, timeout=3.0)
+        assert held > start + MOVED
+        await expect(jog).to_have_attribute("data-state", "idle")
+        time.sleep(0.3)
+        assert fresh(watcher)["frame"]["values"]["target_pos"] == held
+        await page.keyboard.up("ArrowUp")
+        shown = page.locator(f"{PANEL} section.observer output")
+        await expect(shown).to_have_text(f"{held:,}", timeout=LIVE_MS)
+        # Another Mode gives the stick back to every board.
+        await page.select_option(f"{PANEL} select.obs-mode", "hold")
+        await button(page, "Send mode").click()
+        await expect(status).to_have_text("Mode hold: ok")
+        await expect(jog.locator(".jog-status")).to_contain_text("every board")
+        watcher.close()
         await page.close()
 
 
