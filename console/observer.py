@@ -12,6 +12,7 @@ goal deflection ``<board>.deflection_goal`` (a source, None when off).
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
@@ -40,6 +41,8 @@ _MAX_GAP_S: Final = 0.5
 _MAX_GAP_FRAMES: Final = 1000
 #: Frames over which the board's broadcast period is measured.
 _PERIOD_WINDOW: Final = 512
+#: Frames between two medians of the period.
+_MEDIAN_EVERY: Final = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,17 +123,20 @@ class ObserverStage:
     """The observer flow's function for one board: telemetry frame + belief -> Estimate.
 
     The filter's dt is the number of broadcast periods since the previous frame (from the
-    sequence numbers, so a lost frame counts) times the board's period, measured over the
-    last ``_PERIOD_WINDOW`` frames of the board's clock. Frame-to-frame timestamps are not
-    used directly: a board (or the emulator's real-time loop) may stamp a burst of frames
-    late, and a jittered dt shows as power that is not there.
+    sequence numbers, so a lost frame counts) times the board's period: the median, over the
+    last ``_PERIOD_WINDOW`` frames, of the board's own clock advance per period. Board time,
+    never arrival time: a loaded host receives frames in bursts, but a board (and the
+    emulator, which stamps each frame with its physics step's deadline) stamps them one
+    period apart. The median, not the mean: one jump of the board's clock (the emulator
+    resyncing after falling 50 ms behind, a stalled board) would bias a mean for the whole
+    window, and a jittered dt shows as power that is not there.
     """
 
     def __init__(self, tuning: ObserverTuning | None = None) -> None:
         self._tuning = tuning or ObserverTuning()
         self._observer: HypoSeaObserver | None = None
         self._last_seq: int | None = None
-        self._clock: deque[tuple[int, int]] = deque(maxlen=_PERIOD_WINDOW)
+        self._period = _BoardPeriod()
 
     def __call__(self, frame: TelemetryFrame, params: ObserverParams) -> Estimate:
         observer = self._observer
@@ -142,11 +148,7 @@ class ObserverStage:
         steps = 0 if last is None else frame.seq - last
         if observer.estimate is not None and steps <= 0:
             return observer.estimate  # duplicate or reordered frame: nothing new
-        clock = self._clock
-        if clock and not 0 < frame.seq - clock[-1][0] <= _MAX_GAP_FRAMES:
-            clock.clear()
-        clock.append((frame.seq, frame.board_time_us))
-        period_s = _period_s(clock)
+        period_s = self._period.update(frame.seq, frame.board_time_us)
         if last is not None and (steps > _MAX_GAP_FRAMES or steps * period_s > _MAX_GAP_S):
             observer.reset()
             steps = 0
@@ -154,12 +156,35 @@ class ObserverStage:
         return observer.update(frame.telemetry, steps * period_s)
 
 
-def _period_s(clock: deque[tuple[int, int]]) -> float:
-    """The mean broadcast period over ``clock`` [s] (1 ms until two frames are known)."""
-    (seq0, t0), (seq1, t1) = clock[0], clock[-1]
-    if seq1 == seq0 or t1 <= t0:
-        return 1e-3
-    return (t1 - t0) * 1e-6 / (seq1 - seq0)
+class _BoardPeriod:
+    """The board's broadcast period [s]: the median clock advance per sequence number."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, int] | None = None
+        self._per_seq_us: deque[float] = deque(maxlen=_PERIOD_WINDOW)
+        self._period_s = 1e-3  # until two frames are known
+        self._since_median = 0
+
+    def update(self, seq: int, board_time_us: int) -> float:
+        """Take one frame's sequence number and board time; the period now [s]."""
+        last, self._last = self._last, (seq, board_time_us)
+        if last is None:
+            return self._period_s
+        steps, advance_us = seq - last[0], board_time_us - last[1]
+        if not 0 < steps <= _MAX_GAP_FRAMES or advance_us < 0:
+            # A reboot or a wrap: the clock starts over, so does what was measured of it.
+            self._per_seq_us.clear()
+            return self._period_s
+        self._per_seq_us.append(advance_us / steps)
+        self._since_median += 1
+        # A full sort per frame would cost more than the filter at 2 kHz: refresh it every
+        # _MEDIAN_EVERY frames (the period of a board does not change faster than that).
+        if self._since_median >= _MEDIAN_EVERY or len(self._per_seq_us) < _MEDIAN_EVERY:
+            self._since_median = 0
+            median_us = statistics.median(self._per_seq_us)
+            if median_us > 0:
+                self._period_s = median_us * 1e-6
+        return self._period_s
 
 
 def estimate_json(est: Estimate | None) -> dict[str, Any] | None:
@@ -289,9 +314,13 @@ def emulator_truth(emulator: Any) -> tuple[ObserverParams, ...]:
     inner = emulator.emulator
     if inner.scenario != "bench":
         return ()
+    # The link inertia as MuJoCo has it (the tip is a sphere, not a point): the formula's
+    # 0.7 % error in J_l alone takes the console's Total from about 1.9 % of P_s to 3 %.
     return tuple(
         ObserverParams.from_true(
-            inner.params, deflection_offset=inner.firmware(name).constants.deflection_offset
+            inner.params,
+            deflection_offset=inner.firmware(name).constants.deflection_offset,
+            link_inertia_kgm2=inner.plant.link_inertia_kgm2(index),
         )
-        for name in inner.names
+        for index, name in enumerate(inner.names)
     )

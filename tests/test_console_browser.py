@@ -1,9 +1,10 @@
 """The console page in a real headless Chromium against a real uvicorn and the real emulator.
 
-Skipped only when /usr/bin/chromium is missing (no browser is ever downloaded); the power
-bound alone skips when the emulator never kept real time (a loaded machine), saying how late
-it was. Every wait is bounded; the servers stop at the end of each test. Screenshots of each
-view go to the ``artifacts`` folder.
+Skipped only when /usr/bin/chromium is missing (no browser is ever downloaded), and the
+power bound when the emulator cannot run 3 s in 20 s without falling 50 ms behind (far beyond
+a normal 2-core CI machine; lateness under that does not matter, see ``power_window``). Every
+wait is bounded; the servers stop at the end of each test. Screenshots of each view go to
+the ``artifacts`` folder.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ from tests.console_harness import (
     TOKEN,
     WsClient,
     linked_console,
-    real_time_kept,
     running_console,
 )
 from tests.test_console_jog import fresh, wait_still
@@ -129,20 +129,54 @@ async def sample_power(page: Page, seconds: float) -> list[dict[str, float]]:
     return samples
 
 
-async def realtime_power_window(page: Page, emu: EmulatorServer) -> list[dict[str, float]]:
-    """The page's power over the first 3 s window in which the emulator kept real time
-    (``real_time_kept``); the observer's period estimate spans 0.25 s, hence the margin
-    before each window."""
-    seen = []
-    for _ in range(6):
+#: Page samples of the power bound: this many chunks free of emulator resyncs (3.2 s:
+#: four periods of the 0.8 s sine when none is left out) ...
+CLEAN_CHUNKS = 8
+#: ... of this length [s] (half the sine's period) ...
+CHUNK_S = 0.4
+#: ... out of at most this many (20 s).
+MAX_CHUNKS = 50
+
+
+async def power_window(page: Page, emu: EmulatorServer) -> tuple[float, float, str]:
+    """Mean |P_s| and mean |Total| [W] as the page shows them over ``CLEAN_CHUNKS`` chunks
+    in which the emulator did not resync, and what the emulator did meanwhile.
+
+    The observer runs on the boards' clock, which the emulator keeps one period per frame
+    however late its host runs, so lateness alone changes nothing the page shows. A resync
+    (the loop over 50 ms behind) does: the board's clock jumps while its physics does not,
+    so its sine setpoint jumps and the motor takes a jolt no real board takes. Such a chunk
+    and the next (the filter's transient) are left out, and counted in the message.
+    """
+    samples: list[dict[str, float]] = []
+    clean = chunks = resynced = 0
+    late_us: list[float] = []
+    previous_resynced = False
+    while clean < CLEAN_CHUNKS and chunks < MAX_CHUNKS:
         before = emu.stats()
-        await page.wait_for_timeout(500)
-        samples = await sample_power(page, seconds=3.0)
-        late = real_time_kept(before, emu.stats())
-        if late is None:
-            return samples
-        seen.append(late)
-    pytest.skip(f"the emulator never kept real time for 3.5 s on this machine: {seen}")
+        chunk = await sample_power(page, seconds=CHUNK_S)
+        after = emu.stats()
+        chunks += 1
+        steps = after.steps - before.steps
+        if steps > 0:
+            late = after.late_mean_us * after.steps - before.late_mean_us * before.steps
+            late_us.append(late / steps)
+        now_resynced = after.overruns > before.overruns
+        resynced += now_resynced
+        if not (now_resynced or previous_resynced):
+            samples += chunk
+            clean += 1
+        previous_resynced = now_resynced
+    emulator = (
+        f"{clean} clean of {chunks} chunks, {resynced} with resyncs, steps up to "
+        f"{max(late_us, default=0):.0f} us late on average in a chunk"
+    )
+    if clean < CLEAN_CHUNKS:
+        pytest.skip(f"the emulator could not run 3 s in 20 s without resyncing: {emulator}")
+    assert len(samples) >= 20, (samples, emulator)
+    mean_ps = sum(abs(s["p_s"]) for s in samples) / len(samples)
+    mean_total = sum(abs(s["total"]) for s in samples) / len(samples)
+    return mean_ps, mean_total, emulator
 
 
 def button(page: Page, name: str) -> Locator:
@@ -343,15 +377,23 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         await observer.screenshot(path=str(artifacts / "observer.png"))
 
         # Every term and balance shows a number, and the Total closes within step 3's bound
-        # (last: it skips when the machine is too loaded for the emulator to keep time).
+        # with the true parameters.
         for key in TERMS:
             await expect(observer.locator(f'tr[data-term="{key}"] td.num')).not_to_have_text("—")
-        samples = await realtime_power_window(page, emu)
-        assert len(samples) >= 20, samples
-        mean_ps = sum(abs(s["p_s"]) for s in samples) / len(samples)
-        mean_total = sum(abs(s["total"]) for s in samples) / len(samples)
-        assert mean_ps > 0.5, samples  # the motor works: the bound means something
-        assert mean_total < 0.02 * mean_ps, (mean_total, mean_ps)
+        mean_ps, mean_total, emulator = await power_window(page, emu)
+        assert mean_ps > 0.5, (mean_ps, emulator)  # the motor works: the bound means something
+        print(f"truth: mean |Total| {mean_total:.4f} W of |P_s| {mean_ps:.4f} W; {emulator}")
+        assert mean_total < 0.02 * mean_ps, (mean_total, mean_ps, emulator)
+        # A wrong belief does not close it: the panel's R_m (2.64 ohm for the true 1.2) alone.
+        await button(page, "Revert").click()  # the editor back to the truth in use
+        await expect(page.locator("#Bench-obs-r_m")).to_have_value("1.2")
+        await page.fill("#Bench-obs-r_m", "2.64")
+        await button(page, "Apply").click()
+        await expect(status).to_have_text("Apply observer parameters: ok")
+        await page.wait_for_timeout(1000)  # the filter restarts with the new belief
+        wrong_ps, wrong_total, emulator = await power_window(page, emu)
+        print(f"R_m 2.64: mean |Total| {wrong_total:.4f} W of |P_s| {wrong_ps:.4f} W; {emulator}")
+        assert wrong_total > 0.02 * wrong_ps, (wrong_total, wrong_ps, emulator)
         await page.close()
 
 

@@ -10,16 +10,18 @@ import time
 from collections.abc import Iterator
 from dataclasses import fields, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import httpx
 import pytest
 
 from backend.observer import ObserverParams, PowerTerms
-from console.observer import ESTIMATE_LABELS, ObserverStage
+from console.observer import ESTIMATE_LABELS, ObserverStage, emulator_truth
 from console.serve import ConsoleServer
 from drivers.client import TelemetryFrame
 from drivers.messages import BoardConfig, Telemetry
+from sim.emulator import Emulator
 from sim.server import EmulatorServer
 from tests.console_harness import TOKEN, WsClient, real_time_kept, running_console
 
@@ -101,19 +103,15 @@ def test_estimates_and_power_terms_arrive_with_every_field(server: ConsoleServer
         assert [p["key"] for p in schema["params"]] == list(ObserverParams().as_dict())
 
 
-def real_time_balance(client: WsClient, emu: EmulatorServer, seconds: float) -> tuple[float, float]:
-    """``balance`` over the first window in which the emulator kept real time (see
-    ``real_time_kept``: other windows say nothing about the observer); skips if none did."""
-    seen = []
-    for _ in range(5):
-        before = emu.stats()
-        time.sleep(0.3)  # the observer's period estimate spans 0.25 s
-        result = balance(client, seconds)
-        late = real_time_kept(before, emu.stats())
-        if late is None:
-            return result
-        seen.append(late)
-    pytest.skip(f"the emulator never kept real time on this machine: {seen}")
+def timed_balance(
+    client: WsClient, emu: EmulatorServer, seconds: float
+) -> tuple[float, float, str]:
+    """``balance`` over ``seconds``, and how well the emulator kept real time meanwhile
+    (for the failure message only: the observer runs on board time, which the emulator
+    keeps one period per frame even when its host falls behind)."""
+    before = emu.stats()
+    error, mean_p_s = balance(client, seconds)
+    return error, mean_p_s, real_time_kept(before, emu.stats()) or "kept real time"
 
 
 def test_balance_closes_with_the_emulator_truth(
@@ -126,10 +124,10 @@ def test_balance_closes_with_the_emulator_truth(
     assert sent["ok"] and sent["result"]["mode"] == "SINE_BOUNCE", sent
     op.board_state(lambda b: b["frame"]["mode"] == "SINE_BOUNCE")
     time.sleep(1.0)  # the filter settles, the sine is under way
-    truth_error, mean_p_s = real_time_balance(op, emu, 2.0)
+    truth_error, mean_p_s, emulator = timed_balance(op, emu, 2.0)
     # docs/power-balance.md: 1.6 % at 2 kHz over every frame; page-rate samples are noisier.
-    assert mean_p_s > 0.05, mean_p_s  # it moves: about 0.3 W at 2 rad, 1 Hz
-    assert truth_error < 0.10, truth_error
+    assert mean_p_s > 0.05, (mean_p_s, emulator)  # it moves: about 0.3 W at 2 rad, 1 Hz
+    assert truth_error < 0.10, (truth_error, emulator)
     # The panel's defaults (R_m 2.64 ohm for the true 1.2, K_e a third) do not close it.
     assert op.request("write_observer_params", board="Bench", params=ObserverParams().as_dict())[
         "ok"
@@ -188,7 +186,7 @@ def test_panel_modes(op: WsClient) -> None:
     assert op.request("observer_mode", board="Bench", mode="hold")["error"]["code"] == "NOT_ARMED"
     assert op.request("move", board="Bench")["ok"]
     joystick = op.request("observer_mode", board="Bench", mode="joystick")
-    assert (joystick["error"]["code"], joystick["error"]["field"]) == ("NOT_AVAILABLE", "mode")
+    assert joystick["ok"] and joystick["result"]["mode"] == "JOYSTICK", joystick
     unknown = op.request("observer_mode", board="Bench", mode="dance")
     assert unknown["error"]["field"] == "mode"
     too_much = op.request("observer_mode", board="Bench", mode="torque", torque_nm=500.0)
@@ -235,3 +233,28 @@ def test_the_observer_flow_counts_periods_by_sequence_number() -> None:
     assert 0.001 < late.time_s - lost.time_s < 0.0011
     # A new belief (a new value of the params source) starts a fresh filter.
     assert stage(frame(505, 525_000), params.with_changes(r_m=1.2)).time_s == 0.0
+
+
+def test_a_jump_of_the_board_clock_does_not_stretch_the_period() -> None:
+    """The emulator resyncs after falling 50 ms behind (its clock jumps, its physics does
+    not): the frames after the jump still step by one period, not by a mean that holds the
+    jump for the next 512 frames."""
+    stage, params = ObserverStage(), ObserverParams()
+    for k in range(1, 601):
+        est = stage(frame(k, 500 * k), params)  # 2 kHz
+    jumped = stage(frame(601, 500 * 601 + 60_000), params)
+    assert jumped.time_s - est.time_s == pytest.approx(0.0005)
+    est = jumped
+    for k in range(602, 700):
+        before, est = est, stage(frame(k, 500 * k + 60_000), params)
+        assert est.time_s - before.time_s == pytest.approx(0.0005), k
+
+
+def test_emulator_truth_has_the_link_inertia_of_the_mujoco_model() -> None:
+    """ "Use emulator truth" must close the Link balance: its J_l is MuJoCo's, not the
+    point-mass formula of the bench's description (0.7 % off, which doubles the Link error)."""
+    emulator = Emulator()
+    (truth,) = emulator_truth(SimpleNamespace(emulator=emulator))
+    assert truth.j_l == emulator.plant.link_inertia_kgm2(0)  # type: ignore[attr-defined]
+    assert truth.j_l != ObserverParams.from_true(emulator.params).j_l
+    assert truth.r_m == emulator.params.hyposea.r_ohm
