@@ -36,6 +36,7 @@ from console.errors import ConsoleError
 from console.fields import schema_json
 from console.flows import derived_schema
 from console.handlers import handle
+from console.hop_panel import hop_router
 from console.messages import (
     SCHEMA_VERSION,
     ClientMessage,
@@ -113,6 +114,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
     app.mount("/static", StaticFiles(directory=settings.assets_dir), name="static")
     app.include_router(scope_router(runtime))  # /scope, /api/scope/channels, /ws/scope
     app.include_router(twin_router(twin))  # /twin/, /twin (websocket), /api/twin
+    app.include_router(hop_router(runtime))  # /api/hop (start and stop: the websocket)
 
     @app.get("/api/schema")
     async def api_schema() -> dict[str, Any]:

@@ -326,6 +326,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 
     with contextlib.ExitStack() as stack:
         truth: tuple[ObserverParams, ...] = ()
+        mocap = parse_endpoint(args.mocap) if args.mocap else None
         if args.boards:
             if args.stand_height is not None:
                 raise UsageError(
@@ -334,8 +335,12 @@ def cmd_console(args: argparse.Namespace) -> int:
             endpoints = tuple(BoardEndpoint(*parse_endpoint(text)) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
         else:
+            from console.hop_panel_mocap import embed_mocap
+            from console.hop_run import SCENARIOS, hop_params
             from sim.server import EmulatorServer
 
+            if mocap is not None:
+                raise UsageError("--mocap names real motion capture; the emulator brings its own")
             # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
             emulator = EmulatorServer(
                 scenario=args.scenario,
@@ -343,7 +348,13 @@ def cmd_console(args: argparse.Namespace) -> int:
                 port=0,
                 flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
                 stand_height_m=args.stand_height,
+                # The robot scenarios are set up for the hop panel: springs at 20 mm pretension.
+                params=hop_params() if args.scenario in SCENARIOS else None,
             )
+            if args.scenario in SCENARIOS:
+                embedded = embed_mocap(emulator)
+                stack.callback(embedded.close)
+                mocap = embedded.address
             stack.enter_context(emulator)
             endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emulator.endpoints)
             description = f"emulator: {args.scenario}"
@@ -356,6 +367,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             audit_path=Path(args.audit_log),
             state_dir=Path(args.state_dir),
             twin_mount={"boom": "boom", "stand": "stand"}.get(args.scenario, "free"),
+            mocap=mocap,
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)
@@ -470,6 +482,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     console.add_argument(
         "--state-dir", default=".jimi", help="kept between starts, e.g. observer parameters"
+    )
+    console.add_argument(
+        "--mocap", metavar="HOST:PORT", help="with --boards: where motion capture arrives (hop)"
     )
     console.set_defaults(run=cmd_console)
 

@@ -11,10 +11,13 @@ from typing import Any
 
 from console.config_json import config_to_json
 from console.errors import ConsoleError
+from console.hop_panel import end_hop, hop_panel
 from console.jog_actions import end_jog, jog_driver
 from console.messages import (
     ClearFaults,
     ClientMessage,
+    HopStart,
+    HopStop,
     Jog,
     LoadFlash,
     Move,
@@ -67,6 +70,10 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return observer_params_result(runtime, board, broadcast=False)
         case Jog():
             return jog_driver(runtime).request(session, msg)  # operator only, checked there
+        case HopStart():
+            return await hop_panel(runtime).start(session, msg)  # operator only, checked there
+        case HopStop():
+            return await hop_panel(runtime).stop(session)  # operator only, checked there
     # Everything below changes a board: the operator only.
     hub.client(getattr(msg, "board", None))  # an unknown board is reported as such first
     match msg:
@@ -127,6 +134,7 @@ def _end_servos(runtime: ConsoleRuntime, boards: list[str]) -> None:
         for board in boards:
             runtime.flows.set_goal(board, None)
     end_jog(runtime, boards, "STOP, MOVE or a setpoint ended the jog")
+    end_hop(runtime, boards, "STOP, MOVE or a setpoint ended the hop run")
 
 
 async def _stop_all(runtime: ConsoleRuntime) -> list[str]:

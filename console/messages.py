@@ -7,7 +7,7 @@ dataclasses below or raises ``MessageError``; the connection loop answers that e
 
 Server to browser (built by the ``*_message`` functions so their shape lives here too):
 ``welcome``, ``control``, ``reply``, ``config``, ``observer_params``, ``telemetry``, ``flows``,
-``notice``.
+``notice``, ``hop``, ``hop_report``.
 """
 
 from __future__ import annotations
@@ -194,6 +194,26 @@ class Jog:
     id: RequestId = None
 
 
+@dataclass(frozen=True, slots=True)
+class HopStart:
+    """Start the hop panel's run (operator only; console/hop_panel.py checks the values)."""
+
+    speed_mps: float = 0.0
+    """Forward speed command [m/s]."""
+    seconds: float = 10.0
+    """Duration; the run ends by itself after it [s]."""
+    hop_height_m: float = 0.057
+    """Rise of the centre of mass from lift-off to apex [m]."""
+    id: RequestId = None
+
+
+@dataclass(frozen=True, slots=True)
+class HopStop:
+    """Stop the hop panel's run at once; the boards are stopped as STOP does (operator only)."""
+
+    id: RequestId = None
+
+
 ClientMessage = (
     Ping
     | TakeControl
@@ -211,6 +231,8 @@ ClientMessage = (
     | UseEmulatorTruth
     | ObserverMode
     | Jog
+    | HopStart
+    | HopStop
 )
 
 #: The ``type`` string of each browser message.
@@ -232,6 +254,8 @@ CLIENT_TYPES: Final[MappingProxyType[str, type[Any]]] = MappingProxyType(
         "use_emulator_truth": UseEmulatorTruth,
         "observer_mode": ObserverMode,
         "jog": Jog,
+        "hop_start": HopStart,
+        "hop_stop": HopStop,
     }
 )
 TYPE_OF: Final = MappingProxyType({cls: name for name, cls in CLIENT_TYPES.items()})

@@ -63,6 +63,8 @@ class ConsoleSettings:
     """Where the observer's beliefs are kept between starts (None: not kept)."""
     twin_mount: str = "free"
     """How JIMI is mounted (free, boom, stand), for the 3D twin (console/twin.py)."""
+    mocap: tuple[str, int] | None = None
+    """Where motion-capture datagrams arrive for the hop panel (None: no motion capture)."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:

@@ -1,0 +1,93 @@
+"""Motion capture for the hop panel: the embedded emulator's stream, and the console's socket.
+
+With the embedded emulator (``jimi console`` without ``--boards``) the console provides the
+motion capture itself: ``embed_mocap`` pumps a ``sim.mocap.MocapSender`` from the emulator's
+real-time loop after every physics step (as ``jimi hop`` over UDP does in its child), aimed at
+a loopback port the console then listens on. It also plays the lab's cradle: while no board
+is armed the robot rests in its home pose (an unpowered leg folds, and a hop starts from
+standing), so that a MOVE finds it standing, as ``jimi hop`` finds it before its loop starts.
+
+With real boards the operator names where the motion-capture datagrams arrive
+(``--mocap HOST:PORT``); without either the panel says "no motion capture" and refuses to
+start.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass
+from typing import Final
+
+from console.errors import ConsoleError
+from sim.jimi_sea_plant import JimiSeaPlant
+from sim.mocap import MocapSender, MocapSettings
+from sim.server import EmulatorServer
+
+#: While no board is armed the robot is put back in its home pose every this many steps.
+_CRADLE_EVERY: Final = 20
+
+
+@dataclass(frozen=True, slots=True)
+class EmbeddedMocap:
+    """The embedded emulator's motion capture: where it sends, and its sender."""
+
+    address: tuple[str, int]
+    """The loopback address the console listens on."""
+    sender: MocapSender
+
+    def close(self) -> None:
+        """Close the sender's socket (after the emulator stopped)."""
+        self.sender.close()
+
+
+def _free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+    return port
+
+
+def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
+    """Send the emulated robot's body pose to a free loopback port from the emulator's loop.
+
+    Call before the server starts. Refuses a scenario without the robot (the bench).
+    """
+    plant = server.emulator.plant
+    if not isinstance(plant, JimiSeaPlant):
+        raise ConsoleError(
+            "NO_ROBOT", "motion capture needs the robot scenarios (jimi, boom), not the bench"
+        )
+    address = ("127.0.0.1", _free_loopback_port())
+    sender = MocapSender(plant.body_pose, address, MocapSettings(seed=seed))
+    emulator = server.emulator
+    step = emulator.step
+    firmwares = emulator.firmwares
+    steps = 0
+
+    def step_and_capture() -> None:
+        # Runs in the emulator's loop thread: the pose is read between steps, never torn.
+        nonlocal steps
+        step()
+        steps += 1
+        if steps % _CRADLE_EVERY == 0 and not any(fw.armed for fw in firmwares):
+            plant.home()
+        sender.pump(time.monotonic_ns())
+
+    emulator.step = step_and_capture  # type: ignore[method-assign]
+    return EmbeddedMocap(address, sender)
+
+
+def open_mocap_socket(address: tuple[str, int]) -> socket.socket:
+    """A non-blocking UDP socket bound to ``address``; ``ConsoleError`` if it cannot be."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(address)
+    except OSError as err:
+        sock.close()
+        raise ConsoleError(
+            "MOCAP_UNAVAILABLE",
+            f"cannot listen for motion capture on {address[0]}:{address[1]}: {err}",
+        ) from err
+    sock.setblocking(False)
+    return sock

@@ -1,0 +1,155 @@
+"""The hop panel end to end: the websocket's hop_start / hop_stop, the console's clients, the
+real boom emulator over loopback UDP with its motion capture, and the page's plot data.
+
+The emulated boards' own telemetry (``armed``, ``last_cmd_seq``) says whether the boards
+were stopped and whether any command reached them after the stop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from console.boards import BoardEndpoint
+from console.hop_panel_mocap import embed_mocap
+from console.hop_run import hop_params
+from console.runtime import ConsoleSettings
+from console.serve import ConsoleServer
+from sim.server import EmulatorServer
+from tests.console_harness import TOKEN, WsClient
+
+#: The keys of ``jimi hop``'s report that the panel's report carries too.
+REPORT_KEYS = (
+    "fell",
+    "hop_hz",
+    "stance_fraction",
+    "peak_grf_bw",
+    "mean_speed_mps",
+    "apex_height_m",
+    "peak_torque_nm",
+    "peak_speed_rad_s",
+    "rotor_energy_j_per_hop",
+    "spring_energy_j_per_hop",
+)
+
+
+@contextmanager
+def hop_console(
+    flash_dir: Path, mocap: bool = True
+) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
+    """The boom emulator set up for hopping, its motion capture, and a console on both."""
+    emu = EmulatorServer("boom", host="127.0.0.1", port=0, params=hop_params(), flash_dir=flash_dir)
+    embedded = embed_mocap(emu)
+    try:
+        with emu:
+            endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
+            settings = ConsoleSettings(
+                endpoints, TOKEN, twin_mount="boom", mocap=embedded.address if mocap else None
+            )
+            with ConsoleServer(settings, port=0) as server:
+                yield server, emu
+    finally:
+        embedded.close()
+
+
+@pytest.fixture
+def console(tmp_path: Path) -> Iterator[ConsoleServer]:
+    with hop_console(tmp_path / "flash") as (server, _emu):
+        yield server
+
+
+def plot_samples(client: WsClient, seconds: float, enough: int = 10**9) -> dict[str, list[float]]:
+    """Every ``hop`` plot column received within ``seconds`` (or until ``enough`` samples)."""
+    got: dict[str, list[float]] = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and len(got.get("t", ())) < enough:
+        try:
+            msg = client.wait(
+                lambda m: m["type"] == "hop", timeout=max(end - time.monotonic(), 0.05)
+            )
+        except AssertionError:
+            break
+        for key, values in msg.get("plot", {}).items():
+            got.setdefault(key, []).extend(values)
+    return got
+
+
+def board(client: WsClient, name: str) -> dict[str, Any]:
+    """The next telemetry of ``name``."""
+    return client.board_state(lambda s: True, board=name)
+
+
+def test_hop_start_plot_stop(console: ConsoleServer) -> None:
+    status = httpx.get(f"{console.base_url}/api/hop", params={"token": TOKEN}, timeout=5).json()
+    assert status["scenario"] == "boom" and status["mocap"] and not status["running"]
+    operator, viewer = WsClient(console), WsClient(console)
+    assert operator.request("take_control")["ok"]
+    refused = viewer.request("hop_start", seconds=20)
+    assert not refused["ok"] and refused["error"]["code"] == "NOT_OPERATOR"
+    for bad in ({"seconds": 0.5}, {"speed_mps": 9.0}, {"hop_height_m": 0.5}):
+        reply = operator.request("hop_start", **bad)
+        assert not reply["ok"] and reply["error"]["code"] == "HOP_RUN", reply
+        assert str(next(iter(bad.values()))) in reply["error"]["message"]
+    reply = operator.request("hop_start", seconds="ten")
+    assert not reply["ok"] and reply["error"]["field"] == "seconds"
+    assert not board(operator, "Knee")["frame"]["armed"]  # nothing moved on a refusal
+
+    started = operator.request("hop_start", seconds=30, timeout=20)
+    assert started["ok"], started
+    assert started["result"]["scenario"] == "boom"
+    again = operator.request("hop_start", seconds=30)
+    assert not again["ok"] and again["error"]["code"] == "HOP_RUNNING"
+    samples = plot_samples(viewer, 5.0, enough=20)  # the viewer sees the plots too
+    assert len(samples.get("t", [])) >= 20, {k: len(v) for k, v in samples.items()}
+    assert all(len(samples[k]) == len(samples["t"]) for k in samples)
+    assert all(0.2 < z < 1.2 for z in samples["com_z"]), samples["com_z"][:10]
+    assert max(samples["grf_z"]) > 20.0  # the boom stands on the foot: weight on the ground
+    assert all(math.isfinite(v) for col in samples.values() for v in col)
+
+    assert not viewer.request("hop_stop")["ok"]
+    stopped = operator.request("hop_stop", timeout=15)
+    assert stopped["ok"], stopped
+    assert stopped["result"]["stopped"] == ["Knee", "Hip"]
+    report = stopped["result"]["report"]
+    assert report["ended"].startswith("stopped by")
+    assert report["mocap"]["fused"] > 0
+    pushed = viewer.wait(lambda m: m["type"] == "hop_report", timeout=10)
+    assert pushed["report"]["ticks"] == report["ticks"] > 100
+    if "error" not in report:
+        assert set(REPORT_KEYS) <= set(report)
+    knee, hip = board(operator, "Knee"), board(operator, "Hip")
+    assert not knee["frame"]["armed"] and not hip["frame"]["armed"]
+    assert not knee["holding"] and not hip["holding"]
+    seq = (knee["frame"]["values"]["last_cmd_seq"], hip["frame"]["values"]["last_cmd_seq"])
+    time.sleep(0.5)
+    later = (board(operator, "Knee"), board(operator, "Hip"))
+    assert tuple(s["frame"]["values"]["last_cmd_seq"] for s in later) == seq  # no command after
+
+
+def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
+    operator, viewer = WsClient(console), WsClient(console)
+    assert operator.request("take_control")["ok"]
+    assert operator.request("hop_start", seconds=30, timeout=20)["ok"]
+    assert len(plot_samples(operator, 5.0, enough=1).get("t", [])) > 0
+    assert viewer.request("stop", board=None, timeout=5)["ok"]  # anyone may STOP
+    pushed = operator.wait(lambda m: m["type"] == "hop_report", timeout=10)
+    assert "STOP" in pushed["reason"]
+    knee = operator.board_state(lambda s: not s["frame"]["armed"], board="Knee")
+    assert not knee["holding"]
+
+
+def test_no_motion_capture_refuses(tmp_path: Path) -> None:
+    with hop_console(tmp_path / "flash", mocap=False) as (server, _emu):
+        status = httpx.get(f"{server.base_url}/api/hop", params={"token": TOKEN}, timeout=5)
+        assert status.json()["mocap"] is None
+        operator = WsClient(server)
+        assert operator.request("take_control")["ok"]
+        reply = operator.request("hop_start", seconds=5)
+        assert not reply["ok"] and "no motion capture" in reply["error"]["message"]
