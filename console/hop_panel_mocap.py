@@ -24,8 +24,10 @@ from sim.jimi_sea_plant import JimiSeaPlant
 from sim.mocap import MocapSender, MocapSettings
 from sim.server import EmulatorServer
 
-#: While no board is armed the robot is put back in its home pose every this many steps.
-_CRADLE_EVERY: Final = 20
+#: While no board is armed the robot is put back in its home pose every this many steps
+#: (72 us each). Every step: a MOVE must find the rotors exactly where the telemetry said,
+#: or the stiff hop loop (P = 1e6) trips the knee's overcurrent fault at once.
+_CRADLE_EVERY: Final = 1
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,6 +25,7 @@ from backend.balance.gait import HopCommand
 from backend.balance.metrics import HopRecorder
 from backend.balance.state import MocapSample, Phase
 from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
+from console.fields import fault_names
 from console.flows import _electrical_power_w
 from console.hop_run import joint_sample
 from drivers.client import BoardClient, TelemetryFrame, monotonic_us
@@ -33,6 +34,9 @@ from sim.mocap import MocapError, decode_mocap
 
 #: Telemetry older than this when read does not trigger a controller tick [us].
 _STALE_US: Final = 3_000
+#: The controller ticks on every pair of fresh frames (1 kHz, as ``jimi hop``); on a loaded
+#: machine the event loop falls behind and stale frames are skipped (``stale_frames_skipped``).
+CONTROL_EVERY: Final = 1
 #: Plot samples 10 ms apart (100 Hz, whatever rate the ticks keep).
 PLOT_PERIOD_S: Final = 0.010
 #: Report samples 4 ms apart at most (250 Hz: 600 s stay a few tens of MB).
@@ -162,7 +166,7 @@ class PanelHop:
         self._latest[index] = frame
         if frame.telemetry.faults:
             self.fell = True
-            self.end(f"{frame.board} faulted")
+            self.end(f"{frame.board} faulted: {', '.join(fault_names(frame.telemetry.faults))}")
             return
         # Latest wins: frames already old when read (a busy event loop) are not worth a tick.
         if monotonic_us() - frame.board_time_us > _STALE_US:
@@ -170,7 +174,7 @@ class PanelHop:
             return
         self._fresh += 1
         knee, hip = self._latest
-        if knee is None or hip is None or self._fresh < 2:
+        if knee is None or hip is None or self._fresh < 2 * CONTROL_EVERY:
             return
         self._fresh = 0
         if not all(c.holding for c in self._clients):

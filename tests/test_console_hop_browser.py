@@ -1,0 +1,91 @@
+"""The hop panel in a real headless Chromium: start a run on the boom from the page, see the
+plots draw (data counts and non-empty canvases), stop it from the page, read the report.
+
+The boards are watched through a second websocket session: after Stop both are disarmed.
+Skipped only without /usr/bin/chromium.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+
+import pytest
+from playwright.async_api import Browser, async_playwright, expect
+
+from console.serve import ConsoleServer
+from tests.console_harness import WsClient
+from tests.test_console_hop import hop_console
+
+CHROMIUM = Path("/usr/bin/chromium")
+pytestmark = pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium (apt-get install chromium)"
+)
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+#: Distinct colours a drawn chart shows beyond its background (the traces, axes and text).
+DRAWN_PIXELS = 200
+
+
+@pytest.fixture
+def console(tmp_path: Path) -> Iterator[ConsoleServer]:
+    with hop_console(tmp_path / "flash") as (server, _emu):
+        yield server
+
+
+@pytest.fixture
+async def browser() -> AsyncIterator[Browser]:
+    async with async_playwright() as pw:
+        chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield chromium
+        await chromium.close()
+
+
+#: Counts the pixels of a canvas that differ from its background colour.
+_INKED = """(canvas) => {
+  const ctx = canvas.getContext("2d");
+  const data = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+  let n = 0;
+  for (let i = 0; i < data.length; i += 4) {
+    if (data[i] !== 0x12 || data[i + 1] !== 0x16 || data[i + 2] !== 0x1b) n++;
+  }
+  return n;
+}"""
+
+
+async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artifacts: Path) -> None:
+    page = await browser.new_page(viewport={"width": 1500, "height": 1400})
+    errors: list[str] = []
+    page.on("pageerror", lambda err: errors.append(str(err)))
+    await page.goto(console.url)
+    await expect(page.locator("#link-state")).to_have_text("live", timeout=5000)
+    panel = page.locator("#hop-panel")
+    await expect(panel).to_be_visible()
+    start = panel.get_by_role("button", name="Start hop")
+    await expect(start).to_be_disabled()  # a viewer cannot start
+    await page.click("#take-control")
+    await expect(start).to_be_enabled()
+    await panel.locator("input[name=seconds]").fill("30")
+    await start.click()
+    await page.wait_for_function(
+        "window.jimiHop.running && window.jimiHop.counts().height >= 3", timeout=20_000
+    )
+    # Stop at once: in one interpreter with the emulator a loaded machine may not keep the
+    # hop up for long (the panel then ends the run itself, and the Stop would be refused).
+    await panel.get_by_role("button", name="Stop hop").click(timeout=5000)
+    await expect(panel.locator(".hop-report caption")).to_contain_text("stopped by", timeout=15_000)
+    await expect(panel.locator(".hop-state")).to_have_text("idle")
+    await expect(panel.locator(".hop-report tr[data-key=fell]")).to_be_visible()
+    counts = await page.evaluate("window.jimiHop.counts()")
+    assert counts["grf"] >= 9 and counts["forward"] >= 6, counts
+    canvases = panel.locator("canvas")
+    assert await canvases.count() == 4
+    for k in range(3):  # GRF, CoM height, CoM forward draw traces (energy needs whole hops)
+        assert await canvases.nth(k).evaluate(_INKED) > DRAWN_PIXELS
+    watcher = WsClient(console)
+    for board in ("Knee", "Hip"):
+        state = watcher.board_state(lambda s: not s["frame"]["armed"], board=board, timeout=5)
+        assert not state["holding"]
+    watcher.close()
+    await panel.screenshot(path=str(artifacts / "hop.png"))
+    assert not errors, errors
+    await page.close()
