@@ -59,6 +59,8 @@ class HopPanel:
     @property
     def scenario(self) -> str | None:
         """The scenario the console runs, as the controller names it (None: cannot hop)."""
+        if not set(_BOARDS) <= set(self._runtime.hub.names):
+            return None  # e.g. a bench: no leg to hop with
         return _SCENARIO_OF_MOUNT.get(self._runtime.settings.twin_mount)
 
     def status_json(self) -> dict[str, Any]:
@@ -89,6 +91,12 @@ class HopPanel:
         runtime.control.require(session.id, "Start hop")
         if self._starting or self.run is not None:
             raise ConsoleError("HOP_RUNNING", "a hop run is going (or ending): stop it first")
+        hub = runtime.hub
+        missing = [b for b in _BOARDS if b not in hub.names]
+        if missing:
+            raise HopRunError(
+                f"hopping needs the boards {', '.join(_BOARDS)}; missing {', '.join(missing)}"
+            )
         scenario = self.scenario
         if scenario is None:
             raise HopRunError(
@@ -100,12 +108,6 @@ class HopPanel:
             command = HopCommand(speed_mps=msg.speed_mps, hop_height_m=msg.hop_height_m)
         except BalanceError as err:
             raise HopRunError(str(err)) from err
-        hub = runtime.hub
-        missing = [b for b in _BOARDS if b not in hub.names]
-        if missing:
-            raise HopRunError(
-                f"hopping needs the boards {', '.join(_BOARDS)}; missing {', '.join(missing)}"
-            )
         address = runtime.settings.mocap
         if address is None:
             raise HopRunError(
