@@ -1,7 +1,7 @@
 """The console's hop panel: start and stop the balance controller, and plot its run.
 
 ``HopPanel`` is the function of a periodic flow of the console's graph, ``hop.panel``
-(every ``PLOT_PERIOD_S``), added on first use like the jog's flow: each run it broadcasts
+(every ``PLOT_PERIOD_S``), added by the first ``hop_start`` like the jog's flow: each run it broadcasts
 the plot samples gathered since the last one (a ``hop`` message, docs/console-api.md) and,
 once a run has ended, STOPs the boards and broadcasts the final report (``hop_report``).
 The run itself ticks in the boards' receive path (console/hop_panel_run.py).
@@ -278,6 +278,10 @@ def hop_router(runtime: ConsoleRuntime) -> APIRouter:
     @router.get("/api/hop")
     async def api_hop() -> dict[str, Any]:
         """What the hop panel can run and what the last run reported."""
-        return hop_panel(runtime).status_json()
+        flows = runtime.flows
+        if flows is not None and HOP_FLOW in flows.graph:
+            return cast(HopPanel, flows.graph[HOP_FLOW].fn).status_json()
+        # Never started: no flow is added for a page that only looks.
+        return HopPanel(runtime).status_json()
 
     return router

@@ -43,6 +43,8 @@ def test_every_message_type_parses() -> None:
         "use_emulator_truth": {"board": "Hip"},
         "observer_mode": {"board": "Hip", "mode": "torque", "torque_nm": 1},
         "jog": {"lease": 1, "deadman": True, "axes": {"Hip": 0.5}},
+        "hop_start": {"speed_mps": 0.5, "seconds": 20},
+        "hop_stop": {},
     }
     assert set(samples) == set(CLIENT_TYPES)
     for kind, fields in samples.items():
