@@ -1,8 +1,8 @@
 """The console's hop panel: start and stop the balance controller, and plot its run.
 
 ``HopPanel`` is the function of a periodic flow of the console's graph, ``hop.panel``
-(every ``PLOT_PERIOD_S``), added by the first ``hop_start`` like the jog's flow: each run it broadcasts
-the plot samples gathered since the last one (a ``hop`` message, docs/console-api.md) and,
+(every ``PLOT_PERIOD_S``), added by the first ``hop_start`` like the jog's flow: each run
+it broadcasts the plot samples gathered since the last one (a ``hop`` message, docs/console-api.md) and,
 once a run has ended, STOPs the boards and broadcasts the final report (``hop_report``).
 The run itself ticks in the boards' receive path (console/hop_panel_run.py).
 
