@@ -2,8 +2,9 @@
 
 ``HopPanel`` is the function of a periodic flow of the console's graph, ``hop.panel``
 (every ``PLOT_PERIOD_S``), added by the first ``hop_start`` like the jog's flow: each run
-it broadcasts the plot samples gathered since the last one (a ``hop`` message, docs/console-api.md) and,
-once a run has ended, STOPs the boards and broadcasts the final report (``hop_report``).
+it broadcasts the plot samples gathered since the last one (a ``hop`` message,
+docs/console-api.md) and, once a run has ended, STOPs the boards and broadcasts the final
+report (``hop_report``).
 The run itself ticks in the boards' receive path (console/hop_panel_run.py).
 
 Start and stop come over the websocket (``hop_start``, ``hop_stop``) from the operator only;
