@@ -140,9 +140,12 @@ class PanelHop:
         """Stop ticking at once: no command leaves after this returns. False if already ended."""
         if self.ended is not None:
             return False
-        self.ended = reason
+        self.ended = reason  # from here on ``_on_frame`` returns at once
+        loop = asyncio.get_running_loop()
         for unsubscribe in self._unsubscribe:
-            unsubscribe()
+            # Later: ``end`` may run inside the client's loop over its callbacks, and removing
+            # one there would make the next subscriber miss this frame.
+            loop.call_soon(unsubscribe)
         self._unsubscribe = []
         if self._mocap is not None:
             asyncio.get_running_loop().remove_reader(self._mocap.fileno())
