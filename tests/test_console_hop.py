@@ -8,6 +8,7 @@ were stopped and whether any command reached them after the stop.
 from __future__ import annotations
 
 import math
+import socket
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -18,6 +19,8 @@ import httpx
 import pytest
 
 from console.boards import BoardEndpoint
+from console.cli import UsageError, build_parser
+from console.errors import ConsoleError
 from console.hop_panel_mocap import embed_mocap
 from console.hop_run import hop_params
 from console.runtime import ConsoleSettings
@@ -148,6 +151,13 @@ def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
     assert len(plot_samples(operator, 5.0, enough=1).get("t", [])) > 0, str(
         status_of(console)["last_report"]
     )
+    host, port = status_of(console)["mocap"].split(":")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.sendto(b"not a mocap frame", (host, int(port)))  # counted, never fatal
+    deadline = time.monotonic() + 5
+    while (status_of(console)["run"] or {}).get("mocap_malformed", 0) < 1:
+        assert time.monotonic() < deadline, status_of(console)
+        time.sleep(0.05)
     assert viewer.request("stop", board=None, timeout=5)["ok"]  # anyone may STOP
     pushed = operator.wait(lambda m: m["type"] == "hop_report", timeout=10)
     assert "STOP" in pushed["reason"]
@@ -163,3 +173,19 @@ def test_no_motion_capture_refuses(tmp_path: Path) -> None:
         assert operator.request("take_control")["ok"]
         reply = operator.request("hop_start", seconds=5)
         assert not reply["ok"] and "no motion capture" in reply["error"]["message"]
+
+
+def test_mocap_options_are_checked(tmp_path: Path) -> None:
+    parser = build_parser()
+    with pytest.raises(UsageError, match="the emulator brings its own"):
+        args = parser.parse_args(["console", "--scenario", "boom", "--mocap", "127.0.0.1:9"])
+        args.run(args)
+    with pytest.raises(UsageError, match="HOST:PORT"):
+        args = parser.parse_args(["console", "--boards", "127.0.0.1:9", "--mocap", "nine"])
+        args.run(args)
+    bench = EmulatorServer("bench", host="127.0.0.1", port=0, flash_dir=tmp_path)
+    try:
+        with pytest.raises(ConsoleError, match="robot scenarios"):
+            embed_mocap(bench)
+    finally:
+        bench.stop()
