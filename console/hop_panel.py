@@ -25,12 +25,14 @@ from backend.balance.gait import HOP_HEIGHT_RANGE_M, MAX_SPEED_MPS, HopCommand
 from backend.dataflow import every
 from console.config_json import config_to_json
 from console.errors import ConsoleError
+from console.fields import fault_names
 from console.hop_panel_mocap import open_mocap_socket
 from console.hop_panel_run import ENERGY_COLUMNS, PLOT_COLUMNS, HopSpec, PanelHop
 from console.hop_run import HopRunError, check_run, hop_board_config, hop_controller, hop_params
 from console.jog_actions import end_jog
 from console.messages import HopStart, notice_message
 from console.runtime import ConsoleRuntime, Session
+from drivers.messages import Fault
 
 #: Name of the hop panel's periodic flow in the console's graph.
 HOP_FLOW: Final = "hop.panel"
@@ -39,6 +41,8 @@ PLOT_PERIOD_S: Final = 1.0 / 30.0
 #: The scenario the controller runs for each twin mount (the stand cannot hop).
 _SCENARIO_OF_MOUNT: Final = {"boom": "boom", "free": "jimi"}
 _BOARDS: Final = ("Knee", "Hip")
+#: STOP latches this fault; Start clears it (any other latched fault refuses the start).
+_STOP_BIT: Final = int(Fault.EMERGENCY_STOP)
 
 
 class HopPanel:
@@ -119,6 +123,12 @@ class HopPanel:
         for client in clients:
             if client.latest is None or not hub.online(client.name):
                 raise HopRunError(f"{client.name} sends no telemetry: it must be online to hop")
+            other = client.latest.telemetry.faults & ~_STOP_BIT
+            if other:
+                raise HopRunError(
+                    f"{client.name} has latched faults {', '.join(fault_names(other))}: "
+                    "find the cause and clear them first"
+                )
         self._starting = True
         try:
             return await self._start(session, HopSpec(scenario, msg.seconds, command), address)
@@ -139,6 +149,11 @@ class HopPanel:
                     runtime.flows.set_goal(board, None)
             end_jog(runtime, list(_BOARDS), "the hop run took over")
             for board in _BOARDS:
+                latest = hub.client(board).latest
+                assert latest is not None  # checked by start
+                if latest.telemetry.faults & _STOP_BIT:
+                    # The last run's STOP (or anyone's): pressing Start again means to go on.
+                    await hub.clear_faults(board)
                 latest = hub.client(board).latest
                 assert latest is not None  # checked by start
                 config = await hub.write_config(board, hop_board_config(latest.telemetry.position))

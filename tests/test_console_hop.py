@@ -142,6 +142,11 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
     time.sleep(0.5)
     later = (board(operator, "Knee"), board(operator, "Hip"))
     assert tuple(s["frame"]["values"]["last_cmd_seq"] for s in later) == seq  # no command after
+    assert "EMERGENCY_STOP" in later[0]["frame"]["faults"]
+    again = operator.request("hop_start", seconds=30, timeout=20)
+    assert again["ok"], again  # Start clears the latched STOP bit (and only that one)
+    assert operator.request("stop", board=None, timeout=5)["ok"]
+    operator.wait(lambda m: m["type"] == "hop_report", timeout=10)  # the second run ended too
 
 
 def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
