@@ -26,7 +26,7 @@ from typing import Final
 
 from drivers.messages import MsgType
 from drivers.protocol import MAX_DATAGRAM
-from sim.clock import ManualClock
+from sim.clock import MonotonicClock
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator
 from sim.errors import SimError
@@ -150,12 +150,6 @@ class EmulatorServer:
             self._close_sockets()
             raise SimError(f"cannot bind UDP {host}:{binding}: {err}") from err
         self._senders = [_SocketSender(s) for s in self._sockets]
-        # Real time: the boards' clock is the host's monotonic time at which the running
-        # physics step was due. While the loop keeps up that is the host's clock to within a
-        # step; when it falls behind, board time stays with the physics instead of running
-        # ahead of it, so stamps stay one broadcast period apart and no period is skipped, as
-        # on a real board whose clock and control loop never part.
-        self._board_clock = ManualClock(time.monotonic_ns())
         try:
             self.emulator = Emulator(
                 scenario,
@@ -163,7 +157,8 @@ class EmulatorServer:
                 params=params,
                 flash_dir=flash_dir,
                 physics_hz=physics_hz,
-                clock=self._board_clock if realtime else None,
+                # Real time: boards stamp datagrams with the host's monotonic clock.
+                clock=MonotonicClock() if realtime else None,
                 senders=self._senders,
                 constants=constants,
                 options=ScenarioOptions(stand_height_m=stand_height_m),
@@ -279,10 +274,7 @@ class EmulatorServer:
         clock = time.monotonic_ns
         wait = select.select
         realtime = self.realtime
-        board_clock = self._board_clock
         next_ns = clock() + dt_ns
-        if realtime:
-            board_clock.now_ns = next_ns - dt_ns
         while not self._stopping:
             now = clock()
             timeout = (next_ns - now) / 1e9 if realtime and next_ns > now else 0.0
@@ -302,8 +294,6 @@ class EmulatorServer:
             start = clock()
             if realtime and start < next_ns:
                 continue
-            if realtime:
-                board_clock.now_ns = next_ns
             try:
                 emulator.step()
             except Exception as err:  # a bug in one step must not stop the boards
