@@ -228,6 +228,10 @@ def run_headless(
     return run.report("headless", faults, time.perf_counter() - started, keep_series)
 
 
+#: How long the held leg settles before the run is planned from its pose [s].
+HOLD_SETTLE_S = 0.3
+
+
 async def _arm(client: BoardClient, telemetry: Telemetry) -> None:
     """Config for the run, then MOVE, holding the rotor where it is."""
     await client.write_config(replace(RUN_CONFIG, desired_position=telemetry.position))
@@ -257,13 +261,17 @@ async def run_udp_async(
             hip.start()
             knee.start()
             first = [(await c.next_frame(timeout_s=2.0)).telemetry for c in (hip, knee)]
-            # Planned before MOVE (the watchdog starts there) and off the event loop, which
-            # keeps reading the boards meanwhile (no backlog of stale frames afterwards).
+            # Held at once where the leg is: with the bridges open the preloaded leg creeps on
+            # the plate, and a plan from a pose it has left starts the run off its path.
+            for client, telemetry in zip((hip, knee), first, strict=True):
+                await _arm(client, telemetry)
+            await asyncio.sleep(HOLD_SETTLE_S)
+            first = [(await c.next_frame(timeout_s=2.0)).telemetry for c in (hip, knee)]
+            # Planned off the event loop, which keeps reading the boards and feeding their
+            # watchdogs meanwhile (no backlog of stale frames afterwards).
             loop = await asyncio.to_thread(
                 StandLoop, controller, task, params, first[0], first[1], options
             )
-            for client, telemetry in zip((hip, knee), first, strict=True):
-                await _arm(client, telemetry)
             started = time.perf_counter()
             try:
                 result = await _udp_loop(loop, stand, hip, knee)

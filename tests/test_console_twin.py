@@ -232,14 +232,14 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             time.sleep(0.05)
 
         # Not armed, the preloaded leg creeps: the drawing is the plant's pose at the drawn
-        # frame's time, to encoder resolution.
+        # frame's time, to a millimetre (the frame's stamp against the sampler's clock).
         with PlantSampler(plant) as still:
             time.sleep(0.1)
             state = twin_state(server)
             still.wait_past(state["board_time_us"])
         hip, knee = still.at(state["board_time_us"])
         drawn = viser_world_points(state["links"], "jimi", foot_m)
-        assert drawn == pytest.approx(truth(hip, knee), abs=1e-4)
+        assert drawn == pytest.approx(truth(hip, knee), abs=1e-3)
         ghost = viser_world_points(state["links"], "ghost", foot_m)
         assert ghost == pytest.approx(drawn, abs=2e-3)  # not armed: the target is where it is
 

@@ -48,6 +48,16 @@ class Host:
 
     def request(self, kind: MsgType) -> Ack:
         """Send a request and return its ACK (telemetry in between is skipped)."""
+        # Empty the socket first: telemetry piled up while we only sent would fill its buffer
+        # and the kernel would drop the ACK on arrival.
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(2048)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(1.0)
         rid = self.seq + 1
         self.send(Request(kind, rid))
         deadline = time.monotonic() + 2.0
