@@ -90,7 +90,13 @@ def test_estimates_and_power_terms_arrive_with_every_field(server: ConsoleServer
     finally:
         ws.close()
     with httpx.Client(base_url=server.base_url, params={"token": TOKEN}, timeout=5) as http:
-        flows = {f["name"]: f for f in http.get("/api/flows").json()["flows"]}
+        # Enough frames to count on (polled: a loaded machine just takes longer).
+        deadline = time.monotonic() + 10.0
+        while True:
+            flows = {f["name"]: f for f in http.get("/api/flows").json()["flows"]}
+            if flows["Bench.telemetry"]["runs"] > 100 or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
         # Inline on every frame (not at the page's 25 Hz): as many runs as frames pushed,
         # counted rather than timed, so a loaded machine does not change the answer.
         frames, runs = flows["Bench.telemetry"]["runs"], flows["Bench.observer"]["runs"]
