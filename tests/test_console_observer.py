@@ -133,21 +133,15 @@ def test_balance_closes_with_the_emulator_truth(
     truth_error, mean_p_s, emulator = timed_balance(op, emu, 2.0)
     # docs/power-balance.md: 1.6 % at 2 kHz over every frame; page-rate samples are noisier.
     assert mean_p_s > 0.05, (mean_p_s, emulator)  # it moves: about 0.3 W at 2 rad, 1 Hz
-    # Known, open (issue 5): run alone this closes well inside the bound, but after the rest
-    # of the console tests in one process it has missed it in CI; a miss is reported as an
-    # expected failure with its figure (below) until the cause is found, not hidden.
-    closes = truth_error < 0.10
+    assert truth_error < 0.10, (truth_error, emulator)
     # The panel's defaults (R_m 2.64 ohm for the true 1.2, K_e a third) do not close it.
     assert op.request("write_observer_params", board="Bench", params=ObserverParams().as_dict())[
         "ok"
     ]
     time.sleep(0.3)
     default_error, _ = balance(op, 1.0)
-    assert default_error > 0.10, (default_error, truth_error)
-    assert op.board_state(lambda b: True)["frame"]["faults"] == []
-    if not closes:
-        pytest.xfail(f"Total {truth_error:.1%} of P_s with the truth (bound 10 %); {emulator}")
     assert default_error > 2 * truth_error, (default_error, truth_error)
+    assert op.board_state(lambda b: True)["frame"]["faults"] == []
 
 
 def test_bad_observer_parameters_are_refused_naming_the_field(op: WsClient) -> None:
