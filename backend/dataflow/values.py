@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import operator
 import types
-from collections.abc import Mapping
-from typing import Any, Final, TypeVar
+from collections.abc import Callable, Mapping
+from typing import Any, Final, TypeAlias, TypeVar
 
 import numpy as np
 
@@ -49,6 +50,14 @@ _MUTABLE_HINTS: Final[Mapping[type, str]] = types.MappingProxyType(
 )
 
 
+_Fields: TypeAlias = tuple[tuple[str, ...], Callable[[Any], tuple[Any, ...]]]
+
+
+def _one_tuple(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
+    """A getter of the fields ``names`` (none or one) as a tuple."""
+    return lambda value: tuple(getattr(value, name) for name in names)
+
+
 def _is_immutably_backed(array: np.ndarray[Any, Any]) -> bool:
     """True when no writeable ndarray anywhere under ``array`` could change its data."""
     node: object = array
@@ -82,14 +91,20 @@ class Freezer:
     __slots__ = ("_fields",)
 
     def __init__(self) -> None:
-        self._fields: dict[type, tuple[str, ...]] = {}
+        # Per frozen dataclass type: its field names and one getter reading them all at once.
+        self._fields: dict[type, _Fields] = {}
 
     def __call__(self, value: T) -> T:
         """Return ``value`` made immutable, or raise ``MutableValueError`` if it cannot be."""
         kind = type(value)
         if kind in ATOMS:
             return value
-        frozen: T = self._freeze(value, kind)
+        known = self._fields.get(kind)
+        if known is not None:
+            # A frozen dataclass type seen before: the hot path of every telemetry value.
+            frozen: T = self._freeze_fields(value, known)
+            return frozen
+        frozen = self._freeze(value, kind)
         return frozen
 
     def _freeze(self, value: Any, kind: type) -> Any:
@@ -98,6 +113,9 @@ class Freezer:
         if isinstance(value, np.generic | types.MappingProxyType):
             return value
         if isinstance(value, tuple):
+            atoms = ATOMS
+            if all(type(item) in atoms for item in value):
+                return value
             frozen = tuple(self(item) for item in value)
             # Keep the caller's tuple when nothing changed: values may share structure.
             if all(a is b for a, b in zip(frozen, value, strict=True)):
@@ -112,8 +130,8 @@ class Freezer:
         return value
 
     def _freeze_dataclass(self, value: Any, kind: type) -> Any:
-        names = self._fields.get(kind)
-        if names is None:
+        known = self._fields.get(kind)
+        if known is None:
             params = getattr(kind, "__dataclass_params__", None)
             if params is None or not params.frozen:
                 raise MutableValueError(
@@ -121,9 +139,17 @@ class Freezer:
                     "declare it @dataclass(frozen=True)"
                 )
             names = tuple(f.name for f in dataclasses.fields(value))
-            self._fields[kind] = names
-        for name in names:
-            old = getattr(value, name)
+            # attrgetter of one name returns the bare value: ask for a tuple either way.
+            getter = operator.attrgetter(*names) if len(names) > 1 else _one_tuple(names)
+            known = self._fields[kind] = (names, getter)
+        return self._freeze_fields(value, known)
+
+    def _freeze_fields(self, value: Any, known: _Fields) -> Any:
+        names, getter = known
+        atoms = ATOMS
+        for name, old in zip(names, getter(value), strict=True):
+            if type(old) in atoms:
+                continue  # most fields are numbers: no call, no rebinding
             new = self(old)
             if new is not old:
                 # The instance is fresh from a flow function and frozen from here on; this is
