@@ -112,8 +112,10 @@ class ClientOptions:
             raise DriverError(f"stream_queue must be >= 1, got {self.stream_queue}")
 
 
-#: Datagrams read per wake-up before yielding to the loop (bounds one board's share).
-_READ_BATCH = 64
+#: Datagrams read per wake-up before yielding to the loop. Small: after a stall the boards'
+#: backlog arrives at once, and each frame runs its inline flows (~50 us), so a batch bounds
+#: how long anything else on the loop waits (64 made 3-6 ms pauses; 4 keeps them under 2 ms).
+_READ_BATCH = 4
 _RECV_BYTES = 2048
 #: Room for bursts from many boards at kHz rates (the OS may cap it lower).
 _RCVBUF_BYTES = 4 << 20
