@@ -4,14 +4,14 @@ Two emulated boards (another process) broadcast at 2 kHz while sine-bouncing; ea
 enters a dataflow graph as a source, runs through the observer and the power balance as
 inline flows, and is recorded to an .rrd file with its power terms. Latency is the driver's
 arrival timestamp to the moment the power terms are out; the longest pause is the worst
-lateness of a 1 ms ticker on the same event loop (garbage collection, recorder writes).
+lateness of a 1 ms ticker on the same event loop (garbage collection, bursts of datagrams;
+the recorder writes in a process of its own and leaves the loop a hand-over per block).
 """
 
 from __future__ import annotations
 
 import asyncio
 import gc
-import sys
 import tempfile
 import time
 from dataclasses import fields, replace
@@ -31,8 +31,6 @@ POWER_FIELDS = tuple(f.name for f in fields(PowerTerms))
 #: Telemetry period at 2 kHz.
 DT_S = 5e-4
 TICK_S = 0.001
-#: The interpreter's thread switch interval during the run [s] (see ``run_flow_bench``).
-SWITCH_INTERVAL_S = 0.0005
 
 
 async def _measure(
@@ -103,6 +101,8 @@ async def _measure(
             latencies.clear()
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
+            writer_pid = recorder.writer_pid if recorder is not None else None
+            writer0 = cpu_seconds(writer_pid) if writer_pid is not None else None
             cpu0, wall0 = time.process_time(), time.perf_counter()
             end = wall0 + seconds
             gc.callbacks.append(gc_watch)
@@ -122,6 +122,7 @@ async def _measure(
                 gc.callbacks.remove(gc_watch)
                 gc.unfreeze()
             cpu1, wall1 = time.process_time(), time.perf_counter()
+            writer1 = cpu_seconds(writer_pid) if writer_pid is not None else None
             gc_after = _gc_totals()
             after = [c.counters() for c in clients]
             stats = graph.stats()
@@ -164,6 +165,10 @@ async def _measure(
         "recorder": {
             "frames": recorder.frames,
             "write_s": recorder.flush_s_total,
+            # The writer's process: its CPU is part of what recording costs.
+            "writer_cpu_percent": 100.0 * (writer1 - writer0) / elapsed
+            if writer0 is not None and writer1 is not None
+            else None,
         }
         if recorder is not None
         else None,
@@ -195,15 +200,7 @@ def run_flow_bench(
         raise DriverError(f"--boards must be in 1..16, got {boards}")
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
-    # The recorder writes on its own thread; Python hands the interpreter between threads
-    # every switch interval (5 ms by default), so the loop could wait that long for the
-    # writer. 0.5 ms keeps the handover well inside the 2 ms pause budget.
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    try:
-        return _run(boards, seconds, record, host)
-    finally:
-        sys.setswitchinterval(switch)
+    return _run(boards, seconds, record, host)
 
 
 def _run(boards: int, seconds: float, record: bool, host: str) -> dict[str, Any]:

@@ -10,14 +10,15 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import queue
-import threading
 import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from operator import attrgetter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -48,21 +49,53 @@ def _entity(board: str, kind: str) -> str:
     return f"boards/{board}/{kind}"
 
 
-Rows = list[tuple[int, int, int, Sequence[float]]]
 #: Blocks (one per ~100 ms flush) the writer may fall behind before ``flush`` waits for it.
 QUEUE_BLOCKS = 64
 #: How long ``flush`` waits for room in the queue before it calls the writer stuck [s].
 STUCK_S = 10.0
+#: How long ``close`` waits for the writer to write the rest and close the file [s].
+CLOSE_S = 60.0
+#: More series than this in one recording is refused (bounds memory and the file).
+MAX_SERIES = 64
+
+#: A series' block: (key, names, rows of (board_time_us, seq, host_time_us), rows of values).
+Block = tuple[tuple[str, str], tuple[str, ...], NDArray[np.int64], NDArray[np.float64]]
+
+
+class _Series:
+    """The rows of one series buffered since the last flush, in preallocated arrays."""
+
+    __slots__ = ("index", "names", "rows", "values")
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self.rows = 0
+        self.index: NDArray[np.int64] = np.empty((FLUSH_ROWS, 3), np.int64)
+        self.values: NDArray[np.float64] = np.empty((FLUSH_ROWS, len(names)), np.float64)
+
+    def take(self, key: tuple[str, str]) -> Block:
+        """The rows buffered so far as a block; the buffers start again empty.
+
+        New arrays rather than reused ones: the queue pickles the block later, on its
+        feeder thread, so the arrays handed over must never be written again.
+        """
+        block = (key, self.names, self.index[: self.rows], self.values[: self.rows])
+        self.index = np.empty_like(self.index)
+        self.values = np.empty_like(self.values)
+        self.rows = 0
+        return block
 
 
 class Recorder:
     """Buffers frames (and any named value series) and writes them in ~100 ms columns.
 
-    The writing (arrays, Arrow columns, ``rr.send_columns``: several ms of CPU per block)
-    happens on a writer thread of its own, fed through a bounded queue: the caller's loop
-    only hands over the block it buffered, so recording never stalls the loop that receives
-    the datagrams. A writer that falls ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing
-    is dropped); one that fails has its error raised by the next ``flush`` or ``close``.
+    The writing (Arrow columns, ``rr.send_columns``, rerun's encoder: several ms of CPU per
+    block) happens in a writer process of its own, fed through a bounded queue. A writer
+    thread would share the interpreter lock with the loop that receives the datagrams and
+    stretch its pauses by the lock's switch interval at every handover; the process leaves the
+    loop only an array row per frame and a hand-over per block. A writer that falls
+    ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing is dropped); one that fails or dies
+    has its error raised by the next ``flush`` or ``close``.
     """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S) -> None:
@@ -70,35 +103,43 @@ class Recorder:
             raise RecordingError(f"a recording must be an .rrd file, got {path.name!r}")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()  # an unwritable place fails here, not later in the writer
         except OSError as err:
-            raise RecordingError(f"cannot create {path.parent}: {err}") from err
+            raise RecordingError(f"cannot write {path}: {err}") from err
         self.path = path
         self._flush_s = flush_s
-        self._stream = rr.RecordingStream(APPLICATION_ID)
-        self._stream.save(str(path))
-        rr.log("recording", rr.TextDocument(f"jimi recording format {FORMAT}"), static=True,
-               recording=self._stream)  # fmt: skip
-        # (board, kind) -> rows of (board_time_us, seq, host_time_us, values)
-        self._rows: dict[tuple[str, str], Rows] = {}
-        self._names: dict[tuple[str, str], tuple[str, ...]] = {}
-        self._named_keys: set[tuple[str, str]] = set()
+        self._series: dict[tuple[str, str], _Series] = {}
         self._last_flush = time.monotonic()
-        self._queue: queue.Queue[dict[tuple[str, str], Rows] | None] = queue.Queue(QUEUE_BLOCKS)
-        self._failure: BaseException | None = None
+        # spawn, not fork: the caller's threads (the loop, rerun's own) must not be cloned.
+        context = mp.get_context("spawn")
+        self._blocks: mp.Queue[Block | None] = context.Queue(QUEUE_BLOCKS)
+        self._reports: mp.Queue[tuple[str, Any]] = context.Queue()
+        self._failure: str | None = None
         self._closed = False
         self.frames = 0
         """Telemetry frames recorded."""
         self.flushes = 0
         """Blocks written."""
         self.flush_s_total = 0.0
-        """Seconds the writer thread spent writing columns."""
+        """Seconds the writer spent writing columns."""
         self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
-        """(perf_counter at start, seconds) of the latest writes, on the writer thread."""
-        self._writer = threading.Thread(target=self._write_loop, name="rrd-writer", daemon=True)
+        """(perf_counter at start, seconds) of the latest writes, in the writer process (the
+        clock is the system's monotonic one, shared by processes)."""
+        self._writer = context.Process(
+            target=_write_process,
+            args=(str(path), self._blocks, self._reports),
+            name="rrd-writer",
+            daemon=True,
+        )
         self._writer.start()
 
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer process's id (for its CPU figures)."""
+        return self._writer.pid
+
     def add_frame(self, frame: TelemetryFrame) -> None:
-        """Record one telemetry frame (cheap: a tuple append; writes happen every ~100 ms)."""
+        """Record one telemetry frame (cheap: an array row; writes happen every ~100 ms)."""
         self.add(
             frame.board,
             "telemetry",
@@ -122,77 +163,65 @@ class Recorder:
     ) -> None:
         """Record a row of named values (e.g. an observer estimate) at a board time."""
         key = (board, kind)
-        known = self._names.setdefault(key, names)
-        if known != names or len(values) != len(names):
-            raise RecordingError(f"{board}/{kind}: the series names or count changed mid-run")
-        if len(self._names) > 64:
-            raise RecordingError("more than 64 series: refusing an unbounded recording")
-        rows = self._rows.get(key)
-        if rows is None:
-            rows = self._rows[key] = []
-        rows.append((board_time_us, seq, host_time_us, values))
-        if len(rows) >= FLUSH_ROWS or time.monotonic() - self._last_flush >= self._flush_s:
+        series = self._series.get(key)
+        if series is None:
+            if self._closed:
+                raise RecordingError(f"{self.path.name} is closed")
+            if len(self._series) >= MAX_SERIES:
+                raise RecordingError(
+                    f"more than {MAX_SERIES} series: refusing an unbounded recording"
+                )
+            series = self._series[key] = _Series(names)
+        elif series.names is not names and series.names != names:
+            raise RecordingError(f"{board}/{kind}: the series names changed mid-run")
+        row = series.rows
+        if len(values) != len(series.names):
+            raise RecordingError(
+                f"{board}/{kind}: {len(series.names)} values expected per row, got {len(values)}"
+            )
+        try:
+            series.values[row] = values
+            series.index[row] = (board_time_us, seq, host_time_us)
+        except (ValueError, TypeError, OverflowError) as err:
+            raise RecordingError(f"{board}/{kind}: a row must hold numbers: {err}") from err
+        series.rows = row + 1
+        if row + 1 >= FLUSH_ROWS or time.monotonic() - self._last_flush >= self._flush_s:
             self.flush()
 
     def flush(self) -> None:
-        """Hand what is buffered to the writer thread (waits only if it is far behind)."""
+        """Hand what is buffered to the writer (waits only if it is far behind)."""
+        self._read_reports()
         if self._failure is not None:
             raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
         if self._closed:
             raise RecordingError(f"{self.path.name} is closed")
-        block = {key: rows for key, rows in self._rows.items() if rows}
         self._last_flush = time.monotonic()
-        if not block:
-            return
-        self._rows = {key: [] for key in self._rows}
-        try:
-            self._queue.put(block, timeout=STUCK_S)
-        except queue.Full:
-            raise RecordingError(
-                f"the writer of {self.path.name} is stuck ({QUEUE_BLOCKS} blocks behind)"
-            ) from None
-
-    def _write_loop(self) -> None:
-        while (block := self._queue.get()) is not None:
-            if self._failure is not None:
-                continue  # drain, so that close() does not wait on a full queue
-            started = time.perf_counter()
+        for key, series in self._series.items():
+            if not series.rows:
+                continue
             try:
-                self._write(block)
-            except Exception as err:  # raised to the caller by flush() / close()
-                self._failure = err
-            spent = time.perf_counter() - started
-            self.flushes += 1
-            self.flush_s_total += spent
-            self.flush_times.append((started, spent))
+                self._blocks.put(series.take(key), timeout=STUCK_S)
+            except queue.Full:
+                alive = "stuck" if self._writer.is_alive() else "dead"
+                raise RecordingError(
+                    f"the writer of {self.path.name} is {alive} ({QUEUE_BLOCKS} blocks behind)"
+                ) from None
 
-    def _write(self, block: dict[tuple[str, str], Rows]) -> None:
-        for key, rows in block.items():
-            board, kind = key
-            names = self._names[key]
-            entity = _entity(board, kind)
-            if key not in self._named_keys:
-                # Series names once per entity, so the viewer labels every line.
-                rr.log(entity, rr.SeriesLines(names=list(names)), static=True,
-                       recording=self._stream)  # fmt: skip
-                self._named_keys.add(key)
-            board_us = np.fromiter((r[0] for r in rows), np.int64, len(rows))
-            seqs = np.fromiter((r[1] for r in rows), np.int64, len(rows))
-            host_us = np.fromiter((r[2] for r in rows), np.int64, len(rows))
-            values = np.asarray([r[3] for r in rows], dtype=np.float64)
-            rr.send_columns(
-                entity,
-                indexes=[
-                    # Whole microseconds, not float seconds: replay must match to the us.
-                    rr.TimeColumn("board_time", duration=board_us.astype("timedelta64[us]")),
-                    rr.TimeColumn("seq", sequence=seqs),
-                    rr.TimeColumn("host_time", duration=host_us.astype("timedelta64[us]")),
-                ],
-                columns=rr.Scalars.columns(scalars=values.ravel()).partition(
-                    [len(names)] * len(rows)
-                ),
-                recording=self._stream,
-            )
+    def _read_reports(self) -> None:
+        while True:
+            try:
+                what, detail = self._reports.get_nowait()
+            except queue.Empty:
+                break
+            if what == "wrote":
+                started, spent = detail
+                self.flushes += 1
+                self.flush_s_total += spent
+                self.flush_times.append((started, spent))
+            elif what == "failed":
+                self._failure = self._failure or str(detail)
+        if self._failure is None and not self._writer.is_alive() and not self._closed:
+            self._failure = f"the writer process ended (exit code {self._writer.exitcode})"
 
     def close(self) -> None:
         """Write the rest, wait for the writer, and close the file."""
@@ -202,10 +231,14 @@ class Recorder:
             self.flush()
         finally:
             self._closed = True
-            self._queue.put(None)
-            self._writer.join()
-            self._stream.flush()
-            self._stream.disconnect()
+            self._blocks.put(None)
+            self._writer.join(CLOSE_S)
+            if self._writer.is_alive():
+                self._writer.kill()
+                self._failure = self._failure or f"the writer did not finish in {CLOSE_S} s"
+            self._read_reports()
+            self._blocks.close()
+            self._reports.close()
         if self._failure is not None:
             raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
 
@@ -214,6 +247,60 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _write_process(path: str, blocks: mp.Queue[Block | None], reports: mp.Queue[Any]) -> None:
+    """The writer: blocks from the queue to the .rrd file until ``None``, then close it."""
+    stream = rr.RecordingStream(APPLICATION_ID)
+    failed = False
+    try:
+        stream.save(path)
+        rr.log("recording", rr.TextDocument(f"jimi recording format {FORMAT}"), static=True,
+               recording=stream)  # fmt: skip
+    except Exception as err:  # reported to the caller by flush() / close()
+        reports.put(("failed", f"cannot open {path}: {err}"))
+        failed = True
+    named: set[tuple[str, str]] = set()
+    while (block := blocks.get()) is not None:
+        if failed:
+            continue  # drain, so that close() does not wait on a full queue
+        started = time.perf_counter()
+        try:
+            _write_block(stream, block, named)
+        except Exception as err:
+            reports.put(("failed", f"{type(err).__name__}: {err}"))
+            failed = True
+            continue
+        reports.put(("wrote", (started, time.perf_counter() - started)))
+    try:
+        stream.flush()
+        stream.disconnect()
+    except Exception as err:
+        reports.put(("failed", f"closing {path}: {err}"))
+    # The reports must reach the pipe before this process ends.
+    reports.close()
+    reports.join_thread()
+
+
+def _write_block(stream: rr.RecordingStream, block: Block, named: set[tuple[str, str]]) -> None:
+    key, names, index, values = block
+    entity = _entity(*key)
+    if key not in named:
+        # Series names once per entity, so the viewer labels every line.
+        rr.log(entity, rr.SeriesLines(names=list(names)), static=True, recording=stream)
+        named.add(key)
+    rows = len(index)
+    rr.send_columns(
+        entity,
+        indexes=[
+            # Whole microseconds, not float seconds: replay must match to the us.
+            rr.TimeColumn("board_time", duration=index[:, 0].astype("timedelta64[us]")),
+            rr.TimeColumn("seq", sequence=index[:, 1]),
+            rr.TimeColumn("host_time", duration=index[:, 2].astype("timedelta64[us]")),
+        ],
+        columns=rr.Scalars.columns(scalars=values.ravel()).partition([len(names)] * rows),
+        recording=stream,
+    )
 
 
 #: Every field of a frame in one C call (a getattr loop costs several microseconds).
