@@ -11,7 +11,7 @@ from typing import Any
 
 from console.config_json import config_to_json
 from console.errors import ConsoleError
-from console.hop_panel import end_hop, hop_panel
+from console.hop_panel import end_hop, hop_panel, refuse_while_hopping
 from console.jog_actions import end_jog, jog_driver
 from console.messages import (
     ClearFaults,
@@ -69,6 +69,8 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             hub.client(board)
             return observer_params_result(runtime, board, broadcast=False)
         case Jog():
+            if msg.deadman:
+                refuse_while_hopping(runtime, msg.axes, "Jog")
             return jog_driver(runtime).request(session, msg)  # operator only, checked there
         case HopStart():
             return await hop_panel(runtime).start(session, msg)  # operator only, checked there
@@ -116,6 +118,7 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return result
         case ObserverMode(board=board, mode=mode, q_e=q_e, torque_nm=tau):
             control.require(sid, "Observer mode")
+            refuse_while_hopping(runtime, [board], "Observer mode")
             end_jog(runtime, [board], "the observer Mode took over")
             return observer_mode(runtime, board, mode, q_e=q_e, torque_nm=tau)
     raise ConsoleError("UNKNOWN_TYPE", f"no handler for {type(msg).__name__}")

@@ -280,6 +280,22 @@ def hop_panel(runtime: ConsoleRuntime) -> HopPanel:
     return panel
 
 
+def refuse_while_hopping(runtime: ConsoleRuntime, boards: Iterable[str], action: str) -> None:
+    """Raise HOP_RUNNING if a hop run moves any of ``boards``: a second source of setpoints
+    would fight the controller, and quietly ending a run mid-flight drops the robot. STOP,
+    MOVE and a setpoint command still end the run (they are explicit)."""
+    flows = runtime.flows
+    if flows is None or HOP_FLOW not in flows.graph:
+        return
+    panel = cast(HopPanel, flows.graph[HOP_FLOW].fn)
+    moving = sorted(set(boards) & set(_BOARDS))
+    if panel.run is not None and panel.run.ended is None and moving:
+        raise ConsoleError(
+            "HOP_RUNNING",
+            f"{action} refused: a hop run moves {', '.join(moving)}; stop the hop run first",
+        )
+
+
 def end_hop(runtime: ConsoleRuntime, boards: Iterable[str], reason: str) -> None:
     """End a hop run at once if it moves any of ``boards`` (STOP, MOVE or a setpoint took over)."""
     flows = runtime.flows

@@ -163,6 +163,13 @@ def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
     while (status_of(console)["run"] or {}).get("mocap_malformed", 0) < 1:
         assert time.monotonic() < deadline, status_of(console)
         time.sleep(0.05)
+    # A second source of setpoints is refused while the run moves the leg; the run goes on.
+    jog = operator.request("jog", lease=1, deadman=True, axes={"Knee": 0.5})
+    assert not jog["ok"] and jog["error"]["code"] == "HOP_RUNNING", jog
+    mode = operator.request("observer_mode", board="Hip", mode="torque", torque_nm=1)
+    assert not mode["ok"] and mode["error"]["code"] == "HOP_RUNNING", mode
+    assert status_of(console)["running"]
+    assert len(plot_samples(operator, 5.0, enough=1).get("t", [])) > 0
     assert viewer.request("stop", board=None, timeout=5)["ok"]  # anyone may STOP
     pushed = operator.wait(lambda m: m["type"] == "hop_report", timeout=10)
     assert "STOP" in pushed["reason"]
