@@ -10,27 +10,26 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import json
 import queue
+import subprocess
+import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from operator import attrgetter
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import rerun as rr
 from numpy.typing import NDArray
 
 from console.errors import ConsoleError
+from console.rrd_writer import HEADER_LEN, encode_block
 from drivers.client import TelemetryFrame
 from drivers.messages import Telemetry
 
-APPLICATION_ID = "jimi-console"
-#: Layout version of what the recorder writes; a reader refuses others.
-FORMAT = 1
 TELEMETRY_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Telemetry))
 _FLOAT_FIELDS = frozenset({"temp_c"})
 FLUSH_S = 0.1
@@ -45,11 +44,8 @@ class RecordingError(ConsoleError):
         super().__init__("RECORDING", message)
 
 
-def _entity(board: str, kind: str) -> str:
-    return f"boards/{board}/{kind}"
-
-
-#: Blocks (one per ~100 ms flush) the writer may fall behind before ``flush`` waits for it.
+#: Blocks (one per series per ~100 ms flush) the writer may fall behind before ``flush``
+#: waits for it.
 QUEUE_BLOCKS = 64
 #: How long ``flush`` waits for room in the queue before it calls the writer stuck [s].
 STUCK_S = 10.0
@@ -76,8 +72,8 @@ class _Series:
     def take(self, key: tuple[str, str]) -> Block:
         """The rows buffered so far as a block; the buffers start again empty.
 
-        New arrays rather than reused ones: the queue pickles the block later, on its
-        feeder thread, so the arrays handed over must never be written again.
+        New arrays rather than reused ones: the feeder thread writes the block out later,
+        so the arrays handed over must never be written again.
         """
         block = (key, self.names, self.index[: self.rows], self.values[: self.rows])
         self.index = np.empty_like(self.index)
@@ -90,12 +86,12 @@ class Recorder:
     """Buffers frames (and any named value series) and writes them in ~100 ms columns.
 
     The writing (Arrow columns, ``rr.send_columns``, rerun's encoder: several ms of CPU per
-    block) happens in a writer process of its own, fed through a bounded queue. A writer
-    thread would share the interpreter lock with the loop that receives the datagrams and
-    stretch its pauses by the lock's switch interval at every handover; the process leaves the
-    loop only an array row per frame and a hand-over per block. A writer that falls
-    ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing is dropped); one that fails or dies
-    has its error raised by the next ``flush`` or ``close``.
+    block) happens in a process of its own (``console.rrd_writer``), fed raw arrays through a
+    pipe by a feeder thread that only copies bytes. A writer thread would share the
+    interpreter lock with the loop that receives the datagrams and stretch its pauses at
+    every handover; this way the loop spends an array row per frame and a queue put per
+    block. A writer that falls ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing is
+    dropped); one that fails or dies has its error raised by the next ``flush`` or ``close``.
     """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S) -> None:
@@ -110,12 +106,10 @@ class Recorder:
         self._flush_s = flush_s
         self._series: dict[tuple[str, str], _Series] = {}
         self._last_flush = time.monotonic()
-        # spawn, not fork: the caller's threads (the loop, rerun's own) must not be cloned.
-        context = mp.get_context("spawn")
-        self._blocks: mp.Queue[Block | None] = context.Queue(QUEUE_BLOCKS)
-        self._reports: mp.Queue[tuple[str, Any]] = context.Queue()
+        self._blocks: queue.Queue[Block | None] = queue.Queue(QUEUE_BLOCKS)
         self._failure: str | None = None
         self._closed = False
+        self._diagnostics: deque[str] = deque(maxlen=5)
         self.frames = 0
         """Telemetry frames recorded."""
         self.flushes = 0
@@ -125,16 +119,19 @@ class Recorder:
         self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
         """(perf_counter at start, seconds) of the latest writes, in the writer process (the
         clock is the system's monotonic one, shared by processes)."""
-        self._writer = context.Process(
-            target=_write_process,
-            args=(str(path), self._blocks, self._reports),
-            name="rrd-writer",
-            daemon=True,
+        self._writer = subprocess.Popen(
+            [sys.executable, "-m", "console.rrd_writer", str(path)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
         )
-        self._writer.start()
+        self._feeder = threading.Thread(target=self._feed, name="rrd-feeder", daemon=True)
+        self._reader = threading.Thread(target=self._read, name="rrd-reports", daemon=True)
+        self._feeder.start()
+        self._reader.start()
 
     @property
-    def writer_pid(self) -> int | None:
+    def writer_pid(self) -> int:
         """The writer process's id (for its CPU figures)."""
         return self._writer.pid
 
@@ -190,9 +187,7 @@ class Recorder:
 
     def flush(self) -> None:
         """Hand what is buffered to the writer (waits only if it is far behind)."""
-        self._read_reports()
-        if self._failure is not None:
-            raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
+        self._check()
         if self._closed:
             raise RecordingError(f"{self.path.name} is closed")
         self._last_flush = time.monotonic()
@@ -202,26 +197,56 @@ class Recorder:
             try:
                 self._blocks.put(series.take(key), timeout=STUCK_S)
             except queue.Full:
-                alive = "stuck" if self._writer.is_alive() else "dead"
                 raise RecordingError(
-                    f"the writer of {self.path.name} is {alive} ({QUEUE_BLOCKS} blocks behind)"
+                    f"the writer of {self.path.name} is stuck ({QUEUE_BLOCKS} blocks behind)"
                 ) from None
 
-    def _read_reports(self) -> None:
-        while True:
+    def _check(self) -> None:
+        if self._failure is None and self._writer.poll() is not None and not self._closed:
+            self._failure = f"the writer process ended (exit code {self._writer.returncode})"
+        if self._failure is not None:
+            raise self._failed()
+
+    def _failed(self) -> RecordingError:
+        said = "; ".join(self._diagnostics)
+        detail = f" ({said})" if said else ""
+        return RecordingError(f"writing {self.path.name} failed: {self._failure}{detail}")
+
+    def _feed(self) -> None:
+        """The feeder thread: blocks to the writer's stdin (the writes release the lock)."""
+        pipe = self._writer.stdin
+        assert pipe is not None
+        block: Block | None = None
+        try:
+            while (block := self._blocks.get()) is not None:
+                (board, kind), names, index, values = block
+                for piece in encode_block(board, kind, names, index, values):
+                    pipe.write(piece)
+                pipe.flush()
+            pipe.write(HEADER_LEN.pack(0))
+            pipe.close()
+        except OSError as err:  # the writer died: the next flush or close says so
+            self._failure = self._failure or f"the writer's pipe broke: {err}"
+            while block is not None:
+                block = self._blocks.get()  # drain to the end, so flush and close never block
+
+    def _read(self) -> None:
+        """The reports thread: what the writer says, line by line."""
+        out = self._writer.stdout
+        assert out is not None
+        for line in out:
             try:
-                what, detail = self._reports.get_nowait()
-            except queue.Empty:
-                break
-            if what == "wrote":
-                started, spent = detail
+                report = json.loads(line)
+            except ValueError:
+                self._diagnostics.append(line.decode(errors="replace").strip())
+                continue
+            if "wrote" in report:
+                started, spent = report["wrote"]
                 self.flushes += 1
                 self.flush_s_total += spent
                 self.flush_times.append((started, spent))
-            elif what == "failed":
-                self._failure = self._failure or str(detail)
-        if self._failure is None and not self._writer.is_alive() and not self._closed:
-            self._failure = f"the writer process ended (exit code {self._writer.exitcode})"
+            elif "failed" in report:
+                self._failure = self._failure or str(report["failed"])
 
     def close(self) -> None:
         """Write the rest, wait for the writer, and close the file."""
@@ -232,75 +257,27 @@ class Recorder:
         finally:
             self._closed = True
             self._blocks.put(None)
-            self._writer.join(CLOSE_S)
-            if self._writer.is_alive():
+            self._feeder.join(CLOSE_S)
+            try:
+                code = self._writer.wait(CLOSE_S)
+            except subprocess.TimeoutExpired:
                 self._writer.kill()
+                self._writer.wait()
                 self._failure = self._failure or f"the writer did not finish in {CLOSE_S} s"
-            self._read_reports()
-            self._blocks.close()
-            self._reports.close()
+            else:
+                if code != 0 and self._failure is None:
+                    self._failure = f"the writer process ended with exit code {code}"
+            self._reader.join(CLOSE_S)
+            if self._writer.stdout is not None:
+                self._writer.stdout.close()
         if self._failure is not None:
-            raise RecordingError(f"writing {self.path.name} failed: {self._failure}")
+            raise self._failed()
 
     def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _write_process(path: str, blocks: mp.Queue[Block | None], reports: mp.Queue[Any]) -> None:
-    """The writer: blocks from the queue to the .rrd file until ``None``, then close it."""
-    stream = rr.RecordingStream(APPLICATION_ID)
-    failed = False
-    try:
-        stream.save(path)
-        rr.log("recording", rr.TextDocument(f"jimi recording format {FORMAT}"), static=True,
-               recording=stream)  # fmt: skip
-    except Exception as err:  # reported to the caller by flush() / close()
-        reports.put(("failed", f"cannot open {path}: {err}"))
-        failed = True
-    named: set[tuple[str, str]] = set()
-    while (block := blocks.get()) is not None:
-        if failed:
-            continue  # drain, so that close() does not wait on a full queue
-        started = time.perf_counter()
-        try:
-            _write_block(stream, block, named)
-        except Exception as err:
-            reports.put(("failed", f"{type(err).__name__}: {err}"))
-            failed = True
-            continue
-        reports.put(("wrote", (started, time.perf_counter() - started)))
-    try:
-        stream.flush()
-        stream.disconnect()
-    except Exception as err:
-        reports.put(("failed", f"closing {path}: {err}"))
-    # The reports must reach the pipe before this process ends.
-    reports.close()
-    reports.join_thread()
-
-
-def _write_block(stream: rr.RecordingStream, block: Block, named: set[tuple[str, str]]) -> None:
-    key, names, index, values = block
-    entity = _entity(*key)
-    if key not in named:
-        # Series names once per entity, so the viewer labels every line.
-        rr.log(entity, rr.SeriesLines(names=list(names)), static=True, recording=stream)
-        named.add(key)
-    rows = len(index)
-    rr.send_columns(
-        entity,
-        indexes=[
-            # Whole microseconds, not float seconds: replay must match to the us.
-            rr.TimeColumn("board_time", duration=index[:, 0].astype("timedelta64[us]")),
-            rr.TimeColumn("seq", sequence=index[:, 1]),
-            rr.TimeColumn("host_time", duration=index[:, 2].astype("timedelta64[us]")),
-        ],
-        columns=rr.Scalars.columns(scalars=values.ravel()).partition([len(names)] * rows),
-        recording=stream,
-    )
 
 
 #: Every field of a frame in one C call (a getattr loop costs several microseconds).

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import signal
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from console.cli import main as jimi
@@ -85,3 +90,34 @@ async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:
     # The chirp moved the setpoint through most of its +-CHIRP_AMPLITUDE.
     assert max(positions) - min(positions) > 1.5 * CHIRP_AMPLITUDE
     json.dumps(summary)
+
+
+def test_a_dead_writer_is_reported(tmp_path: Path) -> None:
+    recorder = Recorder(tmp_path / "run.rrd", flush_s=0.0)  # every row is a block
+    recorder.add_frame(_frame(0))
+    os.kill(recorder.writer_pid, signal.SIGKILL)
+    with pytest.raises(RecordingError, match="writer"):
+        for i in range(1, 10_000):
+            recorder.add_frame(_frame(i))
+            time.sleep(0.001)
+    with pytest.raises(RecordingError, match="writer"):
+        recorder.close()
+
+
+def test_the_writer_refuses_a_broken_block(tmp_path: Path) -> None:
+    from console.rrd_writer import HEADER_LEN, encode_block, run
+
+    index = np.array([[1, 1, 1], [2, 2, 2]], np.int64)
+    good = b"".join(bytes(p) for p in encode_block("Hip", "x", ("a", "b"), index, np.ones((2, 2))))
+    out = io.StringIO()
+    # A whole block, then one cut short: the first is written, the second reported.
+    assert run(str(tmp_path / "cut.rrd"), io.BytesIO(good + good[:-5]), out) == 1
+    reports = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert "wrote" in reports[0] and "ended after" in reports[1]["failed"]
+    out = io.StringIO()
+    huge = HEADER_LEN.pack(1 << 20) + b"{}"
+    assert run(str(tmp_path / "huge.rrd"), io.BytesIO(huge), out) == 1
+    assert "header of 1048576 bytes" in out.getvalue()
+    out = io.StringIO()
+    assert run(str(tmp_path / "ok.rrd"), io.BytesIO(good + HEADER_LEN.pack(0)), out) == 0
+    assert read_recording(tmp_path / "ok.rrd")[("Hip", "x")].values.tolist() == [[1, 1]] * 2
