@@ -16,6 +16,7 @@ from backend.control.compliance import (
     Impedance,
     StiffnessEstimate,
     contact_jacobian,
+    coulomb_friction,
     explicit_force_control,
     hybrid_control,
     impedance_control,
@@ -199,3 +200,15 @@ def test_contact_jacobian_is_the_shank_point_velocity() -> None:
 
     numeric = (point(q + eps * v) - point(q - eps * v)) / (2 * eps)
     np.testing.assert_allclose(contact_jacobian(leg, q, offset) @ v, numeric, atol=1e-7)
+
+
+def test_coulomb_friction_opposes_the_sliding_velocity() -> None:
+    f = coulomb_friction(0.5, 40.0, [1.0, -1.0, 0.0])
+    np.testing.assert_allclose(f, [-20.0, 20.0, 0.0], atol=1e-9)  # full value well above v_s
+    slow = coulomb_friction(0.5, 40.0, [0.002])  # a tenth of the slide speed: a smooth sign
+    assert -20.0 < float(slow[0]) < -1.0
+    np.testing.assert_allclose(coulomb_friction(0.5, -5.0, [1.0]), [0.0])  # no contact
+    with pytest.raises(ControlError, match="friction coefficient"):
+        coulomb_friction(-0.1, 40.0, [1.0])
+    with pytest.raises(ControlError, match="slide speed"):
+        coulomb_friction(0.5, 40.0, [1.0], slide_speed_m_s=0.0)

@@ -8,6 +8,7 @@ simulated time; ``test_control_udp`` runs the same loop over UDP). Each run cost
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -84,18 +85,55 @@ def test_the_foot_presses_40_n_on_the_plate_within_5_percent(controller: str) ->
     assert abs(result["mean_force_n"] - PRESS_N) < 0.05 * PRESS_N
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="stick-slip: through the springs' torque lag the foot sticks and jumps while "
-    "sliding (brief lift-offs), at mu 0.3 as at 1.0",
-)
-@pytest.mark.parametrize("friction", [1.0])
-def test_hybrid_scraping_holds_40_n_while_sliding_10_cm(friction: float) -> None:
-    emulator = Emulator("stand")
-    emulator.plant.model.geom_friction[:, 0] = friction
-    result = run("hybrid", "scrape", emulator=emulator)
-    assert result["peak_force_error_n"] < 0.05 * PRESS_N
+@pytest.fixture(scope="module")
+def scrape() -> Callable[[float], dict[str, object]]:
+    """The hybrid scrape on a plate of friction mu, each mu run once for the module."""
+    results: dict[float, dict[str, object]] = {}
+
+    def at(friction: float) -> dict[str, object]:
+        if friction not in results:
+            emulator = Emulator("stand")
+            emulator.plant.model.geom_friction[:, 0] = friction
+            options = ControllerOptions(plate_friction=friction)
+            results[friction] = run("hybrid", "scrape", options, emulator=emulator)
+        return results[friction]
+
+    return at
+
+
+@pytest.mark.parametrize("friction", [0.2, 1.0])
+def test_hybrid_scraping_slides_10_cm_within_5_mm_on_average_40_n(
+    scrape: Callable[[float], dict[str, object]], friction: float
+) -> None:
+    """The friction fed forward (not the measured force cancelled) lets the foot start from
+    rest without sticking: the old cancellation left 12-13 mm at mu 0.2 and 9.5 mm at 1.0."""
+    result = scrape(friction)
+    assert result["faults"] == {"Knee": 0, "Hip": 0}
+    assert result["saturated_torque_requests"] == 0
     assert result["peak_error_mm"] < 5.0
+    assert abs(result["mean_force_n"] - PRESS_N) < 0.05 * PRESS_N
+
+
+@pytest.mark.parametrize(
+    "friction",
+    [
+        0.2,
+        pytest.param(
+            1.0,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="MuJoCo's convex contact lifts a sliding foot at about 0.8 mu v_t: at "
+                "mu 1 it climbs out of its 1 mm penetration every ~35 ms and the plate reads 0 "
+                "for a step (whatever impratio, cone or solref; see docs/control.md)",
+            ),
+        ),
+    ],
+)
+def test_hybrid_scraping_holds_40_n_within_5_percent_while_sliding(
+    scrape: Callable[[float], dict[str, object]], friction: float
+) -> None:
+    result = scrape(friction)
+    assert result["peak_force_error_n"] < 0.05 * PRESS_N
 
 
 @pytest.mark.parametrize("controller", ["stiffness", "impedance"])

@@ -244,6 +244,33 @@ class HybridOutput:
     """f_d - f along the C axes (zero on position axes)."""
 
 
+#: Speed over which the modelled friction rises to its full value [m/s]: a smooth sign, so
+#: that the feed-forward ramps in over the first ~0.1 s of a quintic start (the springs' lag
+#: is ~12 ms) instead of stepping.
+SLIDE_SPEED_M_S = 0.02
+
+
+def coulomb_friction(
+    coefficient: float,
+    normal_n: float,
+    velocity: npt.ArrayLike,
+    slide_speed_m_s: float = SLIDE_SPEED_M_S,
+) -> FloatArray:
+    """The friction a surface puts on a foot sliding at ``velocity``: -mu N tanh(v / v_s).
+
+    Per axis (in the frame of ``velocity``); the tanh is a sign smoothed over
+    ``slide_speed_m_s``. ControlError for a negative or non-finite coefficient or speed.
+    """
+    if not (math.isfinite(coefficient) and coefficient >= 0.0):
+        raise ControlError(
+            f"friction coefficient must be a finite number >= 0, got {coefficient!r}"
+        )
+    if not (math.isfinite(slide_speed_m_s) and slide_speed_m_s > 0.0):
+        raise ControlError(f"slide speed must be a finite number > 0, got {slide_speed_m_s!r}")
+    v = np.asarray(velocity, dtype=np.float64)
+    return frozen(-coefficient * max(normal_n, 0.0) * np.tanh(v / slide_speed_m_s))
+
+
 def hybrid_control(
     leg: StandLeg,
     gains: HybridGains,
@@ -259,6 +286,7 @@ def hybrid_control(
     contact_cancel_gain: float = 1.0,
     contact_offset_m: npt.ArrayLike = (0.0, 0.0),
     terms: LegTerms | None = None,
+    friction: float | None = None,
 ) -> HybridOutput:
     """Hybrid position/force control (notes fig. 11.12) in the constraint frame.
 
@@ -271,9 +299,14 @@ def hybrid_control(
     ``contact_cancel_gain`` (0 turns it off), through the Jacobian of the contact point
     ``contact_offset_m`` from the foot centre (``(0, -foot radius)`` on the plate): the notes'
     scheme assumes the natural constraint f = 0 there (``terms``: ``leg.terms(q, v)`` if the
-    caller has them). The cancellation holds for sliding
-    friction well below the normal force (tested at mu = 0.2 on MuJoCo's plate; at mu >= 0.5
-    the foot sticks, slips and lifts off for a step).
+    caller has them). Cancelling the *measured* force holds for a foot that keeps sliding; from
+    rest it is a loop of gain one (a sticking foot's friction is whatever the leg pushes with),
+    so the push only grows at the pace of the springs' lag and the foot sticks, then jumps.
+
+    ``friction`` (the plate's Coulomb coefficient mu) replaces that cancellation with a model
+    of the friction: ``coulomb_friction`` of the desired normal force along the reference's
+    velocity, fed forward where it acts. It never depends on what the foot does, so it cannot
+    wind up, and it is smooth because the reference is.
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
@@ -304,7 +337,14 @@ def hybrid_control(
     f_force = fsel @ (-push - m_axis * g.kv_per_s * xd_c)
     # Along the position axes the measured contact force is cancelled, as the model-based law
     # M_x xdd + V_x + G_x - f would, where it acts: the position loop then sees free space.
-    f_cancel = rot @ (-contact_cancel_gain * (sel @ f_c))
+    if friction is None:
+        f_cancel = rot @ (-contact_cancel_gain * (sel @ f_c))
+    else:
+        # The normal force wanted, not the measured one: a measured normal in this term
+        # closes a second loop (more push, more normal, more push) that ran away to 3 x 40 N.
+        normal_n = float(np.clip(f_d, 0.0, None).sum())
+        expected = coulomb_friction(friction, normal_n, rot.T @ foot_ref.velocity)
+        f_cancel = rot @ (-(sel @ expected))
     force = rot @ (m_c @ acc + f_force) + ops.velocity_forces + ops.gravity
     tau = (
         ops.jacobian.T @ force

@@ -88,6 +88,9 @@ class ControllerOptions:
     """Computed torque: Ki of an integral of the joint error [1/s^3] (0: none)."""
     stiffness_n_per_m: float = STIFFNESS_N_PER_M
     """Prescribed foot stiffness of ``stiffness`` and ``impedance``."""
+    plate_friction: float | None = None
+    """The plate's Coulomb coefficient the hybrid law feeds forward (None: the model's
+    ``foot_friction``)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.model_error) and self.model_error > 0.0):
@@ -96,6 +99,9 @@ class ControllerOptions:
             raise ControlError(f"integral_gain must be >= 0, got {self.integral_gain!r}")
         if not (math.isfinite(self.stiffness_n_per_m) and self.stiffness_n_per_m > 0.0):
             raise ControlError(f"stiffness must be > 0 N/m, got {self.stiffness_n_per_m!r}")
+        mu = self.plate_friction
+        if mu is not None and not (math.isfinite(mu) and mu >= 0.0):
+            raise ControlError(f"plate_friction must be a number >= 0, got {mu!r}")
 
 
 class LegController(Protocol):
@@ -237,10 +243,15 @@ class ImpedanceLaw:
 
 class ForceLaw:
     """Explicit force control (``force``, both axes) or hybrid position/force (``hybrid``:
-    x position, z force) of the foot on the plate, on the estimated contact force."""
+    x position, z force) of the foot on the plate, on the estimated contact force.
 
-    def __init__(self, model: StandLeg, hybrid: bool) -> None:
+    The hybrid law feeds the plate's friction forward along x from a Coulomb model
+    (``compliance.coulomb_friction``, coefficient ``friction``) rather than cancelling the
+    measured tangential force, which makes a foot starting from rest stick and jump."""
+
+    def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:
         self.model, self.hybrid = model, hybrid
+        self.friction = model.dynamics.description.foot_friction if friction is None else friction
         self.state = ForceState.start(PLATE_GUESS_N_PER_M)
         self.offset = (0.0, -model.dynamics.description.foot_radius_m)
         w = SERVO_RAD_S
@@ -256,7 +267,7 @@ class ForceLaw:
         if self.hybrid:
             out = hybrid_control(
                 m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-                contact_offset_m=self.offset, terms=terms,
+                contact_offset_m=self.offset, terms=terms, friction=self.friction,
             )  # fmt: skip
         else:
             out = explicit_force_control(
@@ -289,7 +300,7 @@ _FACTORIES: Final[dict[str, Factory]] = {
     "stiffness": lambda m, o: Stiffness(m, o.stiffness_n_per_m),
     "impedance": lambda m, o: ImpedanceLaw(m, o.stiffness_n_per_m),
     "force": lambda m, o: ForceLaw(m, hybrid=False),
-    "hybrid": lambda m, o: ForceLaw(m, hybrid=True),
+    "hybrid": lambda m, o: ForceLaw(m, hybrid=True, friction=o.plate_friction),
 }
 if set(_FACTORIES) != set(CONTROLLER_INFO):  # one list of names, checked at import
     raise ControlError(f"controller laws {sorted(_FACTORIES)} != names {sorted(CONTROLLER_INFO)}")
