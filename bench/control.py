@@ -4,7 +4,8 @@ A tick is ``backend.control.stand.StandLoop.step``: sensing from the two telemet
 the task's reference (inverse kinematics for the joint laws on foot tasks), the control law
 with its pinocchio calls, and the HypoSEA torque loop to the two board COMMANDs. Each
 controller runs its first task on the headless stand emulator, whose frames feed the ticks;
-only the tick is timed (``perf_counter_ns`` per tick, and the process CPU time over all).
+only the tick is timed (``perf_counter_ns`` per tick, and the thread's CPU time over all:
+on a shared machine the CPU time is the steadier figure).
 The target is 100 us, so that every controller runs at 1 kHz beside the observers.
 """
 
@@ -34,7 +35,7 @@ def _first_task(name: str) -> str:
 
 
 def _bench_one(name: str, seconds: float) -> tuple[list[int], float]:
-    """Tick durations [ns] and the CPU time of all ticks [s] of one controller."""
+    """Tick durations [ns] and the thread CPU time of all ticks [s] of one controller."""
     emulator = Emulator("stand", physics_hz=PHYSICS_HZ)
     host = LocalHost(emulator)
     for k, fw in enumerate(emulator.firmwares):
@@ -52,10 +53,10 @@ def _bench_one(name: str, seconds: float) -> tuple[list[int], float]:
         host.drain()
         hip, knee = hip_fw.telemetry(), knee_fw.telemetry()
         stamp = emulator.steps * emulator.dt_ns // 1000
-        c0, t0 = time.process_time(), time.perf_counter_ns()
+        c0, t0 = time.thread_time(), time.perf_counter_ns()
         out = loop.step(hip, knee, stamp)
         durations.append(time.perf_counter_ns() - t0)
-        cpu += time.process_time() - c0
+        cpu += time.thread_time() - c0
         host.send(1, out.hip)
         host.send(0, out.knee)
         if k % 100 == 0:

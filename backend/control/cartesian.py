@@ -13,9 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from backend.control import mat2
 from backend.control.errors import ControlError
 from backend.control.joint import PdGains
-from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen, inverse2
+from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen
+from backend.control.mat2 import Mat2, Vec2
 from backend.control.trajectory import TrajectorySample
 
 #: Below this manipulability (|sin(knee)|, about 3 degrees from straight) inverses are damped.
@@ -38,6 +40,25 @@ class JacobianInverse:
     """True when damping was needed (the inverse is then not exact)."""
 
 
+def _damped(j: Mat2, manipulability: float, strict: bool) -> tuple[Mat2, float, bool]:
+    """(inverse, lambda^2, near singular) of J at this manipulability (see damped_inverse)."""
+    near = manipulability < SINGULAR_MANIPULABILITY
+    if not near:
+        return mat2.inverse(j), 0.0, False
+    if strict:
+        raise ControlError(
+            f"foot Jacobian near singular (leg almost straight): manipulability "
+            f"{manipulability:.3g} < {SINGULAR_MANIPULABILITY}"
+        )
+    damping = MAX_DAMPING_M2 * (1.0 - manipulability / SINGULAR_MANIPULABILITY) ** 2
+    (a, b), (c, d) = mat2.mul_t(j, j)
+    return (
+        mat2.mul(mat2.transpose(j), mat2.inverse(((a + damping, b), (c, d + damping)))),
+        damping,
+        True,
+    )
+
+
 def damped_inverse(
     leg: StandLeg, q: npt.ArrayLike, *, strict: bool = False, jacobian: FloatArray | None = None
 ) -> JacobianInverse:
@@ -49,19 +70,8 @@ def damped_inverse(
     """
     jac = leg.jacobian(q) if jacobian is None else jacobian
     w = leg.manipulability(q, jac)
-    near = w < SINGULAR_MANIPULABILITY
-    if near and strict:
-        raise ControlError(
-            f"foot Jacobian near singular (leg almost straight): manipulability {w:.3g} < "
-            f"{SINGULAR_MANIPULABILITY}"
-        )
-    damping = MAX_DAMPING_M2 * (1.0 - w / SINGULAR_MANIPULABILITY) ** 2 if near else 0.0
-    # A = J J^T + lambda^2 I is 2 x 2: its inverse written out costs a tenth of linalg.inv's.
-    (a, b), (c, d) = (jac @ jac.T).tolist()
-    a, d = a + damping, d + damping
-    det = a * d - b * c
-    inv = jac.T @ np.array([[d, -b], [-c, a]]) / det
-    return JacobianInverse(frozen(inv), damping, w, near)
+    inv, damping, near = _damped(mat2.m2(jac), w, strict)
+    return JacobianInverse(mat2.mat_array(inv), damping, w, near)
 
 
 def inverse_kinematics(
@@ -133,10 +143,35 @@ def inverse_jacobian_control(
     The velocity loop acts on J^-1 xd_d - qd, so a moving target is followed without lag.
     """
     t = leg.terms(q, v)
-    inv = damped_inverse(leg, q, jacobian=t.jacobian).inverse
-    dq = inv @ (foot_ref.position - t.foot)
-    dqd = inv @ foot_ref.velocity - np.asarray(v, dtype=np.float64)
-    return frozen(joint_gains.kp * dq + joint_gains.kv * dqd + t.gravity)
+    j = mat2.m2(t.jacobian)
+    inv = _damped(j, leg.manipulability(q, t.jacobian), False)[0]
+    (ex, ez), (vx, vz) = _error(foot_ref.position, t.foot), mat2.v2(foot_ref.velocity)
+    dq = mat2.apply(inv, (ex, ez))
+    qd_ref = mat2.apply(inv, (vx, vz))
+    (kp0, kp1), (kv0, kv1), (v0, v1) = (
+        joint_gains.kp.tolist(),
+        joint_gains.kv.tolist(),
+        np.asarray(v, dtype=np.float64).tolist(),
+    )
+    g0, g1 = t.gravity.tolist()
+    return mat2.vec_array(
+        (
+            kp0 * dq[0] + kv0 * (qd_ref[0] - v0) + g0,
+            kp1 * dq[1] + kv1 * (qd_ref[1] - v1) + g1,
+        )
+    )
+
+
+def _error(wanted: FloatArray, actual: FloatArray) -> Vec2:
+    """wanted - actual of two 2-vectors, as floats."""
+    (a, b), (c, d) = wanted.tolist(), actual.tolist()
+    return a - c, b - d
+
+
+def _pd_force(kp: Mat2, kv: Mat2, e: Vec2, ed: Vec2) -> Vec2:
+    """Kp e + Kv e_dot."""
+    p, d = mat2.apply(kp, e), mat2.apply(kv, ed)
+    return p[0] + d[0], p[1] + d[1]
 
 
 def transpose_jacobian_control(
@@ -154,10 +189,15 @@ def transpose_jacobian_control(
     No inverse is needed, so it stays defined at the singularity; g(q) is added when asked.
     """
     t = leg.terms(q, v)
-    force = task_gain("kp", kp) @ (foot_ref.position - t.foot)
-    force = force + task_gain("kv", kv) @ (foot_ref.velocity - t.foot_velocity)
-    tau = t.jacobian.T @ force
-    return frozen(tau + t.gravity if gravity else tau)
+    kp_m, kv_m = mat2.m2(task_gain("kp", kp)), mat2.m2(task_gain("kv", kv))
+    force = _pd_force(
+        kp_m, kv_m, _error(foot_ref.position, t.foot), _error(foot_ref.velocity, t.foot_velocity)
+    )
+    tau = mat2.apply_t(mat2.m2(t.jacobian), force)
+    if gravity:
+        g0, g1 = t.gravity.tolist()
+        tau = (tau[0] + g0, tau[1] + g1)
+    return mat2.vec_array(tau)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,12 +230,17 @@ def resolved_acceleration(
     """Resolved acceleration control: qdd = J^-1 (xdd_d + Kv e_dot + Kp e - Jdot qd), then
     computed torque tau = M qdd + C qd + g + F (the model-based part of fig. 5)."""
     t = leg.terms(q, v)
-    e = foot_ref.position - t.foot
-    ed = foot_ref.velocity - t.foot_velocity
-    xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
-    qdd = damped_inverse(leg, q, jacobian=t.jacobian).inverse @ (xdd - t.jdot_v)
+    kp_m, kv_m = mat2.m2(task_gain("kp", kp)), mat2.m2(task_gain("kv", kv))
+    pd = _pd_force(
+        kp_m, kv_m, _error(foot_ref.position, t.foot), _error(foot_ref.velocity, t.foot_velocity)
+    )
+    (a0, a1), (jd0, jd1) = foot_ref.acceleration.tolist(), t.jdot_v.tolist()
+    inv = _damped(mat2.m2(t.jacobian), leg.manipulability(q, t.jacobian), False)[0]
+    qdd = mat2.apply(inv, (a0 + pd[0] - jd0, a1 + pd[1] - jd1))
     # M qdd + C v + g + F from the same pass (what RNEA with this qdd gives, plus friction).
-    return frozen(t.mass_matrix @ qdd + t.coriolis_v + t.gravity + t.friction)
+    mq = mat2.apply(mat2.m2(t.mass_matrix), qdd)
+    (c0, c1), (g0, g1), (f0, f1) = t.coriolis_v.tolist(), t.gravity.tolist(), t.friction.tolist()
+    return mat2.vec_array((mq[0] + c0 + g0 + f0, mq[1] + c1 + g1 + f1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,23 +272,29 @@ def operational_space(
     ``terms``: ``leg.terms(q, v)`` when the caller has them already.
     """
     t = leg.terms(q, v) if terms is None else terms
-    inv = damped_inverse(leg, q, jacobian=t.jacobian)
-    lam_inv = t.jacobian @ inverse2(t.mass_matrix) @ t.jacobian.T
-    if inv.near_singular:
-        lam_inv = lam_inv + inv.damping_m2 * np.eye(2)
-    m_x = inverse2(lam_inv)
-    m_x = 0.5 * (m_x + m_x.T)  # symmetric by construction; remove round-off asymmetry
-    jinv_t = inv.inverse.T
-    v_x = jinv_t @ (t.coriolis_v + t.friction) - m_x @ t.jdot_v
+    m_x, v_x, g_x, near = operational_terms(leg, q, t)
+    buf = mat2.array(m_x, v_x, g_x)
     return OperationalSpace(
-        frozen(m_x),
-        frozen(v_x),
-        frozen(jinv_t @ t.gravity),
-        t.jacobian,
-        inv.near_singular,
-        t.foot,
-        t.foot_velocity,
+        buf[0:4].reshape(2, 2), buf[4:6], buf[6:8], t.jacobian, near, t.foot, t.foot_velocity
     )
+
+
+def operational_terms(
+    leg: StandLeg, q: npt.ArrayLike, t: LegTerms
+) -> tuple[Mat2, Vec2, Vec2, bool]:
+    """(M_x, V_x, G_x, near singular) from the terms, as floats: ``operational_space`` for
+    the laws that go on computing with them."""
+    j = mat2.m2(t.jacobian)
+    inv, damping, near = _damped(j, leg.manipulability(q, t.jacobian), False)
+    (a, b), (c, d) = mat2.mul_t(mat2.mul(j, mat2.inverse(mat2.m2(t.mass_matrix))), j)
+    m_x = mat2.inverse(((a + damping, b), (c, d + damping)))
+    off = 0.5 * (m_x[0][1] + m_x[1][0])  # symmetric by construction; drop round-off asymmetry
+    m_x = (m_x[0][0], off), (off, m_x[1][1])
+    (c0, c1), (f0, f1) = t.coriolis_v.tolist(), t.friction.tolist()
+    cf = mat2.apply_t(inv, (c0 + f0, c1 + f1))  # J^-T (C v + F)
+    mj = mat2.apply(m_x, mat2.v2(t.jdot_v))
+    g_x = mat2.apply_t(inv, mat2.v2(t.gravity))
+    return m_x, (cf[0] - mj[0], cf[1] - mj[1]), g_x, near
 
 
 def operational_space_control(
@@ -256,9 +307,15 @@ def operational_space_control(
 ) -> FloatArray:
     """Cartesian model-based control (fig. 10.14): F = M_x (xdd_d + Kv e_dot + Kp e) + V_x
     + G_x, tau = J^T F."""
-    ops = operational_space(leg, q, v)
-    e = foot_ref.position - ops.foot
-    ed = foot_ref.velocity - ops.foot_velocity
-    xdd = foot_ref.acceleration + task_gain("kv", kv) @ ed + task_gain("kp", kp) @ e
-    force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity
-    return frozen(ops.jacobian.T @ force)
+    t = leg.terms(q, v)
+    m_x, v_x, g_x, _ = operational_terms(leg, q, t)
+    pd = _pd_force(
+        mat2.m2(task_gain("kp", kp)),
+        mat2.m2(task_gain("kv", kv)),
+        _error(foot_ref.position, t.foot),
+        _error(foot_ref.velocity, t.foot_velocity),
+    )
+    a0, a1 = foot_ref.acceleration.tolist()
+    f = mat2.apply(m_x, (a0 + pd[0], a1 + pd[1]))
+    force = (f[0] + v_x[0] + g_x[0], f[1] + v_x[1] + g_x[1])
+    return mat2.vec_array(mat2.apply_t(mat2.m2(t.jacobian), force))

@@ -9,14 +9,16 @@ dynamics are M qdd + C qd + g = tau + J^T f_contact; every law returns tau = J^T
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from backend.control.cartesian import operational_space, task_gain
+from backend.control import mat2
+from backend.control.cartesian import operational_terms, task_gain
 from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen
+from backend.control.mat2 import Mat2, Vec2
 from backend.control.trajectory import TrajectorySample
 
 
@@ -33,11 +35,25 @@ def contact_jacobian(
     velocity about +y is qd_hip + qd_knee; v_point = v_centre + w x d. ``jacobian``: the
     foot centre's J(q), if already known.
     """
+    jac = leg.jacobian(q) if jacobian is None else jacobian
+    return mat2.mat_array(contact_jacobian2(mat2.m2(jac), contact_offset(offset_m)))
+
+
+def contact_offset(offset_m: npt.ArrayLike) -> Vec2:
+    """A contact offset (x, z) from the foot centre as floats; ControlError if not 2 finite
+    numbers."""
     d = np.asarray(offset_m, dtype=np.float64)
     if d.shape != (2,) or not np.isfinite(d).all():
         raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")
-    jac = leg.jacobian(q) if jacobian is None else jacobian
-    return frozen(jac + np.array([[d[1], d[1]], [-d[0], -d[0]]]))
+    x, z = d.tolist()
+    return x, z
+
+
+def contact_jacobian2(jacobian: Mat2, offset: Vec2) -> Mat2:
+    """``contact_jacobian`` on floats: J + [[dz, dz], [-dx, -dx]]."""
+    (a, b), (c, d) = jacobian
+    dx, dz = offset
+    return (a + dz, b + dz), (c - dx, d - dx)
 
 
 def stiffness_control(
@@ -56,12 +72,14 @@ def stiffness_control(
     force f displaces it by K_p^-1 f.
     """
     t = leg.terms(q, v)
-    dx = t.foot - np.asarray(foot_target, dtype=np.float64)
-    force = (
-        -task_gain("stiffness", stiffness) @ dx - task_gain("damping", damping) @ t.foot_velocity
-    )
-    tau = t.jacobian.T @ force
-    return frozen(tau + t.gravity if gravity else tau)
+    (x0, x1), (t0, t1) = t.foot.tolist(), np.asarray(foot_target, dtype=np.float64).tolist()
+    k = mat2.apply(mat2.m2(task_gain("stiffness", stiffness)), (x0 - t0, x1 - t1))
+    d = mat2.apply(mat2.m2(task_gain("damping", damping)), mat2.v2(t.foot_velocity))
+    tau = mat2.apply_t(mat2.m2(t.jacobian), (-k[0] - d[0], -k[1] - d[1]))
+    if gravity:
+        g0, g1 = t.gravity.tolist()
+        tau = (tau[0] + g0, tau[1] + g1)
+    return mat2.vec_array(tau)
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +92,8 @@ class Impedance:
     """B_d, 2 x 2 [N s/m]."""
     stiffness: FloatArray
     """K_d, 2 x 2 [N/m]."""
+    mass_inverse: Mat2
+    """M_d^-1 (computed once: the law divides by M_d every tick)."""
 
     @classmethod
     def make(
@@ -83,7 +103,12 @@ class Impedance:
         m = task_gain("mass", mass)
         if abs(float(np.linalg.det(m))) < 1e-12:
             raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
-        return cls(m, task_gain("damping", damping), task_gain("stiffness", stiffness))
+        return cls(
+            m,
+            task_gain("damping", damping),
+            task_gain("stiffness", stiffness),
+            mat2.inverse(mat2.m2(m)),
+        )
 
 
 def impedance_control(
@@ -93,20 +118,26 @@ def impedance_control(
     contact_force: npt.ArrayLike,
     q: npt.ArrayLike,
     v: npt.ArrayLike,
+    terms: LegTerms | None = None,
 ) -> FloatArray:
     """Impedance control with the measured contact force and the operational-space model.
 
     xdd = xdd_d + M_d^-1 (f - B_d e' - K_d e); F = M_x xdd + V_x + G_x - f; tau = J^T F, so
-    the closed loop is the desired impedance when the model is exact.
+    the closed loop is the desired impedance when the model is exact (``terms``:
+    ``leg.terms(q, v)`` when the caller has them already).
     """
-    f = np.asarray(contact_force, dtype=np.float64)
-    ops = operational_space(leg, q, v)
-    e = ops.foot - foot_ref.position
-    ed = ops.foot_velocity - foot_ref.velocity
-    rhs = f - impedance.damping @ ed - impedance.stiffness @ e
-    xdd = foot_ref.acceleration + np.linalg.solve(impedance.mass, rhs)
-    force = ops.mass_matrix @ xdd + ops.velocity_forces + ops.gravity - f
-    return frozen(ops.jacobian.T @ force)
+    f0, f1 = np.asarray(contact_force, dtype=np.float64).tolist()
+    t = leg.terms(q, v) if terms is None else terms
+    m_x, v_x, g_x, _ = operational_terms(leg, q, t)
+    (x0, x1), (r0, r1) = t.foot.tolist(), foot_ref.position.tolist()
+    (u0, u1), (w0, w1) = t.foot_velocity.tolist(), foot_ref.velocity.tolist()
+    b = mat2.apply(mat2.m2(impedance.damping), (u0 - w0, u1 - w1))
+    k = mat2.apply(mat2.m2(impedance.stiffness), (x0 - r0, x1 - r1))
+    acc = mat2.apply(impedance.mass_inverse, (f0 - b[0] - k[0], f1 - b[1] - k[1]))
+    a0, a1 = foot_ref.acceleration.tolist()
+    mf = mat2.apply(m_x, (a0 + acc[0], a1 + acc[1]))
+    force = (mf[0] + v_x[0] + g_x[0] - f0, mf[1] + v_x[1] + g_x[1] - f1)
+    return mat2.vec_array(mat2.apply_t(mat2.m2(t.jacobian), force))
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +188,7 @@ class StiffnessEstimate:
     def update(self, force_n: float, position_m: float) -> StiffnessEstimate:
         """One RLS step on the increment since the previous call (returns the new estimate)."""
         if self.last_force_n is None or self.last_position_m is None:
-            return replace(self, last_force_n=force_n, last_position_m=position_m)
+            return self._next(self.stiffness_n_per_m, self.covariance, force_n, position_m)
         phi = -(position_m - self.last_position_m)
         k, p = self.stiffness_n_per_m, self.covariance
         if abs(phi) >= self.min_step_m:
@@ -167,12 +198,12 @@ class StiffnessEstimate:
             p = (p - gain * phi * p) / self.forgetting
             lo, hi = self.bounds_n_per_m
             k = min(max(k, lo), hi)
-        return replace(
-            self,
-            stiffness_n_per_m=k,
-            covariance=p,
-            last_force_n=force_n,
-            last_position_m=position_m,
+        return self._next(k, p, force_n, position_m)
+
+    def _next(self, k: float, p: float, force_n: float, position_m: float) -> StiffnessEstimate:
+        # The constructor, not dataclasses.replace: this runs every tick on each force axis.
+        return StiffnessEstimate(
+            k, p, force_n, position_m, self.forgetting, self.min_step_m, self.bounds_n_per_m
         )
 
 
@@ -204,20 +235,23 @@ class ConstraintFrame:
     """World-from-constraint rotation, 2 x 2."""
     selection: FloatArray
     """S, diagonal 0/1, 2 x 2."""
+    force_selection: FloatArray
+    """S' = I - S."""
+    rotation2: Mat2
+    """``rotation`` as floats (the tick's arithmetic)."""
+    position_axes: tuple[bool, bool]
+    """The diagonal of S."""
 
     @classmethod
     def make(cls, angle_rad: float, position_axes: tuple[bool, bool]) -> ConstraintFrame:
         """{C} rotated by ``angle_rad`` from world (x, z); ``position_axes`` the diagonal of S."""
         if not math.isfinite(angle_rad):
             raise ControlError(f"angle_rad must be finite, got {angle_rad!r}")
+        axes = (bool(position_axes[0]), bool(position_axes[1]))
         c, s = math.cos(angle_rad), math.sin(angle_rad)
-        sel = np.diag([1.0 if a else 0.0 for a in position_axes])
-        return cls(frozen([[c, -s], [s, c]]), frozen(sel))
-
-    @property
-    def force_selection(self) -> FloatArray:
-        """S' = I - S."""
-        return frozen(np.eye(2) - self.selection)
+        sel = np.diag([1.0 if a else 0.0 for a in axes])
+        rot: Mat2 = ((c, -s), (s, c))
+        return cls(frozen(rot), frozen(sel), frozen(np.eye(2) - sel), rot, axes)
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,16 +284,25 @@ class HybridOutput:
 SLIDE_SPEED_M_S = 0.02
 
 
+def coulomb_force(
+    coefficient: float, normal_n: float, speed_m_s: float, slide_speed_m_s: float = SLIDE_SPEED_M_S
+) -> float:
+    """Friction along one axis on a foot sliding at ``speed_m_s``: -mu N tanh(v / v_s).
+
+    The tanh is a sign smoothed over ``slide_speed_m_s``; no push (N <= 0), no friction.
+    """
+    return -coefficient * max(normal_n, 0.0) * math.tanh(speed_m_s / slide_speed_m_s)
+
+
 def coulomb_friction(
     coefficient: float,
     normal_n: float,
     velocity: npt.ArrayLike,
     slide_speed_m_s: float = SLIDE_SPEED_M_S,
 ) -> FloatArray:
-    """The friction a surface puts on a foot sliding at ``velocity``: -mu N tanh(v / v_s).
+    """``coulomb_force`` on every axis of ``velocity`` (in its frame).
 
-    Per axis (in the frame of ``velocity``); the tanh is a sign smoothed over
-    ``slide_speed_m_s``. ControlError for a negative or non-finite coefficient or speed.
+    ControlError for a negative or non-finite coefficient or slide speed.
     """
     if not (math.isfinite(coefficient) and coefficient >= 0.0):
         raise ControlError(
@@ -267,8 +310,8 @@ def coulomb_friction(
         )
     if not (math.isfinite(slide_speed_m_s) and slide_speed_m_s > 0.0):
         raise ControlError(f"slide speed must be a finite number > 0, got {slide_speed_m_s!r}")
-    v = np.asarray(velocity, dtype=np.float64)
-    return frozen(-coefficient * max(normal_n, 0.0) * np.tanh(v / slide_speed_m_s))
+    v = np.asarray(velocity, dtype=np.float64).ravel().tolist()
+    return frozen([coulomb_force(coefficient, normal_n, x, slide_speed_m_s) for x in v])
 
 
 def hybrid_control(
@@ -310,51 +353,61 @@ def hybrid_control(
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-    rot, sel, fsel = frame.rotation, frame.selection, frame.force_selection
-    qa, va = np.asarray(q, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    ops = operational_space(leg, qa, va, terms)
-    x_c = rot.T @ ops.foot
-    xd_c = rot.T @ ops.foot_velocity
-    m_c = rot.T @ ops.mass_matrix @ rot
-    # Position law along S.
-    e = rot.T @ foot_ref.position - x_c
-    ed = rot.T @ foot_ref.velocity - xd_c
-    acc = sel @ (rot.T @ foot_ref.acceleration + gains.kv_per_s * ed + gains.kp_per_s2 * e)
-    # Force law along S'.
-    f_c = rot.T @ np.asarray(contact_force, dtype=np.float64)
-    f_d = fsel @ np.asarray(desired_force_c, dtype=np.float64)
-    e_f = fsel @ (f_d - f_c)
-    lim = gains.force.integral_limit_ns
-    integral = np.clip(state.integral_ns + e_f * dt_s, -lim, lim)
-    estimates = tuple(
-        est.update(float(f_c[j]), float(x_c[j])) if fsel[j, j] else est
-        for j, est in enumerate(state.estimates)
-    )
-    k_e = np.array([est.stiffness_n_per_m for est in estimates])
-    m_axis = np.diag(m_c)
-    g = gains.force
-    push = f_d + (m_axis / k_e) * (g.kp_per_s2 * e_f + g.ki_per_s3 * integral)
-    f_force = fsel @ (-push - m_axis * g.kv_per_s * xd_c)
-    # Along the position axes the measured contact force is cancelled, as the model-based law
-    # M_x xdd + V_x + G_x - f would, where it acts: the position loop then sees free space.
-    if friction is None:
-        f_cancel = rot @ (-contact_cancel_gain * (sel @ f_c))
-    else:
-        # The normal force wanted, not the measured one: a measured normal in this term
-        # closes a second loop (more push, more normal, more push) that ran away to 3 x 40 N.
-        normal_n = float(np.clip(f_d, 0.0, None).sum())
-        expected = coulomb_friction(friction, normal_n, rot.T @ foot_ref.velocity)
-        f_cancel = rot @ (-(sel @ expected))
-    force = rot @ (m_c @ acc + f_force) + ops.velocity_forces + ops.gravity
-    tau = (
-        ops.jacobian.T @ force
-        + contact_jacobian(leg, qa, contact_offset_m, ops.jacobian).T @ f_cancel
-    )
-    return HybridOutput(
-        frozen(tau),
-        ForceState(frozen(integral), estimates),
-        frozen(e_f),
-    )
+    if friction is not None and not (math.isfinite(friction) and friction >= 0.0):
+        raise ControlError(f"friction coefficient must be a finite number >= 0, got {friction!r}")
+    # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic).
+    rot, axes = frame.rotation2, frame.position_axes
+    t = leg.terms(q, v) if terms is None else terms
+    m_x, v_x, g_x, _ = operational_terms(leg, q, t)
+    x_c = mat2.apply_t(rot, mat2.v2(t.foot))
+    xd_c = mat2.apply_t(rot, mat2.v2(t.foot_velocity))
+    m_c = mat2.mul(mat2.transpose(rot), mat2.mul(m_x, rot))
+    p_c = mat2.apply_t(rot, mat2.v2(foot_ref.position))
+    v_c = mat2.apply_t(rot, mat2.v2(foot_ref.velocity))
+    a_c = mat2.apply_t(rot, mat2.v2(foot_ref.acceleration))
+    f_c = mat2.apply_t(rot, mat2.v2(np.asarray(contact_force, dtype=np.float64)))
+    wanted = np.asarray(desired_force_c, dtype=np.float64).tolist()
+    kp, kv, g = gains.kp_per_s2.tolist(), gains.kv_per_s.tolist(), gains.force
+    lim = g.integral_limit_ns
+    normal_n = sum(max(wanted[j], 0.0) for j in (0, 1) if not axes[j])
+    acc, f_axis, cancel, e_f = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+    estimates = list(state.estimates)
+    integral = [min(max(x, -lim), lim) for x in state.integral_ns.tolist()]
+    for j in (0, 1):
+        if axes[j]:
+            # Position law along S.
+            acc[j] = a_c[j] + kv[j] * (v_c[j] - xd_c[j]) + kp[j] * (p_c[j] - x_c[j])
+            # The contact force along a position axis: cancelled as measured, or its friction
+            # model fed forward (both where it acts, through the contact point's Jacobian).
+            if friction is None:
+                cancel[j] = -contact_cancel_gain * f_c[j]
+            else:
+                # The normal force wanted, not the measured one: a measured normal in this
+                # term closes a second loop (more push, more normal) that ran away to 3 x 40 N.
+                cancel[j] = -coulomb_force(friction, normal_n, v_c[j])
+        else:
+            # Force law along S'.
+            e_f[j] = wanted[j] - f_c[j]
+            integral[j] = min(max(integral[j] + e_f[j] * dt_s, -lim), lim)
+            estimates[j] = estimates[j].update(f_c[j], x_c[j])
+            m_axis = m_c[j][j]
+            push = wanted[j] + (m_axis / estimates[j].stiffness_n_per_m) * (
+                g.kp_per_s2 * e_f[j] + g.ki_per_s3 * integral[j]
+            )
+            f_axis[j] = -push - m_axis * g.kv_per_s * xd_c[j]
+    ma = mat2.apply(m_c, (acc[0], acc[1]))
+    f_world = mat2.apply(rot, (ma[0] + f_axis[0], ma[1] + f_axis[1]))
+    force = (f_world[0] + v_x[0] + g_x[0], f_world[1] + v_x[1] + g_x[1])
+    jac = mat2.m2(t.jacobian)
+    tau = mat2.apply_t(jac, force)
+    if cancel[0] or cancel[1]:
+        offset = contact_offset(contact_offset_m)
+        tau_c = mat2.apply_t(
+            contact_jacobian2(jac, offset), mat2.apply(rot, (cancel[0], cancel[1]))
+        )
+        tau = (tau[0] + tau_c[0], tau[1] + tau_c[1])
+    buf = mat2.array(tau, (integral[0], integral[1]), (e_f[0], e_f[1]))
+    return HybridOutput(buf[0:2], ForceState(buf[2:4], (estimates[0], estimates[1])), buf[4:6])
 
 
 def explicit_force_control(
@@ -372,11 +425,23 @@ def explicit_force_control(
 
     ``terms``: ``leg.terms(q, v)`` when the caller has them already.
     """
-    zero = np.zeros(2)
-    frame = ConstraintFrame.make(0.0, (False, False))
-    hybrid = HybridGains(frozen(zero), frozen(zero), gains)
     foot = leg.foot(q) if terms is None else terms.foot
-    ref = TrajectorySample(0.0, foot, frozen(zero), frozen(zero))
+    ref = TrajectorySample(0.0, foot, _ZERO, _ZERO)
     return hybrid_control(
-        leg, hybrid, frame, ref, desired_force, contact_force, state, q, v, dt_s, terms=terms
+        leg,
+        HybridGains(_ZERO, _ZERO, gains),
+        _ALL_FORCE,
+        ref,
+        desired_force,
+        contact_force,
+        state,
+        q,
+        v,
+        dt_s,
+        terms=terms,
     )
+
+
+#: Both axes force-controlled, world-aligned (explicit force control's frame); zero gains.
+_ALL_FORCE = ConstraintFrame.make(0.0, (False, False))
+_ZERO = frozen(np.zeros(2))

@@ -237,8 +237,10 @@ class ImpedanceLaw:
             w, vec = np.linalg.eigh(mass)
             root = vec @ np.diag(np.sqrt(w)) @ vec.T  # M_d^(1/2): B_d = 2 sqrt(K) M_d^(1/2)
             self.impedance = Impedance.make(mass, 2.0 * math.sqrt(self.k) * root, self.k)
-        f = contact_force_estimate(self.model, reading, self.offset)
-        return impedance_control(self.model, self.impedance, ref.foot, f, reading.q, reading.v)
+        m, q, v = self.model, reading.q, reading.v
+        terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
+        f = contact_force_estimate(m, reading, self.offset, terms)
+        return impedance_control(m, self.impedance, ref.foot, f, q, v, terms)
 
 
 class ForceLaw:

@@ -28,6 +28,8 @@ FloatArray = npt.NDArray[np.float64]
 #: Rows of the world foot position/Jacobian that span the leg plane: x and z.
 TASK_ROWS = (0, 2)
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+#: The same rows as a slice: a view, where a list of indices copies.
+_ROWS = slice(TASK_ROWS[0], TASK_ROWS[1] + 1, TASK_ROWS[1] - TASK_ROWS[0])
 
 
 def frozen(a: npt.ArrayLike) -> FloatArray:
@@ -98,7 +100,7 @@ class LegTerms:
 class StandLeg:
     """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
 
-    __slots__ = ("_data", "_foot_id", "_zero", "damping", "dynamics")
+    __slots__ = ("_data", "_foot_id", "_links_m2", "damping", "dynamics")
 
     def __init__(self, dynamics: JimiDynamics) -> None:
         if dynamics.scenario.mount is not Mount.STAND:
@@ -109,8 +111,8 @@ class StandLeg:
         self.dynamics = dynamics
         self._data: Any = dynamics.create_data()
         self._foot_id: int = dynamics.model.getFrameId("foot")
-        self._zero = np.zeros(dynamics.nv)
         desc = dynamics.description
+        self._links_m2 = desc.thigh_length_m * desc.shank_length_m
         self.damping: FloatArray = frozen([desc.hip.damping_nms, desc.knee.damping_nms])
         """b: viscous friction of (hip, knee) [Nm s/rad]."""
 
@@ -168,33 +170,42 @@ class StandLeg:
         return frozen(self.dynamics.world_Jdot_v_foot(self._data, q, v)[list(TASK_ROWS)])
 
     def terms(self, q: npt.ArrayLike, v: npt.ArrayLike) -> LegTerms:
-        """Everything at one state, in two pinocchio passes (the control tick's path).
+        """Everything at one state, in one pinocchio pass (the control tick's path).
 
-        ``computeAllTerms`` gives M (armature included), C v + g, g and the joint Jacobians;
-        a forward pass with qdd = 0 gives the foot's dJ/dt v. The separate queries above
-        would take eight passes and eight state checks.
+        ``computeAllTerms`` gives M (armature included), C v + g, g, the joint Jacobians and
+        the joints' accelerations with qdd = 0, so the foot's classical acceleration read
+        after it is dJ/dt v: no second forward pass. The separate queries above would take
+        eight passes and eight state checks. Every field is a view of one read-only buffer
+        (numpy costs about a microsecond per small array, more than the pass itself).
         """
         qa, va = self.dynamics.check_state(q, v)
         model, data, foot = self.dynamics.model, self._data, self._foot_id
         pin.computeAllTerms(model, data, qa, va)
         pin.updateFramePlacements(model, data)
-        rows = list(TASK_ROWS)
-        mass = frozen(data.M)
-        gravity = frozen(data.g)
-        coriolis = frozen(data.nle - data.g)
-        p_foot = frozen(data.oMf[foot].translation[rows])
-        jac = frozen(pin.getFrameJacobian(model, data, foot, _LWA)[rows])
-        pin.forwardKinematics(model, data, qa, va, self._zero)
-        jdot_v = frozen(pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear[rows])
+        rows = _ROWS
+        jac = pin.getFrameJacobian(model, data, foot, _LWA)[rows]
+        buf = np.concatenate(
+            (
+                data.M.ravel("K"),  # M is symmetric: the order of the copy does not matter
+                data.nle - data.g,
+                data.g,
+                self.damping * va,
+                data.oMf[foot].translation[rows],
+                jac.ravel(),
+                pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear[rows],
+                jac @ va,
+            )
+        )
+        buf.flags.writeable = False
         return LegTerms(
-            mass,
-            coriolis,
-            gravity,
-            frozen(self.damping * va),
-            p_foot,
-            jac,
-            jdot_v,
-            frozen(jac @ va),
+            buf[0:4].reshape(2, 2),
+            buf[4:6],
+            buf[6:8],
+            buf[8:10],
+            buf[10:12],
+            buf[12:16].reshape(2, 2),
+            buf[16:18],
+            buf[18:20],
         )
 
     def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:
@@ -202,7 +213,6 @@ class StandLeg:
 
         ``jacobian``: J(q) when the caller has it already (saves a pinocchio pass).
         """
-        desc = self.dynamics.description
         jac = self.jacobian(q) if jacobian is None else jacobian
-        det = jac[0, 0] * jac[1, 1] - jac[0, 1] * jac[1, 0]
-        return abs(float(det)) / (desc.thigh_length_m * desc.shank_length_m)
+        (a, b), (c, d) = jac.tolist()
+        return float(abs(a * d - b * c)) / self._links_m2

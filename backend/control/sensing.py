@@ -15,9 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from backend.control.compliance import contact_jacobian
+from backend.control import mat2
+from backend.control.compliance import contact_jacobian2, contact_offset
 from backend.control.errors import ControlError
-from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen, inverse2
+from backend.control.leg import FloatArray, LegTerms, StandLeg
 from backend.hyposea import HypoSeaParams, spring_torque
 from drivers.messages import Telemetry
 
@@ -55,33 +56,43 @@ class LegSensing:
         self._nominal_dt = nominal_dt_s
         self._first_us: int | None = None
         self._last_us = 0
-        self._last_q = np.zeros(2)
-        self._v = np.zeros(2)
+        self._last_q: tuple[float, float] = (0.0, 0.0)
+        self._v: tuple[float, float] = (0.0, 0.0)
 
     def read(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> LegReading:
         """One reading from the latest frame of each board, stamped with the board time."""
-        q = np.array([hip.twin_pos, knee.twin_pos], dtype=np.float64) * 1e-5
+        q = (hip.twin_pos * 1e-5, knee.twin_pos * 1e-5)
+        v = self._v
         if self._first_us is None:
             self._first_us = board_time_us
             dt = self._nominal_dt
-            self._v = np.zeros(2)
+            v = (0.0, 0.0)
         else:
             dt = (board_time_us - self._last_us) * 1e-6
             if dt <= 0.0:  # the same frame again: nothing new to differentiate
                 dt = self._nominal_dt
             elif dt > MAX_GAP_S:
-                self._v = np.zeros(2)
+                v = (0.0, 0.0)
             else:
                 alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
-                self._v = self._v + alpha * ((q - self._last_q) / dt - self._v)
+                (l0, l1), (v0, v1) = self._last_q, v
+                v = (v0 + alpha * ((q[0] - l0) / dt - v0), v1 + alpha * ((q[1] - l1) / dt - v1))
+        self._v = v
         self._last_us = board_time_us
         self._last_q = q
         p = self._params
         k, r, pre = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
-        tau = [spring_torque(t.deflection * 1e-5, k, r, pre) for t in (hip, knee)]
-        return LegReading(
-            (board_time_us - self._first_us) * 1e-6, dt, frozen(q), frozen(self._v), frozen(tau)
+        # One read-only buffer, the three fields views of it (one numpy call, not three).
+        buf = np.array(
+            (
+                *q,
+                *v,
+                spring_torque(hip.deflection * 1e-5, k, r, pre),
+                spring_torque(knee.deflection * 1e-5, k, r, pre),
+            )
         )
+        buf.flags.writeable = False
+        return LegReading((board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6])
 
 
 def contact_force_estimate(
@@ -97,8 +108,9 @@ def contact_force_estimate(
     with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre
     (``terms``: ``leg.terms`` at the reading, if the caller has them).
     """
-    q, v = reading.q, reading.v
-    t = leg.terms(q, v) if terms is None else terms
-    rhs = t.gravity + t.coriolis_v + t.friction - reading.spring_torque_nm
-    jac = contact_jacobian(leg, q, contact_offset_m, t.jacobian)
-    return frozen(inverse2(jac.T) @ rhs)
+    t = leg.terms(reading.q, reading.v) if terms is None else terms
+    (g0, g1), (c0, c1) = t.gravity.tolist(), t.coriolis_v.tolist()
+    (f0, f1), (s0, s1) = t.friction.tolist(), reading.spring_torque_nm.tolist()
+    jac = contact_jacobian2(mat2.m2(t.jacobian), contact_offset(contact_offset_m))
+    rhs = (g0 + c0 + f0 - s0, g1 + c1 + f1 - s1)
+    return mat2.vec_array(mat2.apply(mat2.inverse(mat2.transpose(jac)), rhs))

@@ -44,6 +44,7 @@ PUSH_RAMP_S: Final = 0.2
 GRID_S: Final = 1e-3
 #: Time left after the motion for the tail of the error to show [s].
 SETTLE_S: Final = 0.5
+_NO_PUSH: Final = frozen(np.zeros(2))
 
 
 def _ramp(t_s: float, t0_s: float, duration_s: float) -> float:
@@ -145,10 +146,10 @@ class StandTask:
         else:
             foot = self._foot_plan(t_s)
         force = PRESS_N * _ramp(t_s, 0.0, LIFT_S) if self.contact else 0.0
-        push = np.zeros(2)
+        push = _NO_PUSH
         if self.name is TaskName.PUSH:
-            push = np.array(PUSH_N) * _ramp(t_s, START_S, PUSH_RAMP_S)
-        ref = Reference(foot, force, frozen(push))
+            push = frozen(np.array(PUSH_N) * _ramp(t_s, START_S, PUSH_RAMP_S))
+        ref = Reference(foot, force, push)
         self._memo = (t_s, ref)
         return ref
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -86,6 +86,11 @@ class Polynomial:
     """Length of the segment."""
     coefficients: FloatArray
     """(order + 1) x dim, lowest power first."""
+    _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # The coefficients as Python floats, once: ``sample`` runs every servo tick.
+        object.__setattr__(self, "_rows", tuple(map(tuple, self.coefficients.tolist())))
 
     @property
     def t_start_s(self) -> float:
@@ -102,7 +107,7 @@ class Polynomial:
         tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
         # Horner's rule on Python floats: for a few coefficients of a few axes it is several
         # times faster than numpy's per-call overhead (a servo loop samples every tick).
-        rows = self.coefficients.tolist()
+        rows = self._rows
         dim = len(rows[0])
         pos, vel, acc = [0.0] * dim, [0.0] * dim, [0.0] * dim
         for k in range(len(rows) - 1, -1, -1):
@@ -113,7 +118,10 @@ class Polynomial:
                     vel[j] = vel[j] * tau + k * row[j]
                 if k >= 2:
                     acc[j] = acc[j] * tau + k * (k - 1) * row[j]
-        return TrajectorySample(t_s, _frozen(pos), _frozen(vel), _frozen(acc))
+        # One read-only buffer; the three fields are views of it.
+        buf = np.array((pos, vel, acc))
+        buf.flags.writeable = False
+        return TrajectorySample(t_s, buf[0], buf[1], buf[2])
 
 
 def cubic(

@@ -40,6 +40,7 @@ friction force acts at the contact point, a moment ``r F_x`` on the shank this m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,13 +125,21 @@ def _passive(dyn: JimiDynamics, tau_passive: npt.ArrayLike | None) -> FloatArray
 
 
 def _solve(a: FloatArray, b: FloatArray, what: str) -> tuple[FloatArray, float]:
-    cond = float(np.linalg.cond(a))
+    # The 1-norm condition number from the inverse the solution needs anyway: an SVD for
+    # the 2-norm one cost twice the whole solve. Both agree within a factor n (9 here),
+    # far inside the margin of MAX_CONDITION.
+    try:
+        inv = np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        cond = math.inf
+    else:
+        cond = float(np.abs(a).sum(axis=0).max() * np.abs(inv).sum(axis=0).max())
     if not cond < MAX_CONDITION:
         raise RobotModelError(
             f"{what} inverse dynamics is singular here (condition number {cond:.3g}); "
             "the leg is probably fully stretched"
         )
-    x = np.asarray(np.linalg.solve(a, b), dtype=np.float64)
+    x = np.asarray(inv @ b, dtype=np.float64)
     return x, float(np.abs(a @ x - b).max())
 
 
