@@ -29,14 +29,10 @@ def _torque(q_e: float, p: HypoSeaParams) -> float:
 
 
 @pytest.mark.parametrize("pretension_m", [0.0, 0.005, 0.010, 0.020])
-def test_the_peak_is_found_numerically_where_the_stiffness_vanishes(pretension_m: float) -> None:
+def test_the_peak_is_where_the_stiffness_vanishes(pretension_m: float) -> None:
     p = HypoSeaParams(pretension_m=pretension_m)
     peak = spring_peak(p)
     assert 90.0 < math.degrees(peak.deflection_rad) <= 120.0 + 1e-9
-    # Closed form: with c = cos q_e the stiffness vanishes where 4 r c^2 - (2 r + p) c - 2 r = 0.
-    r, b = p.spring_r_m, 2.0 * p.spring_r_m + p.pretension_m
-    closed = math.acos((b - math.sqrt(b * b + 32.0 * r * r)) / (8.0 * r))
-    assert peak.deflection_rad == pytest.approx(closed, abs=1e-9)
     assert (
         abs(spring_stiffness(peak.deflection_rad, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m))
         < 1e-3

@@ -3,8 +3,8 @@
 A desired joint torque becomes a desired spring deflection through the inverse of the
 hypocycloid torque curve, then a rotor position setpoint q_r = N (q_l + q_e) for the motor
 board, in counts of 1e-5 rad. The curve rises from zero to a peak (about 116-120 degrees of
-deflection) and falls after it, so the inverse exists only below the peak torque; the peak is
-found numerically here from ``spring_stiffness`` (bisection on its sign change).
+deflection) and falls after it, so the inverse exists only below the peak torque; the peak
+comes in closed form from ``backend.hyposea.spring_peak_deflection``.
 
 Beyond what the spring can give the request is refused (ControlError) unless ``saturate`` is
 set, in which case the torque is clamped just below the largest one reachable and the result
@@ -21,7 +21,12 @@ import numpy as np
 import numpy.typing as npt
 
 from backend.control.errors import ControlError
-from backend.hyposea import HypoSeaParams, spring_stiffness, spring_torque
+from backend.hyposea import (
+    HypoSeaParams,
+    spring_peak_deflection,
+    spring_stiffness,
+    spring_torque,
+)
 from drivers.messages import Command, InputMode
 
 #: Rotor position resolution of the motor board's setpoint.
@@ -42,22 +47,10 @@ class SpringPeak:
 
 
 def spring_peak(params: HypoSeaParams) -> SpringPeak:
-    """The peak of tau_e(q_e) on (0, pi): the root of d tau_e / d q_e, by bisection.
-
-    The stiffness is positive at small deflection (p > 0; at p = 0 it is zero at 0 but
-    positive just after) and negative at pi, with one sign change in between.
-    """
+    """The peak of tau_e(q_e) on (0, pi), in closed form (``hyposea.spring_peak_deflection``:
+    the root of d tau_e / d q_e as a quadratic in cos q_e), so no search per call."""
     k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
-    lo, hi = 1e-6, math.pi - 1e-9
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if spring_stiffness(mid, k, r, p) > 0.0:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-15:
-            break
-    q = 0.5 * (lo + hi)
+    q = spring_peak_deflection(r, p)
     return SpringPeak(q, spring_torque(q, k, r, p))
 
 
@@ -91,7 +84,7 @@ class SpringLimit:
 
     @classmethod
     def of(cls, params: HypoSeaParams) -> SpringLimit:
-        """The limit of one actuator (a bisection: compute once, reuse every tick)."""
+        """The limit of one actuator (a few transcendental calls: loops keep it anyway)."""
         peak = spring_peak(params)
         q_max = min(peak.deflection_rad, params.max_deflection_rad)
         k, r, p = params.spring_k_n_per_m, params.spring_r_m, params.pretension_m
