@@ -124,6 +124,24 @@ class Polynomial:
         return TrajectorySample(t_s, buf[0], buf[1], buf[2])
 
 
+def _boundary(
+    duration_s: float, start: npt.ArrayLike, end: npt.ArrayLike, **derivatives: npt.ArrayLike
+) -> tuple[float, FloatArray, FloatArray, dict[str, FloatArray]]:
+    """Validated duration, end points and boundary derivatives of one polynomial segment.
+
+    Every derivative takes the start's dimension (a scalar applies to every component).
+    """
+    tf = _duration(duration_s)
+    p0 = _vector("start", start)
+    dim = p0.shape[0]
+    return (
+        tf,
+        p0,
+        _vector("end", end, dim),
+        {name: _vector(name, value, dim) for name, value in derivatives.items()},
+    )
+
+
 def cubic(
     start: npt.ArrayLike,
     end: npt.ArrayLike,
@@ -134,12 +152,10 @@ def cubic(
     t0_s: float = 0.0,
 ) -> Polynomial:
     """The cubic through two points with given boundary velocities (notes eq. 7.3-7.6)."""
-    tf = _duration(duration_s)
-    p0 = _vector("start", start)
-    dim = p0.shape[0]
-    pf = _vector("end", end, dim)
-    v0 = _vector("start_velocity", start_velocity, dim)
-    vf = _vector("end_velocity", end_velocity, dim)
+    tf, p0, pf, d = _boundary(
+        duration_s, start, end, start_velocity=start_velocity, end_velocity=end_velocity
+    )
+    v0, vf = d["start_velocity"], d["end_velocity"]
     a2 = 3.0 * (pf - p0) / tf**2 - (2.0 * v0 + vf) / tf
     a3 = -2.0 * (pf - p0) / tf**3 + (v0 + vf) / tf**2
     return Polynomial(float(t0_s), tf, _frozen(np.stack((p0, v0, a2, a3))))
@@ -157,14 +173,17 @@ def quintic(
     t0_s: float = 0.0,
 ) -> Polynomial:
     """The quintic with given boundary positions, velocities and accelerations."""
-    tf = _duration(duration_s)
-    p0 = _vector("start", start)
-    dim = p0.shape[0]
-    pf = _vector("end", end, dim)
-    v0 = _vector("start_velocity", start_velocity, dim)
-    vf = _vector("end_velocity", end_velocity, dim)
-    a0 = _vector("start_acceleration", start_acceleration, dim)
-    af = _vector("end_acceleration", end_acceleration, dim)
+    tf, p0, pf, b = _boundary(
+        duration_s,
+        start,
+        end,
+        start_velocity=start_velocity,
+        end_velocity=end_velocity,
+        start_acceleration=start_acceleration,
+        end_acceleration=end_acceleration,
+    )
+    v0, vf = b["start_velocity"], b["end_velocity"]
+    a0, af = b["start_acceleration"], b["end_acceleration"]
     d = pf - p0
     c3 = (20.0 * d - (8.0 * vf + 12.0 * v0) * tf - (3.0 * a0 - af) * tf**2) / (2.0 * tf**3)
     c4 = (-30.0 * d + (14.0 * vf + 16.0 * v0) * tf + (3.0 * a0 - 2.0 * af) * tf**2) / (2.0 * tf**4)
