@@ -17,6 +17,7 @@ from backend.control.cartesian import (
     operational_space_control,
     resolved_acceleration,
     resolved_rate,
+    resolved_rate_control,
     transpose_jacobian_control,
 )
 from backend.control.joint import PdGains
@@ -54,6 +55,33 @@ def test_resolved_rate_converges_to_a_foot_target(leg: StandLeg) -> None:
         assert not cmd.near_singular
         q = q + cmd.joint_velocity * DT_S
     assert np.linalg.norm(leg.foot(q) - target) < 1e-4
+
+
+def test_resolved_rate_servo_tracks_a_cartesian_line_on_the_rigid_leg(leg: StandLeg) -> None:
+    """RMRC's rates through a joint rate servo on the rigid model: 10 cm in 1 s within 1 mm.
+
+    At rest on the commanded rate and position the servo leaves only g(q) + b qd_cmd.
+    """
+    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    gains = PdGains.make([60.0, 15.0], [2.0, 0.5])
+    q, v = np.array(leg.dynamics.home()), np.zeros(2)
+    x0 = leg.foot(q)
+    path = quintic(x0, x0 + np.array([0.10, 0.0]), 1.0)
+    q_cmd, worst = q.copy(), 0.0
+    for k in range(1200):
+        tau, rate = resolved_rate_control(leg, 20.0, gains, path.sample(k * DT_S), q, v, q_cmd)
+        assert not rate.near_singular
+        q_cmd = q_cmd + rate.joint_velocity * DT_S
+        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
+        q = q + v * DT_S
+        worst = max(
+            worst, float(np.linalg.norm(leg.foot(q) - path.sample((k + 1) * DT_S).position))
+        )
+    assert worst < 1e-3
+    ref = path.sample(0.5)
+    qd_cmd = resolved_rate(leg, 20.0, ref, q).joint_velocity
+    tau, _ = resolved_rate_control(leg, 20.0, gains, ref, q, qd_cmd, q)
+    np.testing.assert_allclose(tau, leg.gravity(q) + leg.damping * qd_cmd, atol=1e-9)
 
 
 def test_transpose_and_inverse_jacobian_schemes_converge(leg: StandLeg) -> None:

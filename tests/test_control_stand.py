@@ -31,6 +31,14 @@ def test_the_foot_follows_a_10_cm_line_in_1_s_within_5_mm(controller: str) -> No
     assert result["rms_error_mm"] < result["peak_error_mm"]
 
 
+def test_resolved_motion_rate_control_follows_the_line_within_1_mm() -> None:
+    """RMRC's joint rates through the joint rate servo, over the torque loop and the wire."""
+    result = run("resolved_rate", "line")
+    assert result["faults"] == {"Knee": 0, "Hip": 0}
+    assert result["saturated_torque_requests"] == 0
+    assert result["peak_error_mm"] < 1.0
+
+
 def test_the_five_pd_variants_rank_as_the_study_found(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -143,22 +143,44 @@ def inverse_jacobian_control(
     The velocity loop acts on J^-1 xd_d - qd, so a moving target is followed without lag.
     """
     t = leg.terms(q, v)
-    j = mat2.m2(t.jacobian)
-    inv = _damped(j, leg.manipulability(q, t.jacobian), False)[0]
-    (ex, ez), (vx, vz) = _error(foot_ref.position, t.foot), mat2.v2(foot_ref.velocity)
-    dq = mat2.apply(inv, (ex, ez))
-    qd_ref = mat2.apply(inv, (vx, vz))
-    (kp0, kp1), (kv0, kv1), (v0, v1) = (
-        joint_gains.kp.tolist(),
-        joint_gains.kv.tolist(),
-        np.asarray(v, dtype=np.float64).tolist(),
-    )
-    g0, g1 = t.gravity.tolist()
+    inv = _inverse(leg, q, t)[0]
+    dq = mat2.apply(inv, _error(foot_ref.position, t.foot))
+    return _joint_servo(joint_gains, t, dq, mat2.apply(inv, mat2.v2(foot_ref.velocity)), v)
+
+
+def _joint_servo(
+    gains: PdGains,
+    t: LegTerms,
+    dq: Vec2,
+    qd_cmd: Vec2,
+    v: npt.ArrayLike,
+    feedforward: Vec2 = (0.0, 0.0),
+) -> FloatArray:
+    """Kp dq + Kv (qd_cmd - qd) + g(q) + feedforward: the joint servo under the
+    inverse-Jacobian and resolved-rate schemes."""
+    (kp0, kp1), (kv0, kv1) = gains.kp.tolist(), gains.kv.tolist()
+    (v0, v1), (g0, g1) = np.asarray(v, dtype=np.float64).tolist(), t.gravity.tolist()
     return mat2.vec_array(
         (
-            kp0 * dq[0] + kv0 * (qd_ref[0] - v0) + g0,
-            kp1 * dq[1] + kv1 * (qd_ref[1] - v1) + g1,
+            kp0 * dq[0] + kv0 * (qd_cmd[0] - v0) + g0 + feedforward[0],
+            kp1 * dq[1] + kv1 * (qd_cmd[1] - v1) + g1 + feedforward[1],
         )
+    )
+
+
+def _inverse(leg: StandLeg, q: npt.ArrayLike, t: LegTerms) -> tuple[Mat2, float, bool]:
+    """The (damped) inverse of the terms' J, the damping and the singularity flag: the
+    Jacobian set-up every Cartesian law shares."""
+    return _damped(mat2.m2(t.jacobian), leg.manipulability(q, t.jacobian), False)
+
+
+def _task_pd(kp: npt.ArrayLike, kv: npt.ArrayLike, foot_ref: TrajectorySample, t: LegTerms) -> Vec2:
+    """Kp (x_d - x) + Kv (xd_d - xd) of the foot, gains as ``task_gain`` takes them."""
+    return _pd_force(
+        mat2.m2(task_gain("kp", kp)),
+        mat2.m2(task_gain("kv", kv)),
+        _error(foot_ref.position, t.foot),
+        _error(foot_ref.velocity, t.foot_velocity),
     )
 
 
@@ -189,11 +211,7 @@ def transpose_jacobian_control(
     No inverse is needed, so it stays defined at the singularity; g(q) is added when asked.
     """
     t = leg.terms(q, v)
-    kp_m, kv_m = mat2.m2(task_gain("kp", kp)), mat2.m2(task_gain("kv", kv))
-    force = _pd_force(
-        kp_m, kv_m, _error(foot_ref.position, t.foot), _error(foot_ref.velocity, t.foot_velocity)
-    )
-    tau = mat2.apply_t(mat2.m2(t.jacobian), force)
+    tau = mat2.apply_t(mat2.m2(t.jacobian), _task_pd(kp, kv, foot_ref, t))
     if gravity:
         g0, g1 = t.gravity.tolist()
         tau = (tau[0] + g0, tau[1] + g1)
@@ -215,8 +233,44 @@ def resolved_rate(
 ) -> RateCommand:
     """Resolved motion rate control (RMRC): joint velocity from the foot velocity wanted."""
     inv = damped_inverse(leg, q)
-    xd = foot_ref.velocity + task_gain("gain", gain_per_s) @ (foot_ref.position - leg.foot(q))
-    return RateCommand(frozen(inv.inverse @ xd), inv.near_singular)
+    qd = mat2.apply(mat2.m2(inv.inverse), _rate(gain_per_s, foot_ref, leg.foot(q)))
+    return RateCommand(mat2.vec_array(qd), inv.near_singular)
+
+
+def _rate(gain_per_s: npt.ArrayLike, foot_ref: TrajectorySample, foot: FloatArray) -> Vec2:
+    """xd_d + K (x_d - x): the foot velocity RMRC resolves."""
+    k = mat2.apply(mat2.m2(task_gain("gain", gain_per_s)), _error(foot_ref.position, foot))
+    vx, vz = foot_ref.velocity.tolist()
+    return vx + k[0], vz + k[1]
+
+
+def resolved_rate_control(
+    leg: StandLeg,
+    gain_per_s: npt.ArrayLike,
+    joint_gains: PdGains,
+    foot_ref: TrajectorySample,
+    q: npt.ArrayLike,
+    v: npt.ArrayLike,
+    q_command: npt.ArrayLike,
+) -> tuple[FloatArray, RateCommand]:
+    """RMRC on a torque-driven leg: the rates ``resolved_rate`` gives feed a joint rate servo.
+
+    A rate-commanded joint (Whitney's scheme) follows qd_cmd with its own servo; here that
+    servo is tau = Kv (qd_cmd - qd) + Kp (q_cmd - q) + g(q) + b qd_cmd, where ``q_command`` is
+    the integral of the past rate commands (the caller keeps it: a rate servo that loses no
+    ground). Returns the torque and the rate command (its ``joint_velocity`` integrates into
+    the next ``q_command``).
+    """
+    t = leg.terms(q, v)
+    inv, _, near = _inverse(leg, q, t)
+    qd_cmd = mat2.apply(inv, _rate(gain_per_s, foot_ref, t.foot))
+    (c0, c1) = np.asarray(q_command, dtype=np.float64).tolist()
+    (q0, q1) = np.asarray(q, dtype=np.float64).tolist()
+    b0, b1 = leg.damping.tolist()
+    tau = _joint_servo(
+        joint_gains, t, (c0 - q0, c1 - q1), qd_cmd, v, (b0 * qd_cmd[0], b1 * qd_cmd[1])
+    )
+    return tau, RateCommand(mat2.vec_array(qd_cmd), near)
 
 
 def resolved_acceleration(
@@ -230,12 +284,9 @@ def resolved_acceleration(
     """Resolved acceleration control: qdd = J^-1 (xdd_d + Kv e_dot + Kp e - Jdot qd), then
     computed torque tau = M qdd + C qd + g + F (the model-based part of fig. 5)."""
     t = leg.terms(q, v)
-    kp_m, kv_m = mat2.m2(task_gain("kp", kp)), mat2.m2(task_gain("kv", kv))
-    pd = _pd_force(
-        kp_m, kv_m, _error(foot_ref.position, t.foot), _error(foot_ref.velocity, t.foot_velocity)
-    )
+    pd = _task_pd(kp, kv, foot_ref, t)
     (a0, a1), (jd0, jd1) = foot_ref.acceleration.tolist(), t.jdot_v.tolist()
-    inv = _damped(mat2.m2(t.jacobian), leg.manipulability(q, t.jacobian), False)[0]
+    inv = _inverse(leg, q, t)[0]
     qdd = mat2.apply(inv, (a0 + pd[0] - jd0, a1 + pd[1] - jd1))
     # M qdd + C v + g + F from the same pass (what RNEA with this qdd gives, plus friction).
     mq = mat2.apply(mat2.m2(t.mass_matrix), qdd)
@@ -285,7 +336,7 @@ def operational_terms(
     """(M_x, V_x, G_x, near singular) from the terms, as floats: ``operational_space`` for
     the laws that go on computing with them."""
     j = mat2.m2(t.jacobian)
-    inv, damping, near = _damped(j, leg.manipulability(q, t.jacobian), False)
+    inv, damping, near = _inverse(leg, q, t)
     (a, b), (c, d) = mat2.mul_t(mat2.mul(j, mat2.inverse(mat2.m2(t.mass_matrix))), j)
     m_x = mat2.inverse(((a + damping, b), (c, d + damping)))
     off = 0.5 * (m_x[0][1] + m_x[1][0])  # symmetric by construction; drop round-off asymmetry
@@ -309,12 +360,7 @@ def operational_space_control(
     + G_x, tau = J^T F."""
     t = leg.terms(q, v)
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
-    pd = _pd_force(
-        mat2.m2(task_gain("kp", kp)),
-        mat2.m2(task_gain("kv", kv)),
-        _error(foot_ref.position, t.foot),
-        _error(foot_ref.velocity, t.foot_velocity),
-    )
+    pd = _task_pd(kp, kv, foot_ref, t)
     a0, a1 = foot_ref.acceleration.tolist()
     f = mat2.apply(m_x, (a0 + pd[0], a1 + pd[1]))
     force = (f[0] + v_x[0] + g_x[0], f[1] + v_x[1] + g_x[1])

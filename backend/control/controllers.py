@@ -24,6 +24,7 @@ from backend.control.cartesian import (
     operational_space,
     operational_space_control,
     resolved_acceleration,
+    resolved_rate_control,
     task_gain,
     transpose_jacobian_control,
 )
@@ -72,6 +73,9 @@ TRANSPOSE_KV: Final = 2.0 * math.sqrt(STIFFNESS_N_PER_M * STIFFNESS_MASS_KG)
 #: Joint PD of the inverse-Jacobian scheme: 30 rad/s on the hip, 60 rad/s on the light knee.
 INVERSE_JACOBIAN_KP: Final = (60.0, 15.0)
 INVERSE_JACOBIAN_KV: Final = (2.0, 0.5)
+#: Task-space position gain of resolved motion rate control [1/s]: the foot's error decays
+#: at this rate through the joint rate servo (the inverse-Jacobian scheme's joint gains).
+RATE_GAIN_PER_S: Final = 20.0
 #: Force loop: 20 rad/s, critically damped, a slow integral (the spring is the lag to respect).
 FORCE_GAINS: Final = ForceGains(kp_per_s2=400.0, ki_per_s3=2000.0, kv_per_s=40.0)
 #: The plate's stiffness as first guessed by the force laws (learnt online) [N/m].
@@ -205,6 +209,30 @@ class Cartesian:
         return transpose_jacobian_control(m, self.transpose_kp, self.transpose_kv, foot, q, v)
 
 
+class ResolvedRate:
+    """Resolved motion rate control: the foot velocity wanted, xd_d + K (x_d - x), resolved
+    to joint rates by the (damped) inverse Jacobian, which a joint rate servo follows."""
+
+    def __init__(self, model: StandLeg) -> None:
+        self.model = model
+        self.gain = task_gain("gain", RATE_GAIN_PER_S)
+        self.joint = PdGains.make(INVERSE_JACOBIAN_KP, INVERSE_JACOBIAN_KV)
+        self.q_command: FloatArray | None = None
+        """The integral of the rate commands (starts at the first reading)."""
+        self.near_singular_ticks = 0
+        """Ticks on which the damped inverse was used."""
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The rate servo's torque; the rate command integrates into the joint command."""
+        q_cmd = reading.q if self.q_command is None else self.q_command
+        tau, rate = resolved_rate_control(
+            self.model, self.gain, self.joint, ref.foot, reading.q, reading.v, q_cmd
+        )
+        self.q_command = frozen(q_cmd + rate.joint_velocity * reading.dt_s)
+        self.near_singular_ticks += int(rate.near_singular)
+        return tau
+
+
 class Stiffness:
     """Active stiffness about the foot reference: tau = -J^T (K dx + D xd) + g."""
 
@@ -295,6 +323,7 @@ _FACTORIES: Final[dict[str, Factory]] = {
     **{name: _pd(variant) for name, variant in _PD_LAWS.items()},
     "pid": lambda m, o: Pid(),
     "computed_torque": lambda m, o: ComputedTorque(m, o.integral_gain),
+    "resolved_rate": lambda m, o: ResolvedRate(m),
     "resolved_acceleration": _cartesian("resolved_acceleration"),
     "operational_space": _cartesian("operational_space"),
     "inverse_jacobian": _cartesian("inverse_jacobian"),

@@ -66,6 +66,7 @@ CONTROLLER_INFO: Final[Mapping[str, tuple[str, frozenset[TaskName]]]] = MappingP
             "model-based partitioned control (--model-error, --integral-gain)",
             MOTION_TASKS,
         ),
+        "resolved_rate": ("resolved motion rate control of the foot (RMRC)", MOTION_TASKS),
         "resolved_acceleration": ("resolved acceleration control of the foot", MOTION_TASKS),
         "operational_space": ("operational-space (M_x, V_x, G_x) control", MOTION_TASKS),
         "inverse_jacobian": ("inverse-Jacobian scheme", MOTION_TASKS),
