@@ -4,7 +4,6 @@ straight-leg singularity."""
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from backend.control import ControlError, StandLeg, quintic
@@ -21,35 +20,18 @@ from backend.control.cartesian import (
     transpose_jacobian_control,
 )
 from backend.control.joint import PdGains
-from backend.control.trajectory import TrajectorySample
-from backend.robot import Mount, Scenario
-
-SCENARIO = Scenario(Mount.STAND, stand_hip_height_m=1.0)
-DT_S = 1e-3
+from tests.control_rig import DT_S, RigidLeg, free_leg, hold
 
 
 @pytest.fixture(scope="module")
 def leg() -> StandLeg:
-    return StandLeg.build(scenario=SCENARIO)
-
-
-def _hold(x: np.ndarray) -> TrajectorySample:
-    return TrajectorySample(0.0, x, np.zeros(2), np.zeros(2))
-
-
-def _simulate(leg: StandLeg, law, q0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
-    model, data = leg.dynamics.model, leg.dynamics.create_data()
-    q, v = np.array(q0), np.zeros(2)
-    for k in range(steps):
-        v = v + pin.aba(model, data, q, v, law(k * DT_S, q, v) - leg.damping * v) * DT_S
-        q = q + v * DT_S
-    return q, v
+    return free_leg()
 
 
 def test_resolved_rate_converges_to_a_foot_target(leg: StandLeg) -> None:
     q = np.array(leg.dynamics.home())
     target = leg.foot(q) + np.array([0.12, 0.08])
-    ref = _hold(target)
+    ref = hold(target)
     for _ in range(1500):
         cmd = resolved_rate(leg, 5.0, ref, q)
         assert not cmd.near_singular
@@ -62,7 +44,7 @@ def test_resolved_rate_servo_tracks_a_cartesian_line_on_the_rigid_leg(leg: Stand
 
     At rest on the commanded rate and position the servo leaves only g(q) + b qd_cmd.
     """
-    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    plant = RigidLeg(leg)
     gains = PdGains.make([60.0, 15.0], [2.0, 0.5])
     q, v = np.array(leg.dynamics.home()), np.zeros(2)
     x0 = leg.foot(q)
@@ -72,8 +54,7 @@ def test_resolved_rate_servo_tracks_a_cartesian_line_on_the_rigid_leg(leg: Stand
         tau, rate = resolved_rate_control(leg, 20.0, gains, path.sample(k * DT_S), q, v, q_cmd)
         assert not rate.near_singular
         q_cmd = q_cmd + rate.joint_velocity * DT_S
-        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
-        q = q + v * DT_S
+        q, v = plant.step(q, v, tau)
         worst = max(
             worst, float(np.linalg.norm(leg.foot(q) - path.sample((k + 1) * DT_S).position))
         )
@@ -87,13 +68,14 @@ def test_resolved_rate_servo_tracks_a_cartesian_line_on_the_rigid_leg(leg: Stand
 def test_transpose_and_inverse_jacobian_schemes_converge(leg: StandLeg) -> None:
     q0 = np.array(leg.dynamics.home())
     target = leg.foot(q0) + np.array([-0.10, 0.06])
-    ref = _hold(target)
-    q, v = _simulate(
-        leg, lambda t, q, v: transpose_jacobian_control(leg, 800.0, 40.0, ref, q, v), q0, 2000
+    ref = hold(target)
+    plant = RigidLeg(leg)
+    q, v = plant.run(
+        lambda t, q, v: transpose_jacobian_control(leg, 800.0, 40.0, ref, q, v), q0, 2000
     )
     assert np.linalg.norm(leg.foot(q) - target) < 1e-4 and np.abs(v).max() < 1e-2
     gains = PdGains.make([40.0, 10.0], [2.0, 0.5])
-    q, v = _simulate(leg, lambda t, q, v: inverse_jacobian_control(leg, gains, ref, q, v), q0, 2000)
+    q, v = plant.run(lambda t, q, v: inverse_jacobian_control(leg, gains, ref, q, v), q0, 2000)
     assert np.linalg.norm(leg.foot(q) - target) < 1e-4
 
 
@@ -105,12 +87,10 @@ def test_resolved_acceleration_and_operational_space_track_a_cartesian_quintic(
     path = quintic(x0, x0 + np.array([0.15, 0.10]), 0.6)
     for law in (resolved_acceleration, operational_space_control):
         worst = 0.0
-        model, data = leg.dynamics.model, leg.dynamics.create_data()
+        plant = RigidLeg(leg)
         q, v = q0.copy(), np.zeros(2)
         for k in range(800):
-            tau = law(leg, 900.0, 60.0, path.sample(k * DT_S), q, v)
-            v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
-            q = q + v * DT_S
+            q, v = plant.step(q, v, law(leg, 900.0, 60.0, path.sample(k * DT_S), q, v))
             worst = max(
                 worst, float(np.linalg.norm(leg.foot(q) - path.sample((k + 1) * DT_S).position))
             )
@@ -164,14 +144,12 @@ def test_straight_leg_is_flagged_damped_or_refused(leg: StandLeg) -> None:
     assert np.isfinite(inv.inverse).all() and np.abs(inv.inverse).max() < 1e3
     with pytest.raises(ControlError, match="singular"):
         damped_inverse(leg, straight, strict=True)
-    assert resolved_rate(leg, 1.0, _hold(leg.foot(straight) + 0.01), straight).near_singular
+    assert resolved_rate(leg, 1.0, hold(leg.foot(straight) + 0.01), straight).near_singular
     assert operational_space(leg, straight, np.zeros(2)).near_singular
     bent = damped_inverse(leg, np.array([0.1, 1.0]))
     assert not bent.near_singular
     np.testing.assert_allclose(bent.inverse, np.linalg.inv(leg.jacobian([0.1, 1.0])), atol=1e-12)
     # The transpose scheme needs no inverse: defined at the singularity too.
     assert np.isfinite(
-        transpose_jacobian_control(
-            leg, 100.0, 5.0, _hold(leg.foot(straight)), straight, np.zeros(2)
-        )
+        transpose_jacobian_control(leg, 100.0, 5.0, hold(leg.foot(straight)), straight, np.zeros(2))
     ).all()

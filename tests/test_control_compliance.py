@@ -4,7 +4,6 @@ against a spring environment, and hybrid position/force control on MuJoCo's stan
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from backend.control import ControlError, StandLeg, quintic
@@ -22,44 +21,38 @@ from backend.control.compliance import (
     impedance_control,
     stiffness_control,
 )
-from backend.control.trajectory import TrajectorySample
 from backend.robot import Mount, Scenario
 from sim.jimi_plant import JimiPlant
-
-FREE = Scenario(Mount.STAND, stand_hip_height_m=1.0)
-DT_S = 1e-3
+from tests.control_rig import DT_S, RigidLeg, free_leg, hold
 
 
 @pytest.fixture(scope="module")
 def leg() -> StandLeg:
-    return StandLeg.build(scenario=FREE)
-
-
-def _hold(x: np.ndarray) -> TrajectorySample:
-    return TrajectorySample(0.0, np.asarray(x), np.zeros(2), np.zeros(2))
+    return free_leg()
 
 
 def test_active_stiffness_makes_the_foot_a_spring(leg: StandLeg) -> None:
-    model, data = leg.dynamics.model, leg.dynamics.create_data()
-    q, v = np.array(leg.dynamics.home()), np.zeros(2)
-    target = leg.foot(q)
+    q0 = np.array(leg.dynamics.home())
+    target = leg.foot(q0)
     stiffness = np.diag([2000.0, 4000.0])
     push = np.array([10.0, -20.0])  # external force on the foot
-    for _ in range(3000):
-        tau = stiffness_control(leg, stiffness, 60.0, target, q, v) + leg.jacobian(q).T @ push
-        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
-        q = q + v * DT_S
+    q, _ = RigidLeg(leg).run(
+        lambda t, q, v: (
+            stiffness_control(leg, stiffness, 60.0, target, q, v) + leg.jacobian(q).T @ push
+        ),
+        q0,
+        3000,
+    )
     np.testing.assert_allclose(leg.foot(q) - target, np.linalg.solve(stiffness, push), atol=2e-5)
 
 
 def test_impedance_control_imposes_the_desired_dynamics(leg: StandLeg) -> None:
-    model, data = leg.dynamics.model, leg.dynamics.create_data()
     imp = Impedance.make(2.0, [80.0, 60.0], [3000.0, 1500.0])
     q, v = np.array([-0.4, 1.3]), np.array([0.5, -0.8])
-    ref = _hold(leg.foot(q) + np.array([0.01, -0.02]))
+    ref = hold(leg.foot(q) + np.array([0.01, -0.02]))
     push = np.array([5.0, 12.0])
     tau = impedance_control(leg, imp, ref, push, q, v) + leg.jacobian(q).T @ push
-    qdd = pin.aba(model, data, q, v, tau - leg.damping * v)
+    qdd = RigidLeg(leg).acceleration(q, v, tau)
     xdd = leg.jacobian(q) @ qdd + leg.jdot_v(q, v)
     e, ed = leg.foot(q) - ref.position, leg.jacobian(q) @ v
     # M_d e'' + B_d e' + K_d e = f exactly, the model being exact.
@@ -84,7 +77,7 @@ def test_explicit_force_control_against_a_spring_environment(leg: StandLeg) -> N
 
     The controller starts with a stiffness guess five times too low and learns it online.
     """
-    model, data = leg.dynamics.model, leg.dynamics.create_data()
+    plant = RigidLeg(leg)
     q, v = np.array(leg.dynamics.home()), np.zeros(2)
     surface_z, k_e, b_e = float(leg.foot(q)[1]), 5e4, 50.0
     gains = ForceGains(kp_per_s2=10000.0, ki_per_s3=300000.0, kv_per_s=200.0)
@@ -98,9 +91,7 @@ def test_explicit_force_control_against_a_spring_environment(leg: StandLeg) -> N
         force = np.array([0.0, fz])  # frictionless plate
         out = explicit_force_control(leg, gains, desired, force, state, q, v, DT_S)
         state = out.state
-        tau = out.tau_nm + leg.jacobian(q).T @ force
-        v = v + pin.aba(model, data, q, v, tau - leg.damping * v) * DT_S
-        q = q + v * DT_S
+        q, v = plant.step(q, v, out.tau_nm + leg.jacobian(q).T @ force)
         history.append(fz)
     assert abs(history[-1] - 40.0) < 0.4  # within 1 %
     assert np.abs(np.array(history[-500:]) - 40.0).max() < 0.4
@@ -176,17 +167,16 @@ def test_hybrid_control_on_the_mujoco_stand_holds_force_and_tracks_position() ->
     assert plant.warnings() == {}
 
 
-def test_force_gains_and_frames_are_validated() -> None:
+def test_force_gains_and_frames_are_validated(leg: StandLeg) -> None:
     with pytest.raises(ControlError, match="kp_per_s2"):
         ForceGains(-1.0, 0.0, 0.0)
     with pytest.raises(ControlError, match="angle"):
         ConstraintFrame.make(float("nan"), (True, False))
     with pytest.raises(ControlError, match="contact offset"):
-        contact_jacobian(StandLeg.build(scenario=FREE), np.zeros(2), (0.0,))
+        contact_jacobian(leg, np.zeros(2), (0.0,))
 
 
-def test_contact_jacobian_is_the_shank_point_velocity() -> None:
-    leg = StandLeg.build(scenario=FREE)
+def test_contact_jacobian_is_the_shank_point_velocity(leg: StandLeg) -> None:
     q, v = np.array([-0.3, 1.2]), np.array([0.8, -0.5])
     offset = np.array([0.0, -0.02])
     eps = 1e-7

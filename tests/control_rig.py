@@ -1,0 +1,62 @@
+"""Shared by the control law tests: the leg on a stand high enough that the foot swings
+free, and a rigid plant of it (pinocchio's forward dynamics with the joints' friction).
+
+The laws' closed-loop equations hold exactly on this plant (the model is the plant), so the
+tests of ``test_control_cartesian`` and ``test_control_compliance`` can hold them to tight
+bounds; MuJoCo's stand and the HypoSEA emulator are tested elsewhere.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from backend.control import StandLeg
+from backend.control.trajectory import TrajectorySample
+from backend.robot import Mount, Scenario
+
+#: The clamp 1 m up: the foot never reaches the plate.
+FREE_STAND = Scenario(Mount.STAND, stand_hip_height_m=1.0)
+#: Step of the rigid plant [s].
+DT_S = 1e-3
+#: A law of the plant's time, joint angles and velocities, giving the joint torques.
+Law = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+
+
+def free_leg() -> StandLeg:
+    """The leg's model on ``FREE_STAND``."""
+    return StandLeg.build(scenario=FREE_STAND)
+
+
+def hold(x: np.ndarray) -> TrajectorySample:
+    """A reference that stays at ``x``."""
+    return TrajectorySample(0.0, np.asarray(x), np.zeros(2), np.zeros(2))
+
+
+class RigidLeg:
+    """The rigid plant: M qdd + C qd + g + b qd = tau, semi-implicit Euler at ``DT_S``."""
+
+    def __init__(self, leg: StandLeg) -> None:
+        self.leg = leg
+        self._data: Any = leg.dynamics.create_data()
+
+    def acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """qdd under the torques ``tau`` (the joint friction acting)."""
+        leg = self.leg
+        qdd: np.ndarray = pin.aba(leg.dynamics.model, self._data, q, v, tau - leg.damping * v)
+        return qdd
+
+    def step(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) one step later."""
+        v = v + self.acceleration(q, v, tau) * DT_S
+        return q + v * DT_S, v
+
+    def run(self, law: Law, q0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) after ``steps`` steps of ``law`` from rest at ``q0``."""
+        q, v = np.array(q0, dtype=np.float64), np.zeros(2)
+        for k in range(steps):
+            q, v = self.step(q, v, law(k * DT_S, q, v))
+        return q, v
