@@ -42,6 +42,11 @@ def contact_jacobian(
 def contact_offset(offset_m: npt.ArrayLike) -> Vec2:
     """A contact offset (x, z) from the foot centre as floats; ControlError if not 2 finite
     numbers."""
+    if isinstance(offset_m, tuple) and len(offset_m) == 2:
+        x, z = offset_m
+        # The laws pass their offset as a tuple of floats every tick: check it without numpy.
+        if type(x) is float and type(z) is float and math.isfinite(x) and math.isfinite(z):
+            return x, z
     d = np.asarray(offset_m, dtype=np.float64)
     if d.shape != (2,) or not np.isfinite(d).all():
         raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")

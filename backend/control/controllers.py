@@ -256,7 +256,7 @@ class ImpedanceLaw:
     def __init__(self, model: StandLeg, stiffness: float) -> None:
         self.model, self.k = model, stiffness
         self.impedance: Impedance | None = None
-        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+        self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The impedance law."""
@@ -283,7 +283,7 @@ class ForceLaw:
         self.model, self.hybrid = model, hybrid
         self.friction = model.dynamics.description.foot_friction if friction is None else friction
         self.state = ForceState.start(PLATE_GUESS_N_PER_M)
-        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+        self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
         w = SERVO_RAD_S
         self.gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
         self.frame = ConstraintFrame.make(0.0, (True, False))

@@ -8,6 +8,7 @@ UDP (``console.control_run``) and on the headless emulator.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -109,7 +110,7 @@ class StandLoop:
         self.sensing_time_s = reading.t_s
         ref = self.task.reference(reading.t_s)
         tau = frozen(self.controller.torque(reading, self.task, ref))
-        if not np.isfinite(tau).all():
+        if not all(map(math.isfinite, tau.tolist())):
             # Never send a non-finite torque: hold the springs as they are instead.
             tau = reading.spring_torque_nm
         cmd_hip, cmd_knee = self.torque_loop.commands(tau, reading.q)

@@ -87,10 +87,13 @@ class Polynomial:
     coefficients: FloatArray
     """(order + 1) x dim, lowest power first."""
     _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+    _ends: tuple[FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # The coefficients as Python floats, once: ``sample`` runs every servo tick.
         object.__setattr__(self, "_rows", tuple(map(tuple, self.coefficients.tolist())))
+        # The samples held before the start and after the end (a servo holds them for long).
+        object.__setattr__(self, "_ends", (self._evaluate(0.0), self._evaluate(self.duration_s)))
 
     @property
     def t_start_s(self) -> float:
@@ -104,7 +107,15 @@ class Polynomial:
 
     def sample(self, t_s: float) -> TrajectorySample:
         """Evaluate position, velocity and acceleration at the clamped local time."""
-        tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
+        tau = t_s - self.t0_s
+        if tau <= 0.0 or tau >= self.duration_s:
+            buf = self._ends[0 if tau <= 0.0 else 1]
+        else:
+            buf = self._evaluate(tau)
+        return TrajectorySample(t_s, buf[0], buf[1], buf[2])
+
+    def _evaluate(self, tau: float) -> FloatArray:
+        """(position, velocity, acceleration) rows at local time ``tau``, read-only."""
         # Horner's rule on Python floats: for a few coefficients of a few axes it is several
         # times faster than numpy's per-call overhead (a servo loop samples every tick).
         rows = self._rows
@@ -121,7 +132,7 @@ class Polynomial:
         # One read-only buffer; the three fields are views of it.
         buf = np.array((pos, vel, acc))
         buf.flags.writeable = False
-        return TrajectorySample(t_s, buf[0], buf[1], buf[2])
+        return buf
 
 
 def _boundary(
