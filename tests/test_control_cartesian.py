@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.control import ControlError, StandLeg, quintic
+from backend.control import ControlError, StandLeg, mat2, quintic
 from backend.control.cartesian import (
     damped_inverse,
     inverse_jacobian_control,
@@ -26,6 +26,43 @@ from tests.control_rig import DT_S, RigidLeg, free_leg, hold
 @pytest.fixture(scope="module")
 def leg() -> StandLeg:
     return free_leg()
+
+
+def test_float_2x2_arithmetic_matches_numpy() -> None:
+    rng = np.random.default_rng(5)
+    a, b, x = rng.normal(size=(2, 2)), rng.normal(size=(2, 2)), rng.normal(size=2)
+    fa, fb, fx = mat2.m2(a), mat2.m2(b), mat2.v2(x)
+    np.testing.assert_allclose(mat2.mul(fa, fb), a @ b, atol=1e-15)
+    np.testing.assert_allclose(mat2.mul_t(fa, fb), a @ b.T, atol=1e-15)
+    np.testing.assert_allclose(mat2.apply(fa, fx), a @ x, atol=1e-15)
+    np.testing.assert_allclose(mat2.apply_t(fa, fx), a.T @ x, atol=1e-15)
+    np.testing.assert_allclose(mat2.inverse(fa), np.linalg.inv(a), rtol=1e-12)
+    assert mat2.det(fa) == pytest.approx(np.linalg.det(a), rel=1e-12)
+    buf = mat2.array(fa, fx)
+    np.testing.assert_allclose(buf, [*a.ravel(), *x], atol=0.0)
+    assert not buf.flags.writeable
+    with pytest.raises(ControlError, match="singular"):
+        mat2.inverse(((1.0, 2.0), (2.0, 4.0)))
+
+
+def test_leg_terms_of_one_pass_match_the_separate_queries(leg: StandLeg) -> None:
+    """The tick's single pinocchio pass gives what eight separate queries give, read-only."""
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = np.array([rng.uniform(-1.2, 1.2), rng.uniform(0.3, 2.4)])
+        v = rng.normal(size=2)
+        t = leg.terms(q, v)
+        np.testing.assert_allclose(t.mass_matrix, leg.mass_matrix(q), atol=1e-12)
+        np.testing.assert_allclose(t.coriolis_v, leg.coriolis_v(q, v), atol=1e-12)
+        np.testing.assert_allclose(t.gravity, leg.gravity(q), atol=1e-12)
+        np.testing.assert_allclose(t.friction, leg.friction(v), atol=1e-15)
+        np.testing.assert_allclose(t.foot, leg.foot(q), atol=1e-15)
+        np.testing.assert_allclose(t.jacobian, leg.jacobian(q), atol=1e-15)
+        np.testing.assert_allclose(t.jdot_v, leg.jdot_v(q, v), atol=1e-12)
+        np.testing.assert_allclose(t.foot_velocity, leg.jacobian(q) @ v, atol=1e-15)
+        for name in ("mass_matrix", "gravity", "jacobian", "foot_velocity"):
+            with pytest.raises(ValueError, match="read-only"):
+                getattr(t, name)[0] = 1.0
 
 
 def test_resolved_rate_converges_to_a_foot_target(leg: StandLeg) -> None:

@@ -28,8 +28,6 @@ FloatArray = npt.NDArray[np.float64]
 #: Rows of the world foot position/Jacobian that span the leg plane: x and z.
 TASK_ROWS = (0, 2)
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-#: The same rows as a slice: a view, where a list of indices copies.
-_ROWS = slice(TASK_ROWS[0], TASK_ROWS[1] + 1, TASK_ROWS[1] - TASK_ROWS[0])
 
 
 def frozen(a: npt.ArrayLike) -> FloatArray:
@@ -100,7 +98,7 @@ class LegTerms:
 class StandLeg:
     """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
 
-    __slots__ = ("_data", "_foot_id", "_links_m2", "damping", "dynamics")
+    __slots__ = ("_damping", "_data", "_foot_id", "_links_m2", "damping", "dynamics")
 
     def __init__(self, dynamics: JimiDynamics) -> None:
         if dynamics.scenario.mount is not Mount.STAND:
@@ -115,6 +113,7 @@ class StandLeg:
         self._links_m2 = desc.thigh_length_m * desc.shank_length_m
         self.damping: FloatArray = frozen([desc.hip.damping_nms, desc.knee.damping_nms])
         """b: viscous friction of (hip, knee) [Nm s/rad]."""
+        self._damping: tuple[float, float] = (desc.hip.damping_nms, desc.knee.damping_nms)
 
     @classmethod
     def build(
@@ -176,26 +175,34 @@ class StandLeg:
         the joints' accelerations with qdd = 0, so the foot's classical acceleration read
         after it is dJ/dt v: no second forward pass. The separate queries above would take
         eight passes and eight state checks. Every field is a view of one read-only buffer
-        (numpy costs about a microsecond per small array, more than the pass itself).
+        (numpy costs about a microsecond per small array, as much as the pass itself).
         """
         qa, va = self.dynamics.check_state(q, v)
         model, data, foot = self.dynamics.model, self._data, self._foot_id
         pin.computeAllTerms(model, data, qa, va)
         pin.updateFramePlacements(model, data)
-        rows = _ROWS
-        jac = pin.getFrameJacobian(model, data, foot, _LWA)[rows]
-        buf = np.concatenate(
+        # Python floats from pinocchio's arrays, then one numpy array: cheaper than numpy
+        # arithmetic on each piece (x and z are rows 0 and 2 of the world quantities).
+        (m00, m01), (m10, m11) = data.M.tolist()
+        (n0, n1), (g0, g1), (v0, v1) = data.nle.tolist(), data.g.tolist(), va.tolist()
+        b0, b1 = self._damping
+        x, z = TASK_ROWS
+        p = data.oMf[foot].translation.tolist()
+        jac = pin.getFrameJacobian(model, data, foot, _LWA).tolist()
+        (j00, j01), (j10, j11) = jac[x], jac[z]
+        a = pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear.tolist()
+        buf = np.array(
             (
-                data.M.ravel("K"),  # M is symmetric: the order of the copy does not matter
-                data.nle - data.g,
-                data.g,
-                self.damping * va,
-                data.oMf[foot].translation[rows],
-                jac.ravel(),
-                pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear[rows],
-                jac @ va,
+                m00, m01, m10, m11,
+                n0 - g0, n1 - g1,
+                g0, g1,
+                b0 * v0, b1 * v1,
+                p[x], p[z],
+                j00, j01, j10, j11,
+                a[x], a[z],
+                j00 * v0 + j01 * v1, j10 * v0 + j11 * v1,
             )
-        )
+        )  # fmt: skip
         buf.flags.writeable = False
         return LegTerms(
             buf[0:4].reshape(2, 2),
