@@ -43,6 +43,10 @@ def test_float_2x2_arithmetic_matches_numpy() -> None:
     assert not buf.flags.writeable
     with pytest.raises(ControlError, match="singular"):
         mat2.inverse(((1.0, 2.0), (2.0, 4.0)))
+    with pytest.raises(ControlError, match="2 numbers"):
+        mat2.v2(np.zeros(3))
+    with pytest.raises(ControlError, match="2 x 2"):
+        mat2.m2(np.zeros(2))
 
 
 def test_leg_terms_of_one_pass_match_the_separate_queries(leg: StandLeg) -> None:

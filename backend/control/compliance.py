@@ -352,7 +352,7 @@ def hybrid_control(
     so the push only grows at the pace of the springs' lag and the foot sticks, then jumps.
 
     ``friction`` (the plate's Coulomb coefficient mu) replaces that cancellation with a model
-    of the friction: ``coulomb_friction`` of the desired normal force along the reference's
+    of the friction: ``coulomb_force`` of the desired normal force along the reference's
     velocity, fed forward where it acts. It never depends on what the foot does, so it cannot
     wind up, and it is smooth because the reference is.
     """

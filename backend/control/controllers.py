@@ -276,7 +276,7 @@ class ForceLaw:
     x position, z force) of the foot on the plate, on the estimated contact force.
 
     The hybrid law feeds the plate's friction forward along x from a Coulomb model
-    (``compliance.coulomb_friction``, coefficient ``friction``) rather than cancelling the
+    (``compliance.coulomb_force``, coefficient ``friction``) rather than cancelling the
     measured tangential force, which makes a foot starting from rest stick and jump."""
 
     def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:

@@ -23,14 +23,22 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def m2(a: FloatArray) -> Mat2:
-    """A 2 x 2 numpy array as a Mat2."""
-    (p, r), (s, u) = a.tolist()
+    """A 2 x 2 numpy array as a Mat2 (ControlError for another shape)."""
+    try:
+        (p, r), (s, u) = a.tolist()
+    except (TypeError, ValueError):
+        raise ControlError(f"expected a 2 x 2 matrix, got shape {np.shape(a)}") from None
     return (p, r), (s, u)
 
 
 def v2(a: FloatArray) -> Vec2:
-    """A 2-vector numpy array as a Vec2."""
-    x, y = a.tolist()
+    """A 2-vector numpy array as a Vec2 (ControlError for another shape)."""
+    try:
+        x, y = a.tolist()
+    except (TypeError, ValueError):
+        raise ControlError(
+            f"expected 2 numbers (x, z or hip, knee), got shape {np.shape(a)}"
+        ) from None
     return x, y
 
 
