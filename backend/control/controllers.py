@@ -24,6 +24,7 @@ from backend.control.cartesian import (
     operational_space,
     operational_space_control,
     resolved_acceleration,
+    resolved_rate_control,
     task_gain,
     transpose_jacobian_control,
 )
@@ -72,6 +73,9 @@ TRANSPOSE_KV: Final = 2.0 * math.sqrt(STIFFNESS_N_PER_M * STIFFNESS_MASS_KG)
 #: Joint PD of the inverse-Jacobian scheme: 30 rad/s on the hip, 60 rad/s on the light knee.
 INVERSE_JACOBIAN_KP: Final = (60.0, 15.0)
 INVERSE_JACOBIAN_KV: Final = (2.0, 0.5)
+#: Task-space position gain of resolved motion rate control [1/s]: the foot's error decays
+#: at this rate through the joint rate servo (the inverse-Jacobian scheme's joint gains).
+RATE_GAIN_PER_S: Final = 20.0
 #: Force loop: 20 rad/s, critically damped, a slow integral (the spring is the lag to respect).
 FORCE_GAINS: Final = ForceGains(kp_per_s2=400.0, ki_per_s3=2000.0, kv_per_s=40.0)
 #: The plate's stiffness as first guessed by the force laws (learnt online) [N/m].
@@ -88,6 +92,9 @@ class ControllerOptions:
     """Computed torque: Ki of an integral of the joint error [1/s^3] (0: none)."""
     stiffness_n_per_m: float = STIFFNESS_N_PER_M
     """Prescribed foot stiffness of ``stiffness`` and ``impedance``."""
+    plate_friction: float | None = None
+    """The plate's Coulomb coefficient the hybrid law feeds forward (None: the model's
+    ``foot_friction``)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.model_error) and self.model_error > 0.0):
@@ -96,6 +103,9 @@ class ControllerOptions:
             raise ControlError(f"integral_gain must be >= 0, got {self.integral_gain!r}")
         if not (math.isfinite(self.stiffness_n_per_m) and self.stiffness_n_per_m > 0.0):
             raise ControlError(f"stiffness must be > 0 N/m, got {self.stiffness_n_per_m!r}")
+        mu = self.plate_friction
+        if mu is not None and not (math.isfinite(mu) and mu >= 0.0):
+            raise ControlError(f"plate_friction must be a number >= 0, got {mu!r}")
 
 
 class LegController(Protocol):
@@ -199,6 +209,30 @@ class Cartesian:
         return transpose_jacobian_control(m, self.transpose_kp, self.transpose_kv, foot, q, v)
 
 
+class ResolvedRate:
+    """Resolved motion rate control: the foot velocity wanted, xd_d + K (x_d - x), resolved
+    to joint rates by the (damped) inverse Jacobian, which a joint rate servo follows."""
+
+    def __init__(self, model: StandLeg) -> None:
+        self.model = model
+        self.gain = task_gain("gain", RATE_GAIN_PER_S)
+        self.joint = PdGains.make(INVERSE_JACOBIAN_KP, INVERSE_JACOBIAN_KV)
+        self.q_command: FloatArray | None = None
+        """The integral of the rate commands (starts at the first reading)."""
+        self.near_singular_ticks = 0
+        """Ticks on which the damped inverse was used."""
+
+    def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
+        """The rate servo's torque; the rate command integrates into the joint command."""
+        q_cmd = reading.q if self.q_command is None else self.q_command
+        tau, rate = resolved_rate_control(
+            self.model, self.gain, self.joint, ref.foot, reading.q, reading.v, q_cmd
+        )
+        self.q_command = frozen(q_cmd + rate.joint_velocity * reading.dt_s)
+        self.near_singular_ticks += int(rate.near_singular)
+        return tau
+
+
 class Stiffness:
     """Active stiffness about the foot reference: tau = -J^T (K dx + D xd) + g."""
 
@@ -222,7 +256,7 @@ class ImpedanceLaw:
     def __init__(self, model: StandLeg, stiffness: float) -> None:
         self.model, self.k = model, stiffness
         self.impedance: Impedance | None = None
-        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+        self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The impedance law."""
@@ -231,18 +265,25 @@ class ImpedanceLaw:
             w, vec = np.linalg.eigh(mass)
             root = vec @ np.diag(np.sqrt(w)) @ vec.T  # M_d^(1/2): B_d = 2 sqrt(K) M_d^(1/2)
             self.impedance = Impedance.make(mass, 2.0 * math.sqrt(self.k) * root, self.k)
-        f = contact_force_estimate(self.model, reading, self.offset)
-        return impedance_control(self.model, self.impedance, ref.foot, f, reading.q, reading.v)
+        m, q, v = self.model, reading.q, reading.v
+        terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
+        f = contact_force_estimate(m, reading, self.offset, terms)
+        return impedance_control(m, self.impedance, ref.foot, f, q, v, terms)
 
 
 class ForceLaw:
     """Explicit force control (``force``, both axes) or hybrid position/force (``hybrid``:
-    x position, z force) of the foot on the plate, on the estimated contact force."""
+    x position, z force) of the foot on the plate, on the estimated contact force.
 
-    def __init__(self, model: StandLeg, hybrid: bool) -> None:
+    The hybrid law feeds the plate's friction forward along x from a Coulomb model
+    (``compliance.coulomb_force``, coefficient ``friction``) rather than cancelling the
+    measured tangential force, which makes a foot starting from rest stick and jump."""
+
+    def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:
         self.model, self.hybrid = model, hybrid
+        self.friction = model.dynamics.description.foot_friction if friction is None else friction
         self.state = ForceState.start(PLATE_GUESS_N_PER_M)
-        self.offset = (0.0, -model.dynamics.description.foot_radius_m)
+        self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
         w = SERVO_RAD_S
         self.gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
         self.frame = ConstraintFrame.make(0.0, (True, False))
@@ -256,7 +297,7 @@ class ForceLaw:
         if self.hybrid:
             out = hybrid_control(
                 m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-                contact_offset_m=self.offset, terms=terms,
+                contact_offset_m=self.offset, terms=terms, friction=self.friction,
             )  # fmt: skip
         else:
             out = explicit_force_control(
@@ -282,6 +323,7 @@ _FACTORIES: Final[dict[str, Factory]] = {
     **{name: _pd(variant) for name, variant in _PD_LAWS.items()},
     "pid": lambda m, o: Pid(),
     "computed_torque": lambda m, o: ComputedTorque(m, o.integral_gain),
+    "resolved_rate": lambda m, o: ResolvedRate(m),
     "resolved_acceleration": _cartesian("resolved_acceleration"),
     "operational_space": _cartesian("operational_space"),
     "inverse_jacobian": _cartesian("inverse_jacobian"),
@@ -289,7 +331,7 @@ _FACTORIES: Final[dict[str, Factory]] = {
     "stiffness": lambda m, o: Stiffness(m, o.stiffness_n_per_m),
     "impedance": lambda m, o: ImpedanceLaw(m, o.stiffness_n_per_m),
     "force": lambda m, o: ForceLaw(m, hybrid=False),
-    "hybrid": lambda m, o: ForceLaw(m, hybrid=True),
+    "hybrid": lambda m, o: ForceLaw(m, hybrid=True, friction=o.plate_friction),
 }
 if set(_FACTORIES) != set(CONTROLLER_INFO):  # one list of names, checked at import
     raise ControlError(f"controller laws {sorted(_FACTORIES)} != names {sorted(CONTROLLER_INFO)}")

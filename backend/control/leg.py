@@ -98,7 +98,7 @@ class LegTerms:
 class StandLeg:
     """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
 
-    __slots__ = ("_data", "_foot_id", "_zero", "damping", "dynamics")
+    __slots__ = ("_damping", "_data", "_foot_id", "_links_m2", "damping", "dynamics")
 
     def __init__(self, dynamics: JimiDynamics) -> None:
         if dynamics.scenario.mount is not Mount.STAND:
@@ -109,10 +109,11 @@ class StandLeg:
         self.dynamics = dynamics
         self._data: Any = dynamics.create_data()
         self._foot_id: int = dynamics.model.getFrameId("foot")
-        self._zero = np.zeros(dynamics.nv)
         desc = dynamics.description
+        self._links_m2 = desc.thigh_length_m * desc.shank_length_m
         self.damping: FloatArray = frozen([desc.hip.damping_nms, desc.knee.damping_nms])
         """b: viscous friction of (hip, knee) [Nm s/rad]."""
+        self._damping: tuple[float, float] = (desc.hip.damping_nms, desc.knee.damping_nms)
 
     @classmethod
     def build(
@@ -168,33 +169,50 @@ class StandLeg:
         return frozen(self.dynamics.world_Jdot_v_foot(self._data, q, v)[list(TASK_ROWS)])
 
     def terms(self, q: npt.ArrayLike, v: npt.ArrayLike) -> LegTerms:
-        """Everything at one state, in two pinocchio passes (the control tick's path).
+        """Everything at one state, in one pinocchio pass (the control tick's path).
 
-        ``computeAllTerms`` gives M (armature included), C v + g, g and the joint Jacobians;
-        a forward pass with qdd = 0 gives the foot's dJ/dt v. The separate queries above
-        would take eight passes and eight state checks.
+        ``computeAllTerms`` gives M (armature included), C v + g, g, the joint Jacobians and
+        the joints' accelerations with qdd = 0, so the foot's classical acceleration read
+        after it is dJ/dt v: no second forward pass. The separate queries above would take
+        eight passes and eight state checks. Every field is a view of one read-only buffer
+        (numpy costs about a microsecond per small array, as much as the pass itself).
         """
         qa, va = self.dynamics.check_state(q, v)
         model, data, foot = self.dynamics.model, self._data, self._foot_id
         pin.computeAllTerms(model, data, qa, va)
         pin.updateFramePlacements(model, data)
-        rows = list(TASK_ROWS)
-        mass = frozen(data.M)
-        gravity = frozen(data.g)
-        coriolis = frozen(data.nle - data.g)
-        p_foot = frozen(data.oMf[foot].translation[rows])
-        jac = frozen(pin.getFrameJacobian(model, data, foot, _LWA)[rows])
-        pin.forwardKinematics(model, data, qa, va, self._zero)
-        jdot_v = frozen(pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear[rows])
+        # Python floats from pinocchio's arrays, then one numpy array: cheaper than numpy
+        # arithmetic on each piece (x and z are rows 0 and 2 of the world quantities).
+        (m00, m01), (m10, m11) = data.M.tolist()
+        (n0, n1), (g0, g1), (v0, v1) = data.nle.tolist(), data.g.tolist(), va.tolist()
+        b0, b1 = self._damping
+        x, z = TASK_ROWS
+        p = data.oMf[foot].translation.tolist()
+        jac = pin.getFrameJacobian(model, data, foot, _LWA).tolist()
+        (j00, j01), (j10, j11) = jac[x], jac[z]
+        a = pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear.tolist()
+        buf = np.array(
+            (
+                m00, m01, m10, m11,
+                n0 - g0, n1 - g1,
+                g0, g1,
+                b0 * v0, b1 * v1,
+                p[x], p[z],
+                j00, j01, j10, j11,
+                a[x], a[z],
+                j00 * v0 + j01 * v1, j10 * v0 + j11 * v1,
+            )
+        )  # fmt: skip
+        buf.flags.writeable = False
         return LegTerms(
-            mass,
-            coriolis,
-            gravity,
-            frozen(self.damping * va),
-            p_foot,
-            jac,
-            jdot_v,
-            frozen(jac @ va),
+            buf[0:4].reshape(2, 2),
+            buf[4:6],
+            buf[6:8],
+            buf[8:10],
+            buf[10:12],
+            buf[12:16].reshape(2, 2),
+            buf[16:18],
+            buf[18:20],
         )
 
     def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:
@@ -202,7 +220,6 @@ class StandLeg:
 
         ``jacobian``: J(q) when the caller has it already (saves a pinocchio pass).
         """
-        desc = self.dynamics.description
         jac = self.jacobian(q) if jacobian is None else jacobian
-        det = jac[0, 0] * jac[1, 1] - jac[0, 1] * jac[1, 0]
-        return abs(float(det)) / (desc.thigh_length_m * desc.shank_length_m)
+        (a, b), (c, d) = jac.tolist()
+        return float(abs(a * d - b * c)) / self._links_m2

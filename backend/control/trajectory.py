@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -86,6 +86,14 @@ class Polynomial:
     """Length of the segment."""
     coefficients: FloatArray
     """(order + 1) x dim, lowest power first."""
+    _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+    _ends: tuple[FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # The coefficients as Python floats, once: ``sample`` runs every servo tick.
+        object.__setattr__(self, "_rows", tuple(map(tuple, self.coefficients.tolist())))
+        # The samples held before the start and after the end (a servo holds them for long).
+        object.__setattr__(self, "_ends", (self._evaluate(0.0), self._evaluate(self.duration_s)))
 
     @property
     def t_start_s(self) -> float:
@@ -99,10 +107,18 @@ class Polynomial:
 
     def sample(self, t_s: float) -> TrajectorySample:
         """Evaluate position, velocity and acceleration at the clamped local time."""
-        tau = min(max(t_s - self.t0_s, 0.0), self.duration_s)
+        tau = t_s - self.t0_s
+        if tau <= 0.0 or tau >= self.duration_s:
+            buf = self._ends[0 if tau <= 0.0 else 1]
+        else:
+            buf = self._evaluate(tau)
+        return TrajectorySample(t_s, buf[0], buf[1], buf[2])
+
+    def _evaluate(self, tau: float) -> FloatArray:
+        """(position, velocity, acceleration) rows at local time ``tau``, read-only."""
         # Horner's rule on Python floats: for a few coefficients of a few axes it is several
         # times faster than numpy's per-call overhead (a servo loop samples every tick).
-        rows = self.coefficients.tolist()
+        rows = self._rows
         dim = len(rows[0])
         pos, vel, acc = [0.0] * dim, [0.0] * dim, [0.0] * dim
         for k in range(len(rows) - 1, -1, -1):
@@ -113,7 +129,28 @@ class Polynomial:
                     vel[j] = vel[j] * tau + k * row[j]
                 if k >= 2:
                     acc[j] = acc[j] * tau + k * (k - 1) * row[j]
-        return TrajectorySample(t_s, _frozen(pos), _frozen(vel), _frozen(acc))
+        # One read-only buffer; the three fields are views of it.
+        buf = np.array((pos, vel, acc))
+        buf.flags.writeable = False
+        return buf
+
+
+def _boundary(
+    duration_s: float, start: npt.ArrayLike, end: npt.ArrayLike, **derivatives: npt.ArrayLike
+) -> tuple[float, FloatArray, FloatArray, dict[str, FloatArray]]:
+    """Validated duration, end points and boundary derivatives of one polynomial segment.
+
+    Every derivative takes the start's dimension (a scalar applies to every component).
+    """
+    tf = _duration(duration_s)
+    p0 = _vector("start", start)
+    dim = p0.shape[0]
+    return (
+        tf,
+        p0,
+        _vector("end", end, dim),
+        {name: _vector(name, value, dim) for name, value in derivatives.items()},
+    )
 
 
 def cubic(
@@ -126,12 +163,10 @@ def cubic(
     t0_s: float = 0.0,
 ) -> Polynomial:
     """The cubic through two points with given boundary velocities (notes eq. 7.3-7.6)."""
-    tf = _duration(duration_s)
-    p0 = _vector("start", start)
-    dim = p0.shape[0]
-    pf = _vector("end", end, dim)
-    v0 = _vector("start_velocity", start_velocity, dim)
-    vf = _vector("end_velocity", end_velocity, dim)
+    tf, p0, pf, d = _boundary(
+        duration_s, start, end, start_velocity=start_velocity, end_velocity=end_velocity
+    )
+    v0, vf = d["start_velocity"], d["end_velocity"]
     a2 = 3.0 * (pf - p0) / tf**2 - (2.0 * v0 + vf) / tf
     a3 = -2.0 * (pf - p0) / tf**3 + (v0 + vf) / tf**2
     return Polynomial(float(t0_s), tf, _frozen(np.stack((p0, v0, a2, a3))))
@@ -149,14 +184,17 @@ def quintic(
     t0_s: float = 0.0,
 ) -> Polynomial:
     """The quintic with given boundary positions, velocities and accelerations."""
-    tf = _duration(duration_s)
-    p0 = _vector("start", start)
-    dim = p0.shape[0]
-    pf = _vector("end", end, dim)
-    v0 = _vector("start_velocity", start_velocity, dim)
-    vf = _vector("end_velocity", end_velocity, dim)
-    a0 = _vector("start_acceleration", start_acceleration, dim)
-    af = _vector("end_acceleration", end_acceleration, dim)
+    tf, p0, pf, b = _boundary(
+        duration_s,
+        start,
+        end,
+        start_velocity=start_velocity,
+        end_velocity=end_velocity,
+        start_acceleration=start_acceleration,
+        end_acceleration=end_acceleration,
+    )
+    v0, vf = b["start_velocity"], b["end_velocity"]
+    a0, af = b["start_acceleration"], b["end_acceleration"]
     d = pf - p0
     c3 = (20.0 * d - (8.0 * vf + 12.0 * v0) * tf - (3.0 * a0 - af) * tf**2) / (2.0 * tf**3)
     c4 = (-30.0 * d + (14.0 * vf + 16.0 * v0) * tf + (3.0 * a0 - 2.0 * af) * tf**2) / (2.0 * tf**4)
