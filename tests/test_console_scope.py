@@ -348,31 +348,47 @@ RING_CHECK = """async () => {
   }
   return bad;
 }"""
-#: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame.
+#: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame: the
+#: first frame summarises every column, a scrolling one (10 new samples each) only the new.
 DRAW_BENCH = """async () => {
   const { Ring } = await import('/static/ring.js');
+  const { Columns } = await import('/static/columns.js');
   const { drawTrace } = await import('/static/decimate.js');
-  const rings = [];
+  const { TraceLayer } = await import('/static/trace_layer.js');
+  const rings = [], cols = [];
   for (let k = 0; k < 8; k++) {
-    const r = new Ring(120000), t = new Float64Array(120000), v = new Float32Array(120000);
+    const r = new Ring(130000), t = new Float64Array(120000), v = new Float32Array(120000);
     for (let i = 0; i < t.length; i++) {
       t[i] = i / 2000;
       v[i] = Math.sin(i / (50 + k)) + 0.1 * Math.random();
     }
     r.push(t, v);
     rings.push(r);
+    cols.push(new Columns());
   }
   const c = document.createElement('canvas'); c.width = 1400; c.height = 260;
-  const ctx = c.getContext('2d'), scratch = new Float32Array(4 * 4096);
+  const ctx = c.getContext('2d'), layer = new TraceLayer();
   const yOf = (y) => 130 - y * 100, out = {};
-  for (const [label, span] of [['60s', 60], ['1s', 1]]) {
-    const t0 = performance.now(), reps = 5;
-    for (let j = 0; j < reps; j++) {
-      ctx.clearRect(0, 0, 1400, 260);
-      for (const r of rings) drawTrace(ctx, r, 60 - span, 60, 64, 1336, yOf, scratch);
-    }
+  const frame = (t0, t1) => {
+    ctx.clearRect(0, 0, 1400, 260);
+    layer.begin(1336, 260);
+    for (let k = 0; k < 8; k++) drawTrace(ctx, layer, rings[k], t0, t1, 64, 1336, yOf, '#4ea1ff', cols[k]);
+    layer.end(ctx, 64, 0);
     ctx.getImageData(0, 0, 1, 1);  // wait for the canvas to finish drawing
-    out[label] = (performance.now() - t0) / reps;
+  };
+  for (const [label, span] of [['60s', 60], ['1s', 1]]) {
+    let t0 = performance.now();
+    frame(60 - span, 60);
+    out[label] = performance.now() - t0;
+    t0 = performance.now();
+    const reps = 20;
+    for (let j = 1; j <= reps; j++) {
+      const t = [], v = [];
+      for (let i = 0; i < 10; i++) { t.push(60 + (10 * j + i) / 2000); v.push(Math.sin(i)); }
+      for (const r of rings) r.push(t, v);
+      frame(60 + j / 200 - span, 60 + j / 200);
+    }
+    out[label + ' scrolling'] = (performance.now() - t0) / reps;
   }
   return out;
 }"""

@@ -1,6 +1,7 @@
 // Per-channel ring buffer of (board time [s], value) samples in typed arrays, plus the
 // min/max of every block of BLOCK samples, so a wide view can be decimated per pixel
-// column without visiting every sample (decimate.js).
+// column without visiting every sample (columns.js). A NaN value marks a gap (frames the
+// board sent that never arrived, or a dropped link): the trace is not joined across it.
 
 export const BLOCK = 16;
 
@@ -19,6 +20,7 @@ export class Ring {
     this.bmask = blocks - 1;
     this.n = 0; // samples ever pushed: absolute index of the next one
     this.dropped = 0; // samples the server could not send (browser behind)
+    this.cleared = 0; // times cleared: caches of this ring's samples compare it
   }
 
   /** Absolute index of the oldest sample still held. */
@@ -33,6 +35,7 @@ export class Ring {
   clear() {
     this.n = 0;
     this.dropped = 0;
+    this.cleared += 1;
   }
 
   push(times, values) {
@@ -52,6 +55,12 @@ export class Ring {
       if (x > bmax[b]) bmax[b] = x;
     }
     this.n = k;
+  }
+
+  /** Mark a gap after the newest sample (the link dropped): a NaN at the newest time. */
+  markGap() {
+    if (this.n === 0 || this.value(this.n - 1) !== this.value(this.n - 1)) return;
+    this.push([this.lastTime()], [NaN]);
   }
 
   time(i) {

@@ -8,6 +8,7 @@ import { Plot, formatValue } from "./scope_plot.js";
 import { ScopeStream } from "./scope_stream.js";
 import { Trigger } from "./scope_trigger.js";
 import { CalcPanel } from "./scope_calc.js";
+import { Profile } from "./scope_profile.js";
 
 const BUFFER_S = 60;
 const MAX_RATE_HZ = 2000;
@@ -27,6 +28,7 @@ class Scope {
     this.cursors = { a: null, b: null };
     this.trigger = new Trigger();
     this.drawMs = 0;
+    this.profile = new Profile();
     this.stats = { at: performance.now(), samples: 0, rate: 0 };
     this.stream = new ScopeStream({
       onSamples: (name, t, v, dropped) => this.samples(name, t, v, dropped),
@@ -113,6 +115,8 @@ class Scope {
   }
 
   linkState(state, why) {
+    // Whatever arrives after a dropped link is not joined to what came before it.
+    if (state !== "live") for (const ring of this.rings.values()) ring.markGap();
     const chip = $("#link-state");
     chip.textContent = state;
     chip.className = `chip ${state === "live" ? "ok" : "fault"}`;
@@ -193,22 +197,26 @@ class Scope {
   }
 
   frame() {
-    const trig = this.trigger;
+    const { profile, trigger: trig } = this;
+    const started = performance.now();
+    profile.add("receive", this.stream.receiveMs);
+    this.stream.receiveMs = 0;
     if (trig.mode !== "off" && trig.update(this.rings.get(trig.channel), this.span)) {
       if (trig.mode === "single") this.freeze("trigger", { ...trig.window(this.span), ref: trig.time });
     }
     const view = this.view();
     this.lastView = view;
-    const started = performance.now();
-    for (const plot of this.plots) plot.draw(view);
-    const ms = performance.now() - started;
-    this.drawMs = this.drawMs * 0.9 + ms * 0.1;
+    profile.add("trigger", performance.now() - started);
+    for (const plot of this.plots) plot.draw(view, profile);
     const now = performance.now();
+    this.drawMs = this.drawMs * 0.9 + (now - started) * 0.1;
     if (now - this.stats.at >= 500) {
       this.stats.rate = (this.stats.samples * 1000) / (now - this.stats.at);
       this.stats = { at: now, samples: 0, rate: this.stats.rate };
       this.readouts(view);
+      profile.add("readouts", performance.now() - now);
     }
+    profile.endFrame();
     requestAnimationFrame(() => this.frame());
   }
 
@@ -271,11 +279,14 @@ class Scope {
       for (let k = 0; k < rings.length; k++) if (idx[k] < end[k]) t = Math.min(t, rings[k].time(idx[k]));
       if (t === Infinity) break;
       const row = [String(t)];
+      let values = 0;
       for (let k = 0; k < rings.length; k++) {
-        if (idx[k] < end[k] && rings[k].time(idx[k]) === t) row.push(String(rings[k].value(idx[k]++)));
-        else row.push("");
+        const v = idx[k] < end[k] && rings[k].time(idx[k]) === t ? rings[k].value(idx[k]++) : NaN;
+        // A gap marker (NaN) is no sample: an empty cell, and no row when all are gaps.
+        row.push(v === v ? String(v) : "");
+        if (v === v) values++;
       }
-      lines.push(row.join(","));
+      if (values) lines.push(row.join(","));
     }
     return `${lines.join("\n")}\n`;
   }

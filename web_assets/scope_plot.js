@@ -2,7 +2,9 @@
 // Mouse: wheel zooms the time axis about the pointer, a drag zooms to the dragged span, a
 // click places cursor A (shift-click or right-click: cursor B).
 
+import { Columns } from "./columns.js";
 import { drawTrace, rangeOf } from "./decimate.js";
+import { TraceLayer } from "./trace_layer.js";
 
 export const COLORS = ["#4ea1ff", "#3fb37f", "#e0a33a", "#e5534b", "#b07cff", "#4fd1c5", "#f78fb3", "#c8c8c8"];
 const LEFT = 64;
@@ -33,7 +35,9 @@ export class Plot {
     this.scope = scope;
     this.id = id;
     this.channels = [];
-    this.scratch = new Float32Array(4 * 4096);
+    this.columns = new Map(); // channel -> its column summaries, kept across frames
+    this.segments = new Map(); // channel -> sub-paths drawn last frame [[from, to] s] (hook)
+    this.layer = new TraceLayer();
     this.drag = null;
     this.yRange = [-1, 1];
     this.chips = el("span", { class: "chans" });
@@ -85,6 +89,8 @@ export class Plot {
 
   remove(name) {
     this.channels = this.channels.filter((c) => c !== name);
+    this.columns.delete(name);
+    this.segments.delete(name);
     this.renderChips();
     this.scope.channelsChanged();
   }
@@ -180,7 +186,13 @@ export class Plot {
     return [lo - pad, hi + pad];
   }
 
-  draw(view) {
+  draw(view, profile) {
+    let mark = performance.now();
+    const lap = (stage) => {
+      const now = performance.now();
+      profile.add(stage, now - mark);
+      mark = now;
+    };
     this.lastView = view;
     const c = this.canvas;
     const dpr = window.devicePixelRatio || 1;
@@ -198,19 +210,26 @@ export class Plot {
     const [lo, hi] = (this.yRange = this.range(t0, t1));
     const yOf = (y) => h - ((y - lo) / (hi - lo)) * h;
     const xOf = (t) => LEFT + ((t - t0) / (t1 - t0)) * w;
+    lap("range");
     ctx.clearRect(0, 0, W, H);
     this.grid(ctx, view, w, h, lo, hi);
+    lap("grid");
     ctx.save();
     ctx.beginPath();
     ctx.rect(LEFT, 0, w, h);
     ctx.clip();
     ctx.lineWidth = 1;
+    this.layer.begin(Math.max(1, Math.floor(w * dpr)), Math.max(1, Math.floor(h * dpr)));
     for (const name of this.channels) {
       const ring = this.scope.rings.get(name);
       if (!ring || ring.n === 0) continue;
-      ctx.strokeStyle = this.color(name);
-      drawTrace(ctx, ring, t0, t1, LEFT, w, yOf, this.scratch);
+      let cols = this.columns.get(name);
+      if (!cols) this.columns.set(name, (cols = new Columns()));
+      const drawn = drawTrace(ctx, this.layer, ring, t0, t1, LEFT, w, yOf, this.color(name), cols, dpr);
+      this.segments.set(name, drawn);
     }
+    this.layer.end(ctx, LEFT * dpr, 0);
+    lap("traces");
     const trig = view.trigger;
     if (trig && trig.time !== null) {
       ctx.strokeStyle = "#ffb347";
@@ -243,6 +262,7 @@ export class Plot {
       ctx.fillRect(Math.min(xa, this.drag.x1 - r.left), 0, Math.abs(this.drag.x1 - this.drag.x0), h);
     }
     ctx.restore();
+    lap("cursors");
   }
 
   grid(ctx, view, w, h, lo, hi) {

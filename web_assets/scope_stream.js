@@ -14,6 +14,7 @@ export class ScopeStream {
     this.generation = -1;
     this.frames = 0;
     this.bytes = 0;
+    this.receiveMs = 0; // spent decoding and appending frames, since the owner last reset it
     this.nextId = 1;
     this.backoffMs = 250;
     this.open();
@@ -72,6 +73,12 @@ export class ScopeStream {
   }
 
   binary(buffer) {
+    const started = performance.now();
+    this.decode(buffer);
+    this.receiveMs += performance.now() - started;
+  }
+
+  decode(buffer) {
     const view = new DataView(buffer);
     if (buffer.byteLength < 16 || view.getUint32(0, true) !== MAGIC) return;
     if (view.getUint16(4, true) !== 1) return;
