@@ -2,7 +2,7 @@
 
 ``/ws/scope`` (token and origin checked as ``/ws``) takes a JSON ``subscribe`` message
 naming channels (``Bench.position``, ``Bench.joint_angle_rad``, ...) and then sends about
-30 binary frames a second, each carrying per channel every sample since the previous frame
+60 binary frames a second, each carrying per channel every sample since the previous frame
 at the board's full telemetry rate. The byte layout is in docs/console.md ("Scope stream")
 and in ``encode_frame``. ``/api/scope/channels`` lists the channels; ``/scope`` is the page.
 
@@ -52,6 +52,7 @@ from console.scope_flows import (
     remove_calc,
     sample_power,
 )
+from console.scope_gaps import LastSample, find_gaps
 from drivers.client import TelemetryFrame
 
 #: Version of the binary layout (in every frame's header).
@@ -61,8 +62,9 @@ MAGIC: Final = b"JSCP"
 FRAME_HEADER: Final = struct.Struct("<4sHHII")
 #: channel index, flags (0), sample count, samples dropped since the previous frame, 0.
 CHANNEL_HEADER: Final = struct.Struct("<HHIII")
-#: Binary frames per second (each carries every sample since the previous one).
-FRAME_HZ: Final = 30.0
+#: Binary frames per second (each carries every sample since the previous one): as often
+#: as a display refreshes, so every drawn frame of the page has new samples.
+FRAME_HZ: Final = 60.0
 #: Frames per board kept for a browser that falls behind (4 s at 2 kHz) before dropping.
 BACKLOG_FRAMES: Final = 8192
 MAX_CHANNELS: Final = 64
@@ -116,6 +118,8 @@ class _EstimateSample:
     """An estimate as a scope stream keeps it: board time, value, and the belief behind it."""
 
     time_s: float
+    seq: int
+    """Sequence number of the frame the estimate was made from."""
     estimate: Any
     params: Any
 
@@ -236,6 +240,8 @@ class ScopeConnection:
         self._items: dict[tuple[str, str], deque[Any]] = {}
         self._dropped: dict[tuple[str, str], int] = {}
         self._unsubscribe: dict[tuple[str, str], Callable[[], None]] = {}
+        self._last: dict[tuple[str, str], LastSample] = {}
+        """Per stream, the last item sent (where the next batch's gaps are counted from)."""
 
     @property
     def catalog(self) -> dict[str, ScopeChannel]:
@@ -250,6 +256,7 @@ class ScopeConnection:
                 self._unsubscribe.pop(key)()
                 self._items.pop(key, None)
                 self._dropped.pop(key, None)
+                self._last.pop(key, None)
         for key in streams - set(self._unsubscribe):
             items: deque[Any] = deque(maxlen=BACKLOG_FRAMES)
             self._items[key] = items
@@ -274,7 +281,8 @@ class ScopeConnection:
 
             def estimate(value: Any) -> None:
                 # Inline flow: the source still holds the frame this estimate was made from.
-                collect(_EstimateSample(source.value.board_time_us * 1e-6, value, params.value))
+                frame = source.value
+                collect(_EstimateSample(frame.board_time_us * 1e-6, frame.seq, value, params.value))
 
             return flows.graph.subscribe(flows.estimates[name], estimate).close
         return flows.graph.subscribe(f"{CALC}.{name}", collect).close
@@ -289,25 +297,49 @@ class ScopeConnection:
         return collect
 
     def take_frame(self) -> bytes | None:
-        """The samples since the last call as one binary frame (None with no channels)."""
+        """The samples since the last call as one binary frame (None with no channels).
+
+        Where frames of a board went missing, every channel of its streams gets a NaN
+        sample (console/scope_gaps.py): the page does not join its trace across it.
+        """
         if not self.channels:
             return None
         batches: dict[tuple[str, str], list[Any]] = {}
         times: dict[tuple[str, str], np.ndarray] = {}
+        gaps: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         dropped: dict[tuple[str, str], int] = {}
         for key, items in self._items.items():
             batch = list(items)
             items.clear()
             batches[key] = batch
             times[key] = np.fromiter(map(_time_of(key[0]), batch), np.float64, len(batch))
+            gaps[key] = self._gaps(key, batch, times[key])
             dropped[key], self._dropped[key] = self._dropped[key], 0
         blocks = []
         for index, ch in enumerate(self.channels):
             batch = batches[ch.stream]
             values = np.fromiter((_safe(ch.read, f) for f in batch), np.float32, len(batch))
-            blocks.append((index, times[ch.stream], values, dropped[ch.stream]))
+            at, marks = gaps[ch.stream]
+            t = times[ch.stream]
+            if len(at):
+                t, values = np.insert(t, at, marks), np.insert(values, at, np.float32("nan"))
+            blocks.append((index, t, values, dropped[ch.stream]))
         self.seq += 1
         return encode_frame(self.seq, self.generation, blocks)
+
+    def _gaps(
+        self, key: tuple[str, str], batch: list[Any], times_s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Where frames of the stream's board are missing before items of ``batch``."""
+        what, board = key
+        if what == "calc" or not batch:  # calc items carry no sequence number
+            return np.zeros(0, np.intp), np.zeros(0, np.float64)
+        seqs = np.fromiter((item.seq for item in batch), np.int64, len(batch))
+        config = getattr(self._runtime.hub.client(board), "config", None)
+        period_s = config.bcast_period * 0.5e-3 if config is not None else None
+        found = find_gaps(seqs, times_s, self._last.get(key), period_s)
+        self._last[key] = LastSample(int(seqs[-1]), float(times_s[-1]))
+        return found
 
     def close(self) -> None:
         """Stop collecting."""

@@ -117,8 +117,8 @@ def test_stream_delivers_every_sample_at_2_khz(server: ConsoleServer) -> None:
         assert [c["name"] for c in reply["channels"]] == ["Bench.position", "Bench.temp_c"]
         collect(ws, 0.3)  # the new rate is under way
         frames = collect(ws, 1.0)
-    # ~30 frames a second, each with both channels on the same time stamps.
-    assert 20 <= len(frames) <= 40, len(frames)
+    # ~60 frames a second, each with both channels on the same time stamps.
+    assert 40 <= len(frames) <= 80, len(frames)
     times: list[float] = []
     for _seq, generation, blocks in frames:
         assert generation == reply["generation"]
@@ -372,7 +372,9 @@ DRAW_BENCH = """async () => {
   const frame = (t0, t1) => {
     ctx.clearRect(0, 0, 1400, 260);
     layer.begin(1336, 260);
-    for (let k = 0; k < 8; k++) drawTrace(ctx, layer, rings[k], t0, t1, 64, 1336, yOf, '#4ea1ff', cols[k]);
+    for (let k = 0; k < 8; k++) {
+      drawTrace(ctx, layer, rings[k], t0, t1, 64, 1336, yOf, '#4ea1ff', cols[k]);
+    }
     layer.end(ctx, 64, 0);
     ctx.getImageData(0, 0, 1, 1);  // wait for the canvas to finish drawing
   };

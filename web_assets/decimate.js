@@ -10,7 +10,8 @@ import { Columns } from "./columns.js";
 /** Draw ring's trace over [t0, t1) into the box (x0, w) [CSS px] of ctx, or of layer when
  * decimated; yOf maps a value to CSS px; cols is the channel's Columns cache (kept by the
  * caller across frames); dpr: device pixels per CSS px.
- * Returns the drawn sub-paths as [[from, to] board time [s], ...] (the page's hook). */
+ * Returns what was drawn (the page's hook): {segments: the sub-paths as [[from, to] board
+ * time [s], ...], columnS: the width of a min/max column [s], 0 when drawn sample to sample}. */
 export function drawTrace(ctx, layer, ring, t0, t1, x0, w, yOf, color, cols = new Columns(), dpr = 1) {
   const width = Math.max(1, Math.floor(w * dpr));
   const i0 = ring.lowerBound(t0);
@@ -20,13 +21,15 @@ export function drawTrace(ctx, layer, ring, t0, t1, x0, w, yOf, color, cols = ne
   const r1 = Math.min(ring.n, i1 + 1);
   if (r1 - r0 <= width) {
     ctx.strokeStyle = color;
-    return strokeSamples(ctx, ring, r0, r1, (t) => x0 + ((t - t0) / (t1 - t0)) * w, yOf);
+    const xOf = (t) => x0 + ((t - t0) / (t1 - t0)) * w;
+    return { segments: strokeSamples(ctx, ring, r0, r1, xOf, yOf), columnS: 0 };
   }
   const dt = (t1 - t0) / width;
   const k0 = Math.floor(t0 / dt);
   const k1 = Math.ceil(t1 / dt);
   cols.update(ring, dt, k0, k1);
-  return layer.columns(cols, k0, k1, Math.round(t0 / dt), (y) => yOf(y) * dpr, color);
+  const segments = layer.columns(cols, k0, k1, Math.round(t0 / dt), (y) => yOf(y) * dpr, color);
+  return { segments, columnS: dt };
 }
 
 /** Stroke samples [r0, r1) of ring as one path, lifting the pen at each gap. */

@@ -36,7 +36,7 @@ export class Plot {
     this.id = id;
     this.channels = [];
     this.columns = new Map(); // channel -> its column summaries, kept across frames
-    this.segments = new Map(); // channel -> sub-paths drawn last frame [[from, to] s] (hook)
+    this.drawn = new Map(); // channel -> what drawTrace drew last frame (the page's hook)
     this.layer = new TraceLayer();
     this.drag = null;
     this.yRange = [-1, 1];
@@ -90,7 +90,7 @@ export class Plot {
   remove(name) {
     this.channels = this.channels.filter((c) => c !== name);
     this.columns.delete(name);
-    this.segments.delete(name);
+    this.drawn.delete(name);
     this.renderChips();
     this.scope.channelsChanged();
   }
@@ -225,8 +225,7 @@ export class Plot {
       if (!ring || ring.n === 0) continue;
       let cols = this.columns.get(name);
       if (!cols) this.columns.set(name, (cols = new Columns()));
-      const drawn = drawTrace(ctx, this.layer, ring, t0, t1, LEFT, w, yOf, this.color(name), cols, dpr);
-      this.segments.set(name, drawn);
+      this.drawn.set(name, drawTrace(ctx, this.layer, ring, t0, t1, LEFT, w, yOf, this.color(name), cols, dpr));
     }
     this.layer.end(ctx, LEFT * dpr, 0);
     lap("traces");
