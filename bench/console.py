@@ -12,6 +12,14 @@ channels (16 per board) over a 10 s window: 320,000 points in view.
   ``performance.now()`` with the smallest delay (its half is the mapping's uncertainty,
   reported as ``clock_sync_uncertainty_ms``). Only frames that drew new samples count; the
   frame's presentation on screen (up to one display frame later) is not included.
+- ``e2e_stages_ms`` splits it (p50, p99 each): ``board_to_console`` (emulator send, UDP,
+  driver decode: the console's own ``latency_us`` channel of each frame, one of the 16 per
+  board), ``board_to_browser`` (the newest sample of each binary frame until the page
+  receives it: adds the console's batching, its send period ``server_frame_period_ms``, and
+  the websocket), ``browser_to_drawn`` (that arrival until the end of the draw showing it:
+  waiting for the animation frame, and drawing). ``page_stage_ms_per_frame`` is the page's
+  own timing of a frame (``window.jimiScope.profile``: receive, trigger, range, grid,
+  traces, cursors, readouts); its sum over the drawing stages is ``draw_ms``.
 - ``scope_fps``: drawn frames per second of that page (one browser connected).
 - ``server_cpu_percent``: CPU time of the console process over wall time, with three
   browser contexts (three sessions, three scope streams, in one Chromium) connected to it.
@@ -19,6 +27,7 @@ channels (16 per board) over a 10 s window: 320,000 points in view.
 
 from __future__ import annotations
 
+import bisect
 import json
 import subprocess
 import sys
@@ -44,16 +53,43 @@ CHANNELS_PER_BOARD: Final = 16
 #: The scope's 1000 ms/div time base: a 10 s window.
 TIMEBASE_MS: Final = "1000"
 BROWSERS: Final = 3
+#: The console's derived channel of board-to-host latency [us] per frame (console/flows.py).
+LATENCY_KEY: Final = "latency_us"
 
-#: Wraps the scope's per-frame function: after each draw, (draw end [ms], newest drawn [s]).
+#: Wraps the scope's per-frame function and its stream's frame decoder (once per page):
+#: after each draw, (draw end [ms], newest drawn [s]); after each binary frame is appended,
+#: (arrival [ms], newest sample held [s]). Each call starts new records.
 _HOOK: Final = """() => {
   const s = window.jimiScope;
-  const draw = s.frame.bind(s);
   window.jimiDrawn = [];
+  window.jimiArrived = [];
+  if (s.benchHooked) return;
+  s.benchHooked = true;
+  const draw = s.frame.bind(s);
   s.frame = () => {
     draw();
     if (s.lastView && !s.frozen) window.jimiDrawn.push([performance.now(), s.lastView.t1]);
   };
+  const stream = s.stream, binary = stream.binary.bind(stream);
+  stream.binary = (buffer) => {
+    const at = performance.now();
+    binary(buffer);
+    window.jimiArrived.push([at, s.newest()]);
+  };
+}"""
+#: The board-to-console latency [us] the console computed for the newest n samples of each
+#: latency channel the page holds.
+_LATENCIES: Final = """(n) => {
+  const s = window.jimiScope, out = [];
+  for (const name of s.shownChannels()) {
+    if (!name.endsWith('.latency_us')) continue;
+    const r = s.rings.get(name);
+    for (let i = Math.max(r.first, r.n - n); i < r.n; i++) {
+      const v = r.value(i);
+      if (v === v) out.push(v);
+    }
+  }
+  return out;
 }"""
 _POINTS_IN_VIEW: Final = """() => {
   const s = window.jimiScope, v = s.lastView;
@@ -97,16 +133,23 @@ def _wait_http(url: str, timeout_s: float = 30.0) -> None:
             time.sleep(0.2)
 
 
-def _channels(base: str, token: str) -> list[str]:
+def _channels(base: str, token: str) -> tuple[list[str], float]:
+    """The 32 channels the page shows, and the console's binary frame rate [Hz]."""
     with urllib.request.urlopen(f"{base}/api/scope/channels?token={token}", timeout=5.0) as r:
         catalog = json.load(r)
     by_board: dict[str, list[str]] = {}
     for ch in catalog["channels"]:
         by_board.setdefault(ch["board"], []).append(ch["name"])
-    names = [n for board in sorted(by_board) for n in by_board[board][:CHANNELS_PER_BOARD]]
+    # Each board's first fields, and the console's board-to-host latency of every frame (the
+    # first stage of the end-to-end latency, read back from the page's rings).
+    names = [
+        n
+        for board in sorted(by_board)
+        for n in [*by_board[board][: CHANNELS_PER_BOARD - 1], f"{board}.{LATENCY_KEY}"]
+    ]
     if len(names) != 2 * CHANNELS_PER_BOARD:
         raise DriverError(f"expected two boards of {CHANNELS_PER_BOARD}+ channels, got {by_board}")
-    return names
+    return names, float(catalog["frame_hz"])
 
 
 def _open_scope(browser: Any, base: str, token: str, channels: list[str]) -> Any:
@@ -133,30 +176,54 @@ def _browser_offset_ms(page: Any, tries: int = 15) -> tuple[float, float]:
     return best
 
 
+def _quantiles(values: list[float]) -> dict[str, float]:
+    stats = LatencyStats.of(values)
+    return {"p50": stats.p50, "p99": stats.p99}
+
+
 def _measure_page(page: Any, seconds: float) -> dict[str, Any]:
-    """Latency and frame rate of one scope page over ``seconds``."""
+    """Latency, its stages, and frame rate of one scope page over ``seconds``."""
     page.evaluate(_HOOK)
     offset0, half0 = _browser_offset_ms(page)
     time.sleep(seconds)
     drawn: list[list[float]] = page.evaluate("window.jimiDrawn")
+    arrived: list[list[float]] = page.evaluate("window.jimiArrived")
+    board_to_console_us: list[float] = page.evaluate(_LATENCIES, int(seconds * 1000))
     offset1, half1 = _browser_offset_ms(page)
     offset = (offset0 + offset1) / 2
+    # Frames that brought new samples: when each newest board time first reached the page.
+    arrivals: list[tuple[float, float]] = []
+    for at_ms, newest_s in arrived:
+        if not arrivals or newest_s > arrivals[-1][0]:
+            arrivals.append((newest_s, at_ms))
+    newest_times = [t for t, _ in arrivals]
     latencies: list[float] = []
+    waits: list[float] = []
     newest = float("-inf")
     for at_ms, t1_s in drawn:
         if t1_s > newest:  # frames that drew new samples
             newest = t1_s
             latencies.append(at_ms + offset - t1_s * 1e3)
+            k = bisect.bisect_left(newest_times, t1_s)
+            if k < len(arrivals) and arrivals[k][0] == t1_s:
+                waits.append(at_ms - arrivals[k][1])
     span_s = (drawn[-1][0] - drawn[0][0]) / 1e3 if len(drawn) > 1 else 0.0
-    stats = LatencyStats.of(latencies)
+    profile: dict[str, float] = page.evaluate("window.jimiScope.profile.ms")
     return {
-        "e2e_latency_ms": {"p50": stats.p50, "p99": stats.p99},
+        "e2e_latency_ms": _quantiles(latencies),
+        "e2e_stages_ms": {
+            "board_to_console": _quantiles([us / 1e3 for us in board_to_console_us]),
+            "board_to_browser": _quantiles([at + offset - t * 1e3 for t, at in arrivals]),
+            "browser_to_drawn": _quantiles(waits),
+        },
         "scope_fps": (len(drawn) - 1) / span_s if span_s > 0 else 0.0,
         "frames_drawn": len(drawn),
         "frames_with_new_samples": len(latencies),
+        "frames_received": len(arrived),
         "clock_sync_uncertainty_ms": max(half0, half1),
         "points_in_view": int(page.evaluate(_POINTS_IN_VIEW)),
         "draw_ms": float(page.evaluate("window.jimiScope.drawMs")),
+        "page_stage_ms_per_frame": profile,
     }
 
 
@@ -184,7 +251,7 @@ def run_console_bench(
             console, url = _start_console(endpoints, workdir)
             base, _, token = url.partition("/?token=")
             _wait_http(url)
-            channels = _channels(base, token)
+            channels, frame_hz = _channels(base, token)
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
                 try:
@@ -222,6 +289,8 @@ def run_console_bench(
         "browsers": browsers,
         "scope_fps_with_all_browsers": every["scope_fps"],
         "e2e_latency_ms_with_all_browsers": every["e2e_latency_ms"],
+        "e2e_stages_ms_with_all_browsers": every["e2e_stages_ms"],
+        "server_frame_period_ms": 1e3 / frame_hz,
         "channels": len(channels),
         "rate_hz_per_channel": 1000.0,
         "window_s": 10.0,
