@@ -240,6 +240,8 @@ class ScopeConnection:
         self._items: dict[tuple[str, str], deque[Any]] = {}
         self._dropped: dict[tuple[str, str], int] = {}
         self._unsubscribe: dict[tuple[str, str], Callable[[], None]] = {}
+        self._fields: dict[str, tuple[list[str], Callable[[Any], tuple[Any, ...]]]] = {}
+        """Per board, the telemetry fields subscribed and a reader of all of them at once."""
         self._last: dict[tuple[str, str], LastSample] = {}
         """Per stream, the last item sent (where the next batch's gaps are counted from)."""
 
@@ -263,6 +265,11 @@ class ScopeConnection:
             self._dropped[key] = 0
             self._unsubscribe[key] = self._open(key, self._collector(key, items))
         self.channels = channels
+        by_board: dict[str, list[str]] = {}
+        for c in channels:
+            if c.kind == "telemetry":
+                by_board.setdefault(c.board, []).append(c.key)
+        self._fields = {board: (names, _row_reader(names)) for board, names in by_board.items()}
         self.generation += 1
         return {
             "type": "subscribed",
@@ -315,10 +322,20 @@ class ScopeConnection:
             times[key] = np.fromiter(map(_time_of(key[0]), batch), np.float64, len(batch))
             gaps[key] = self._gaps(key, batch, times[key])
             dropped[key], self._dropped[key] = self._dropped[key], 0
+        # Telemetry fields of a board are read together, one call per frame, not per value.
+        fields: dict[str, np.ndarray] = {}
+        for board, (names, get) in self._fields.items():
+            batch = batches[("frames", board)]
+            rows = [get(frame.telemetry) for frame in batch]
+            table = np.array(rows, np.float64).reshape(len(batch), len(names))
+            fields.update({f"{board}.{n}": table[:, i] for i, n in enumerate(names)})
         blocks = []
         for index, ch in enumerate(self.channels):
             batch = batches[ch.stream]
-            values = np.fromiter((_safe(ch.read, f) for f in batch), np.float32, len(batch))
+            if ch.name in fields:
+                values = fields[ch.name].astype(np.float32)
+            else:
+                values = np.fromiter((_safe(ch.read, f) for f in batch), np.float32, len(batch))
             at, marks = gaps[ch.stream]
             t = times[ch.stream]
             if len(at):
@@ -347,6 +364,14 @@ class ScopeConnection:
             unsubscribe()
         self._unsubscribe.clear()
         self._items.clear()
+
+
+def _row_reader(names: list[str]) -> Callable[[Any], tuple[Any, ...]]:
+    """Reads fields ``names`` of a telemetry value as one tuple."""
+    get = attrgetter(*names)
+    if len(names) == 1:
+        return lambda telemetry: (get(telemetry),)
+    return get
 
 
 def _time_of(stream: str) -> Callable[[Any], float]:
