@@ -29,3 +29,10 @@ def test_tiny_run_has_the_contract_keys() -> None:
     assert result["channels"] == 32 and result["browsers"] == 1
     assert result["points_in_view"] > 0
     assert result["server_cpu_percent"] is not None and result["server_cpu_percent"] > 0
+    # The latency's stages, each measured (a latency channel of each board was drawn).
+    stages = result["e2e_stages_ms"]
+    assert set(stages) == {"board_to_console", "board_to_browser", "browser_to_drawn"}
+    assert all(0 < s["p50"] <= s["p99"] for s in stages.values()), stages
+    page = result["page_stage_ms_per_frame"]
+    assert set(page) == {"receive", "trigger", "range", "grid", "traces", "cursors", "readouts"}
+    assert page["traces"] > 0 and result["server_frame_period_ms"] > 0
