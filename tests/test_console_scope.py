@@ -348,6 +348,47 @@ RING_CHECK = """async () => {
   }
   return bad;
 }"""
+#: [mismatches, columns summarised, columns shown] of the column cache (columns.js) against
+#: brute force over every sample, while a live 1 s view scrolls over a ring that wraps many
+#: times and holds gaps (NaN): per column min, max, first, last and the gap flags.
+COLUMNS_CHECK = """async () => {
+  const { Ring } = await import('/static/ring.js');
+  const { Columns, SAMPLES, GAP_BEFORE, GAP_AFTER } = await import('/static/columns.js');
+  const r = new Ring(2000), cols = new Columns(), width = 300, dt = 1 / width;
+  let i = 0, bad = 0, shown = 0;
+  for (let frame = 0; frame < 400; frame++) {
+    const t = [], v = [];
+    for (let m = Math.floor(Math.random() * 40); m > 0; m--, i++) {
+      t.push(i * 0.001 + (frame % 7 === 3 ? 0.0004 : 0));
+      v.push(i % 97 === 5 ? NaN : Math.sin(i * 0.05) + Math.random() * 0.1);
+    }
+    r.push(t, v);
+    if (r.n === 0) continue;
+    const t1 = r.lastTime(), k0 = Math.floor((t1 - 1) / dt), k1 = Math.ceil(t1 / dt);
+    cols.update(r, dt, k0, k1);
+    shown += k1 - k0;
+    for (let k = k0; k < k1; k++) {
+      const a = r.lowerBound(k * dt), b = r.lowerBound((k + 1) * dt);
+      let lo = Infinity, hi = -Infinity, first = NaN, last = NaN, flags = 0, seen = false;
+      for (let j = a; j < b; j++) {
+        const x = r.value(j);
+        if (x !== x) { if (!seen) flags |= GAP_BEFORE; flags |= GAP_AFTER; continue; }
+        if (!seen) first = x;
+        seen = true;
+        last = x;
+        flags &= ~GAP_AFTER;
+        lo = Math.min(lo, x);
+        hi = Math.max(hi, x);
+      }
+      if (seen) flags |= SAMPLES;
+      const c = k & cols.mask;
+      if (cols.flags[c] !== flags) { bad++; continue; }
+      if (seen && (cols.min[c] !== lo || cols.max[c] !== hi || cols.first[c] !== first
+                   || cols.last[c] !== last)) bad++;
+    }
+  }
+  return [bad, cols.computed, shown];
+}"""
 #: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame: the
 #: first frame summarises every column, a scrolling one (10 new samples each) only the new.
 DRAW_BENCH = """async () => {
@@ -527,6 +568,9 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 assert [r[0] for r in rows] == sorted(t for t in position if t0 <= t < t1)
                 await page.screenshot(path=str(artifacts / "scope.png"))
                 assert await page.evaluate(RING_CHECK) == 0
+                # Each frame summarises only the columns that are new (or still filling).
+                bad, computed, shown = await page.evaluate(COLUMNS_CHECK)
+                assert bad == 0 and computed < shown / 10, (bad, computed, shown)
                 bench = await page.evaluate(DRAW_BENCH)
                 print("draw ms per frame, 8 channels x 60 s:", bench)
                 assert bench["60s"] > 0 and bench["1s"] > 0  # measured, not judged here
