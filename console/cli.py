@@ -343,6 +343,7 @@ def cmd_console(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         truth: tuple[ObserverParams, ...] = ()
         mocap = parse_endpoint(args.mocap) if args.mocap else None
+        twin_mocap = None
         if args.boards:
             if args.stand_height is not None:
                 raise UsageError(
@@ -370,7 +371,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             if args.scenario in SCENARIOS:
                 embedded = embed_mocap(emulator)
                 stack.callback(embedded.close)
-                mocap = embedded.address
+                mocap, twin_mocap = embedded.address, embedded.twin_address
             stack.enter_context(emulator)
             endpoints = tuple(
                 BoardEndpoint(host, port, stop[2])
@@ -389,6 +390,7 @@ def cmd_console(args: argparse.Namespace) -> int:
             state_dir=Path(args.state_dir),
             twin_mount={"boom": "boom", "stand": "stand"}.get(args.scenario, "free"),
             mocap=mocap,
+            twin_mocap=twin_mocap,
         )
         server = ConsoleServer(settings, host=args.host, port=args.port)
         print(f"JIMI console ({description}); open:", flush=True)

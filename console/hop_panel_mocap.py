@@ -3,7 +3,8 @@
 With the embedded emulator (``jimi console`` without ``--boards``) the console provides the
 motion capture itself: ``embed_mocap`` pumps a ``sim.mocap.MocapSender`` from the emulator's
 real-time loop after every physics step (as ``jimi hop`` over UDP does in its child), aimed at
-a loopback port the console then listens on. It also plays the lab's cradle: while no board
+a loopback port the console then listens on, and a copy of it at a second port for the 3D
+twin's body pose (console/twin_body.py). It also plays the lab's cradle: while no board
 is armed the robot rests in its home pose (an unpowered leg folds, and a hop starts from
 standing), so that a MOVE finds it standing, as ``jimi hop`` finds it before its loop starts.
 
@@ -32,15 +33,19 @@ _CRADLE_EVERY: Final = 1
 
 @dataclass(frozen=True, slots=True)
 class EmbeddedMocap:
-    """The embedded emulator's motion capture: where it sends, and its sender."""
+    """The embedded emulator's motion capture: where it sends, and its senders."""
 
     address: tuple[str, int]
-    """The loopback address the console listens on."""
+    """The loopback address the console listens on (the hop panel, while it hops)."""
     sender: MocapSender
+    twin_address: tuple[str, int]
+    """A second loopback address, for the 3D twin (the same frames, sent again)."""
+    twin_sender: MocapSender
 
     def close(self) -> None:
-        """Close the sender's socket (after the emulator stopped)."""
+        """Close the senders' sockets (after the emulator stopped)."""
         self.sender.close()
+        self.twin_sender.close()
 
 
 def _free_loopback_port() -> int:
@@ -62,6 +67,9 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
         )
     address = ("127.0.0.1", _free_loopback_port())
     sender = MocapSender(plant.body_pose, address, MocapSettings(seed=seed))
+    # Same seed: the twin's copy captures and delivers the same frames at the same times.
+    twin_address = ("127.0.0.1", _free_loopback_port())
+    twin_sender = MocapSender(plant.body_pose, twin_address, MocapSettings(seed=seed))
     emulator = server.emulator
     step = emulator.step
     firmwares = emulator.firmwares
@@ -74,10 +82,12 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
         steps += 1
         if steps % _CRADLE_EVERY == 0 and not any(fw.armed for fw in firmwares):
             plant.home()
-        sender.pump(time.monotonic_ns())
+        now = time.monotonic_ns()
+        sender.pump(now)
+        twin_sender.pump(now)
 
     emulator.step = step_and_capture  # type: ignore[method-assign]
-    return EmbeddedMocap(address, sender)
+    return EmbeddedMocap(address, sender, twin_address, twin_sender)
 
 
 def open_mocap_socket(address: tuple[str, int]) -> socket.socket:

@@ -65,6 +65,8 @@ class ConsoleSettings:
     """How JIMI is mounted (free, boom, stand), for the 3D twin (console/twin.py)."""
     mocap: tuple[str, int] | None = None
     """Where motion-capture datagrams arrive for the hop panel (None: no motion capture)."""
+    twin_mocap: tuple[str, int] | None = None
+    """Where motion-capture datagrams arrive for the 3D twin's body pose (None: guessed)."""
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.telemetry_hz <= 100.0:

@@ -1,7 +1,8 @@
 """The 3D twin of JIMI: a viser server drawing the robot from the boards' latest telemetry.
 
 ``Twin`` runs viser on 127.0.0.1 (its own thread and port) and one update thread that, about
-60 times a second, reads the newest Knee and Hip frames, computes a ``TwinState``
+60 times a second, reads the newest Knee and Hip frames (and the newest motion-capture body
+pose, console/twin_body.py, when it has one), computes a ``TwinState``
 (console/twin_pose.py) and moves the scene: the measured robot, the commanded pose as a
 translucent ghost, the ground reaction force as an arrow at the foot, the centre of mass as a
 ball and the foot's trail over the last seconds. Every solid is a part of the shared robot
@@ -32,6 +33,7 @@ from backend.robot import Mount
 from backend.robot.description import JimiDescription, Link
 from backend.robot.solids import Axis, Shape
 from console.errors import ConsoleError
+from console.twin_body import MeasuredBody
 from console.twin_pose import BodyPose, LegAngles, TwinModel, TwinState, about_y_wxyz
 from drivers.client import TelemetryFrame
 
@@ -39,6 +41,8 @@ _log = logging.getLogger(__name__)
 
 #: Newest (Knee, Hip) frames, or None where a board has sent nothing yet.
 FrameSource = Callable[[], tuple[TelemetryFrame | None, TelemetryFrame | None]]
+#: Newest measured body pose (console/twin_body.py), or None while there is none.
+BodySource = Callable[[], MeasuredBody | None]
 #: Length of the GRF arrow per newton (body weight, 81 N, draws 16 cm).
 ARROW_M_PER_N: Final = 0.002
 GHOST_RGB: Final = (90, 160, 255)
@@ -88,10 +92,16 @@ class _Robot:
 class Twin:
     """The viser server and its update thread (``start`` / ``stop``, or a context manager)."""
 
-    def __init__(self, source: FrameSource, options: TwinOptions | None = None) -> None:
+    def __init__(
+        self,
+        source: FrameSource,
+        options: TwinOptions | None = None,
+        body: BodySource | None = None,
+    ) -> None:
         self.options = options or TwinOptions()
         self.model = TwinModel(self.options.mount)
         self._source = source
+        self._body = body
         self._server: viser.ViserServer | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -187,13 +197,15 @@ class Twin:
     def _run(self) -> None:
         period = 1.0 / self.options.rate_hz
         next_at = time.monotonic()
-        seen: tuple[int, int] | None = None
+        seen: tuple[int, int, int] | None = None
         while not self._stop.is_set():
             knee, hip = self._source()
-            if knee is not None and hip is not None and (knee.seq, hip.seq) != seen:
-                seen = (knee.seq, hip.seq)
+            body = self._body() if self._body is not None else None
+            at = body.capture_time_us if body is not None else -1
+            if knee is not None and hip is not None and (knee.seq, hip.seq, at) != seen:
+                seen = (knee.seq, hip.seq, at)
                 try:
-                    self.show(self.model.state(knee, hip))
+                    self.show(self.model.state(knee, hip, body.pose if body else None))
                 except Exception:  # one bad frame must not end the twin
                     self.errors += 1
                     _log.exception("twin update failed")

@@ -40,6 +40,7 @@ from console.auth import (
 from console.errors import ConsoleError
 from console.runtime import ConsoleRuntime
 from console.twin import Twin, TwinOptions
+from console.twin_body import MocapBody
 from console.twin_pose import HIP_BOARD, KNEE_BOARD, TwinState
 
 _log = logging.getLogger(__name__)
@@ -62,6 +63,8 @@ class TwinService:
     def __init__(self, runtime: ConsoleRuntime) -> None:
         self.runtime = runtime
         self.twin: Twin | None = None
+        self.body: MocapBody | None = None
+        """The twin's motion capture (``ConsoleSettings.twin_mocap``), when it has one."""
 
     def start(self) -> None:
         """Start the twin if the hub has a Knee and a Hip board."""
@@ -75,20 +78,30 @@ class TwinService:
             allowed = ", ".join(m.value for m in Mount)
             raise ConsoleError("BAD_SETTING", f"twin_mount {text!r}: allowed {allowed}") from None
         knee, hip = hub.client(KNEE_BOARD), hub.client(HIP_BOARD)
-        self.twin = Twin(lambda: (knee.latest, hip.latest), TwinOptions(mount=mount))
+        address = self.runtime.settings.twin_mocap
+        if address is not None and mount is not Mount.STAND:
+            self.body = MocapBody(address)
+            self.body.start()
+        body = self.body.latest if self.body is not None else None
+        self.twin = Twin(lambda: (knee.latest, hip.latest), TwinOptions(mount=mount), body)
         self.twin.start()
 
     def stop(self) -> None:
-        """Stop the twin (if it runs)."""
+        """Stop the twin (if it runs) and its motion capture."""
         if self.twin is not None:
             self.twin.stop()
             self.twin = None
+        if self.body is not None:
+            self.body.stop()
+            self.body = None
 
 
-def twin_json(twin: Twin) -> dict[str, Any]:
-    """What the scene shows, read from viser's handles, and the twin's counters."""
+def twin_json(twin: Twin, body: MocapBody | None = None) -> dict[str, Any]:
+    """What the scene shows, read from viser's handles, and the twin's counters (with its
+    motion capture's, ``body``, when it has one)."""
     state, links = twin.snapshot()
     return {
+        "mocap": None if body is None else {"address": list(body.address), **body.counters()},
         "mount": twin.options.mount.value,
         "viser_port": twin.port,
         "updates": twin.updates,
@@ -107,6 +120,12 @@ def state_json(state: TwinState) -> dict[str, Any]:
         "world_p_foot_m": state.world_p_foot.tolist(),
         "world_p_com_m": state.world_p_com.tolist(),
         "world_f_grf_n": state.world_f_grf.tolist(),
+        "body": {
+            "x_m": state.body.x_m,
+            "z_m": state.body.z_m,
+            "pitch_rad": state.body.pitch_rad,
+            "source": state.body_source,
+        },
     }
 
 
@@ -120,7 +139,7 @@ def twin_router(service: TwinService) -> APIRouter:
         """The twin's scene state (404 when this console has none)."""
         if service.twin is None:
             return _no_twin()
-        return JSONResponse(twin_json(service.twin))
+        return JSONResponse(twin_json(service.twin, service.body))
 
     @router.get("/twin")
     async def twin_slash() -> RedirectResponse:

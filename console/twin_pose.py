@@ -7,8 +7,9 @@ target, and the spring deflection. From those and the shared robot model (pinocc
 - commanded pose: where each link goes when its rotor reaches ``target_pos`` at the present
   spring deflection, q_l + (target_pos - position) / N;
 - body pose: the boards cannot see it. On the stand it is the clamp (known from the setup);
-  on the boom and free the hip is placed above the foot so that the foot rests on the floor,
-  upright (pitch 0: no board streams the IMU yet; a body-pose stream replaces this guess);
+  on the boom and free it is what motion capture measured (console/twin_body.py) when the
+  console has it, else the hip is placed above the foot so that the foot rests on the floor,
+  upright (pitch 0: a guess);
 - ground reaction force: the spring torques through the foot Jacobian at rest
   (``backend.robot.foot_force``);
 - centre of mass and foot position: forward kinematics of the above.
@@ -76,6 +77,8 @@ class TwinState:
     """Whole robot's centre of mass, world [m]."""
     world_f_grf: FloatArray
     """Estimated force of the ground on the foot, world [N]."""
+    body_source: str
+    """Where ``body`` comes from: ``clamp`` (the stand), ``mocap`` or ``guess``."""
 
 
 def about_y_wxyz(angle_rad: float) -> tuple[float, float, float, float]:
@@ -110,8 +113,11 @@ class TwinModel:
         foot = self.dynamics.world_p_foot(self._data, self.q(BodyPose(0.0, 0.0, 0.0), legs))
         return BodyPose(0.0, self.description.foot_radius_m - float(foot[2]), 0.0)
 
-    def state(self, knee: TelemetryFrame, hip: TelemetryFrame) -> TwinState:
-        """The twin for the latest Knee and Hip frames."""
+    def state(
+        self, knee: TelemetryFrame, hip: TelemetryFrame, body: BodyPose | None = None
+    ) -> TwinState:
+        """The twin for the latest Knee and Hip frames; ``body``: the body pose motion
+        capture measured (None: guessed; on the stand the clamp holds it either way)."""
         if knee.board != KNEE_BOARD or hip.board != HIP_BOARD:
             raise ConsoleError(
                 "BAD_TWIN_INPUT",
@@ -125,7 +131,11 @@ class TwinModel:
             th.q_l_rad + (th.target_pos - th.position) / (n * COUNTS_PER_RAD),
             tk.q_l_rad + (tk.target_pos - tk.position) / (n * COUNTS_PER_RAD),
         )
-        body = self.body_pose(measured)
+        source = "clamp" if self._clamp_z_m is not None else "guess"
+        if body is not None and self._clamp_z_m is None:
+            source = "mocap"
+        else:
+            body = self.body_pose(measured)
         q = self.q(body, measured)
         data = self._data
         dyn = self.dynamics
@@ -141,10 +151,12 @@ class TwinModel:
             measured=measured,
             commanded=commanded,
             body=body,
-            commanded_body=self.body_pose(commanded),
+            # A measured body carries the ghost's legs too: the commands move only the legs.
+            commanded_body=body if source == "mocap" else self.body_pose(commanded),
             world_p_foot=dyn.world_p_foot(data, q),
             world_p_com=dyn.world_p_com(data, q),
             world_f_grf=static_foot_force(dyn, data, q, tau),
+            body_source=source,
         )
 
     def link_placements(self, body: BodyPose, legs: LegAngles) -> dict[str, FloatArray]:
