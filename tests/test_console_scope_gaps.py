@@ -116,6 +116,14 @@ PIXELS_BETWEEN = """([a, b]) => {
 }"""
 
 
+#: Board times of every sample a ring holds but its gap markers (RING: the ring).
+HELD_TIMES = """(() => {
+  const r = RING, out = [];
+  for (let i = r.first; i < r.n; i++) if (r.value(i) === r.value(i)) out.push(r.time(i));
+  return out;
+})()"""
+
+
 def _largest_step(times: list[float]) -> tuple[float, float]:
     ordered = sorted(times)
     k = max(range(1, len(ordered)), key=lambda i: ordered[i] - ordered[i - 1])
@@ -168,7 +176,10 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             segments, col_s, t0, t1 = await page.evaluate(SEGMENTS, "Bench.position")
             assert t0 < gap[0] < gap[1] < t1 and col_s > 0  # in view, in min/max columns
             _check_broken(segments, col_s, gap)
-            lit, width = await page.evaluate(PIXELS_BETWEEN, [gap[0] + col_s, gap[1] - col_s])
+            # (A column sits within half a pixel of its time: a margin of three.)
+            lit, width = await page.evaluate(
+                PIXELS_BETWEEN, [gap[0] + 3 * col_s, gap[1] - 3 * col_s]
+            )
             assert width > 20 and lit == 0, (lit, width)
 
             # Zoomed onto it, few samples per pixel: drawn sample to sample, still broken.
@@ -179,5 +190,30 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             _check_broken(segments, 1e-9, gap)
             lit, width = await page.evaluate(PIXELS_BETWEEN, [gap[0] + 0.01, gap[1] - 0.01])
             assert width > 100 and lit == 0, (lit, width)
+
+            # The page's own link drops: what it missed meanwhile is a gap too.
+            await page.click("#pause")  # live again
+            await expect(page.locator("#view-state")).to_have_text("live")
+            await page.evaluate(
+                "() => { window.oldWs = window.jimiScope.stream.ws; oldWs.close(); }"
+            )
+            await wait_scope(page, "s.stream.ws !== window.oldWs && s.stream.ws.readyState === 1")
+            n = await scope_value(page, f"{ring}.n")
+            await wait_scope(page, f"{ring}.n > {n + 300}")
+            await page.click("#pause")
+            await page.evaluate(TWO_FRAMES)
+            held = set(await scope_value(page, HELD_TIMES.replace("RING", ring)))
+            first, last = min(held), max(held)
+            got = [t for t, v in recorder.values[0].items() if not math.isnan(v)]
+            missed = [t for t in got if first < t < last and t not in held]
+            assert missed, "the page missed nothing while its link was down"
+            drop = (
+                max(t for t in held if t < min(missed)),
+                min(t for t in held if t > max(missed)),
+            )
+            assert drop[1] - drop[0] > 0.2, drop  # the page's reconnection wait
+            segments, col_s, t0, t1 = await page.evaluate(SEGMENTS, "Bench.position")
+            assert t0 < drop[0] and drop[1] < t1 and col_s > 0
+            _check_broken(segments, col_s, drop)
             assert not errors, errors
             await browser.close()
