@@ -349,23 +349,30 @@ RING_CHECK = """async () => {
   return bad;
 }"""
 #: [mismatches, columns summarised, columns shown] of the column cache (columns.js) against
-#: brute force over every sample, while a live 1 s view scrolls over a ring that wraps many
-#: times and holds gaps (NaN): per column min, max, first, last and the gap flags.
+#: brute force over every sample, while a live 1 s view drawn as the page draws it
+#: (drawTrace) scrolls over a ring, on a board clock hours in, that wraps many times and
+#: holds gaps (NaN): per column min, max, first, last and the gap flags.
 COLUMNS_CHECK = """async () => {
   const { Ring } = await import('/static/ring.js');
   const { Columns, SAMPLES, GAP_BEFORE, GAP_AFTER } = await import('/static/columns.js');
-  const r = new Ring(2000), cols = new Columns(), width = 300, dt = 1 / width;
+  const { drawTrace } = await import('/static/decimate.js');
+  const { TraceLayer } = await import('/static/trace_layer.js');
+  const r = new Ring(2000), cols = new Columns(), width = 300, layer = new TraceLayer();
+  const ctx = document.createElement('canvas').getContext('2d');
   let i = 0, bad = 0, shown = 0;
   for (let frame = 0; frame < 400; frame++) {
     const t = [], v = [];
     for (let m = Math.floor(Math.random() * 40); m > 0; m--, i++) {
-      t.push(i * 0.001 + (frame % 7 === 3 ? 0.0004 : 0));
+      t.push(22595.1676 + i * 0.001 + (frame % 7 === 3 ? 0.0004 : 0));
       v.push(i % 97 === 5 ? NaN : Math.sin(i * 0.05) + Math.random() * 0.1);
     }
     r.push(t, v);
     if (r.n === 0) continue;
-    const t1 = r.lastTime(), k0 = Math.floor((t1 - 1) / dt), k1 = Math.ceil(t1 / dt);
-    cols.update(r, dt, k0, k1);
+    const t1 = r.lastTime();
+    layer.begin(width, 100);
+    drawTrace(ctx, layer, r, t1 - 1, t1, 0, width, (y) => 50 - 20 * y, '#4ea1ff', cols);
+    if (!(cols.dt > 0)) continue;  // few samples yet: drawn sample to sample
+    const dt = cols.dt, k0 = Math.floor((t1 - 1) / dt), k1 = Math.ceil(t1 / dt);
     shown += k1 - k0;
     for (let k = k0; k < k1; k++) {
       const a = r.lowerBound(k * dt), b = r.lowerBound((k + 1) * dt);

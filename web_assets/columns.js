@@ -43,6 +43,12 @@ export class Columns {
     this.computed = 0;
   }
 
+  /** dt [s], or the width cached when dt differs from it by rounding only: a live view's
+   * span, t1 - t0, changes in its last bits as t1 moves, and must not reset the cache. */
+  snap(dt) {
+    return Math.abs(dt - this.dt) <= 1e-9 * dt ? this.dt : dt;
+  }
+
   /** Make columns [k0, k1) of ring, dt [s] wide, current (arrays indexed by k & mask). */
   update(ring, dt, k0, k1) {
     if (ring !== this.ring || dt !== this.dt || ring.cleared !== this.cleared || k1 - k0 + 2 > this.size) {

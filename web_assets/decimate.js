@@ -24,7 +24,7 @@ export function drawTrace(ctx, layer, ring, t0, t1, x0, w, yOf, color, cols = ne
     const xOf = (t) => x0 + ((t - t0) / (t1 - t0)) * w;
     return { segments: strokeSamples(ctx, ring, r0, r1, xOf, yOf), columnS: 0 };
   }
-  const dt = (t1 - t0) / width;
+  const dt = cols.snap((t1 - t0) / width);
   const k0 = Math.floor(t0 / dt);
   const k1 = Math.ceil(t1 / dt);
   cols.update(ring, dt, k0, k1);
