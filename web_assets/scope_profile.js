@@ -1,7 +1,8 @@
 // Where the scope's time goes, per animation frame and stage (receive: decoding and
 // appending the binary frames that arrived since the last frame; trigger; range: the y
 // scales; grid; traces: decimation and strokes; cursors: overlays; readouts: the tables),
-// in ms smoothed over frames. The status line shows the total; the benchmark reads them all.
+// in ms smoothed over frames. The status line shows the whole frame (Scope.drawMs); the
+// benchmark reads every stage.
 
 export const STAGES = ["receive", "trigger", "range", "grid", "traces", "cursors", "readouts"];
 
@@ -25,10 +26,5 @@ export class Profile {
       this.pending[s] = 0;
     }
     this.frames += 1;
-  }
-
-  /** Smoothed ms of a whole frame's drawing (every stage but receive). */
-  get drawMs() {
-    return STAGES.reduce((sum, s) => (s === "receive" ? sum : sum + this.ms[s]), 0);
   }
 }
