@@ -343,7 +343,7 @@ def cmd_console(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         truth: tuple[ObserverParams, ...] = ()
         mocap = parse_endpoint(args.mocap) if args.mocap else None
-        twin_mocap = None
+        twin_mocap = parse_endpoint(args.twin_mocap) if args.twin_mocap else None
         if args.boards:
             if args.stand_height is not None:
                 raise UsageError(
@@ -356,8 +356,10 @@ def cmd_console(args: argparse.Namespace) -> int:
             from console.hop_run import SCENARIOS, hop_params
             from sim.server import EmulatorServer
 
-            if mocap is not None:
-                raise UsageError("--mocap names real motion capture; the emulator brings its own")
+            if mocap is not None or twin_mocap is not None:
+                raise UsageError(
+                    "--mocap and --twin-mocap name real motion capture; the emulator brings its own"
+                )
             # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
             emulator = EmulatorServer(
                 scenario=args.scenario,
@@ -514,6 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     console.add_argument(
         "--mocap", metavar="HOST:PORT", help="with --boards: where motion capture arrives (hop)"
+    )
+    console.add_argument(
+        "--twin-mocap", metavar="HOST:PORT", help="with --boards: motion capture for the 3D twin"
     )
     console.set_defaults(run=cmd_console)
 

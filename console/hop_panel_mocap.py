@@ -29,6 +29,8 @@ from sim.server import EmulatorServer
 #: (72 us each). Every step: a MOVE must find the rotors exactly where the telemetry said,
 #: or the stiff hop loop (P = 1e6) trips the knee's overcurrent fault at once.
 _CRADLE_EVERY: Final = 1
+#: How often the twin's copy of the motion capture is pumped [ns].
+_TWIN_PUMP_NS: Final = 1_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +72,7 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
     # Same seed: the twin's copy captures and delivers the same frames at the same times.
     twin_address = ("127.0.0.1", _free_loopback_port())
     twin_sender = MocapSender(plant.body_pose, twin_address, MocapSettings(seed=seed))
+    twin_next_ns = 0
     emulator = server.emulator
     step = emulator.step
     firmwares = emulator.firmwares
@@ -77,14 +80,17 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
 
     def step_and_capture() -> None:
         # Runs in the emulator's loop thread: the pose is read between steps, never torn.
-        nonlocal steps
+        nonlocal steps, twin_next_ns
         step()
         steps += 1
         if steps % _CRADLE_EVERY == 0 and not any(fw.armed for fw in firmwares):
             plant.home()
         now = time.monotonic_ns()
         sender.pump(now)
-        twin_sender.pump(now)
+        if now >= twin_next_ns:
+            # The twin draws at 60 Hz: its copy is pumped once a millisecond, not every step.
+            twin_sender.pump(now)
+            twin_next_ns = now + _TWIN_PUMP_NS
 
     emulator.step = step_and_capture  # type: ignore[method-assign]
     return EmbeddedMocap(address, sender, twin_address, twin_sender)
