@@ -117,8 +117,8 @@ def test_stream_delivers_every_sample_at_2_khz(server: ConsoleServer) -> None:
         assert [c["name"] for c in reply["channels"]] == ["Bench.position", "Bench.temp_c"]
         collect(ws, 0.3)  # the new rate is under way
         frames = collect(ws, 1.0)
-    # ~30 frames a second, each with both channels on the same time stamps.
-    assert 20 <= len(frames) <= 40, len(frames)
+    # ~60 frames a second, each with both channels on the same time stamps.
+    assert 40 <= len(frames) <= 80, len(frames)
     times: list[float] = []
     for _seq, generation, blocks in frames:
         assert generation == reply["generation"]
@@ -348,31 +348,97 @@ RING_CHECK = """async () => {
   }
   return bad;
 }"""
-#: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame.
+#: [mismatches, columns summarised, columns shown] of the column cache (columns.js) against
+#: brute force over every sample, while a live 1 s view drawn as the page draws it
+#: (drawTrace) scrolls over a ring, on a board clock hours in, that wraps many times and
+#: holds gaps (NaN): per column min, max, first, last and the gap flags.
+COLUMNS_CHECK = """async () => {
+  const { Ring } = await import('/static/ring.js');
+  const { Columns, SAMPLES, GAP_BEFORE, GAP_AFTER } = await import('/static/columns.js');
+  const { drawTrace } = await import('/static/decimate.js');
+  const { TraceLayer } = await import('/static/trace_layer.js');
+  const r = new Ring(2000), cols = new Columns(), width = 300, layer = new TraceLayer();
+  const ctx = document.createElement('canvas').getContext('2d');
+  let i = 0, bad = 0, shown = 0;
+  for (let frame = 0; frame < 400; frame++) {
+    const t = [], v = [];
+    for (let m = Math.floor(Math.random() * 40); m > 0; m--, i++) {
+      t.push(22595.1676 + i * 0.001 + (frame % 7 === 3 ? 0.0004 : 0));
+      v.push(i % 97 === 5 ? NaN : Math.sin(i * 0.05) + Math.random() * 0.1);
+    }
+    r.push(t, v);
+    if (r.n === 0) continue;
+    const t1 = r.lastTime();
+    layer.begin(width, 100);
+    drawTrace(ctx, layer, r, t1 - 1, t1, 0, width, (y) => 50 - 20 * y, '#4ea1ff', cols);
+    if (!(cols.dt > 0)) continue;  // few samples yet: drawn sample to sample
+    const dt = cols.dt, k0 = Math.floor((t1 - 1) / dt), k1 = Math.ceil(t1 / dt);
+    shown += k1 - k0;
+    for (let k = k0; k < k1; k++) {
+      const a = r.lowerBound(k * dt), b = r.lowerBound((k + 1) * dt);
+      let lo = Infinity, hi = -Infinity, first = NaN, last = NaN, flags = 0, seen = false;
+      for (let j = a; j < b; j++) {
+        const x = r.value(j);
+        if (x !== x) { if (!seen) flags |= GAP_BEFORE; flags |= GAP_AFTER; continue; }
+        if (!seen) first = x;
+        seen = true;
+        last = x;
+        flags &= ~GAP_AFTER;
+        lo = Math.min(lo, x);
+        hi = Math.max(hi, x);
+      }
+      if (seen) flags |= SAMPLES;
+      const c = k & cols.mask;
+      if (cols.flags[c] !== flags) { bad++; continue; }
+      if (seen && (cols.min[c] !== lo || cols.max[c] !== hi || cols.first[c] !== first
+                   || cols.last[c] !== last)) bad++;
+    }
+  }
+  return [bad, cols.computed, shown];
+}"""
+#: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame: the
+#: first frame summarises every column, a scrolling one (10 new samples each) only the new.
 DRAW_BENCH = """async () => {
   const { Ring } = await import('/static/ring.js');
+  const { Columns } = await import('/static/columns.js');
   const { drawTrace } = await import('/static/decimate.js');
-  const rings = [];
+  const { TraceLayer } = await import('/static/trace_layer.js');
+  const rings = [], cols = [];
   for (let k = 0; k < 8; k++) {
-    const r = new Ring(120000), t = new Float64Array(120000), v = new Float32Array(120000);
+    const r = new Ring(130000), t = new Float64Array(120000), v = new Float32Array(120000);
     for (let i = 0; i < t.length; i++) {
       t[i] = i / 2000;
       v[i] = Math.sin(i / (50 + k)) + 0.1 * Math.random();
     }
     r.push(t, v);
     rings.push(r);
+    cols.push(new Columns());
   }
   const c = document.createElement('canvas'); c.width = 1400; c.height = 260;
-  const ctx = c.getContext('2d'), scratch = new Float32Array(4 * 4096);
+  const ctx = c.getContext('2d'), layer = new TraceLayer();
   const yOf = (y) => 130 - y * 100, out = {};
-  for (const [label, span] of [['60s', 60], ['1s', 1]]) {
-    const t0 = performance.now(), reps = 5;
-    for (let j = 0; j < reps; j++) {
-      ctx.clearRect(0, 0, 1400, 260);
-      for (const r of rings) drawTrace(ctx, r, 60 - span, 60, 64, 1336, yOf, scratch);
+  const frame = (t0, t1) => {
+    ctx.clearRect(0, 0, 1400, 260);
+    layer.begin(1336, 260);
+    for (let k = 0; k < 8; k++) {
+      drawTrace(ctx, layer, rings[k], t0, t1, 64, 1336, yOf, '#4ea1ff', cols[k]);
     }
+    layer.end(ctx, 64, 0);
     ctx.getImageData(0, 0, 1, 1);  // wait for the canvas to finish drawing
-    out[label] = (performance.now() - t0) / reps;
+  };
+  for (const [label, span] of [['60s', 60], ['1s', 1]]) {
+    let t0 = performance.now();
+    frame(60 - span, 60);
+    out[label] = performance.now() - t0;
+    t0 = performance.now();
+    const reps = 20;
+    for (let j = 1; j <= reps; j++) {
+      const t = [], v = [];
+      for (let i = 0; i < 10; i++) { t.push(60 + (10 * j + i) / 2000); v.push(Math.sin(i)); }
+      for (const r of rings) r.push(t, v);
+      frame(60 + j / 200 - span, 60 + j / 200);
+    }
+    out[label + ' scrolling'] = (performance.now() - t0) / reps;
   }
   return out;
 }"""
@@ -509,6 +575,9 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 assert [r[0] for r in rows] == sorted(t for t in position if t0 <= t < t1)
                 await page.screenshot(path=str(artifacts / "scope.png"))
                 assert await page.evaluate(RING_CHECK) == 0
+                # Each frame summarises only the columns that are new (or still filling).
+                bad, computed, shown = await page.evaluate(COLUMNS_CHECK)
+                assert bad == 0 and computed < shown / 10, (bad, computed, shown)
                 bench = await page.evaluate(DRAW_BENCH)
                 print("draw ms per frame, 8 channels x 60 s:", bench)
                 assert bench["60s"] > 0 and bench["1s"] > 0  # measured, not judged here
