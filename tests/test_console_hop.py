@@ -146,7 +146,9 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
     again = operator.request("hop_start", seconds=30, timeout=20)
     assert again["ok"], again  # Start clears the latched STOP bit (and only that one)
     assert operator.request("stop", board=None, timeout=5)["ok"]
-    operator.wait(lambda m: m["type"] == "hop_report", timeout=10)  # the second run ended too
+    # The viewer's stream, not the operator's: the report may come before the STOP's reply,
+    # and a request skips what arrives before its reply.
+    viewer.wait(lambda m: m["type"] == "hop_report", timeout=10)  # the second run ended too
 
 
 def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
