@@ -25,6 +25,7 @@ from backend.balance.gait import HopCommand
 from backend.balance.metrics import HopRecorder
 from backend.balance.state import MocapSample, Phase
 from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
+from backend.robot.scenario import Mount
 from console.fields import fault_names
 from console.flows import _electrical_power_w
 from console.hop_run import joint_sample
@@ -127,6 +128,7 @@ class PanelHop:
         """Per-hop energies not yet sent to the page."""
         self.hops = 0
         self.recorder = HopRecorder(rate_hz=250.0, mass_kg=ctrl.dyn.total_mass_kg)
+        self._free = ctrl.dyn.scenario.mount is Mount.FREE
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -275,6 +277,9 @@ class PanelHop:
                 p_elec=p_elec,
                 p_rotor=p_rotor,
                 e_spring=e_spring,
+                com_x=est.com_xz[0],
+                foot_x=est.foot_xz[0],
+                pitch=float(est.q[2]) if self._free else 0.0,
             )
 
     # -- for the page --------------------------------------------------------------------------

@@ -104,6 +104,7 @@ class PlantTruth:
         self.plant = plant
         self.recorder = recorder
         self._body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+        self._foot = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_SITE, "foot"))
         p = plant.params.hyposea
         self._k, self._r, self._p = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
         self._kt = p.k_t_nm_per_a
@@ -119,11 +120,12 @@ class PlantTruth:
             p_elec += loop.pwm * 1e-4 * s.v_bus_v * s.current_a
         pose = plant.body_pose()
         k, r, p = self._k, self._r, self._p
+        com = plant.data.subtree_com[self._body]
         self.recorder.add(
             t=plant.time_s,
             grf_z=plant.foot_normal_force(),
             body_x=pose.x_m,
-            com_z=float(plant.data.subtree_com[self._body][2]),
+            com_z=float(com[2]),
             tau_hip=spring_torque(hip_e, k, r, p),
             tau_knee=spring_torque(knee_e, k, r, p),
             w_hip=s_hip.w_l_rad_s,
@@ -134,6 +136,9 @@ class PlantTruth:
             p_rotor=self._kt
             * (s_knee.current_a * s_knee.w_r_rad_s + s_hip.current_a * s_hip.w_r_rad_s),
             e_spring=spring_energy(knee_e, k, r, p) + spring_energy(hip_e, k, r, p),
+            com_x=float(com[0]),
+            foot_x=float(plant.data.site_xpos[self._foot][0]),
+            pitch=pose.pitch_rad,
         )
         return pose.z_m
 

@@ -72,6 +72,13 @@ def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
     assert abs(report["peak_grf_bw"] / report["formula_peak_grf_bw"] - 1.0) < 0.15
     assert report["max_drift_m"] < 0.5
     assert last.count(Phase.STANCE) >= 18  # about 2 hops/s from the boards' data too
+    # The per-hop log: every hop of the window but the last, the foot placed under the centre
+    # of mass (in place) and the body upright at each touchdown.
+    hops = report["per_hop"]
+    assert len(hops) >= report["hops"] - 2 >= 14
+    assert all(abs(h["foot_ahead_touchdown_m"]) < 0.05 for h in hops)
+    assert all(abs(h["pitch_touchdown_rad"]) < 0.2 for h in hops)
+    assert all(h["peak_speed_rad_s"]["knee"] > 0.0 for h in hops)
     errors.sort()
     assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from backend.balance.errors import BalanceError
+from backend.balance.hop_log import per_hop_log
 from backend.balance.rules import GRAVITY, peak_grf_n
 
 #: HypoSEA-v2 limits (seed 000): tested joint torque, joint speed, spring stroke.
@@ -82,6 +83,9 @@ class HopRecorder:
         "p_elec",
         "p_rotor",
         "e_spring",
+        "com_x",
+        "foot_x",
+        "pitch",
     )
 
     def __post_init__(self) -> None:
@@ -153,6 +157,9 @@ class HopRecorder:
             for j in ("hip", "knee")
         }
         drift = float(np.abs(self.array("body_x") - self.array("body_x")[0]).max())
+        log_columns = {
+            name: self.array(name)[keep] for name in ("com_x", "foot_x", "pitch", "w_hip", "w_knee")
+        }
         return {
             "fell": fell,
             "hop_hz": hop_hz,
@@ -180,4 +187,5 @@ class HopRecorder:
             "hops": hops,
             "window_s": duration,
             "max_drift_m": drift,
+            "per_hop": per_hop_log(tw, onsets, offsets, log_columns),
         }
