@@ -5,9 +5,11 @@ counting; motion capture gives the body's pose about every 5 ms, each frame late
 to tens of milliseconds. The estimator runs at the boards' rate:
 
 - joints: angles as measured, velocities from timestamped differences through a low-pass;
-- base (hip axis x, z and pitch): predicted every tick; in stance from the pinned foot
-  (J_foot v = 0 gives the base velocity from the joint velocities), in flight from the
-  ballistic centre of mass (its velocity changes by g dt only);
+- base (hip axis x, z and pitch): predicted every tick; in stance from the foot rolling on
+  the ground (the foot is a ball: its centre moves at r w_shank along the ground, which
+  ``J_foot v`` must equal; taking it as pinned read the base 0.15 m/s slow at 0.3 m/s, as
+  the shank turns at 6-10 rad/s after touchdown), in flight from the ballistic centre of
+  mass (its velocity changes by g dt only);
 - each motion-capture frame is compared with the estimate *at its capture time* (kept in a
   short history) and the error is added to the present estimate and to the history after
   that time, with fixed alpha-beta gains. Late and out-of-order frames are thus fused by
@@ -105,6 +107,7 @@ class StateEstimator:
         self._free = dyn.scenario.mount is Mount.FREE
         self._mass = dyn.total_mass_kg
         self._nb = 3 if self._free else 2
+        self._foot_r = dyn.description.foot_radius_m
         self._started = False
         self._t = 0.0
         self._base = [0.0, 0.0, 0.0]  # x, z, pitch
@@ -177,8 +180,14 @@ class StateEstimator:
             self._advance_joints(hip.link_rad, knee.link_rad, dt)
         self._t = t
         if by_momentum:
-            if stance:  # gravity's moment about the foot; the GRF has none
-                momentum += dt * self._mass * GRAVITY * self._momentum_lever()
+            if stance:
+                # About the rolling foot's centre: gravity's moment, and the transport term
+                # m v_foot v_cz of a moving reference point (the GRF's own moment about the
+                # centre, -r F_x, is a few hundredths of that).
+                roll = self._rolling_foot_vx(self._pitch_rate)
+                momentum += (
+                    dt * self._mass * (GRAVITY * self._momentum_lever() + roll * self._com_v[1])
+                )
             self._pitch_rate = self._rate_for_momentum(momentum, stance)
         elif self._free and math.isfinite(pitch_acc):
             self._pitch_rate += pitch_acc * dt
@@ -215,6 +224,7 @@ class StateEstimator:
             return float(self.dyn.centroidal_momentum(self._data, q, v)[4])
         jac = np.asarray(self.dyn.world_J_foot(self._data, q))[_XZ]
         rhs = -(jac[:, 3:] @ np.asarray(self._joint_v)) - jac[:, 2] * pitch_rate
+        rhs[0] += self._rolling_foot_vx(pitch_rate)
         v = self._v((float(rhs[0]), float(rhs[1]), pitch_rate))
         h = np.asarray(self.dyn.centroidal_momentum(self._data, q, v))
         com = self.dyn.world_p_com(self._data, q)
@@ -222,6 +232,12 @@ class StateEstimator:
         # L_foot = L_c + ((c - f) x m v_c)_y, with (a x b)_y = a_z b_x - a_x b_z.
         rx, rz = float(com[0] - foot[0]), float(com[2] - foot[2])
         return float(h[4]) + rz * float(h[0]) - rx * float(h[2])
+
+    def _rolling_foot_vx(self, pitch_rate: float) -> float:
+        """Speed of the foot's centre along the ground while the ball rolls: r times the
+        shank's world rate (pitch + hip + knee, all about +y)."""
+        shank = sum(self._joint_v) + (pitch_rate if self._free else 0.0)
+        return self._foot_r * shank
 
     def _rate_for_momentum(self, momentum: float, stance: bool) -> float:
         """The pitch rate that gives this angular momentum (it is affine in the rate)."""
@@ -242,12 +258,13 @@ class StateEstimator:
         q = self._q()
         b = self._base
         if stance:
-            # Pinned foot: J_base v_base = -J_joints v_joints.
+            # Rolling foot: J_base v_base = (r w_shank, 0) - J_joints v_joints.
             jac = np.asarray(self.dyn.world_J_foot(self._data, q))[_XZ]
             nb = self._nb
             rhs = -(jac[:, nb:] @ np.asarray(self._joint_v))
             if self._free:
                 rhs -= jac[:, 2] * self._pitch_rate
+            rhs[0] += self._rolling_foot_vx(self._pitch_rate)
             vx, vz = (float(x) for x in rhs)  # jac[:, :2] is the identity (slides x, z)
             rel = self._relative_com_v(q)
             a = self.gains.stance_velocity_blend
