@@ -3,7 +3,7 @@
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
 on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
-10 s hops, one 8 s pushed hop), 4 s for the jump.
+10 s hops, one 8 s pushed hop, a 6 s run), 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import socket
 import mujoco
 import pytest
 
+from backend.balance.gait import HopCommand
 from backend.balance.state import Phase
 from console.cli import main as jimi
 from console.hop_run import HopRunError, Push, run_jump, run_local
@@ -81,6 +82,36 @@ def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
     assert all(h["peak_speed_rad_s"]["knee"] > 0.0 for h in hops)
     errors.sort()
     assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
+
+
+def test_free_robot_running_keeps_the_knee_within_its_speed_limit() -> None:
+    # Issue 8 measured the knee at 12.2 rad/s running at 0.5 m/s (HypoSEA-v2: 10.6), with
+    # the foot touching down at 0.62 m from the centre of mass; 6 s at 0.5 m/s get to about
+    # 0.3 m/s, where that leg length already put the knee at 11.7 rad/s. At lift-off the
+    # estimated speed is compared with the plant's: with the foot taken as pinned (it is a
+    # rolling ball) the estimate was 0.067 m/s fast there (median).
+    errors: list[float] = []
+    last: list[Phase] = []
+
+    def tick(out, plant) -> None:  # type: ignore[no-untyped-def]
+        lifted = bool(last) and last[-1] is Phase.STANCE and out.phase is Phase.FLIGHT
+        last.append(out.phase)
+        if lifted and plant.time_s > 2.0:
+            body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+            mujoco.mj_subtreeVel(plant.model, plant.data)
+            errors.append(abs(out.state.com_v_xz[0] - plant.data.subtree_linvel[body][0]))
+
+    report = run_local("jimi", 6.0, HopCommand(speed_mps=0.5), on_tick=tick)
+    assert not report["fell"]
+    assert report["peak_speed_rad_s"]["knee"] <= 10.6
+    assert report["margins"]["speed_rad_s"] > 0.0
+    assert report["margins"]["torque_nm"] > 0.0
+    hops = report["per_hop"]
+    assert hops[-1]["speed_mps"] > 0.2  # it runs
+    assert all(h["peak_speed_rad_s"]["knee"] <= 10.6 for h in hops)
+    errors.sort()
+    assert len(errors) >= 6
+    assert errors[len(errors) // 2] < 0.03  # m/s
 
 
 def test_free_robot_recovers_a_push() -> None:

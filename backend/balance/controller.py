@@ -369,12 +369,7 @@ class HopController:
         left = max(g.stance_s - (est.t_s - self._t_phase), 0.0)
         vx = est.com_v_xz[0]
         x_lo = est.foot_xz[0] - est.com_xz[0] - vx * left
-        x_td = min(
-            max(
-                touchdown_foot_offset_m(vx, self._speed_target(est), g.stance_s, g.k_speed_s), -0.25
-            ),
-            0.25,
-        )
+        x_td = self._touchdown_offset(vx, est)
         d_phi = -(x_td - x_lo) / g.touchdown_leg_m
         d_pitch = g.pitch_lean_rad - float(q[2])
         return (inertia * d_pitch + a_hip * (d_phi - d_pitch)) / self.command.flight_s
@@ -387,17 +382,22 @@ class HopController:
         return min(max(b0 + (b1 - b0) * s, 0.0), 1.0)
 
     # ------------------------------------------------------------------------ flight
+    def _touchdown_offset(self, speed_mps: float, est: RobotState) -> float:
+        """Where the foot lands ahead of the centre of mass: Raibert's rule at ``speed_mps``,
+        within 0.25 m."""
+        g = self.gait
+        offset = touchdown_foot_offset_m(
+            speed_mps, self._speed_target(est), g.stance_s, g.k_speed_s
+        )
+        return min(max(offset, -0.25), 0.25)
+
     def _swing_target(
         self, est: RobotState, t_f: float
     ) -> tuple[tuple[float, float], tuple[float, float]]:
         """Desired foot position and velocity relative to the centre of mass."""
         g, cmd = self.gait, self.command
         flight = cmd.flight_s
-        offset = touchdown_foot_offset_m(
-            est.com_v_xz[0], self._speed_target(est), g.stance_s, g.k_speed_s
-        )
-        offset = min(max(offset, -0.25), 0.25)
-        x1 = offset
+        x1 = self._touchdown_offset(est.com_v_xz[0], est)
         z1 = -math.sqrt(g.touchdown_leg_m**2 - x1 * x1)
         x0, z0 = self._liftoff_rel
         # sigma runs from pi/2 (lift-off) to 3 pi/2 (touchdown); s = (sigma - pi/2) / pi.

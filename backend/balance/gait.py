@@ -51,10 +51,15 @@ class GaitParams:
 
     stance_s: float = 0.245
     """Planned stance time T_S (50 % of a 2.13 Hz stride with the default hop height)."""
-    touchdown_leg_m: float = 0.62
-    """Distance from the centre of mass to the foot at touchdown."""
-    max_leg_m: float = 0.65
-    """Guard against full extension in stance: the push ends when the leg is this long."""
+    touchdown_leg_m: float = 0.605
+    """Distance from the centre of mass to the foot at touchdown. The knee's link speed is
+    the leg's rate of length change over d(length)/d(knee), which falls fast as the leg
+    straightens: at 0.62 m the knee flexed at touchdown and extended at lift-off beyond the
+    HypoSEA-v2's 10.6 rad/s when running (12.2 rad/s at 0.5 m/s); at 0.605 m it stays
+    within 10 rad/s, for about 6 Nm more knee torque at the peak (docs/balance-controller.md)."""
+    max_leg_m: float = 0.635
+    """Guard against full extension in stance: the push ends when the leg is this long (the
+    touchdown length plus 3 cm, as it was)."""
     retract_m: float = 0.02
     """How far the swing lifts the foot towards the body at mid-flight."""
     k_speed_s: float = 0.06
