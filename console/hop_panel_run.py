@@ -23,18 +23,15 @@ from backend.balance.controller import ControlOutput, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.gait import HopCommand
 from backend.balance.metrics import HopRecorder
-from backend.balance.state import MocapSample, Phase
+from backend.balance.state import Phase
 from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
 from backend.robot.scenario import Mount
 from console.fields import fault_names
 from console.flows import _electrical_power_w
-from console.hop_run import joint_sample
-from drivers.client import BoardClient, TelemetryFrame, monotonic_us
-from drivers.messages import COUNTS_PER_RAD, InputMode
-from sim.mocap import MocapError, decode_mocap
+from console.hop_tick import HopTick
+from drivers.client import BoardClient, TelemetryFrame
+from drivers.messages import COUNTS_PER_RAD
 
-#: Telemetry older than this when read does not trigger a controller tick [us].
-_STALE_US: Final = 3_000
 #: The controller ticks on every pair of fresh frames (1 kHz, as ``jimi hop``); on a loaded
 #: machine the event loop falls behind and stale frames are skipped (``stale_frames_skipped``).
 CONTROL_EVERY: Final = 1
@@ -103,9 +100,7 @@ class PanelHop:
         self._clients = (knee, hip)
         self._sea = sea
         self._mocap = mocap
-        self._latest: list[TelemetryFrame | None] = [None, None]
-        self._pending: list[MocapSample] = []
-        self._fresh = 0
+        self._tick = HopTick(ctrl, knee, hip, CONTROL_EVERY)
         self._unsubscribe: list[Any] = []
         self._t0: float | None = None
         self._t_last: float | None = None
@@ -113,12 +108,6 @@ class PanelHop:
         self._t_record = -1.0
         self._phase = Phase.STAND
         self._energy = _HopEnergy()
-        self.ticks = 0
-        self.commands = 0
-        """POSITION commands sent (two per tick)."""
-        self.stale = 0
-        self.malformed_mocap = 0
-        self.mocap_frames = 0
         self.ended: str | None = None
         """Why the run ended (None while it runs)."""
         self.fell = False
@@ -164,38 +153,44 @@ class PanelHop:
 
     # -- the receive path ----------------------------------------------------------------------
 
+    @property
+    def ticks(self) -> int:
+        """Controller ticks so far."""
+        return self._tick.ticks
+
+    @property
+    def commands(self) -> int:
+        """POSITION commands sent (two per tick)."""
+        return 2 * self._tick.ticks
+
+    @property
+    def stale(self) -> int:
+        """Frames skipped because they were already stale when read."""
+        return self._tick.stale
+
+    @property
+    def mocap_frames(self) -> int:
+        """Motion-capture frames received."""
+        return self._tick.mocap_frames
+
+    @property
+    def malformed_mocap(self) -> int:
+        """Motion-capture datagrams that failed to decode."""
+        return self._tick.malformed_mocap
+
     def _on_frame(self, frame: TelemetryFrame) -> None:
         if self.ended is not None:
             return
-        index = 0 if frame.board == self._clients[0].name else 1
-        self._latest[index] = frame
         if frame.telemetry.faults:
             self.fell = True
             self.end(f"{frame.board} faulted: {', '.join(fault_names(frame.telemetry.faults))}")
             return
-        # Latest wins: frames already old when read (a busy event loop) are not worth a tick.
-        if monotonic_us() - frame.board_time_us > _STALE_US:
-            self.stale += 1
+        if not self._tick.offer(frame):
             return
-        self._fresh += 1
-        knee, hip = self._latest
-        if knee is None or hip is None or self._fresh < 2 * CONTROL_EVERY:
-            return
-        self._fresh = 0
         if not all(c.holding for c in self._clients):
             self.end("a board is no longer held (STOP, release or a change of operator)")
             return
-        out = self.ctrl.update(
-            joint_sample(hip.telemetry, hip.board_time_us),
-            joint_sample(knee.telemetry, knee.board_time_us),
-            self._pending,
-        )
-        self._pending = []
-        hip_counts, knee_counts = out.rotor_counts_hip_knee
-        self._clients[0].command(InputMode.POSITION, position=knee_counts)
-        self._clients[1].command(InputMode.POSITION, position=hip_counts)
-        self.commands += 2
-        self.ticks += 1
+        out, knee, hip = self._tick.tick()
         self._observe(out, knee, hip)
         if out.phase is Phase.FALLEN:
             self.fell = True
@@ -204,20 +199,8 @@ class PanelHop:
             self.end(f"{self.spec.seconds:g} s done")
 
     def _on_mocap(self) -> None:
-        sock = self._mocap
-        while sock is not None:
-            try:
-                data = sock.recv(256)
-            except BlockingIOError:
-                return
-            except OSError:
-                self.malformed_mocap += 1
-                return
-            try:
-                self._pending.append(decode_mocap(data)[1])
-                self.mocap_frames += 1
-            except MocapError:
-                self.malformed_mocap += 1
+        if self._mocap is not None:
+            self._tick.read_mocap(self._mocap)
 
     def _observe(self, out: ControlOutput, knee: TelemetryFrame, hip: TelemetryFrame) -> None:
         """Plot samples, per-hop energies and report columns from what the controller saw."""

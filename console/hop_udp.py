@@ -21,7 +21,7 @@ from typing import Any, Final
 from backend.balance.controller import HopController
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.metrics import HopRecorder
-from backend.balance.state import MocapSample, Phase
+from backend.balance.state import Phase
 from console.hop_run import (
     FALLEN_HIP_Z_M,
     HopRunError,
@@ -30,13 +30,13 @@ from console.hop_run import (
     hop_board_config,
     hop_controller,
     hop_params,
-    joint_sample,
 )
-from drivers.client import BoardClient, BoardNetwork, TelemetryFrame, monotonic_us
+from console.hop_tick import HopTick
+from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
 from drivers.errors import DriverError
-from drivers.messages import Fault, InputMode
+from drivers.messages import Fault
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
-from sim.mocap import MocapError, MocapSender, MocapSettings, decode_mocap
+from sim.mocap import MocapSender, MocapSettings
 from sim.server import EmulatorServer
 
 #: Time allowed for the emulator process to come up (imports MuJoCo and builds the plant).
@@ -47,8 +47,6 @@ _RECORD_EVERY: Final = 4
 _RECORD_HZ: Final = 500.0
 #: The run ends with a STOP of our own: that latched bit is not a failure.
 _OUR_STOP: Final = int(Fault.EMERGENCY_STOP)
-#: Telemetry older than this when read does not trigger a controller tick [us].
-_STALE_US: Final = 3_000
 
 
 def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) -> None:
@@ -118,62 +116,18 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
 
 
 class _UdpHop:
-    """The host side over UDP: a BoardClient per board, the mocap socket, the controller."""
+    """The host side over UDP: the controller's tick on both clients, and the fall flag."""
 
     def __init__(self, ctrl: HopController, clients: list[BoardClient], control_every: int) -> None:
-        self.ctrl = ctrl
-        self.clients = clients
-        self.control_every = control_every
-        self.pending: list[MocapSample] = []
-        self.latest: list[TelemetryFrame | None] = [None, None]
-        self.fresh = 0
-        self.ticks = 0
+        self.hop = HopTick(ctrl, clients[KNEE], clients[HIP], control_every)
         self.fallen = False
-        self.malformed_mocap = 0
-        self.stale = 0
-        """Frames skipped because they were already stale when read."""
 
     def on_frame(self, frame: TelemetryFrame) -> None:
         """A board's frame arrived: tick once both boards have spoken since the last tick."""
-        index = KNEE if frame.board == "Knee" else HIP
-        self.latest[index] = frame
-        # Latest wins: a busy host reads telemetry in bursts; frames already older than a
-        # few milliseconds (board clock = this host's monotonic clock) are not worth a tick.
-        if monotonic_us() - frame.board_time_us > _STALE_US:
-            self.stale += 1
-            return
-        self.fresh += 1
-        knee, hip = self.latest
-        if knee is None or hip is None or self.fresh < 2 * self.control_every:
-            return
-        self.fresh = 0
-        out = self.ctrl.update(
-            joint_sample(hip.telemetry, hip.board_time_us),
-            joint_sample(knee.telemetry, knee.board_time_us),
-            self.pending,
-        )
-        self.pending = []
-        self.ticks += 1
-        hip_counts, knee_counts = out.rotor_counts_hip_knee
-        self.clients[KNEE].command(InputMode.POSITION, position=knee_counts)
-        self.clients[HIP].command(InputMode.POSITION, position=hip_counts)
-        if out.phase is Phase.FALLEN:
-            self.fallen = True
-
-    def on_mocap(self, sock: socket.socket) -> None:
-        """Read every waiting motion-capture datagram."""
-        while True:
-            try:
-                data = sock.recv(256)
-            except BlockingIOError:
-                return
-            except OSError:
-                self.malformed_mocap += 1
-                return
-            try:
-                self.pending.append(decode_mocap(data)[1])
-            except MocapError:
-                self.malformed_mocap += 1
+        if self.hop.offer(frame):
+            out, _knee, _hip = self.hop.tick()
+            if out.phase is Phase.FALLEN:
+                self.fallen = True
 
 
 async def _host(
@@ -200,7 +154,7 @@ async def _host(
         await asyncio.gather(*writes)
         await asyncio.gather(*(client.move() for client in clients))
         hop = _UdpHop(ctrl, clients, control_every)
-        loop.add_reader(mocap_sock.fileno(), hop.on_mocap, mocap_sock)
+        loop.add_reader(mocap_sock.fileno(), hop.hop.read_mocap, mocap_sock)
         for client in clients:
             client.subscribe(hop.on_frame)
         conn.send("record")
@@ -216,7 +170,7 @@ async def _host(
             # The emulator is stopped next anyway; its loop may be behind on a busy machine.
             with contextlib.suppress(DriverError):
                 await client.stop()
-        return fell, hop.ticks, hop.stale
+        return fell, hop.hop.ticks, hop.hop.stale
     finally:
         await network.close()
 
