@@ -151,6 +151,20 @@ def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-u
     assert report["transport"] == "local" and report["scenario"] == "boom"
 
 
+def test_hop_over_udp_ticks_on_both_boards() -> None:
+    # The emulator in a child process in real time, the controller here on the boards'
+    # telemetry over loopback (console.hop_tick.HopTick, shared with the console's panel).
+    # 2 s of real time plus the child's start; how well it hops depends on the machine's load,
+    # so only the tick's work is asserted: telemetry in, commands out, motion capture fused.
+    from console.hop_udp import run_udp
+
+    report = run_udp("boom", 2.0)
+    assert report["transport"] == "udp"
+    assert report["control_hz"] > 0.0
+    assert report["mocap"]["fused"] > 0
+    assert set(report) >= HOP_KEYS
+
+
 @pytest.mark.parametrize(
     ("argv", "says"),
     [
