@@ -3,7 +3,7 @@
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
 on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
-10 s hops, one 8 s pushed hop, a 6 s run), 4 s for the jump.
+10 s hops, one 8 s pushed hop, a 6 s and a 10 s run), 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -114,12 +114,32 @@ def test_free_robot_running_keeps_the_knee_within_its_speed_limit() -> None:
     assert errors[len(errors) // 2] < 0.03  # m/s
 
 
+def test_boom_runs_at_one_metre_per_second() -> None:
+    # Issue 8: the boom fell running at 1.0 m/s. The command is approached at 0.15 m/s^2 (1.0
+    # at 6.7 s); from 7.5 s every stride holds within 10 % of it, at about 2.1 hops/s, the
+    # knee within its 10.6 rad/s. With the swing done at 75 % of the flight the hip lagged
+    # and the strides broke down at about 7 s (0.84, then 0.31 m/s).
+    report = run_local("boom", 10.0, HopCommand(speed_mps=1.0))
+    assert not report["fell"]
+    strides = [h for h in report["per_hop"] if h["t_s"] > 7.5]
+    assert len(strides) >= 4
+    assert all(abs(h["speed_mps"] - 1.0) <= 0.1 for h in strides)
+    assert all(2.0 <= 1.0 / (h["stance_s"] + h["flight_s"]) <= 2.2 for h in strides)
+    assert report["peak_speed_rad_s"]["knee"] <= 10.6
+    assert report["margins"]["torque_nm"] > 0.0
+
+
 def test_free_robot_recovers_a_push() -> None:
     # 2 N s forward on the body (0.24 m/s of the centre of mass's speed), through the plant.
     report = run_local("jimi", 8.0, push=Push(at_s=5.0, impulse_ns=2.0))
     assert not report["fell"]
     assert report["push"]["impulse_ns"] == 2.0
-    assert 0.1 < report["max_drift_m"] < 0.5  # unpushed it stays within about 6 cm
+    assert report["max_drift_m"] < 0.5
+    # The per-hop log shows the push and the recovery: unpushed, no stride is faster than
+    # 0.02 m/s; the push's stride runs at about 0.24 m/s, the last one is back near rest.
+    after = [h["speed_mps"] for h in report["per_hop"] if h["t_s"] > 4.5]
+    assert max(after) > 0.15
+    assert abs(after[-1]) < 0.1
 
 
 @pytest.mark.parametrize(

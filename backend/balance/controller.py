@@ -55,8 +55,12 @@ FALLEN_PITCH_RAD = 0.7
 _REPLAN_UNTIL = 0.6
 #: Largest hop-to-hop correction of the lift-off momentum [N m s].
 _MAX_MOMENTUM_BIAS = 0.2
-#: The swing reaches its touchdown place at this fraction of the expected flight.
-_SWING_DONE = 0.75
+#: The swing reaches its touchdown place at this fraction of the expected flight. The hip's
+#: rotor gives about 5 rad/s at the joint; at 1 m/s the foot must turn from sweeping back at
+#: the running speed to 10 cm ahead, and in 75 % of the flight the hip lagged and then
+#: overshot (11 cm behind, then 5 cm beyond the target on the boom). 90 % leaves a margin
+#: for a flight shorter than planned.
+_SWING_DONE = 0.9
 
 
 @dataclass(frozen=True, slots=True)
