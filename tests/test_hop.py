@@ -3,7 +3,7 @@
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
 on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
-10 s hops, one 8 s pushed hop), 4 s for the jump.
+10 s hops, one 8 s pushed hop, a 6 s and a 10 s run), 4 s for the jump.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import socket
 import mujoco
 import pytest
 
+from backend.balance.gait import HopCommand
 from backend.balance.state import Phase
 from console.cli import main as jimi
 from console.hop_run import HopRunError, Push, run_jump, run_local
@@ -72,8 +73,60 @@ def test_free_robot_hops_for_ten_seconds_in_the_band() -> None:
     assert abs(report["peak_grf_bw"] / report["formula_peak_grf_bw"] - 1.0) < 0.15
     assert report["max_drift_m"] < 0.5
     assert last.count(Phase.STANCE) >= 18  # about 2 hops/s from the boards' data too
+    # The per-hop log: every hop of the window but the last, the foot placed under the centre
+    # of mass (in place) and the body upright at each touchdown.
+    hops = report["per_hop"]
+    assert len(hops) >= report["hops"] - 2 >= 14
+    assert all(abs(h["foot_ahead_touchdown_m"]) < 0.05 for h in hops)
+    assert all(abs(h["pitch_touchdown_rad"]) < 0.2 for h in hops)
+    assert all(h["peak_speed_rad_s"]["knee"] > 0.0 for h in hops)
     errors.sort()
     assert errors[len(errors) // 2] < 0.02  # N m s; a hop turns over about 0.2 of it
+
+
+def test_free_robot_running_keeps_the_knee_within_its_speed_limit() -> None:
+    # Issue 8 measured the knee at 12.2 rad/s running at 0.5 m/s (HypoSEA-v2: 10.6), with
+    # the foot touching down at 0.62 m from the centre of mass; 6 s at 0.5 m/s get to about
+    # 0.3 m/s, where that leg length already put the knee at 11.7 rad/s. At lift-off the
+    # estimated speed is compared with the plant's: with the foot taken as pinned (it is a
+    # rolling ball) the estimate was 0.067 m/s fast there (median).
+    errors: list[float] = []
+    last: list[Phase] = []
+
+    def tick(out, plant) -> None:  # type: ignore[no-untyped-def]
+        lifted = bool(last) and last[-1] is Phase.STANCE and out.phase is Phase.FLIGHT
+        last.append(out.phase)
+        if lifted and plant.time_s > 2.0:
+            body = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "body"))
+            mujoco.mj_subtreeVel(plant.model, plant.data)
+            errors.append(abs(out.state.com_v_xz[0] - plant.data.subtree_linvel[body][0]))
+
+    report = run_local("jimi", 6.0, HopCommand(speed_mps=0.5), on_tick=tick)
+    assert not report["fell"]
+    assert report["peak_speed_rad_s"]["knee"] <= 10.6
+    assert report["margins"]["speed_rad_s"] > 0.0
+    assert report["margins"]["torque_nm"] > 0.0
+    hops = report["per_hop"]
+    assert hops[-1]["speed_mps"] > 0.2  # it runs
+    assert all(h["peak_speed_rad_s"]["knee"] <= 10.6 for h in hops)
+    errors.sort()
+    assert len(errors) >= 6
+    assert errors[len(errors) // 2] < 0.03  # m/s
+
+
+def test_boom_runs_at_one_metre_per_second() -> None:
+    # Issue 8: the boom fell running at 1.0 m/s. The command is approached at 0.15 m/s^2 (1.0
+    # at 6.7 s); from 7.5 s every stride holds within 10 % of it, at about 2.1 hops/s, the
+    # knee within its 10.6 rad/s. With the swing done at 75 % of the flight the hip lagged
+    # and the strides broke down at about 7 s (0.84, then 0.31 m/s).
+    report = run_local("boom", 10.0, HopCommand(speed_mps=1.0))
+    assert not report["fell"]
+    strides = [h for h in report["per_hop"] if h["t_s"] > 7.5]
+    assert len(strides) >= 4
+    assert all(abs(h["speed_mps"] - 1.0) <= 0.1 for h in strides)
+    assert all(2.0 <= 1.0 / (h["stance_s"] + h["flight_s"]) <= 2.2 for h in strides)
+    assert report["peak_speed_rad_s"]["knee"] <= 10.6
+    assert report["margins"]["torque_nm"] > 0.0
 
 
 def test_free_robot_recovers_a_push() -> None:
@@ -81,7 +134,12 @@ def test_free_robot_recovers_a_push() -> None:
     report = run_local("jimi", 8.0, push=Push(at_s=5.0, impulse_ns=2.0))
     assert not report["fell"]
     assert report["push"]["impulse_ns"] == 2.0
-    assert 0.1 < report["max_drift_m"] < 0.5  # unpushed it stays within about 6 cm
+    assert report["max_drift_m"] < 0.5
+    # The per-hop log shows the push and the recovery: unpushed, no stride is faster than
+    # 0.02 m/s; the push's stride runs at about 0.24 m/s, the last one is back near rest.
+    after = [h["speed_mps"] for h in report["per_hop"] if h["t_s"] > 4.5]
+    assert max(after) > 0.15
+    assert abs(after[-1]) < 0.1
 
 
 @pytest.mark.parametrize(
@@ -111,6 +169,20 @@ def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-u
     assert set(report) >= HOP_KEYS
     assert set(report["apex_height_m"]) == {"mean", "std"}
     assert report["transport"] == "local" and report["scenario"] == "boom"
+
+
+def test_hop_over_udp_ticks_on_both_boards() -> None:
+    # The emulator in a child process in real time, the controller here on the boards'
+    # telemetry over loopback (console.hop_tick.HopTick, shared with the console's panel).
+    # 2 s of real time plus the child's start; how well it hops depends on the machine's load,
+    # so only the tick's work is asserted: telemetry in, commands out, motion capture fused.
+    from console.hop_udp import run_udp
+
+    report = run_udp("boom", 2.0)
+    assert report["transport"] == "udp"
+    assert report["control_hz"] > 0.0
+    assert report["mocap"]["fused"] > 0
+    assert set(report) >= HOP_KEYS
 
 
 @pytest.mark.parametrize(
