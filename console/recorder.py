@@ -10,6 +10,7 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import subprocess
@@ -159,11 +160,13 @@ class Recorder:
         values: Sequence[float],
     ) -> None:
         """Record a row of named values (e.g. an observer estimate) at a board time."""
+        if self._closed:
+            raise RecordingError(f"{self.path.name} is closed")
+        if self._failure is not None:
+            raise self._failed()  # every later row is refused with the first cause
         key = (board, kind)
         series = self._series.get(key)
         if series is None:
-            if self._closed:
-                raise RecordingError(f"{self.path.name} is closed")
             if len(self._series) >= MAX_SERIES:
                 raise RecordingError(
                     f"more than {MAX_SERIES} series: refusing an unbounded recording"
@@ -197,9 +200,8 @@ class Recorder:
             try:
                 self._blocks.put(series.take(key), timeout=STUCK_S)
             except queue.Full:
-                raise RecordingError(
-                    f"the writer of {self.path.name} is stuck ({QUEUE_BLOCKS} blocks behind)"
-                ) from None
+                self._failure = f"the writer is stuck ({QUEUE_BLOCKS} blocks behind)"
+                raise self._failed() from None
 
     def _check(self) -> None:
         if self._failure is None and self._writer.poll() is not None and not self._closed:
@@ -256,7 +258,15 @@ class Recorder:
             self.flush()
         finally:
             self._closed = True
-            self._blocks.put(None)
+            try:
+                self._blocks.put(None, timeout=STUCK_S)
+            except queue.Full:
+                # A writer that reads nothing: kill it, so that its pipe breaks and the
+                # feeder drains the queue down to the end marker, which then fits.
+                self._writer.kill()
+                self._failure = self._failure or f"the writer was stuck for {STUCK_S} s"
+                with contextlib.suppress(queue.Full):  # the joins below give up in time
+                    self._blocks.put(None, timeout=STUCK_S)
             self._feeder.join(CLOSE_S)
             try:
                 code = self._writer.wait(CLOSE_S)

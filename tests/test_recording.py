@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import console.recorder as recorder_module
 from console.cli import main as jimi
 from console.recorder import Recorder, RecordingError, read_recording
 from console.recording import CHIRP_AMPLITUDE, identify_recording, record
@@ -121,3 +123,28 @@ def test_the_writer_refuses_a_broken_block(tmp_path: Path) -> None:
     out = io.StringIO()
     assert run(str(tmp_path / "ok.rrd"), io.BytesIO(good + HEADER_LEN.pack(0)), out) == 0
     assert read_recording(tmp_path / "ok.rrd")[("Hip", "x")].values.tolist() == [[1, 1]] * 2
+
+
+def test_a_stuck_writer_is_reported_and_closed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(recorder_module, "QUEUE_BLOCKS", 2)
+    monkeypatch.setattr(recorder_module, "STUCK_S", 0.5)
+    monkeypatch.setattr(recorder_module, "FLUSH_ROWS", 4)
+    recorder = Recorder(tmp_path / "run.rrd", flush_s=1e9)  # a block per 4 rows
+    os.kill(recorder.writer_pid, signal.SIGSTOP)  # alive, reading nothing
+    try:
+        with pytest.raises(RecordingError, match="stuck"):
+            for i in range(100_000):  # far more than the pipe and the queue hold
+                recorder.add_frame(_frame(i))
+        with pytest.raises(RecordingError, match="stuck"):
+            recorder.add_frame(_frame(0))  # every later row is refused with the cause
+        started = time.monotonic()
+        with pytest.raises(RecordingError, match="stuck"):
+            recorder.close()
+        assert time.monotonic() - started < 30  # killed, not waited for forever
+        with pytest.raises(RecordingError, match="closed"):
+            recorder.add_frame(_frame(1))
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(recorder.writer_pid, signal.SIGKILL)
