@@ -104,7 +104,7 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
         {
             "columns": recorder.columns,
             "faults": {fw.name: fw.faults for fw in emulator.firmwares},
-            "latencies_s": sender.stream.latencies_s,
+            "latencies_s": list(sender.stream.latencies_s),
             "loop": {
                 "overruns": stats.overruns,
                 "late_max_us": stats.late_max_us,

@@ -22,6 +22,7 @@ import math
 import random
 import socket
 import struct
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final, Protocol
@@ -104,6 +105,10 @@ def decode_mocap(data: bytes) -> tuple[int, MocapSample]:
     return seq, MocapSample(t_us * 1e-6, x, z, pitch)
 
 
+#: Frame delays kept for reports: 10 minutes at 200 Hz.
+LATENCY_HISTORY = 120_000
+
+
 class MocapStream:
     """Capture on a grid, deliver late: ``poll(now)`` returns the datagrams due by ``now``."""
 
@@ -115,8 +120,9 @@ class MocapStream:
         self._next_ns: int | None = None
         self._queue: list[tuple[int, int, bytes]] = []  # (delivery ns, seq, datagram)
         self._seq = 0
-        self.latencies_s: list[float] = []
-        """Delay of every frame captured so far (for reports)."""
+        # Bounded: an embedded console captures for its whole life (two streams at 200 Hz).
+        self.latencies_s: deque[float] = deque(maxlen=LATENCY_HISTORY)
+        """Delay of the latest frames captured (every frame of a run up to 10 min at 200 Hz)."""
 
     def _latency_s(self) -> float:
         s, rng = self.settings, self._rng
