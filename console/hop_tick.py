@@ -23,6 +23,8 @@ from sim.mocap import MocapError, decode_mocap
 
 #: Telemetry older than this when read does not trigger a controller tick [us].
 STALE_US: Final = 3_000
+#: Motion-capture samples kept between ticks (200 Hz capture: far more than a tick's worth).
+MAX_PENDING: Final = 64
 
 
 class HopTick:
@@ -39,7 +41,8 @@ class HopTick:
         self.latest: list[TelemetryFrame | None] = [None, None]
         """The newest frame of (Knee, Hip)."""
         self.pending: list[MocapSample] = []
-        self._fresh = 0
+        self._fresh = [0, 0]
+        """Fresh frames of (Knee, Hip) since the last tick."""
         self.ticks = 0
         self.stale = 0
         """Frames skipped because they were already stale when read."""
@@ -48,15 +51,18 @@ class HopTick:
 
     def offer(self, frame: TelemetryFrame) -> bool:
         """Keep a board's frame; True when a tick is due (both boards fresh since the last)."""
-        self.latest[0 if frame.board == self.knee.name else 1] = frame
+        index = 0 if frame.board == self.knee.name else 1
+        self.latest[index] = frame
         if monotonic_us() - frame.board_time_us > STALE_US:
             self.stale += 1
             return False
-        self._fresh += 1
-        knee, hip = self.latest
-        if knee is None or hip is None or self._fresh < 2 * self.control_every:
+        fresh = self._fresh
+        fresh[index] += 1
+        # Each board's own fresh frames: two of one board (the other lost or silent) must not
+        # tick the controller on the other's old frame.
+        if min(fresh) < self.control_every:
             return False
-        self._fresh = 0
+        fresh[0] = fresh[1] = 0
         return True
 
     def tick(self) -> tuple[ControlOutput, TelemetryFrame, TelemetryFrame]:
@@ -65,12 +71,13 @@ class HopTick:
         knee, hip = self.latest
         if knee is None or hip is None:
             raise HopRunError("a tick needs a frame of both boards first (offer says when)")
+        # Taken before the update: a controller that raises does not fuse them twice.
+        pending, self.pending = self.pending, []
         out = self.ctrl.update(
             joint_sample(hip.telemetry, hip.board_time_us),
             joint_sample(knee.telemetry, knee.board_time_us),
-            self.pending,
+            pending,
         )
-        self.pending = []
         self.ticks += 1
         hip_counts, knee_counts = out.rotor_counts_hip_knee
         self.knee.command(InputMode.POSITION, position=knee_counts)
@@ -90,5 +97,7 @@ class HopTick:
             try:
                 self.pending.append(decode_mocap(data)[1])
                 self.mocap_frames += 1
+                if len(self.pending) > MAX_PENDING:
+                    del self.pending[:-MAX_PENDING]  # no tick for a while: keep the newest
             except MocapError:
                 self.malformed_mocap += 1

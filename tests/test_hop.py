@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import socket
+from dataclasses import replace
 
 import mujoco
 import pytest
@@ -19,6 +20,7 @@ from backend.balance.gait import HopCommand
 from backend.balance.state import Phase
 from console.cli import main as jimi
 from console.hop_run import HopRunError, Push, run_jump, run_local
+from drivers.client import TelemetryFrame
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
 HOP_KEYS = {
@@ -183,6 +185,31 @@ def test_hop_over_udp_ticks_on_both_boards() -> None:
     assert report["control_hz"] > 0.0
     assert report["mocap"]["fused"] > 0
     assert set(report) >= HOP_KEYS
+
+
+async def test_the_tick_waits_for_a_fresh_frame_of_each_board() -> None:
+    from console.hop_run import hop_controller, hop_params
+    from console.hop_tick import STALE_US, HopTick
+    from drivers.client import BoardNetwork, monotonic_us
+    from tests.test_recording import _frame
+
+    def frame(board: str, seq: int, age_us: int = 0) -> TelemetryFrame:
+        return replace(_frame(seq), board=board, board_time_us=monotonic_us() - age_us)
+
+    network = await BoardNetwork.open("127.0.0.1")
+    try:  # the clients are never started: nothing is sent
+        knee = network.board("127.0.0.1", 9, name="Knee")
+        hip = network.board("127.0.0.1", 10, name="Hip")
+        tick = HopTick(hop_controller("boom", hop_params().hyposea, HopCommand(), None), knee, hip)
+        assert not tick.offer(frame("Knee", 1))
+        assert not tick.offer(frame("Knee", 2))  # two of one board do not make a pair
+        assert tick.offer(frame("Hip", 3))
+        assert not tick.offer(frame("Knee", 4)) and not tick.offer(frame("Knee", 5))
+        assert not tick.offer(frame("Hip", 6, age_us=10 * STALE_US))  # stale: not fresh
+        assert tick.stale == 1
+        assert tick.offer(frame("Hip", 7))
+    finally:
+        await network.close()
 
 
 @pytest.mark.parametrize(
