@@ -51,7 +51,7 @@ from backend.control.joint import (
 )
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.names import CONTROLLER_INFO, PD_VARIANTS, TaskName, controller_tasks
-from backend.control.sensing import LegReading, contact_force_estimate
+from backend.control.sensing import MAX_GAP_S, LegReading, contact_force_estimate
 from backend.control.tasks import Reference, StandTask
 
 #: Joint PD gains of the five study variants and of the PID [Nm/rad, Nm s/rad]: about 15 rad/s
@@ -224,11 +224,14 @@ class ResolvedRate:
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The rate servo's torque; the rate command integrates into the joint command."""
-        q_cmd = reading.q if self.q_command is None else self.q_command
+        # After a gap the integral restarts where the leg is: integrating K (x_d - x) over
+        # the whole gap (K dt > 1) would overshoot the error and step the servo's torque.
+        gap = reading.dt_s > MAX_GAP_S
+        q_cmd = reading.q if self.q_command is None or gap else self.q_command
         tau, rate = resolved_rate_control(
             self.model, self.gain, self.joint, ref.foot, reading.q, reading.v, q_cmd
         )
-        self.q_command = frozen(q_cmd + rate.joint_velocity * reading.dt_s)
+        self.q_command = frozen(q_cmd + rate.joint_velocity * min(reading.dt_s, MAX_GAP_S))
         self.near_singular_ticks += int(rate.near_singular)
         return tau
 
