@@ -65,8 +65,8 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await runtime.start()
-        twin.start()
         try:
+            twin.start()
             yield
         finally:
             twin.stop()

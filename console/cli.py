@@ -344,6 +344,10 @@ def cmd_console(args: argparse.Namespace) -> int:
         truth: tuple[ObserverParams, ...] = ()
         mocap = parse_endpoint(args.mocap) if args.mocap else None
         twin_mocap = parse_endpoint(args.twin_mocap) if args.twin_mocap else None
+        if mocap is not None and mocap == twin_mocap:
+            raise UsageError(
+                "--mocap and --twin-mocap must be different HOST:PORTs: each binds its own port"
+            )
         if args.boards:
             if args.stand_height is not None:
                 raise UsageError(

@@ -83,8 +83,12 @@ class TwinService:
             self.body = MocapBody(address)
             self.body.start()
         body = self.body.latest if self.body is not None else None
-        self.twin = Twin(lambda: (knee.latest, hip.latest), TwinOptions(mount=mount), body)
-        self.twin.start()
+        try:
+            self.twin = Twin(lambda: (knee.latest, hip.latest), TwinOptions(mount=mount), body)
+            self.twin.start()
+        except BaseException:
+            self.stop()  # the motion-capture listener must not outlive a twin that never ran
+            raise
 
     def stop(self) -> None:
         """Stop the twin (if it runs) and its motion capture."""

@@ -197,6 +197,10 @@ def test_mocap_options_are_checked(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="HOST:PORT"):
         args = parser.parse_args(["console", "--boards", "127.0.0.1:9", "--mocap", "nine"])
         args.run(args)
+    with pytest.raises(UsageError, match="must be different"):
+        same = ["--mocap", "127.0.0.1:9", "--twin-mocap", "127.0.0.1:9"]
+        args = parser.parse_args(["console", "--boards", "127.0.0.1:9", *same])
+        args.run(args)
     bench = EmulatorServer("bench", host="127.0.0.1", port=0, flash_dir=tmp_path)
     try:
         with pytest.raises(ConsoleError, match="robot scenarios"):
