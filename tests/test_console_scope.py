@@ -394,7 +394,7 @@ COLUMNS_CHECK = """async () => {
                    || cols.last[c] !== last)) bad++;
     }
   }
-  return [bad, cols.computed, shown];
+  return [bad, cols.total, shown];
 }"""
 #: Milliseconds to draw 8 channels of 60 s at 2 kHz on a 1336 px wide plot, per frame: the
 #: first frame summarises every column, a scrolling one (10 new samples each) only the new.
@@ -577,7 +577,7 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 assert await page.evaluate(RING_CHECK) == 0
                 # Each frame summarises only the columns that are new (or still filling).
                 bad, computed, shown = await page.evaluate(COLUMNS_CHECK)
-                assert bad == 0 and computed < shown / 10, (bad, computed, shown)
+                assert bad == 0 and computed < shown / 10, (bad, computed, shown)  # resets included
                 bench = await page.evaluate(DRAW_BENCH)
                 print("draw ms per frame, 8 channels x 60 s:", bench)
                 assert bench["60s"] > 0 and bench["1s"] > 0  # measured, not judged here

@@ -21,6 +21,7 @@ export class Columns {
     this.lo = 0; // columns [lo, hi) are complete and cached (absolute column indices)
     this.hi = 0;
     this.computed = 0; // columns summarised since the last reset (for the page's profile)
+    this.total = 0; // columns summarised ever (a reset does not clear it)
     this.mm = [0, 0];
   }
 
@@ -84,6 +85,7 @@ export class Columns {
       a = b;
     }
     this.computed += to - from;
+    this.total += to - from;
   }
 
   summarise(k, a, b) {
