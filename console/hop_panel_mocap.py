@@ -96,8 +96,9 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
     return EmbeddedMocap(address, sender, twin_address, twin_sender)
 
 
-def open_mocap_socket(address: tuple[str, int]) -> socket.socket:
-    """A non-blocking UDP socket bound to ``address``; ``ConsoleError`` if it cannot be."""
+def open_mocap_socket(address: tuple[str, int], user: str = "the console") -> socket.socket:
+    """A non-blocking UDP socket bound to ``address``; ``ConsoleError`` (naming ``user``, who
+    wanted it) if it cannot be."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind(address)
@@ -105,7 +106,7 @@ def open_mocap_socket(address: tuple[str, int]) -> socket.socket:
         sock.close()
         raise ConsoleError(
             "MOCAP_UNAVAILABLE",
-            f"cannot listen for motion capture on {address[0]}:{address[1]}: {err}",
+            f"{user} cannot listen for motion capture on {address[0]}:{address[1]}: {err}",
         ) from err
     sock.setblocking(False)
     return sock

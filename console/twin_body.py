@@ -11,12 +11,11 @@ address (``ConsoleSettings.mocap``) only while it hops, so the two never share a
 from __future__ import annotations
 
 import select
-import socket
 import threading
 from dataclasses import dataclass
 from typing import Final
 
-from console.errors import ConsoleError
+from console.hop_panel_mocap import open_mocap_socket
 from console.twin_pose import BodyPose
 from sim.mocap import MocapError, decode_mocap
 
@@ -39,7 +38,7 @@ class MocapBody:
     """Listens for motion capture on ``address``; ``latest()`` is the newest frame."""
 
     def __init__(self, address: tuple[str, int]) -> None:
-        self._sock = _listen(address)
+        self._sock = open_mocap_socket(address, "the twin")
         host, port = self._sock.getsockname()[:2]
         self.address: tuple[str, int] = (host, port)
         """Where it listens (the port chosen when ``address`` asked for port 0)."""
@@ -102,18 +101,3 @@ class MocapBody:
             self.late += 1
             return
         self._latest = frame  # one reference swap: readers see the old frame or the new
-
-
-def _listen(address: tuple[str, int]) -> socket.socket:
-    """A non-blocking UDP socket bound to ``address``; ``ConsoleError`` if it cannot be."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(address)
-    except OSError as err:
-        sock.close()
-        raise ConsoleError(
-            "MOCAP_UNAVAILABLE",
-            f"the twin cannot listen for motion capture on {address[0]}:{address[1]}: {err}",
-        ) from err
-    sock.setblocking(False)
-    return sock

@@ -37,19 +37,6 @@ def frozen(a: npt.ArrayLike) -> FloatArray:
     return out
 
 
-def inverse2(a: FloatArray) -> FloatArray:
-    """Inverse of a 2 x 2 matrix written out (numpy's linalg costs ten times more per call).
-
-    Raises ControlError when it is singular.
-    """
-    (p, r), (s, u) = a.tolist()
-    det = p * u - r * s
-    if det == 0.0 or not math.isfinite(det):
-        raise ControlError(f"2 x 2 matrix {a.tolist()} is singular")
-    out: FloatArray = np.array([[u / det, -r / det], [-s / det, p / det]])
-    return out
-
-
 def scaled_description(desc: JimiDescription, factor: float) -> JimiDescription:
     """The same robot with every mass, inertia and armature multiplied by ``factor``.
 
