@@ -69,7 +69,8 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
         )
     address = ("127.0.0.1", _free_loopback_port())
     sender = MocapSender(plant.body_pose, address, MocapSettings(seed=seed))
-    # Same seed: the twin's copy captures and delivers the same frames at the same times.
+    # Same seed: the twin's copy captures the same poses; it is pumped once a millisecond, so
+    # it may deliver a frame up to a millisecond after the hop panel's copy.
     twin_address = ("127.0.0.1", _free_loopback_port())
     twin_sender = MocapSender(plant.body_pose, twin_address, MocapSettings(seed=seed))
     twin_next_ns = 0

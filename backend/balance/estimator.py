@@ -217,7 +217,7 @@ class StateEstimator:
 
     def _momentum(self, pitch_rate: float, stance: bool) -> float:
         """Angular momentum about +y at this pitch rate and the present joint state: about
-        the centre of mass in flight, about the (pinned) foot in stance."""
+        the centre of mass in flight, about the rolling foot's centre in stance."""
         q = self._q()
         if not stance:
             v = self._v((0.0, 0.0, pitch_rate))  # L_c does not depend on the translation
