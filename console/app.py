@@ -25,10 +25,8 @@ from console.auth import (
     TOKEN_COOKIE,
     TOKEN_HELP,
     TOKEN_PARAM,
-    WS_CLOSE_FORBIDDEN,
-    WS_CLOSE_UNAUTHORIZED,
+    admit_websocket,
     presented_token,
-    same_origin,
     token_ok,
 )
 from console.config_json import config_to_json, parse_config_file
@@ -170,12 +168,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
     async def websocket(ws: WebSocket) -> None:
         """The live channel: telemetry out, requests in (console/messages.py)."""
         await ws.accept()
-        if not token_ok(presented_token(ws.query_params, ws.cookies), settings.token):
-            # Accept first so the browser gets the reason; a refused handshake carries none.
-            await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
-            return
-        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
-            await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
+        if not await admit_websocket(ws, settings.token):
             return
         await _serve_socket(runtime, ws)
 

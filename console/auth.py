@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from typing import Final
 from urllib.parse import urlsplit
 
+from starlette.websockets import WebSocket
+
 TOKEN_PARAM: Final = "token"
 TOKEN_COOKIE: Final = "jimi_token"
 #: What a refused request is told.
@@ -44,3 +46,19 @@ def token_ok(presented: str | None, expected: str) -> bool:
 def same_origin(origin: str | None, host: str | None) -> bool:
     """False when a browser page of another site opened a websocket (no Origin: not a page)."""
     return origin is None or urlsplit(origin).netloc == host
+
+
+async def admit_websocket(ws: WebSocket, token: str) -> bool:
+    """True when an accepted websocket carries ``token`` and comes from a page of this
+    origin; otherwise it is closed with the reason (4401 or 4403) and False returned.
+
+    The one check of every websocket route (``/ws``, ``/ws/scope``, the twin's ``/twin``).
+    The socket must be accepted first: a refused handshake carries no reason to the browser.
+    """
+    if not token_ok(presented_token(ws.query_params, ws.cookies), token):
+        await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
+        return False
+    if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
+        await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
+        return False
+    return True

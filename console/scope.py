@@ -31,14 +31,7 @@ import numpy as np
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse
 
-from console.auth import (
-    TOKEN_HELP,
-    WS_CLOSE_FORBIDDEN,
-    WS_CLOSE_UNAUTHORIZED,
-    presented_token,
-    same_origin,
-    token_ok,
-)
+from console.auth import admit_websocket
 from console.fields import TELEMETRY_FIELDS
 from console.flows import DERIVED, ConsoleFlows
 from console.runtime import ConsoleRuntime
@@ -376,11 +369,7 @@ def scope_router(runtime: ConsoleRuntime) -> APIRouter:
     async def scope_socket(ws: WebSocket) -> None:
         """Binary sample stream of the subscribed channels."""
         await ws.accept()
-        if not token_ok(presented_token(ws.query_params, ws.cookies), settings.token):
-            await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
-            return
-        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
-            await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
+        if not await admit_websocket(ws, settings.token):
             return
         await _serve_scope(ws, ScopeConnection(runtime, catalog))
 

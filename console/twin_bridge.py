@@ -29,14 +29,7 @@ from fastapi.responses import JSONResponse, RedirectResponse
 from websockets.asyncio.client import ClientConnection
 
 from backend.robot import Mount
-from console.auth import (
-    TOKEN_HELP,
-    WS_CLOSE_FORBIDDEN,
-    WS_CLOSE_UNAUTHORIZED,
-    presented_token,
-    same_origin,
-    token_ok,
-)
+from console.auth import admit_websocket
 from console.errors import ConsoleError
 from console.runtime import ConsoleRuntime
 from console.twin import Twin, TwinOptions
@@ -155,11 +148,7 @@ def twin_router(service: TwinService) -> APIRouter:
         offered: list[str] = list(ws.scope.get("subprotocols", []))
         viser_protocols = [p for p in offered if p.startswith("viser-v")]
         await ws.accept(subprotocol=viser_protocols[0] if viser_protocols else None)
-        if not token_ok(presented_token(ws.query_params, ws.cookies), token):
-            await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
-            return
-        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
-            await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
+        if not await admit_websocket(ws, token):
             return
         twin = service.twin
         if twin is None:
