@@ -32,7 +32,9 @@ def config_from_json(obj: object) -> BoardConfig:
     unknown = sorted(set(obj) - set(_NAMES))
     if unknown:
         raise ConfigFileError(
-            "BAD_CONFIG", f"unknown config field(s): {', '.join(map(str, unknown))}",
+            "BAD_CONFIG",
+            f"unknown config field(s): {', '.join(map(str, unknown))}; "
+            f"allowed: {', '.join(_NAMES)}",
             field=str(unknown[0]),
         )  # fmt: skip
     missing = [name for name in _NAMES if name not in obj]

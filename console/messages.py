@@ -22,9 +22,10 @@ from types import MappingProxyType
 from typing import Any, Final
 
 from console.config_json import config_from_json
-from console.errors import ConsoleError, MessageError
+from console.errors import ConfigFileError, ConsoleError, MessageError
 from console.jog import MAX_JOG_AXES, MAX_LEASE
 from console.observer import MODES as OBSERVER_MODES
+from console.setpoints import MAX_TORQUE_NM
 from drivers.messages import BoardConfig, InputMode
 
 #: Bumped when a message changes shape.
@@ -32,6 +33,10 @@ SCHEMA_VERSION: Final = 1
 #: The largest websocket text message accepted (a config write is under 1 kB).
 MAX_MESSAGE_BYTES: Final = 16 * 1024
 _MAX_ID_CHARS: Final = 64
+#: What a float key allows, where its handler has one fixed range (told when it is NaN or inf).
+_FLOAT_RANGES: Final = MappingProxyType(
+    {"torque_nm": f"a number in [-{MAX_TORQUE_NM:g}, {MAX_TORQUE_NM:g}] Nm"}
+)
 
 RequestId = int | str | None
 
@@ -285,7 +290,11 @@ def parse_client_message(text: str | bytes) -> ClientMessage:
     allowed = {f.name for f in fields(cls)}
     extra = sorted(set(obj) - allowed - {"type"})
     if extra:
-        raise MessageError(f"{kind}: unexpected key(s) {', '.join(extra)}", field=extra[0])
+        raise MessageError(
+            f"{kind}: unexpected key(s) {', '.join(extra)}; "
+            f"allowed: type, {', '.join(f.name for f in fields(cls))}",
+            field=extra[0],
+        )
     values: dict[str, Any] = {}
     for f in fields(cls):
         if f.name in obj:
@@ -349,14 +358,26 @@ def _check(kind: str, name: str, value: Any, hint: Any) -> Any:
             return value
         if option is int and type(value) is int:
             return value
-        if option is float and type(value) in (int, float) and math.isfinite(value):
+        if option is float and type(value) in (int, float):
+            if not math.isfinite(value):
+                raise MessageError(
+                    f"{kind}: {name!r} is {value}, not a finite number; "
+                    f"allowed: {_FLOAT_RANGES.get(name, 'any finite number')}",
+                    field=name,
+                )
             return float(value)
         if option is str and isinstance(value, str):
             if name == "id" and len(value) > _MAX_ID_CHARS:
                 raise MessageError(f"{kind}: id longer than {_MAX_ID_CHARS} characters", field=name)
             return value
         if option is BoardConfig:
-            return config_from_json(value)
+            try:
+                return config_from_json(value)
+            except ConfigFileError as err:
+                # The same refusal as a config file's (code and field kept), as a message error.
+                raise MessageError(
+                    f"{kind}: {name}: {err}", code=err.code, field=err.field
+                ) from None
         if typing.get_origin(option) is Mapping and isinstance(value, dict):
             return MappingProxyType(dict(value))  # checked by its handler (names, values)
     wanted = " or ".join(getattr(o, "__name__", str(o)) for o in options)

@@ -83,6 +83,34 @@ def test_malformed_messages_raise_message_error(text: str) -> None:
         parse_client_message(text)
 
 
+def test_a_bad_config_in_a_message_is_a_message_error_naming_the_allowed_keys() -> None:
+    config = {**config_to_json(BoardConfig()), "spare": 1}
+    with pytest.raises(MessageError) as refused:
+        parse_client_message(json.dumps({"type": "write_config", "board": "Hip", "config": config}))
+    err = refused.value
+    assert (err.code, err.field) == ("BAD_CONFIG", "spare")
+    assert "unknown config field(s): spare" in str(err)
+    assert "allowed: " + ", ".join(config_to_json(BoardConfig())) in str(err)
+    with pytest.raises(MessageError, match=r"unexpected key\(s\) extra; allowed: type, board, id"):
+        parse_client_message('{"type": "move", "board": "Hip", "extra": 1}')
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ('{"type": "command", "board": "Hip", "mode": "PWM", "torque_nm": NaN}',
+         "'torque_nm' is nan, not a finite number; allowed: a number in [-65, 65] Nm"),
+        ('{"type": "observer_mode", "board": "Hip", "mode": "torque", "q_e": -Infinity}',
+         "'q_e' is -inf, not a finite number; allowed: any finite number"),
+    ],
+)  # fmt: skip
+def test_a_value_that_is_not_finite_is_named_so(text: str, says: str) -> None:
+    with pytest.raises(MessageError) as refused:
+        parse_client_message(text)
+    assert says in str(refused.value)
+    assert "must be float, got float" not in str(refused.value)
+
+
 def test_request_id_is_recovered_from_a_refused_message() -> None:
     assert request_id_of('{"type": "nope", "id": 7}') == 7
     assert request_id_of('{"type": "nope", "id": {"x": 1}}') is None
