@@ -183,7 +183,8 @@ def _error_response(err: ConsoleError) -> JSONResponse:
 async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
     """One browser: a sender task drains its outbox while this loop reads requests."""
     peer = f"{ws.client.host}:{ws.client.port}" if ws.client else ""
-    session = runtime.open_session(peer)
+    # ``telemetry=off``: a page that only sends requests (the STOP of the scope and twin).
+    session = runtime.open_session(peer, telemetry=ws.query_params.get("telemetry") != "off")
     hub = runtime.hub
     session.offer(
         {

@@ -83,10 +83,12 @@ class ConsoleSettings:
 class Session:
     """One browser websocket: its id and its outgoing queue."""
 
-    def __init__(self, session_id: str, client: str = "") -> None:
+    def __init__(self, session_id: str, client: str = "", *, telemetry: bool = True) -> None:
         self.id = session_id
         self.client = client
         """The browser's address as the server saw it (for the audit log)."""
+        self.telemetry = telemetry
+        """False for a page that only sends requests (a STOP button): no telemetry or flows."""
         self.outbox: asyncio.Queue[str] = asyncio.Queue(_OUTBOX_SIZE)
         self.skipped_telemetry = 0
         """Telemetry ticks not sent because the browser was behind (latest wins)."""
@@ -94,7 +96,7 @@ class Session:
 
     def offer(self, message: dict[str, Any] | str, *, droppable: bool = False) -> None:
         """Queue a message; telemetry is skipped rather than queued behind a slow browser."""
-        if self.closed:
+        if self.closed or (droppable and not self.telemetry):
             return
         if droppable and self.outbox.qsize() >= _TELEMETRY_BACKLOG:
             self.skipped_telemetry += 1
@@ -202,9 +204,9 @@ class ConsoleRuntime:
 
     # -- sessions ------------------------------------------------------------------------------
 
-    def open_session(self, client: str = "") -> Session:
+    def open_session(self, client: str = "", *, telemetry: bool = True) -> Session:
         """A new browser session (a viewer until it takes control)."""
-        session = Session(f"s-{secrets.token_hex(3)}", client)
+        session = Session(f"s-{secrets.token_hex(3)}", client, telemetry=telemetry)
         self.sessions[session.id] = session
         return session
 

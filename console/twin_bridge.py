@@ -3,7 +3,8 @@
 viser listens on 127.0.0.1 only; browsers reach it through the console:
 
 - ``GET /twin/`` (and ``/twin/<file>``): viser's client files, fetched from viser's own HTTP
-  server (the token middleware guards them like every page);
+  server (the token middleware guards them like every page); its HTML page gets the
+  console's emergency STOP (``STOP_SCRIPT``: the button, Space and Esc, as on every page);
 - websocket ``/twin``: viser's client opens ``ws://<page host>/twin`` (it builds the URL from
   the page's, query dropped, so the token comes from the cookie the first visit set). The
   route checks token and Origin as ``/ws`` does, opens viser's socket with the same
@@ -43,6 +44,8 @@ WS_CLOSE_NO_TWIN: Final = 4404
 MAX_MESSAGE: Final = 50 * 1024 * 1024
 #: Headers of viser's HTTP answers passed on to the browser.
 _PASSED_HEADERS: Final = ("content-type",)
+#: Added to viser's page before ``</body>``: the STOP button and keys of web_assets/stop.js.
+STOP_SCRIPT: Final = b'<script type="module" src="/static/stop_page.js"></script>'
 NO_TWIN: Final = (
     f"no 3D twin: it needs JIMI's {KNEE_BOARD} and {HIP_BOARD} boards "
     "(e.g. jimi console --scenario stand)"
@@ -140,7 +143,10 @@ def twin_router(service: TwinService) -> APIRouter:
         passed = {k: v for k, v in upstream.headers.items() if k.lower() in _PASSED_HEADERS}
         # The page changes with viser's version: never cached across console restarts.
         passed["cache-control"] = "no-store"
-        return Response(upstream.content, status_code=upstream.status_code, headers=passed)
+        content = upstream.content
+        if passed.get("content-type", "").startswith("text/html"):
+            content = with_stop(content)
+        return Response(content, status_code=upstream.status_code, headers=passed)
 
     @router.websocket("/twin")
     async def twin_socket(ws: WebSocket) -> None:
@@ -170,6 +176,14 @@ def twin_router(service: TwinService) -> APIRouter:
         await _relay(ws, upstream)
 
     return router
+
+
+def with_stop(page: bytes) -> bytes:
+    """viser's HTML page with the console's STOP script before its last ``</body>``."""
+    at = page.rfind(b"</body>")
+    if at < 0:
+        return page + STOP_SCRIPT
+    return page[:at] + STOP_SCRIPT + page[at:]
 
 
 def _no_twin() -> JSONResponse:

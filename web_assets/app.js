@@ -1,10 +1,11 @@
 // The console page: schema and boards from the HTTP API, then everything live over the
-// websocket. Space or Esc stops every board, whoever is the operator.
+// websocket. Space or Esc stops every board, whoever is the operator (stop.js).
 
 import { h } from "./dom.js";
 import { Connection } from "./connection.js";
 import { BoardPanel, describeError } from "./board_panel.js";
 import { FlowsPanel } from "./flows_panel.js";
+import { bindStop, stopAll } from "./stop.js";
 
 class ConsoleApp {
   constructor(schema, boards) {
@@ -21,30 +22,15 @@ class ConsoleApp {
     }
     this.flows = new FlowsPanel(document.querySelector("#flows-table tbody"));
     document.getElementById("description").textContent = schema.description;
-    document.getElementById("stop-all").addEventListener("click", () => this.stopAll());
+    bindStop(document.getElementById("stop-all"), () => this.stopAll());
     document.getElementById("take-control").addEventListener("click", () => this.takeControl());
     document.getElementById("release-control").addEventListener("click", () => this.conn.request("release_control"));
-    document.addEventListener("keydown", (e) => this.onKey(e), { capture: true });
-    // A focused button is clicked by Space on key-up: swallow it, Space means STOP here.
-    document.addEventListener("keyup", (e) => {
-      if (e.key === " " && !e.target.closest?.("input, select, textarea")) e.preventDefault();
-    }, { capture: true });
     this.conn = new Connection((msg) => this.onMessage(msg), (state, why) => this.onLink(state, why));
   }
 
-  onKey(event) {
-    const editing = event.target.closest?.("input, select, textarea");
-    // Esc stops from anywhere; Space stops unless it is typing a space into a field.
-    if (event.key === "Escape" || (event.key === " " && !editing)) {
-      event.preventDefault();
-      this.stopAll();
-    }
-  }
-
   async stopAll() {
-    const reply = await this.conn.request("stop", { board: null });
-    if (reply.ok) this.notice("info", `STOP sent to ${reply.result.stopped.join(", ")}`);
-    else this.notice("error", describeError("STOP ALL", reply.error));
+    const { level, text } = await stopAll(this.conn);
+    this.notice(level, text);
   }
 
   async takeControl() {

@@ -2,9 +2,11 @@
 // promise of their reply; pushed messages go to the handler. Reconnects with backoff.
 
 export class Connection {
-  constructor(onMessage, onState) {
+  /** `options.telemetry` false: a connection for requests only (no telemetry is pushed). */
+  constructor(onMessage, onState, options = {}) {
     this.onMessage = onMessage;
     this.onState = onState;
+    this.telemetry = options.telemetry !== false;
     this.nextId = 1;
     this.pending = new Map();
     this.ws = null;
@@ -14,8 +16,11 @@ export class Connection {
 
   open() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const params = new URLSearchParams();
     const token = new URLSearchParams(location.search).get("token");
-    const query = token ? `?token=${encodeURIComponent(token)}` : "";
+    if (token) params.set("token", token);
+    if (!this.telemetry) params.set("telemetry", "off");
+    const query = params.toString() ? `?${params}` : "";
     const ws = new WebSocket(`${scheme}://${location.host}/ws${query}`);
     this.ws = ws;
     ws.onopen = () => {
