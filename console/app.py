@@ -3,7 +3,8 @@
 HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/docs`` this API's
 OpenAPI documentation (Swagger UI served from ``/static/vendor``: no CDN, works offline),
 ``/api/schema`` field labels and limits, ``/api/boards`` boards with config and latest
-frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``POST /api/config/check``
+frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``/api/sessions`` what each
+browser was sent and skipped, ``POST /api/config/check``
 parses an uploaded config file. Everything that acts on a board goes through the websocket
 ``/ws`` (console/messages.py), where the operator seat is known.
 """
@@ -48,6 +49,7 @@ from console.messages import (
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
+from console.telemetry_wire import parse_ack
 from console.twin_bridge import TwinService, twin_router
 
 _log = logging.getLogger(__name__)
@@ -149,6 +151,13 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
             return _error_response(err)
         return JSONResponse(body)
 
+    @app.get("/api/sessions")
+    async def api_sessions() -> dict[str, Any]:
+        """Every browser on ``/ws``: binary frames sent and skipped (latest wins) per kind,
+        frames in flight and waiting, JSON messages queued."""
+        operator = runtime.control.operator
+        return {"sessions": [s.to_json(operator) for s in runtime.sessions.values()]}
+
     @app.get("/api/flows")
     async def api_flows() -> dict[str, Any]:
         """Statistics of every dataflow flow."""
@@ -199,8 +208,16 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         session.offer(notice_message("warning", text))
 
     async def send_loop() -> None:
+        # The only task writing to the socket: JSON messages, then the newest frames.
         while not session.closed:
-            await ws.send_text(await session.outbox.get())
+            session.wake.clear()
+            item = session.next_to_send()
+            if item is None:
+                await session.wake.wait()
+            elif isinstance(item, bytes):
+                await ws.send_bytes(item)
+            else:
+                await ws.send_text(item)
         # The outbox overflowed: this browser stopped reading; let it reconnect afresh.
         await ws.close(code=1013, reason="browser too slow to read; reconnect")
 
@@ -211,7 +228,9 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
             if event["type"] == "websocket.disconnect":
                 break
             raw = event.get("text")
-            raw = raw if raw is not None else (event.get("bytes") or b"")
+            if raw is None:
+                _acknowledge(session, event.get("bytes") or b"")
+                continue
             _dispatch(runtime, session, raw)
     except (WebSocketDisconnect, RuntimeError):
         pass  # the browser went away mid-read
@@ -220,6 +239,14 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         sender.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await sender
+
+
+def _acknowledge(session: Session, data: bytes) -> None:
+    """A binary message is the page's ack of a frame; anything else is refused, as text."""
+    try:
+        session.ack(parse_ack(data))
+    except ConsoleError as err:
+        session.offer(error_message(None, None, err))
 
 
 def _dispatch(runtime: ConsoleRuntime, session: Session, raw: str | bytes) -> None:

@@ -2,8 +2,9 @@
 
 ``ConsoleRuntime`` is built by ``create_app`` and lives for the app's lifespan. Frames go
 from each board client into the graph at full rate; one broadcaster task samples the latest
-state at ``telemetry_hz`` and hands the same JSON text to every session, so a hundred
-viewers cost one serialisation per tick.
+state at ``telemetry_hz`` and packs it once into a binary frame (console/telemetry_wire.py)
+that every session sends when its browser is ready for it, so a hundred viewers cost one
+packing per tick and a slow one only skips ticks.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from console.errors import ConsoleError
 from console.flows import ConsoleFlows
 from console.messages import control_message, notice_message
 from console.state_store import StateStore
+from console.telemetry_wire import KINDS, WINDOW, Packed, Packer
 from drivers.client import ClientOptions
 
 _log = logging.getLogger(__name__)
@@ -81,7 +83,8 @@ class ConsoleSettings:
 
 
 class Session:
-    """One browser websocket: its id and its outgoing queue."""
+    """One browser websocket: its id, its queue of JSON messages, and the newest binary
+    frame of each kind waiting for it (console/telemetry_wire.py)."""
 
     def __init__(self, session_id: str, client: str = "", *, telemetry: bool = True) -> None:
         self.id = session_id
@@ -90,16 +93,34 @@ class Session:
         self.telemetry = telemetry
         """False for a page that only sends requests (a STOP button): no telemetry or flows."""
         self.outbox: asyncio.Queue[str] = asyncio.Queue(_OUTBOX_SIZE)
-        self.skipped_telemetry = 0
-        """Telemetry ticks not sent because the browser was behind (latest wins)."""
+        self.skipped: dict[str, int] = dict.fromkeys(KINDS, 0)
+        """Ticks of each kind never sent: a newer one replaced it while the browser was
+        behind (latest wins)."""
+        self.sent: dict[str, int] = dict.fromkeys(KINDS, 0)
+        """Binary frames sent of each kind."""
         self.closed = False
+        self._pending: dict[str, Packed] = {}
+        self._layouts: dict[str, int] = {}
+        self._seq = 0
+        self._acked = 0
+        self.wake = asyncio.Event()
+        """Set when there may be something to send (a message, a frame, an ack)."""
+
+    @property
+    def in_flight(self) -> int:
+        """Binary frames sent and not yet acknowledged by the browser."""
+        return self._seq - self._acked
+
+    @property
+    def pending(self) -> int:
+        """Binary frames waiting (at most one per kind)."""
+        return len(self._pending)
 
     def offer(self, message: dict[str, Any] | str, *, droppable: bool = False) -> None:
-        """Queue a message; telemetry is skipped rather than queued behind a slow browser."""
+        """Queue a JSON message; a ``droppable`` one is skipped behind a slow browser."""
         if self.closed or (droppable and not self.telemetry):
             return
         if droppable and self.outbox.qsize() >= _TELEMETRY_BACKLOG:
-            self.skipped_telemetry += 1
             return
         text = message if isinstance(message, str) else json.dumps(message)
         try:
@@ -107,6 +128,54 @@ class Session:
         except asyncio.QueueFull:
             # A browser this far behind has stopped reading: stop queueing for it.
             self.closed = True
+        self.wake.set()
+
+    def offer_values(self, packed: Packed) -> None:
+        """Make ``packed`` the next frame of its kind; an unsent older one is skipped."""
+        if self.closed or not self.telemetry:
+            return
+        kind = packed.layout.kind
+        if kind in self._pending:
+            self.skipped[kind] += 1
+        self._pending[kind] = packed
+        self.wake.set()
+
+    def ack(self, seq: int) -> None:
+        """The browser has shown frame ``seq`` (and those before it)."""
+        if self._acked < seq <= self._seq:
+            self._acked = seq
+            self.wake.set()
+
+    def next_to_send(self) -> str | bytes | None:
+        """What to send now: JSON messages first, then the newest frames while the browser
+        has fewer than ``WINDOW`` unacknowledged (each after its layout, when new)."""
+        if not self.outbox.empty():
+            return self.outbox.get_nowait()
+        if self.in_flight >= WINDOW:
+            return None
+        for kind, packed in self._pending.items():
+            if self._layouts.get(kind) != packed.layout.layout_id:
+                self._layouts[kind] = packed.layout.layout_id
+                return packed.layout_text
+            del self._pending[kind]
+            self._seq += 1
+            self.sent[kind] += 1
+            return packed.frame(self._seq, self.skipped[kind])
+        return None
+
+    def to_json(self, operator: str | None) -> dict[str, Any]:
+        """This session's counters, for ``/api/sessions``."""
+        return {
+            "session": self.id,
+            "client": self.client,
+            "operator": self.id == operator,
+            "telemetry": self.telemetry,
+            "sent": dict(self.sent),
+            "skipped": dict(self.skipped),
+            "in_flight": self.in_flight,
+            "pending": self.pending,
+            "queued_messages": self.outbox.qsize(),
+        }
 
 
 class ConsoleRuntime:
@@ -129,6 +198,7 @@ class ConsoleRuntime:
         """Problems met loading the saved state, told to every page that connects."""
         self._saved: dict[str, ObserverParams] = {}
         self._save_lock = asyncio.Lock()
+        self._packers = {kind: Packer(kind) for kind in KINDS}
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -222,6 +292,13 @@ class ConsoleRuntime:
         for session in list(self.sessions.values()):
             session.offer(text, droppable=droppable)
 
+    def publish(self, message: dict[str, Any]) -> None:
+        """Offer ``message`` (``telemetry`` or ``flows``) to every session as a binary frame,
+        packed once for all of them."""
+        packed = self._packers[message["type"]].pack(message)
+        for session in list(self.sessions.values()):
+            session.offer_values(packed)
+
     def _control_changed(self, change: ControlChange) -> None:
         # Whoever armed a board is no longer the operator: stop holding it, so that the
         # board's watchdog disarms it unless the new operator presses MOVE.
@@ -300,11 +377,9 @@ class ConsoleRuntime:
             if not self.sessions:
                 continue
             try:
-                self.broadcast(self.telemetry_message(), droppable=True)
+                self.publish(self.telemetry_message())
                 if tick % flows_every == 0:
-                    self.broadcast(
-                        {"type": "flows", "flows": self.flows.flows_json()}, droppable=True
-                    )
+                    self.publish({"type": "flows", "flows": self.flows.flows_json()})
             except Exception:  # one bad tick must not end the page's updates
                 _log.exception("telemetry broadcast failed")
             tick += 1

@@ -189,7 +189,9 @@ def _start_console(port: int, audit: Path) -> tuple[subprocess.Popen[str], str]:
         line = proc.stdout.readline()
         if line.startswith("http://"):
             host_port, _, token = line.strip().partition("/?token=")
-            return proc, f"ws://{host_port.removeprefix('http://')}/ws?token={token}"
+            # Requests only: the operator reads replies, not the binary telemetry frames.
+            url = f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
+            return proc, url
         if not line:
             break
     proc.kill()

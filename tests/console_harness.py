@@ -2,7 +2,7 @@
 
 Each test gets its own emulator (ephemeral UDP ports, flash in tmp_path) and its own
 uvicorn on 127.0.0.1:0; both stop when the test ends. ``WsClient`` is a blocking websocket
-client whose every wait is bounded.
+client whose every wait is bounded; it decodes the binary telemetry frames and acks them.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from console.boards import BoardEndpoint
 from console.observer import emulator_truth
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
+from console.telemetry_wire import Frame, ack_bytes, decode_frame
 from drivers.messages import Message, MsgType, Packet, Request
 from drivers.protocol import decode, encode
 from sim.link import LinkSpec, LossyLink
@@ -83,6 +84,10 @@ class WsClient:
             f"ws://{server.host}:{server.port}/ws?token={token}", proxy=None, open_timeout=5
         )
         self._next_id = 0
+        self.layouts: dict[str, dict[str, Any]] = {}
+        """The latest ``layout`` message of each binary frame kind."""
+        self.last_frame: Frame | None = None
+        """The header and message of the last binary frame read."""
         self.welcome = self.wait(lambda m: m["type"] == "welcome")
         self.session: str = self.welcome["session"]
 
@@ -104,12 +109,32 @@ class WsClient:
             if left <= 0:
                 raise AssertionError("no matching websocket message in time")
             try:
-                text = self.ws.recv(timeout=left)
+                msg = self._receive(left)
             except TimeoutError:
                 continue
-            msg: dict[str, Any] = json.loads(text)
             if predicate(msg):
                 return msg
+
+    def drain(self) -> None:
+        """Read (and acknowledge) everything already queued."""
+        while True:
+            try:
+                self._receive(0)
+            except TimeoutError:
+                return
+
+    def _receive(self, timeout: float) -> dict[str, Any]:
+        """The next message; a binary frame decoded as the page does, and acknowledged."""
+        data = self.ws.recv(timeout=timeout)
+        if isinstance(data, bytes):
+            frame = decode_frame(data, self.layouts)
+            self.ws.send(ack_bytes(frame.seq))
+            self.last_frame = frame
+            return frame.message
+        msg: dict[str, Any] = json.loads(data)
+        if msg["type"] == "layout":
+            self.layouts[msg["kind"]] = msg
+        return msg
 
     def request(self, kind: str, timeout: float = 3.0, **fields: Any) -> dict[str, Any]:
         """Send a request and return its reply."""

@@ -60,11 +60,7 @@ def target(client: WsClient) -> int:
 
 def drain(client: WsClient) -> None:
     """Read what is queued (a client that stops reading would make closing it stall)."""
-    while True:
-        try:
-            client.ws.recv(timeout=0)
-        except TimeoutError:
-            return
+    client.drain()
 
 
 def jog(client: WsClient, lease: int, stick: float, seconds: float) -> list[dict[str, Any]]:

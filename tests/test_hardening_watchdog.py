@@ -149,7 +149,10 @@ with ConsoleServer(ConsoleSettings(endpoints, sys.argv[1]), port=0) as server:
 def _operate(port: int, names: list[str]) -> ClientConnection:
     """Take control of a console on ``port`` and MOVE every board, over its websocket (left
     open: an operator who leaves releases the boards)."""
-    ws = connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}", proxy=None, open_timeout=10)
+    # Requests only: no binary telemetry frames among the replies.
+    ws = connect(
+        f"ws://127.0.0.1:{port}/ws?token={TOKEN}&telemetry=off", proxy=None, open_timeout=10
+    )
     requests: list[dict[str, object]] = [{"type": "take_control"}]
     for name in names:
         requests += [{"type": "clear_faults", "board": name}, {"type": "move", "board": name}]

@@ -1,7 +1,7 @@
 // The console page: schema and boards from the HTTP API, then everything live over the
 // websocket. Space or Esc stops every board, whoever is the operator (stop.js).
 
-import { h } from "./dom.js";
+import { h, setText } from "./dom.js";
 import { Connection } from "./connection.js";
 import { BoardPanel, describeError } from "./board_panel.js";
 import { FlowsPanel } from "./flows_panel.js";
@@ -33,6 +33,11 @@ class ConsoleApp {
     this.notice(level, text);
   }
 
+  /** The telemetry ticks the server skipped for this page (it sends the latest only). */
+  showSkipped(skipped) {
+    setText(document.getElementById("telemetry-skipped"), `${skipped} skipped`);
+  }
+
   async takeControl() {
     const force = this.operator !== null && this.operator !== undefined && !this.isOperator;
     const reply = await this.conn.request("take_control", { force });
@@ -61,6 +66,7 @@ class ConsoleApp {
         break;
       case "telemetry":
         for (const [name, state] of Object.entries(msg.boards)) this.panels.get(name)?.updateTelemetry(state);
+        this.showSkipped(msg.skipped);
         break;
       case "config":
         this.panels.get(msg.board)?.setConfig(msg.config);

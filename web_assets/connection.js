@@ -1,5 +1,9 @@
 // The websocket to the console (schema: console/messages.py). Requests get an id and a
-// promise of their reply; pushed messages go to the handler. Reconnects with backoff.
+// promise of their reply; pushed messages go to the handler. Telemetry and flows arrive as
+// binary frames (telemetry_frames.js), each acknowledged once the page has drawn it, so the
+// server sends no faster than the page shows. Reconnects with backoff.
+
+import { ackBytes, decodeFrame } from "./telemetry_frames.js";
 
 export class Connection {
   /** `options.telemetry` false: a connection for requests only (no telemetry is pushed). */
@@ -9,6 +13,9 @@ export class Connection {
     this.telemetry = options.telemetry !== false;
     this.nextId = 1;
     this.pending = new Map();
+    this.layouts = {};
+    /** Ticks of each kind the server skipped for this page (it sends the latest only). */
+    this.skipped = { telemetry: 0, flows: 0 };
     this.ws = null;
     this.backoffMs = 250;
     this.open();
@@ -22,12 +29,17 @@ export class Connection {
     if (!this.telemetry) params.set("telemetry", "off");
     const query = params.toString() ? `?${params}` : "";
     const ws = new WebSocket(`${scheme}://${location.host}/ws${query}`);
+    ws.binaryType = "arraybuffer";
     this.ws = ws;
+    this.layouts = {};
     ws.onopen = () => {
       this.backoffMs = 250;
       this.onState("open", "");
     };
-    ws.onmessage = (event) => this.receive(event.data);
+    ws.onmessage = (event) => {
+      if (typeof event.data === "string") this.receive(event.data);
+      else this.receiveFrame(ws, event.data);
+    };
     ws.onclose = (event) => {
       for (const { reject } of this.pending.values()) reject(new Error("connection closed"));
       this.pending.clear();
@@ -49,6 +61,10 @@ export class Connection {
     } catch {
       return;
     }
+    if (msg.type === "layout") {
+      this.layouts[msg.kind] = msg;
+      return;
+    }
     if (msg.type === "reply" && msg.id !== null && this.pending.has(msg.id)) {
       const { resolve } = this.pending.get(msg.id);
       this.pending.delete(msg.id);
@@ -56,6 +72,25 @@ export class Connection {
       return;
     }
     this.onMessage(msg);
+  }
+
+  receiveFrame(ws, buffer) {
+    let frame;
+    try {
+      frame = decodeFrame(buffer, this.layouts);
+    } catch (err) {
+      console.warn("telemetry frame:", err.message);
+      return;
+    }
+    this.skipped[frame.kind] = frame.skipped;
+    frame.message.skipped = frame.skipped;
+    this.onMessage(frame.message);
+    // Ack once drawn (a hidden page draws nothing: a slow ack, the server skips meanwhile).
+    const ack = () => {
+      if (ws.readyState === WebSocket.OPEN) ws.send(ackBytes(frame.seq));
+    };
+    if (document.hidden) setTimeout(ack, 200);
+    else requestAnimationFrame(ack);
   }
 
   /** Send a request; resolves with the reply ({ok, result} or {ok: false, error}). */

@@ -1,0 +1,233 @@
+"""The binary frames of ``/ws``: telemetry and flow statistics as packed float64 rows.
+
+A pushed message (``telemetry``, ``flows``: nested JSON objects) is split into its numbers
+(numbers, booleans and nulls: one float64 each, null as NaN) and its texts (strings, lists
+of strings, empty objects). Where each value goes in the object is the ``Layout``: sent
+once as a JSON text message ``layout`` (and again only when the object's shape changes,
+e.g. the first frame of a board, an observer fault appearing), so a frame carries only a
+32-byte header, the float64 row and the few texts as a JSON list. The byte layout is in
+docs/console-api.md ("Binary frames"); ``decode_frame`` rebuilds the message the page (and
+a test) reads, exactly as the JSON it replaces.
+
+The browser returns an 8-byte ``ack`` per frame it has shown; a session sends a new frame
+only while fewer than ``WINDOW`` are unacknowledged, and keeps only the newest one waiting:
+a browser that cannot keep up gets the latest values, and the ticks it missed are counted
+(``skipped``, in every frame's header and in ``/api/sessions``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from itertools import pairwise
+from typing import Any, Final
+
+import numpy as np
+
+from console.errors import MessageError
+
+#: Version of the byte layout (in every frame's header and ``layout`` message).
+WIRE_VERSION: Final = 1
+MAGIC: Final = b"JTLM"
+ACK_MAGIC: Final = b"JACK"
+#: magic, version, kind, layout id, frame sequence number, ticks skipped (this session,
+#: this kind, in total), number count, text bytes, reserved: 32 bytes, so the float64 row
+#: that follows is 8-byte aligned.
+HEADER: Final = struct.Struct("<4sHHIIIIII")
+#: An ack from the browser: magic ``JACK`` and the sequence number of the frame shown.
+ACK: Final = struct.Struct("<4sI")
+#: Frames a browser may have unacknowledged before the server holds the next one back.
+WINDOW: Final = 2
+#: The kinds of binary frame and the message ``type`` each rebuilds.
+KINDS: Final = {"telemetry": 1, "flows": 2}
+KIND_NAMES: Final = {code: name for name, code in KINDS.items()}
+#: Number codes in a layout: a number (NaN is null) or a boolean (0 or 1; NaN is null).
+NUMBER, BOOLEAN = "f", "b"
+
+Path = tuple[str | int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Layout:
+    """Where each value of one message kind goes: the field table of its frames."""
+
+    kind: str
+    """``telemetry`` or ``flows``."""
+    layout_id: int
+    """Changes whenever the paths or codes do (1, 2, ... per console)."""
+    numbers: tuple[Path, ...]
+    """Path of each float64 of the row, in order (keys, or list indices)."""
+    codes: str
+    """One code per number: ``f`` a number, ``b`` a boolean."""
+    texts: tuple[Path, ...]
+    """Path of each entry of the frame's JSON text list."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``layout`` message that precedes the first frame of this layout."""
+        return {
+            "type": "layout",
+            "version": WIRE_VERSION,
+            "kind": self.kind,
+            "layout": self.layout_id,
+            "numbers": [list(p) for p in self.numbers],
+            "codes": self.codes,
+            "texts": [list(p) for p in self.texts],
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class Packed:
+    """One message packed for every session: its layout and the bytes after the header."""
+
+    layout: Layout
+    layout_text: str
+    """``layout.to_json()`` as JSON text (made once, sent to each session that needs it)."""
+    count: int
+    """Numbers in the row."""
+    text_bytes: int
+    body: bytes
+    """The float64 row, then the UTF-8 JSON list of texts."""
+
+    def frame(self, seq: int, skipped: int) -> bytes:
+        """The binary frame for one session (its own sequence number and skip count)."""
+        kind = KINDS[self.layout.kind]
+        head = HEADER.pack(
+            MAGIC, WIRE_VERSION, kind, self.layout.layout_id, seq, skipped,
+            self.count, self.text_bytes, 0,
+        )  # fmt: skip
+        return head + self.body
+
+
+class Packer:
+    """Packs the messages of one kind; a new layout only when the message's shape changes."""
+
+    def __init__(self, kind: str) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"unknown frame kind {kind!r}; known: {', '.join(KINDS)}")
+        self.kind = kind
+        self._layout: Layout | None = None
+        self._layout_text = ""
+        self._next_id = 1
+
+    def pack(self, message: Mapping[str, Any]) -> Packed:
+        """``message`` (its ``type`` left out) as a layout and a body."""
+        numbers: list[tuple[Path, str, Any]] = []
+        texts: list[tuple[Path, Any]] = []
+        for key, value in message.items():
+            if key != "type":
+                _walk(value, (key,), numbers, texts)
+        paths = tuple(p for p, _, _ in numbers)
+        codes = "".join(c for _, c, _ in numbers)
+        text_paths = tuple(p for p, _ in texts)
+        layout = self._layout
+        if layout is None or (layout.numbers, layout.codes, layout.texts) != (
+            paths,
+            codes,
+            text_paths,
+        ):
+            layout = Layout(self.kind, self._next_id, paths, codes, text_paths)
+            self._next_id += 1
+            self._layout, self._layout_text = layout, json.dumps(layout.to_json())
+        row = np.fromiter((_number(v) for _, _, v in numbers), np.float64, len(numbers))
+        text = json.dumps([v for _, v in texts], separators=(",", ":")).encode()
+        return Packed(layout, self._layout_text, len(numbers), len(text), row.tobytes() + text)
+
+
+def _walk(
+    value: Any, path: Path, numbers: list[tuple[Path, str, Any]], texts: list[tuple[Path, Any]]
+) -> None:
+    if isinstance(value, dict) and value:
+        for key, item in value.items():
+            _walk(item, (*path, str(key)), numbers, texts)
+    elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        for index, item in enumerate(value):
+            _walk(item, (*path, index), numbers, texts)
+    elif isinstance(value, bool):
+        numbers.append((path, BOOLEAN, value))
+    elif value is None or isinstance(value, int | float):
+        numbers.append((path, NUMBER, value))
+    else:
+        texts.append((path, value))
+
+
+def _number(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+def parse_ack(data: bytes) -> int:
+    """The frame sequence number of a browser's ack, or ``MessageError`` saying the layout."""
+    if len(data) != ACK.size or data[:4] != ACK_MAGIC:
+        raise MessageError(
+            f"binary messages from the browser are {ACK.size}-byte acks ('JACK' and a u32 "
+            f"frame number); got {len(data)} bytes: send requests as JSON text"
+        )
+    seq: int = ACK.unpack(data)[1]
+    return seq
+
+
+def ack_bytes(seq: int) -> bytes:
+    """The ack of frame ``seq`` (what the page sends back)."""
+    return ACK.pack(ACK_MAGIC, seq)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A decoded binary frame: its header and the message it rebuilds."""
+
+    kind: str
+    layout_id: int
+    seq: int
+    skipped: int
+    message: dict[str, Any]
+
+
+def decode_frame(data: bytes, layouts: Mapping[str, Mapping[str, Any]]) -> Frame:
+    """Rebuild the message of frame ``data`` with the ``layout`` messages received so far
+    (kind -> the latest ``layout`` message of that kind). ``ValueError`` when it does not fit."""
+    if len(data) < HEADER.size:
+        raise ValueError(f"frame of {len(data)} bytes: shorter than its {HEADER.size}-byte header")
+    magic, version, kind_code, layout_id, seq, skipped, count, text_bytes, _ = HEADER.unpack_from(
+        data
+    )
+    if magic != MAGIC or version != WIRE_VERSION or kind_code not in KIND_NAMES:
+        raise ValueError(f"not a telemetry frame: magic {magic!r}, version {version}")
+    kind = KIND_NAMES[kind_code]
+    layout = layouts.get(kind)
+    if layout is None or layout["layout"] != layout_id:
+        raise ValueError(f"{kind} frame of layout {layout_id} before its layout message")
+    end = HEADER.size + 8 * count
+    if len(data) != end + text_bytes or count != len(layout["numbers"]):
+        raise ValueError(f"{kind} frame of {len(data)} bytes does not fit layout {layout_id}")
+    row = np.frombuffer(data, "<f8", count, HEADER.size)
+    texts = json.loads(data[end:].decode()) if text_bytes else []
+    message: dict[str, Any] = {"type": kind}
+    for path, code, value in zip(layout["numbers"], layout["codes"], row.tolist(), strict=True):
+        decoded: Any = None if math.isnan(value) else value
+        if decoded is not None and code == BOOLEAN:
+            decoded = decoded != 0
+        elif decoded is not None and decoded.is_integer() and abs(decoded) < 2**53:
+            decoded = int(decoded)
+        _set(message, path, decoded)
+    for path, value in zip(layout["texts"], texts, strict=True):
+        _set(message, path, value)
+    return Frame(kind, layout_id, seq, skipped, message)
+
+
+def _set(root: dict[str, Any], path: Sequence[str | int], value: Any) -> None:
+    node: Any = root
+    for key, following in pairwise(path):
+        if isinstance(node, list):
+            while len(node) <= int(key):
+                node.append(None)
+        missing = node[key] is None if isinstance(node, list) else key not in node
+        if missing:
+            node[key] = [] if isinstance(following, int) else {}
+        node = node[key]
+    last = path[-1]
+    if isinstance(node, list):
+        while len(node) <= int(last):
+            node.append(None)
+    node[last] = value
