@@ -44,8 +44,9 @@ WINDOW: Final = 2
 #: The kinds of binary frame and the message ``type`` each rebuilds.
 KINDS: Final = {"telemetry": 1, "flows": 2}
 KIND_NAMES: Final = {code: name for name, code in KINDS.items()}
-#: Number codes in a layout: a number (NaN is null) or a boolean (0 or 1; NaN is null).
-NUMBER, BOOLEAN = "f", "b"
+#: Number codes in a layout: a float, an integer (exact below 2^53) or a boolean (0 or 1);
+#: NaN is null in each.
+NUMBER, INTEGER, BOOLEAN = "f", "i", "b"
 
 Path = tuple[str | int, ...]
 
@@ -61,7 +62,7 @@ class Layout:
     numbers: tuple[Path, ...]
     """Path of each float64 of the row, in order (keys, or list indices)."""
     codes: str
-    """One code per number: ``f`` a number, ``b`` a boolean."""
+    """One code per number: ``f`` a float, ``i`` an integer, ``b`` a boolean."""
     texts: tuple[Path, ...]
     """Path of each entry of the frame's JSON text list."""
 
@@ -147,7 +148,9 @@ def _walk(
             _walk(item, (*path, index), numbers, texts)
     elif isinstance(value, bool):
         numbers.append((path, BOOLEAN, value))
-    elif value is None or isinstance(value, int | float):
+    elif isinstance(value, int):
+        numbers.append((path, INTEGER, value))
+    elif value is None or isinstance(value, float):
         numbers.append((path, NUMBER, value))
     else:
         texts.append((path, value))
@@ -208,7 +211,7 @@ def decode_frame(data: bytes, layouts: Mapping[str, Mapping[str, Any]]) -> Frame
         decoded: Any = None if math.isnan(value) else value
         if decoded is not None and code == BOOLEAN:
             decoded = decoded != 0
-        elif decoded is not None and decoded.is_integer() and abs(decoded) < 2**53:
+        elif decoded is not None and code == INTEGER:
             decoded = int(decoded)
         _set(message, path, decoded)
     for path, value in zip(layout["texts"], texts, strict=True):

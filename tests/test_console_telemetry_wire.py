@@ -59,7 +59,9 @@ def test_a_packed_message_decodes_to_the_same_json() -> None:
         ["boards", "Hip", "state"], ["boards", "Hip", "observer", "power"],
         ["flows", 0, "name"], ["flows", 0, "last_error"], ["flows", 1, "name"],
     ]  # fmt: skip
-    assert first.count == len(layout["numbers"]) == 10 and layout["codes"] == "fffbbfffff"
+    assert first.count == len(layout["numbers"]) == 10 and layout["codes"] == "iifbbfffif"
+    values = frame.message["boards"]["Hip"]["frame"]["values"]
+    assert type(values["position"]) is int and type(values["temp_c"]) is float
     # Same shape, new values: same layout; a new shape: a new layout id.
     message["boards"]["Hip"]["frame"]["seq"] = 8
     assert packer.pack(message).layout is first.layout
