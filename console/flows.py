@@ -101,10 +101,10 @@ class ConsoleFlows:
             params = graph.source(f"{board}.observer_params", initial=belief)
             # Triggered by frames only: a new belief applies from the next frame on, and a
             # frame is never fed to the filter twice.
+            stage = ObserverStage(configured_period_s=_configured_period(hub, board))
             estimate = graph.flow(
-                ObserverStage(), inputs=[source, params], trigger=on(source),
-                name=f"{board}.observer",
-            )  # fmt: skip
+                stage, inputs=[source, params], trigger=on(source), name=f"{board}.observer"
+            )
             self.observer_params[board] = params
             self.estimates[board] = estimate
             if hub is not None:
@@ -176,6 +176,23 @@ class ConsoleFlows:
     def flows_json(self) -> list[dict[str, Any]]:
         """Every flow's rate, compute time, skips and errors, for the flows panel."""
         return [_flow_stats_json(s) for s in self.graph.stats().flows]
+
+
+#: The unit of ``BCast Per`` [s].
+HALF_MS_S: Final = 0.5e-3
+
+
+def _configured_period(hub: BoardHub | None, board: str) -> Callable[[], float | None] | None:
+    """Reads the broadcast period [s] of the config ``board`` holds (None: not known yet)."""
+    if hub is None:
+        return None
+    client = hub.client(board)
+
+    def period_s() -> float | None:
+        config = client.config
+        return None if config is None else config.bcast_period * HALF_MS_S
+
+    return period_s
 
 
 def derived_schema() -> list[dict[str, str]]:

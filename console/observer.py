@@ -12,7 +12,6 @@ goal deflection ``<board>.deflection_goal`` (a source, None when off).
 from __future__ import annotations
 
 import math
-import statistics
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
@@ -39,10 +38,16 @@ from drivers.messages import COUNTS_PER_RAD
 #: A gap longer than this restarts the filter (Enable Bcast was off, the link dropped out).
 _MAX_GAP_S: Final = 0.5
 _MAX_GAP_FRAMES: Final = 1000
-#: Frames over which the board's broadcast period is measured.
-_PERIOD_WINDOW: Final = 512
-#: Frames between two medians of the period.
-_MEDIAN_EVERY: Final = 32
+#: Frames over which the board's broadcast period is measured (2 s at 2 kHz).
+_PERIOD_WINDOW: Final = 4096
+#: Frames a fresh measurement needs before it replaces the period in use.
+_PERIOD_MIN_FRAMES: Final = 1024
+#: One clock advance longer than this many periods (plus the slack below) is a jump of the
+#: board's clock, not a late frame: the emulator resyncing after 50 ms behind, a stall.
+_JUMP_PERIODS: Final = 10
+_JUMP_SLACK_US: Final = 40_000
+#: Measured over configured period within which the configured one is used.
+_AGREE: Final = (0.6, 1.8)
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,20 +128,38 @@ class ObserverStage:
     """The observer flow's function for one board: telemetry frame + belief -> Estimate.
 
     The filter's dt is the number of broadcast periods since the previous frame (from the
-    sequence numbers, so a lost frame counts) times the board's period: the median, over the
-    last ``_PERIOD_WINDOW`` frames, of the board's own clock advance per period. Board time,
-    never arrival time: a loaded host receives frames in bursts, but a board (and the
-    emulator, which stamps each frame with its physics step's deadline) stamps them one
-    period apart. The median, not the mean: one jump of the board's clock (the emulator
-    resyncing after falling 50 ms behind, a stalled board) would bias a mean for the whole
-    window, and a jittered dt shows as power that is not there.
+    sequence numbers, so a lost frame counts) times the board's period: the one its config
+    sets (``configured_period_s``) while the board's clock agrees with it, else
+    ``BoardPeriod`` (the board's clock advance over the last ``_PERIOD_WINDOW`` frames).
+    Never arrival time, never one frame's advance: a jittered dt shows as power that is not
+    there.
     """
 
-    def __init__(self, tuning: ObserverTuning | None = None) -> None:
+    def __init__(
+        self,
+        tuning: ObserverTuning | None = None,
+        configured_period_s: Callable[[], float | None] | None = None,
+    ) -> None:
         self._tuning = tuning or ObserverTuning()
         self._observer: HypoSeaObserver | None = None
         self._last_seq: int | None = None
-        self._period = _BoardPeriod()
+        self._period = BoardPeriod()
+        self._configured = configured_period_s
+        """The period the board's config sets (``BCast Per``), None while not known."""
+
+    def _period_s(self, measured_s: float) -> float:
+        """The configured period, unless the board's clock says otherwise by a factor (a
+        board that cannot broadcast that fast): then the measured one.
+
+        The configured period is the board's own schedule (a crystal: within 1e-4). The
+        measured one is only as good as the stamps, and the emulator stamps with the host's
+        clock when it sends: on a loaded host it runs behind in bursts and resyncs, losing
+        physics time the stamps keep, so its period read from them wanders by 10-50 %.
+        """
+        configured = self._configured() if self._configured is not None else None
+        if configured is None or not _AGREE[0] <= measured_s / configured <= _AGREE[1]:
+            return measured_s
+        return configured
 
     def __call__(self, frame: TelemetryFrame, params: ObserverParams) -> Estimate:
         observer = self._observer
@@ -148,7 +171,7 @@ class ObserverStage:
         steps = 0 if last is None else frame.seq - last
         if observer.estimate is not None and steps <= 0:
             return observer.estimate  # duplicate or reordered frame: nothing new
-        period_s = self._period.update(frame.seq, frame.board_time_us)
+        period_s = self._period_s(self._period.update(frame.seq, frame.board_time_us))
         if last is not None and (steps > _MAX_GAP_FRAMES or steps * period_s > _MAX_GAP_S):
             observer.reset()
             steps = 0
@@ -156,35 +179,50 @@ class ObserverStage:
         return observer.update(frame.telemetry, steps * period_s)
 
 
-class _BoardPeriod:
-    """The board's broadcast period [s]: the median clock advance per sequence number."""
+class BoardPeriod:
+    """The board's broadcast period [s]: its clock's advance across the last
+    ``_PERIOD_WINDOW`` frames divided by their sequence numbers.
+
+    A long baseline, not a median of frame-to-frame advances: the emulator stamps frames
+    with the host's clock when it sends them, so on a loaded host most frames come in
+    catch-up bursts a few microseconds apart after a stall; a median of those read a 0.5 ms
+    period as 0.02 ms (power spikes of hundreds of watts), while the advance over half a
+    second is off by the host's lateness over half a second only. A jump of the board's
+    clock (``_JUMP_PERIODS``) starts the measurement afresh, the period in use kept until the
+    new one spans ``_PERIOD_MIN_FRAMES`` frames.
+    """
 
     def __init__(self) -> None:
-        self._last: tuple[int, int] | None = None
-        self._per_seq_us: deque[float] = deque(maxlen=_PERIOD_WINDOW)
-        self._period_s = 1e-3  # until two frames are known
-        self._since_median = 0
+        self._marks: deque[tuple[int, int]] = deque(maxlen=_PERIOD_WINDOW)
+        self._period_s: float | None = None
+        self._full = False
+
+    @property
+    def period_s(self) -> float:
+        """The period in use (1 ms until two frames are known)."""
+        return 1e-3 if self._period_s is None else self._period_s
 
     def update(self, seq: int, board_time_us: int) -> float:
         """Take one frame's sequence number and board time; the period now [s]."""
-        last, self._last = self._last, (seq, board_time_us)
-        if last is None:
-            return self._period_s
-        steps, advance_us = seq - last[0], board_time_us - last[1]
-        if not 0 < steps <= _MAX_GAP_FRAMES or advance_us < 0:
-            # A reboot or a wrap: the clock starts over, so does what was measured of it.
-            self._per_seq_us.clear()
-            return self._period_s
-        self._per_seq_us.append(advance_us / steps)
-        self._since_median += 1
-        # A full sort per frame would cost more than the filter at 2 kHz: refresh it every
-        # _MEDIAN_EVERY frames (the period of a board does not change faster than that).
-        if self._since_median >= _MEDIAN_EVERY or len(self._per_seq_us) < _MEDIAN_EVERY:
-            self._since_median = 0
-            median_us = statistics.median(self._per_seq_us)
-            if median_us > 0:
-                self._period_s = median_us * 1e-6
-        return self._period_s
+        marks = self._marks
+        if marks:
+            last_seq, last_us = marks[-1]
+            steps, advance_us = seq - last_seq, board_time_us - last_us
+            jump_us = steps * _JUMP_PERIODS * self.period_s * 1e6 + _JUMP_SLACK_US
+            if not 0 < steps <= _MAX_GAP_FRAMES or not 0 <= advance_us <= jump_us:
+                # A reboot, a wrap or a jump: the clock starts over, so does what was
+                # measured of it.
+                marks.clear()
+        marks.append((seq, board_time_us))
+        first_seq, first_us = marks[0]
+        span = seq - first_seq
+        # Until a first full measurement the baseline grows from the first frame; after a
+        # jump the period in use stays until the fresh baseline is as long.
+        enough = not self._full or span >= _PERIOD_MIN_FRAMES
+        if enough and span > 0 and board_time_us > first_us:
+            self._period_s = (board_time_us - first_us) / span * 1e-6
+            self._full = self._full or span >= _PERIOD_MIN_FRAMES
+        return self.period_s
 
 
 def estimate_json(est: Estimate | None) -> dict[str, Any] | None:

@@ -6,6 +6,7 @@ SINE_BOUNCE, parameter writes (refused naming the field, operator only) and the 
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Iterator
 from dataclasses import fields, replace
@@ -17,7 +18,7 @@ import httpx
 import pytest
 
 from backend.observer import ObserverParams, PowerTerms
-from console.observer import ESTIMATE_LABELS, ObserverStage, emulator_truth
+from console.observer import ESTIMATE_LABELS, BoardPeriod, ObserverStage, emulator_truth
 from console.serve import ConsoleServer
 from drivers.client import TelemetryFrame
 from drivers.messages import BoardConfig, Telemetry
@@ -254,6 +255,45 @@ def test_a_jump_of_the_board_clock_does_not_stretch_the_period() -> None:
     for k in range(602, 700):
         before, est = est, stage(frame(k, 500 * k + 60_000), params)
         assert est.time_s - before.time_s == pytest.approx(0.0005), k
+
+
+def bursty_stamps(cycles: int) -> list[tuple[int, int]]:
+    """(seq, board time [us]) of a 2 kHz emulator on a loaded host: it stalls 15 ms, then
+    runs the 30 steps it owes 10 us apart, stamping each with the host's clock."""
+    return [(30 * k + i + 1, 15_000 * k + 10 * i) for k in range(cycles) for i in range(30)]
+
+
+def test_bursty_stamps_keep_the_measured_period() -> None:
+    """A median of per-frame advances read these as 0.01 ms (power spikes of hundreds of
+    watts on a loaded machine); the long baseline stays at the 0.5 ms the stamps average."""
+    period = BoardPeriod()
+    read = [period.update(seq, t) for seq, t in bursty_stamps(300)]
+    # Within a 15 ms stall of the baseline: 3 % after 0.5 s, 1 % once it spans 2 s.
+    assert all(abs(p - 0.0005) < 0.0005 * 0.03 for p in read[1100:]), min(read[1100:])
+    assert all(abs(p - 0.0005) < 0.0005 * 0.01 for p in read[4200:]), min(read[4200:])
+    # A jump of the clock (a resync): the period in use stays while a new one is measured.
+    seq, t = bursty_stamps(300)[-1]
+    after = [period.update(seq + k, t + 60_000 + 500 * k) for k in range(1, 200)]
+    assert all(abs(p - 0.0005) < 0.0005 * 0.01 for p in after)
+
+
+def test_the_configured_period_is_used_while_the_board_clock_agrees() -> None:
+    params = ObserverParams()
+    configured = ObserverStage(configured_period_s=lambda: 0.0005)
+    estimates = [configured(frame(seq, t), params) for seq, t in bursty_stamps(40)]
+    # Every frame one period, bursts or not, once the clock has shown it agrees (2 cycles).
+    steps = {round(b.time_s - a.time_s, 12) for a, b in itertools.pairwise(estimates[60:])}
+    assert steps == {0.0005}
+    # A board that cannot broadcast as fast as its config asks (1 ms frames, 0.5 ms
+    # configured): its clock, a factor off, wins.
+    slow = ObserverStage(configured_period_s=lambda: 0.0005)
+    for k in range(1, 300):
+        est = slow(frame(k, 1_000 * k), params)
+    assert est.time_s == pytest.approx(0.298)
+    unknown = ObserverStage(configured_period_s=lambda: None)
+    for k in range(1, 300):
+        est = unknown(frame(k, 1_000 * k), params)
+    assert est.time_s == pytest.approx(0.298)
 
 
 def test_emulator_truth_has_the_link_inertia_of_the_mujoco_model() -> None:
