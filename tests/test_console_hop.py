@@ -7,6 +7,7 @@ were stopped and whether any command reached them after the stop.
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import time
@@ -145,8 +146,17 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
     assert "EMERGENCY_STOP" in later[0]["frame"]["faults"]
     again = operator.request("hop_start", seconds=30, timeout=20)
     assert again["ok"], again  # Start clears the latched STOP bit (and only that one)
-    assert operator.request("stop", board=None, timeout=5)["ok"]
-    operator.wait(lambda m: m["type"] == "hop_report", timeout=10)  # the second run ended too
+    # STOP's reply and the second run's report race (each waits for the boards' STOP acks):
+    # take both, in either order.
+    operator.send_raw(json.dumps({"type": "stop", "board": None, "id": "stop-2"}))
+    wanted = {"reply", "hop_report"}
+    while wanted:
+        msg = operator.wait(
+            lambda m: m["type"] == "hop_report" or (m["type"] == "reply" and m["id"] == "stop-2"),
+            timeout=10,
+        )
+        assert msg.get("ok", True), msg
+        wanted.discard(msg["type"])
 
 
 def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
