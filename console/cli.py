@@ -305,6 +305,12 @@ def _bench_control(args: argparse.Namespace) -> dict[str, Any]:
     return run_control_bench(seconds=args.seconds)
 
 
+def _bench_ws(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.ws_frames import run_ws_bench
+
+    return run_ws_bench(seconds=args.seconds)
+
+
 def _bench_stop(args: argparse.Namespace) -> dict[str, Any]:
     from bench.stop import run_stop_bench
 
@@ -319,6 +325,7 @@ BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "console": _bench_console,
     "control": _bench_control,
     "stop": _bench_stop,
+    "ws": _bench_ws,
 }
 
 
