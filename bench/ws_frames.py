@@ -99,7 +99,7 @@ def _measure(server: ConsoleServer, token: str, seconds: float) -> dict[str, Any
 
 
 def _session(server: ConsoleServer, token: str) -> dict[str, Any]:
-    reply = httpx.get(f"{server.base_url}/api/sessions", params={"token": token}, timeout=5)
-    (session,) = reply.json()["sessions"]
+    reply = httpx.get(f"{server.base_url}/api/browsers", params={"token": token}, timeout=5)
+    (session,) = reply.json()["browsers"]
     found: dict[str, Any] = session
     return found

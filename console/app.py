@@ -3,7 +3,7 @@
 HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/docs`` this API's
 OpenAPI documentation (Swagger UI served from ``/static/vendor``: no CDN, works offline),
 ``/api/schema`` field labels and limits, ``/api/boards`` boards with config and latest
-frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``/api/sessions`` what each
+frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``/api/browsers`` what each
 browser was sent and skipped, ``POST /api/config/check``
 parses an uploaded config file. Everything that acts on a board goes through the websocket
 ``/ws`` (console/messages.py), where the operator seat is known.
@@ -151,12 +151,12 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
             return _error_response(err)
         return JSONResponse(body)
 
-    @app.get("/api/sessions")
-    async def api_sessions() -> dict[str, Any]:
+    @app.get("/api/browsers")
+    async def api_browsers() -> dict[str, Any]:
         """Every browser on ``/ws``: binary frames sent and skipped (latest wins) per kind,
         frames in flight and waiting, JSON messages queued."""
         operator = runtime.control.operator
-        return {"sessions": [s.to_json(operator) for s in runtime.sessions.values()]}
+        return {"browsers": [s.to_json(operator) for s in runtime.sessions.values()]}
 
     @app.get("/api/flows")
     async def api_flows() -> dict[str, Any]:

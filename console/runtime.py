@@ -164,7 +164,7 @@ class Session:
         return None
 
     def to_json(self, operator: str | None) -> dict[str, Any]:
-        """This session's counters, for ``/api/sessions``."""
+        """This session's counters, for ``/api/browsers``."""
         return {
             "session": self.id,
             "client": self.client,

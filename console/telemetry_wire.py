@@ -12,7 +12,7 @@ a test) reads, exactly as the JSON it replaces.
 The browser returns an 8-byte ``ack`` per frame it has shown; a session sends a new frame
 only while fewer than ``WINDOW`` are unacknowledged, and keeps only the newest one waiting:
 a browser that cannot keep up gets the latest values, and the ticks it missed are counted
-(``skipped``, in every frame's header and in ``/api/sessions``).
+(``skipped``, in every frame's header and in ``/api/browsers``).
 """
 
 from __future__ import annotations

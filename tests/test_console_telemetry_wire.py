@@ -142,10 +142,10 @@ def test_binary_telemetry_carries_the_boards_values(tmp_path: Path) -> None:
         assert matched >= 3, f"{matched} of {len(seen)} frames found among the board's datagrams"
 
 
-def sessions(server: ConsoleServer) -> list[dict[str, Any]]:
-    reply = httpx.get(f"{server.base_url}/api/sessions", params={"token": TOKEN}, timeout=5)
+def browsers(server: ConsoleServer) -> list[dict[str, Any]]:
+    reply = httpx.get(f"{server.base_url}/api/browsers", params={"token": TOKEN}, timeout=5)
     assert reply.status_code == 200, reply.text
-    found: list[dict[str, Any]] = reply.json()["sessions"]
+    found: list[dict[str, Any]] = reply.json()["browsers"]
     return found
 
 
@@ -181,7 +181,7 @@ def test_a_slow_reader_gets_the_latest_values_and_skips_are_counted(tmp_path: Pa
             counts = []
             for _ in range(4):
                 time.sleep(0.4)
-                (mine,) = sessions(server)
+                (mine,) = browsers(server)
                 assert mine["in_flight"] <= WINDOW and mine["pending"] <= len(KINDS), mine
                 assert mine["queued_messages"] <= 2, mine
                 counts.append(mine["skipped"]["telemetry"])
