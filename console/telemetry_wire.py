@@ -111,30 +111,94 @@ class Packer:
         self.kind = kind
         self._layout: Layout | None = None
         self._layout_text = ""
+        self._shape: tuple[list[Any], str] = ([], "")
         self._next_id = 1
 
     def pack(self, message: Mapping[str, Any]) -> Packed:
         """``message`` (its ``type`` left out) as a layout and a body."""
-        numbers: list[tuple[Path, str, Any]] = []
-        texts: list[tuple[Path, Any]] = []
-        for key, value in message.items():
-            if key != "type":
-                _walk(value, (key,), numbers, texts)
-        paths = tuple(p for p, _, _ in numbers)
-        codes = "".join(c for _, c, _ in numbers)
-        text_paths = tuple(p for p, _ in texts)
+        shape: list[Any] = []
+        numbers: list[float] = []
+        codes: list[str] = []
+        texts: list[Any] = []
+        body = {k: v for k, v in message.items() if k != "type"}
+        _flatten(body, shape, numbers, codes, texts)
+        # The shape (keys, list lengths, where texts go) and the codes decide the layout;
+        # paths are only spelled out when they change (a few times per run).
+        code_text = "".join(codes)
         layout = self._layout
-        if layout is None or (layout.numbers, layout.codes, layout.texts) != (
-            paths,
-            codes,
-            text_paths,
-        ):
-            layout = Layout(self.kind, self._next_id, paths, codes, text_paths)
+        if layout is None or (shape, code_text) != self._shape:
+            paths: list[tuple[Path, str, Any]] = []
+            text_paths: list[tuple[Path, Any]] = []
+            for key, value in body.items():
+                _walk(value, (key,), paths, text_paths)
+            layout = Layout(
+                self.kind, self._next_id, tuple(p for p, _, _ in paths), code_text,
+                tuple(p for p, _ in text_paths),
+            )  # fmt: skip
             self._next_id += 1
             self._layout, self._layout_text = layout, json.dumps(layout.to_json())
-        row = np.fromiter((_number(v) for _, _, v in numbers), np.float64, len(numbers))
-        text = json.dumps([v for _, v in texts], separators=(",", ":")).encode()
+            self._shape = (shape, code_text)
+        row = np.asarray(numbers, dtype="<f8")
+        text = json.dumps(texts, separators=(",", ":")).encode()
         return Packed(layout, self._layout_text, len(numbers), len(text), row.tobytes() + text)
+
+
+#: Marks in a message's shape: an object begins, ends; a list of objects; a text.
+_OPEN, _CLOSE, _LIST, _TEXT = object(), object(), object(), object()
+_NAN: Final = math.nan
+
+
+def _flatten(
+    value: Any, shape: list[Any], numbers: list[float], codes: list[str], texts: list[Any]
+) -> None:
+    """``value``'s numbers, codes and texts in the order ``_walk`` gives their paths, and its
+    shape (cheap to compare: no path is built)."""
+    kind = type(value)
+    if kind is dict and value:
+        shape.append(_OPEN)
+        for key, item in value.items():
+            shape.append(key)
+            _flatten(item, shape, numbers, codes, texts)
+        shape.append(_CLOSE)
+    elif kind is list and value and all(type(v) is dict for v in value):
+        shape.append(_LIST)
+        shape.append(len(value))
+        for item in value:
+            _flatten(item, shape, numbers, codes, texts)
+    elif kind is float:
+        numbers.append(value)
+        codes.append(NUMBER)
+    elif kind is int:
+        numbers.append(value)
+        codes.append(INTEGER)
+    elif kind is bool:
+        numbers.append(1.0 if value else 0.0)
+        codes.append(BOOLEAN)
+    elif value is None:
+        numbers.append(_NAN)
+        codes.append(NUMBER)
+    elif isinstance(value, dict | list):
+        # A subclass, an empty object or a list of plain values: as ``_walk`` sorts it.
+        _flatten_slow(value, shape, numbers, codes, texts)
+    elif isinstance(value, bool | int | float):
+        _flatten_slow(value, shape, numbers, codes, texts)
+    else:
+        shape.append(_TEXT)
+        texts.append(value)
+
+
+def _flatten_slow(
+    value: Any, shape: list[Any], numbers: list[float], codes: list[str], texts: list[Any]
+) -> None:
+    """``_flatten`` of what is not exactly a dict, list, float, int, bool or None."""
+    found: list[tuple[Path, str, Any]] = []
+    found_texts: list[tuple[Path, Any]] = []
+    _walk(value, (), found, found_texts)
+    shape.append(("slow", tuple(p for p, _, _ in found), tuple(p for p, _ in found_texts)))
+    for _, code, item in found:
+        numbers.append(_number(item))
+        codes.append(code)
+    texts.extend(item for _, item in found_texts)
 
 
 def _walk(
