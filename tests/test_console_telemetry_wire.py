@@ -4,6 +4,7 @@ datagrams, and a browser that reads slowly (latest wins, skips counted, nothing 
 from __future__ import annotations
 
 import json
+import re
 import socket
 import time
 from dataclasses import asdict
@@ -212,3 +213,35 @@ def test_a_slow_reader_gets_the_latest_values_and_skips_are_counted(tmp_path: Pa
         # ... and as fresh as the board's datagrams heard right after it (a tick is 20 ms).
         heard_after = min(listener.frames)
         assert now > heard_after - 300_000, (now, heard_after)
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+async def test_a_busy_page_shows_the_ticks_skipped_for_it(tmp_path: Path) -> None:
+    """The page's main thread blocked for 1.5 s (no frame drawn, none acknowledged): the
+    server skips the ticks meanwhile, and the page shows the count its next frame carries."""
+    from playwright.async_api import async_playwright, expect
+
+    with running_console(tmp_path / "flash") as (server, _emu):
+        async with async_playwright() as pw:
+            browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            page = await browser.new_page()
+            await page.goto(server.url)
+            await expect(page.locator("#link-state")).to_have_text("live", timeout=10_000)
+            skipped = page.locator("#telemetry-skipped")
+            await expect(skipped).to_have_text(re.compile(r"^\d+ skipped$"), timeout=10_000)
+            before = int((await skipped.text_content() or "0").split()[0])
+            await page.evaluate(
+                "() => { const t = performance.now(); while (performance.now() - t < 1500) {} }"
+            )
+            await expect(skipped).not_to_have_text(f"{before} skipped", timeout=10_000)
+            after = int((await skipped.text_content() or "0").split()[0])
+            (mine,) = browsers(server)
+            await browser.close()
+    # 25 Hz for 1.5 s, at most two frames in flight: over 20 ticks skipped, and the page's
+    # count is the server's.
+    assert after - before > 20, (before, after)
+    assert mine["skipped"]["telemetry"] >= after
