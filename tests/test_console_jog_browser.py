@@ -213,6 +213,9 @@ async def test_gamepad_jogs_with_its_shoulder_and_hiding_the_page_stops(
         # Let go and press again: a new lease jogs.
         await page.evaluate("window.fakePad.buttons[5].pressed = false")
         await expect(page.locator("#jog-panel")).to_have_attribute("data-state", "idle")
+        # The panel polls the pad every 20 ms: press again only once it saw the release
+        # (the state was already idle, so that alone does not say so).
+        await page.wait_for_function("() => !window.jimiJog.dead")
         await page.evaluate("window.fakePad.buttons[5].pressed = true")
         await until(lambda: position(watcher) < hidden - MOVED, "a fresh press jogs again")
         await page.evaluate("window.fakePad.buttons[5].pressed = false")
