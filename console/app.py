@@ -3,7 +3,8 @@
 HTTP (all need the token): ``/`` the page, ``/static/*`` its files, ``/docs`` this API's
 OpenAPI documentation (Swagger UI served from ``/static/vendor``: no CDN, works offline),
 ``/api/schema`` field labels and limits, ``/api/boards`` boards with config and latest
-frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``POST /api/config/check``
+frame, ``/api/boards/{name}``, ``/api/flows`` flow statistics, ``/api/browsers`` what each
+browser was sent and skipped, ``POST /api/config/check``
 parses an uploaded config file. Everything that acts on a board goes through the websocket
 ``/ws`` (console/messages.py), where the operator seat is known.
 """
@@ -25,10 +26,8 @@ from console.auth import (
     TOKEN_COOKIE,
     TOKEN_HELP,
     TOKEN_PARAM,
-    WS_CLOSE_FORBIDDEN,
-    WS_CLOSE_UNAUTHORIZED,
+    admit_websocket,
     presented_token,
-    same_origin,
     token_ok,
 )
 from console.config_json import config_to_json, parse_config_file
@@ -50,6 +49,7 @@ from console.messages import (
 from console.observer import observer_schema
 from console.runtime import ConsoleRuntime, ConsoleSettings, Session
 from console.scope import scope_router
+from console.telemetry_wire import parse_ack
 from console.twin_bridge import TwinService, twin_router
 
 _log = logging.getLogger(__name__)
@@ -151,6 +151,13 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
             return _error_response(err)
         return JSONResponse(body)
 
+    @app.get("/api/browsers")
+    async def api_browsers() -> dict[str, Any]:
+        """Every browser on ``/ws``: binary frames sent and skipped (latest wins) per kind,
+        frames in flight and waiting, JSON messages queued."""
+        operator = runtime.control.operator
+        return {"browsers": [s.to_json(operator) for s in runtime.sessions.values()]}
+
     @app.get("/api/flows")
     async def api_flows() -> dict[str, Any]:
         """Statistics of every dataflow flow."""
@@ -170,12 +177,7 @@ def create_app(settings: ConsoleSettings) -> FastAPI:
     async def websocket(ws: WebSocket) -> None:
         """The live channel: telemetry out, requests in (console/messages.py)."""
         await ws.accept()
-        if not token_ok(presented_token(ws.query_params, ws.cookies), settings.token):
-            # Accept first so the browser gets the reason; a refused handshake carries none.
-            await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason=TOKEN_HELP[:120])
-            return
-        if not same_origin(ws.headers.get("origin"), ws.headers.get("host")):
-            await ws.close(code=WS_CLOSE_FORBIDDEN, reason="websocket from another origin")
+        if not await admit_websocket(ws, settings.token):
             return
         await _serve_socket(runtime, ws)
 
@@ -190,7 +192,8 @@ def _error_response(err: ConsoleError) -> JSONResponse:
 async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
     """One browser: a sender task drains its outbox while this loop reads requests."""
     peer = f"{ws.client.host}:{ws.client.port}" if ws.client else ""
-    session = runtime.open_session(peer)
+    # ``telemetry=off``: a page that only sends requests (the STOP of the scope and twin).
+    session = runtime.open_session(peer, telemetry=ws.query_params.get("telemetry") != "off")
     hub = runtime.hub
     session.offer(
         {
@@ -205,8 +208,16 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         session.offer(notice_message("warning", text))
 
     async def send_loop() -> None:
+        # The only task writing to the socket: JSON messages, then the newest frames.
         while not session.closed:
-            await ws.send_text(await session.outbox.get())
+            session.wake.clear()
+            item = session.next_to_send()
+            if item is None:
+                await session.wake.wait()
+            elif isinstance(item, bytes):
+                await ws.send_bytes(item)
+            else:
+                await ws.send_text(item)
         # The outbox overflowed: this browser stopped reading; let it reconnect afresh.
         await ws.close(code=1013, reason="browser too slow to read; reconnect")
 
@@ -217,7 +228,9 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
             if event["type"] == "websocket.disconnect":
                 break
             raw = event.get("text")
-            raw = raw if raw is not None else (event.get("bytes") or b"")
+            if raw is None:
+                _acknowledge(session, event.get("bytes") or b"")
+                continue
             _dispatch(runtime, session, raw)
     except (WebSocketDisconnect, RuntimeError):
         pass  # the browser went away mid-read
@@ -226,6 +239,14 @@ async def _serve_socket(runtime: ConsoleRuntime, ws: WebSocket) -> None:
         sender.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await sender
+
+
+def _acknowledge(session: Session, data: bytes) -> None:
+    """A binary message is the page's ack of a frame; anything else is refused, as text."""
+    try:
+        session.ack(parse_ack(data))
+    except ConsoleError as err:
+        session.offer(error_message(None, None, err))
 
 
 def _dispatch(runtime: ConsoleRuntime, session: Session, raw: str | bytes) -> None:
