@@ -15,8 +15,11 @@ import select
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
+from drivers.messages import MsgType
+from drivers.protocol import HEADER
 from sim.errors import SimError
 
 Address = tuple[str, int]
@@ -119,6 +122,26 @@ class LinkCounters:
     blacked_out: int = 0
 
 
+@dataclass(frozen=True, slots=True)
+class Carried:
+    """One host-to-board datagram as the link handled it (kept with ``LossyLink(trace=N)``)."""
+
+    kind: int
+    """The header's message type byte (-1: too short to have a header)."""
+    seq: int
+    """The header's sequence number."""
+    host_us: int
+    """The header's timestamp: the sender's monotonic clock when it sent the datagram [us]."""
+    hold: bool
+    """A HEARTBEAT's hold flag (False for other kinds)."""
+    read_ns: int
+    """When the link read it from its front socket (monotonic) [ns]."""
+    due_ns: int | None
+    """When the link meant to forward its first copy (None: dropped or blacked out)."""
+    sent_ns: int
+    """When the link actually forwarded it (0: not yet, or never)."""
+
+
 @dataclass(order=True)
 class _Pending:
     due: float
@@ -126,15 +149,35 @@ class _Pending:
     data: bytes = field(compare=False)
     sock: socket.socket = field(compare=False)
     to: Address = field(compare=False)
+    note: list[int] | None = field(default=None, compare=False)
+    """The trace entry to stamp with the forwarding time (first copy only)."""
+
+
+_NS = 1_000_000_000
+_HEARTBEAT = int(MsgType.HEARTBEAT)
+# Trace entry slots: kind, seq, host_us, hold, read_ns, due_ns (-1: none), sent_ns.
+_DUE, _SENT = 5, 6
 
 
 class LossyLink:
-    """The proxy: front sockets where hosts send, one upstream socket per (host, board)."""
+    """The proxy: front sockets where hosts send, one upstream socket per (host, board).
+
+    ``trace`` > 0 keeps the fate of the last ``trace`` host-to-board datagrams (``trace()``):
+    what a soak needs to tell a trip caused by the link from one caused by a late sender.
+    """
 
     def __init__(
-        self, spec: LinkSpec, boards: list[Address], host: str = "127.0.0.1", port: int = 0
+        self,
+        spec: LinkSpec,
+        boards: list[Address],
+        host: str = "127.0.0.1",
+        port: int = 0,
+        trace: int = 0,
     ) -> None:
+        if not 0 <= trace <= 1_000_000:
+            raise SimError(f"trace keeps 0..1000000 datagrams, got {trace}")
         self.spec = spec
+        self._trace: deque[list[int]] | None = deque(maxlen=trace) if trace else None
         self._rng = random.Random(spec.seed)
         self._boards = boards
         self._fronts: list[socket.socket] = []
@@ -163,6 +206,17 @@ class LossyLink:
     def endpoints(self) -> list[Address]:
         """Front addresses hosts should talk to, one per board, in the boards' order."""
         return [sock.getsockname()[:2] for sock in self._fronts]
+
+    def trace(self) -> tuple[Carried, ...]:
+        """The traced host-to-board datagrams, oldest first (empty without ``trace``)."""
+        if self._trace is None:
+            return ()
+        # list() of a deque runs under the GIL in one C call: a consistent snapshot.
+        entries = [tuple(e) for e in list(self._trace)]
+        return tuple(
+            Carried(k, seq, host, bool(hold), read, None if due < 0 else due, sent)
+            for k, seq, host, hold, read, due, sent in entries
+        )
 
     def blackout(self, on: bool) -> None:
         """Force a blackout on or off now (both directions drop everything)."""
@@ -213,7 +267,27 @@ class LossyLink:
             self._down[sock] = key
         return sock
 
-    def _impair(self, data: bytes, sock: socket.socket, to: Address, c: LinkCounters) -> None:
+    def _note(self, data: bytes, now: float) -> list[int] | None:
+        """A trace entry for a host-to-board datagram (None when not tracing)."""
+        if self._trace is None:
+            return None
+        kind = seq = host_us = hold = -1
+        if len(data) >= HEADER.size:
+            _, _, kind, _, _, _, seq, host_us = HEADER.unpack_from(data)
+            if kind == _HEARTBEAT and len(data) > HEADER.size:
+                hold = data[HEADER.size]
+        entry = [kind, seq, host_us, hold == 1, int(now * _NS), -1, 0]
+        self._trace.append(entry)
+        return entry
+
+    def _impair(
+        self,
+        data: bytes,
+        sock: socket.socket,
+        to: Address,
+        c: LinkCounters,
+        note: list[int] | None = None,
+    ) -> None:
         spec, rng, now = self.spec, self._rng, time.monotonic()
         if self._blacked_out(now):
             c.blacked_out += 1
@@ -236,12 +310,19 @@ class LossyLink:
                 delay += spec.delay_s + 2 * spec.jitter_s + 1e-3
                 c.reordered += 1
             self._order += 1
-            heapq.heappush(self._queue, _Pending(now + delay, self._order, payload, sock, to))
+            first = note if note is not None and note[_DUE] < 0 else None
+            if first is not None:
+                first[_DUE] = int((now + delay) * _NS)
+            heapq.heappush(
+                self._queue, _Pending(now + delay, self._order, payload, sock, to, first)
+            )
 
     def _flush(self, now: float) -> None:
         queue = self._queue
         while queue and queue[0].due <= now:
             item = heapq.heappop(queue)
+            if item.note is not None:
+                item.note[_SENT] = time.monotonic_ns()
             try:
                 item.sock.sendto(item.data, item.to)
             except OSError:
@@ -278,6 +359,7 @@ class LossyLink:
             else:
                 front = self._fronts.index(sock)
                 self.to_board.received += 1
+                note = self._note(data, time.monotonic())
                 self._impair(
-                    data, self._upstream(front, source), self._boards[front], self.to_board
+                    data, self._upstream(front, source), self._boards[front], self.to_board, note
                 )

@@ -19,6 +19,7 @@ import select
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -45,6 +46,28 @@ _STOP_POLL_EVERY: Final = 16
 #: With a fixed base port, board i's STOP-only port is ``port + STOP_PORT_OFFSET + i``.
 STOP_PORT_OFFSET: Final = 1000
 _STOP_TYPE: Final = int(MsgType.STOP)
+#: A step starting this late after its deadline opens a stall in ``stalls()`` [ns].
+STALL_NS: Final = 5_000_000
+#: Stalls kept (the oldest are forgotten).
+_STALLS_KEPT: Final = 4096
+
+
+@dataclass(frozen=True, slots=True)
+class Stall:
+    """A stretch of steps that started late: the loop was starved (host load, the GIL)."""
+
+    deadline_ns: int
+    """Deadline of its first late step (monotonic) [ns]."""
+    late_ns: int
+    """How late its latest step started; the loop ran behind from ``deadline_ns`` to
+    ``deadline_ns + late_ns`` at least [ns]."""
+    overrun: bool
+    """The loop fell more than ``MAX_LAG_NS`` behind in it and resynced."""
+
+    @property
+    def end_ns(self) -> int:
+        """When the loop had caught up with this stall's first deadline [ns]."""
+        return self.deadline_ns + self.late_ns
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +204,9 @@ class EmulatorServer:
         self._stop_rx = 0
         self._loop_errors = 0
         self._last_error = ""
+        # Entries [deadline_ns, late_ns, overrun]; the last one grows while a stall lasts.
+        self._stalls: deque[list[int]] = deque(maxlen=_STALLS_KEPT)
+        self._in_stall = False
 
     # ------------------------------------------------------------------ public surface
     @property
@@ -259,6 +285,22 @@ class EmulatorServer:
             last_loop_error=self._last_error,
         )
 
+    def stalls(self) -> tuple[Stall, ...]:
+        """The loop's recent stalls (steps started over 5 ms late), oldest first."""
+        # list() of a deque is one C call under the GIL: a consistent snapshot.
+        return tuple(Stall(d, late, bool(over)) for d, late, over in list(self._stalls))
+
+    def _note_lateness(self, deadline_ns: int, late_ns: int) -> None:
+        if late_ns < STALL_NS:
+            self._in_stall = False
+        elif self._in_stall:
+            # The same stall goes on: it ends when the loop is back on its deadlines.
+            stall = self._stalls[-1]
+            stall[1] = deadline_ns + late_ns - stall[0]
+        else:
+            self._in_stall = True
+            self._stalls.append([deadline_ns, late_ns, 0])
+
     # ----------------------------------------------------------------------- the loop
     def _close_sockets(self) -> None:
         for sock in (*self._sockets, *self._stop_sockets):
@@ -309,9 +351,13 @@ class EmulatorServer:
                 self._step_max_ns = spent
             if late > self._late_max_ns:
                 self._late_max_ns = late
+            if late >= STALL_NS or self._in_stall:
+                self._note_lateness(next_ns, late)
             next_ns += dt_ns
             if end - next_ns > MAX_LAG_NS:
                 self._overruns += 1
+                if self._in_stall:
+                    self._stalls[-1][2] = 1
                 next_ns = end + dt_ns
 
     def _poll_stops(self) -> None:
