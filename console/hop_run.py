@@ -62,7 +62,7 @@ def hop_board_config(position: int) -> BoardConfig:
     P = 1e6: 0.01 rad of rotor error asks for the full bus; the current limiter then holds
     12 A (61 Nm at the joint). The 500 ms watchdog stops the robot if the host goes quiet
     (a loaded machine can starve the host for a hundred milliseconds; the client heartbeats
-    every 100 ms besides).
+    every 50 ms besides).
     """
     return replace(
         BoardConfig(),

@@ -41,7 +41,7 @@ from sim.params import TrueParams
 #: The rotor window of the leg (the knee's range is 17 x 2.6 rad of rotor).
 POSITION_WINDOW: Final = 50_000_000
 #: The boards' config for the run: POSITION mode at 1 kHz telemetry; a watchdog loose enough
-#: for a loaded machine (the client heartbeats at a fifth of it while holding).
+#: for a loaded machine (the client heartbeats at a tenth of it while holding).
 RUN_CONFIG: Final = BoardConfig(
     input_mode=InputMode.POSITION,
     bcast_period=2,

@@ -92,8 +92,10 @@ class ClientOptions:
     """Re-sends after the first try."""
     listen_heartbeat_s: float = 0.5
     """Heartbeat period while only listening (keeps the telemetry subscription alive)."""
-    hold_heartbeat_fraction: float = 0.2
-    """While holding, heartbeat every this fraction of the board's watchdog timeout."""
+    hold_heartbeat_fraction: float = 0.1
+    """While holding, heartbeat every this fraction of the board's watchdog timeout: ten per
+    timeout, so that only about eight lost in a row trip the board (at 5 % loss, 20 +- 10 ms
+    delay and a 100 ms timeout, under 1e-5 trips in 10 minutes; a fifth allowed about one)."""
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
 

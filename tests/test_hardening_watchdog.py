@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 from websockets.sync.client import ClientConnection, connect
 
-from drivers.client import BoardClient, BoardNetwork
+from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.messages import BoardConfig, Fault, Heartbeat, Packet
 from drivers.protocol import encode
 from sim.firmware import Firmware
@@ -37,13 +37,13 @@ from sim.server import EmulatorServer
 
 BOARDS = 10
 #: The watchdog timeout when this test's own driver holds the boards (long enough that the
-#: driver's heartbeats, 20 % of it, survive this process sharing a busy machine).
+#: driver's heartbeats, a tenth of it, survive this process sharing a busy machine).
 TIMEOUT_MS = 500
 #: ... and when a console process does: its heartbeats share an event loop with everything
 #: else it serves, and stretch on a busy machine (a console finding, not under test here).
 CONSOLE_TIMEOUT_MS = 1000
-#: The driver's holding heartbeat: 20 % of the watchdog timeout.
-HEARTBEAT_FRACTION = 0.2
+#: The driver's holding heartbeat, as a fraction of the watchdog timeout.
+HEARTBEAT_FRACTION = ClientOptions().hold_heartbeat_fraction
 TOKEN = "hardening-token-0123456789"
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
