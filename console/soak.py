@@ -4,11 +4,20 @@ The emulated bench and the lossy link run in this process, the console in its ow
 console --boards``, as in the lab), and two scripted operators talk to it over its websocket
 as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes, STOP, a link
 blackout and takeovers by the other operator. A monitor samples the board's firmware every
-millisecond, so every figure is the board's own:
+2 ms, so every figure is the board's own:
 
-- ``false_trips``: watchdog trips while an operator held the board and fed it;
+- ``trips_while_held``: watchdog trips while an operator held the board and fed it, each
+  explained in ``trip_log`` (``console.soak_trips``: the heartbeat gaps the host sent, the
+  link planned and the board saw, and the emulator's stalls) and counted by cause:
+  ``false_trips`` are those the link's loss and delay caused (the protocol's own false
+  trips), ``host_late_trips`` those where the console sent no feed for a timeout, and
+  ``starved_trips`` those where this process (link proxy or emulator loop) handled a feed
+  late; ``trips_with_emulator_overrun`` counts the held trips an emulator overrun overlapped;
+  ``link_trip_bound`` is the expected number of link-caused trips the arithmetic allows;
 - ``missed_trips``: a blackout or a takeover (the board released) that did not disarm the
-  board within its timeout + one heartbeat period of the last packet that fed it;
+  board, or disarmed it later than its timeout + one heartbeat period of the last packet that
+  fed it while the emulator loop kept time (``late_trips`` counts every late one,
+  ``late_trips_in_emulator_stall`` those the loop detected late because it was starved);
 - ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
   drops stale ones; ``firmware.rx_stale`` counts those drops);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
@@ -32,6 +41,8 @@ from tempfile import TemporaryDirectory
 from typing import Any
 
 from console.errors import ConsoleError
+from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
+from drivers.client import ClientOptions
 from drivers.messages import Fault
 from drivers.protocol import seq_newer
 from sim.firmware import Firmware
@@ -39,8 +50,12 @@ from sim.link import LinkSpec, LossyLink
 from sim.server import EmulatorServer
 
 #: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
-HEARTBEAT_FRACTION = 0.2
+HEARTBEAT_FRACTION = ClientOptions().hold_heartbeat_fraction
 _WATCHDOG = int(Fault.WATCHDOG)
+#: Host-to-board datagrams the link keeps for explaining trips (minutes of the soak's traffic).
+_TRACE = 50_000
+#: Trip records kept in the report.
+_TRIP_LOG = 50
 
 
 class SoakError(ConsoleError):
@@ -68,7 +83,7 @@ class Monitor:
     """(board time of the trip, board time of the last feed before it) [ns]."""
     stale_applied: int = 0
     feed_gaps_ms: list[float] = field(default_factory=list)
-    """Gaps between successive watchdog feeds while armed, over 50 ms (the feeder's jitter)."""
+    """Gaps between successive watchdog feeds within one armed stretch, over 50 ms."""
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
 
@@ -88,13 +103,17 @@ class Monitor:
         seen_trip = fw.watchdog_trip_ns
         last_seq = fw.last_cmd_seq
         last_feed = fw.last_feed_ns
+        was_armed = fw.armed
         while not self._stop.wait(0.002):
             feed = fw.last_feed_ns
+            armed = fw.armed
             if feed != last_feed:
                 gap_ms = (feed - last_feed) / 1e6
-                if fw.armed and 50.0 < gap_ms < 10_000.0:
+                # Only within one armed stretch: a MOVE after a disarm is not a feed gap.
+                if armed and was_armed and gap_ms > 50.0:
                     self.feed_gaps_ms.append(gap_ms)
                 last_feed = feed
+            was_armed = armed
             trip = fw.watchdog_trip_ns
             if trip != seen_trip:
                 seen_trip = trip
@@ -207,7 +226,12 @@ class Soak:
         self.missed_trips = 0
         self.missed: list[str] = []
         self.late_trips_ms: list[float] = []
+        self.late_trips = 0
+        self.late_in_stall = 0
         self.stop_ms: list[float] = []
+        self.held_trips: list[TripForensics] = []
+        self._explained = 0
+        """Trips of the monitor already looked at."""
         self.cycles = 0
         self._held: list[tuple[int, int]] = []
         """Board-clock windows [start, end) in which an operator held and fed the board."""
@@ -217,7 +241,7 @@ class Soak:
         with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=self.flash_dir) as server:
             name, host, port = server.endpoints[0]
             fw = server.firmware(name)
-            with LossyLink(self.spec, [(host, port)]) as link:
+            with LossyLink(self.spec, [(host, port)], trace=_TRACE) as link:
                 proc, url = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
                 monitor = Monitor(fw)
                 monitor.start()
@@ -251,8 +275,9 @@ class Soak:
             operators = (first, second)
             while time.monotonic() - start < self.seconds:
                 active = operators[self.cycles % 2]
-                self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board)
+                self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board, server)
                 self.cycles += 1
+                self._explain(fw, link, server, monitor)
                 if time.monotonic() >= next_sample:
                     rss.append(_rss_mb(proc.pid))
                     fds.append(_fds(proc.pid))
@@ -263,17 +288,31 @@ class Soak:
         finally:
             first.close()
             second.close()
-        false_trips = sum(
-            1 for trip, _ in monitor.trips if any(a <= trip < b for a, b in self._held)
-        )
+        time.sleep(0.3)  # the last trips' datagrams are in the link's trace by now
+        self._explain(fw, link, server, monitor)
+        causes = [t.cause for t in self.held_trips]
         counters = fw.counters()
+        stalls = server.stalls()
+        timeout_ms = fw.config.watchdog_ms
         return {
             "minutes": elapsed / 60.0,
             "link": self.spec_text(),
             "cycles": self.cycles,
-            "false_trips": false_trips,
+            "watchdog_ms": timeout_ms,
+            "heartbeat_period_ms": timeout_ms * HEARTBEAT_FRACTION,
+            "false_trips": causes.count("link"),
+            "host_late_trips": causes.count("host"),
+            "starved_trips": causes.count("starved"),
+            "trips_while_held": len(causes),
+            "trips_with_emulator_overrun": sum(t.emulator_overrun for t in self.held_trips),
+            "link_trip_bound": link_trip_bound(
+                self.spec, timeout_ms * HEARTBEAT_FRACTION / 1e3, timeout_ms / 1e3, elapsed
+            ),
+            "trip_log": [t.as_json() for t in self.held_trips[:_TRIP_LOG]],
             "missed_trips": self.missed_trips,
             "expected_trips": self.expected_trips,
+            "late_trips": self.late_trips,
+            "late_trips_in_emulator_stall": self.late_in_stall,
             "missed": self.missed[:20],
             "stale_commands_applied": monitor.stale_applied,
             "watchdog_trips": len(monitor.trips),
@@ -304,7 +343,25 @@ class Soak:
                 "to_host": vars(link.to_host).copy(),
             },
             "emulator_overruns": server.stats().overruns,
+            "emulator_stalls": len(stalls),
+            "emulator_stall_max_ms": max((st.late_ns for st in stalls), default=0) / 1e6,
         }
+
+    def _explain(
+        self, fw: Firmware, link: LossyLink, server: EmulatorServer, monitor: Monitor
+    ) -> None:
+        """Find the cause of every new trip that happened while the board was held."""
+        trips = monitor.trips[self._explained :]
+        if not trips:
+            return
+        self._explained += len(trips)
+        trace, stalls = link.trace(), server.stalls()
+        timeout_ns = fw.config.watchdog_ms * 1_000_000
+        for trip, last_feed in trips:
+            if any(a <= trip < b for a, b in self._held):
+                self.held_trips.append(
+                    classify_trip(trip, last_feed, timeout_ns, self.spec, trace, stalls)
+                )
 
     def spec_text(self) -> str:
         """The link as its fields (for the report)."""
@@ -320,6 +377,9 @@ class Soak:
         op.request("take_control", force=True)
         op.request("clear_faults", board=board)
         if not op.request("move", board=board).get("ok"):
+            # Which fault, for the report: e.g. a late copy of the last STOP (the link
+            # delays and duplicates) that latched Emergency Stop again after the clear.
+            op.refused[-1] += f" (board faults 0x{fw.faults:02x})"
             return None
         if not _wait_for(lambda: fw.armed, 1.0):
             return None
@@ -333,7 +393,9 @@ class Soak:
             op.request("command", board=board, mode="POSITION", position=position)
             time.sleep(0.02)
 
-    def _expect_trip(self, fw: Firmware, since_trip_ns: int, why: str, armed: bool) -> None:
+    def _expect_trip(
+        self, fw: Firmware, server: EmulatorServer, since_trip_ns: int, why: str, armed: bool
+    ) -> None:
         """A cause of a trip was set (the board ``armed`` then): it must disarm itself in time."""
         if not armed:
             return  # it had tripped already, while held: counted as a false trip
@@ -348,14 +410,29 @@ class Soak:
                 f"last fed {fed_ms:.0f} ms ago, faults 0x{fw.faults:02x})"
             )
             return
-        after_ms = (fw.watchdog_trip_ns - fw.last_feed_ns) / 1e6
+        trip_ns, feed_ns = fw.watchdog_trip_ns, fw.last_feed_ns
+        after_ms = (trip_ns - feed_ns) / 1e6
         self.late_trips_ms.append(after_ms - timeout_ms)
         if after_ms > bound_ms:
+            self.late_trips += 1
+            # The loop checks the watchdog at every step: a step that ran late (the loop was
+            # starved) noticed the timeout late, which is not the protocol's doing.
+            due_ns = feed_ns + timeout_ms * 1_000_000
+            stalls = overlapping(server.stalls(), due_ns, trip_ns)
+            if stalls:
+                self.late_in_stall += 1
+                return
             self.missed_trips += 1
             self.missed.append(f"{why}: tripped {after_ms:.1f} ms after the last feed")
 
     def _cycle(
-        self, op: Operator, other: Operator, fw: Firmware, link: LossyLink, board: str
+        self,
+        op: Operator,
+        other: Operator,
+        fw: Firmware,
+        link: LossyLink,
+        board: str,
+        server: EmulatorServer,
     ) -> None:
         # 1. Arm, command, write a config, STOP.
         held = self._arm(op, fw, board)
@@ -381,7 +458,7 @@ class Soak:
         trip, armed = fw.watchdog_trip_ns, fw.armed
         self._held.append((held, time.monotonic_ns()))
         link.blackout(True)
-        self._expect_trip(fw, trip, "blackout", armed)
+        self._expect_trip(fw, server, trip, "blackout", armed)
         time.sleep(0.1)
         link.blackout(False)
         # 3. Arm again, then the other operator takes over: released, the board must trip.
@@ -392,7 +469,7 @@ class Soak:
         trip, armed = fw.watchdog_trip_ns, fw.armed
         self._held.append((held, time.monotonic_ns()))
         other.request("take_control", force=True)
-        self._expect_trip(fw, trip, "takeover", armed)
+        self._expect_trip(fw, server, trip, "takeover", armed)
 
 
 def run_soak(seconds: float, spec: LinkSpec) -> dict[str, Any]:

@@ -44,7 +44,19 @@ def test_short_soak_reports_its_figures() -> None:
     assert report["cycles"] >= 1
     # Each cycle blacks out the link once and hands over once: both must disarm the board
     # (a cause that found the board already tripped, a false trip, expects nothing more).
-    assert report["expected_trips"] + report["false_trips"] >= report["cycles"]
+    assert report["expected_trips"] + report["trips_while_held"] >= report["cycles"]
+    # Every trip while held has its cause, from the link's trace and the emulator's stalls.
+    causes = [trip["cause"] for trip in report["trip_log"]]
+    assert len(causes) == min(report["trips_while_held"], 50)
+    assert set(causes) <= {"link", "host", "starved"}
+    counted = report["false_trips"] + report["host_late_trips"] + report["starved_trips"]
+    assert counted == report["trips_while_held"] >= report["trips_with_emulator_overrun"]
+    for trip in report["trip_log"]:
+        assert trip["board_gap_ms"] > report["watchdog_ms"], trip
+    # Ten heartbeats per timeout: the link alone cannot plausibly trip the board.
+    assert report["heartbeat_period_ms"] == report["watchdog_ms"] / 10
+    assert report["link_trip_bound"] < 1e-4
+    assert report["late_trips"] >= report["late_trips_in_emulator_stall"]
     assert report["expected_trips"] >= 2
     assert not [m for m in report["missed"] if "no trip" in m], report["missed"]
     assert report["stale_commands_applied"] == 0

@@ -1,0 +1,133 @@
+"""Why a held board tripped: the link's trace of host datagrams, the emulator loop's stalls,
+the cause a soak gives each trip, and the bound on trips the link alone can cause."""
+
+from __future__ import annotations
+
+import itertools
+import random
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+from console.soak_trips import classify_trip, link_trip_bound
+from drivers.messages import Command, Heartbeat, MsgType, Packet
+from drivers.protocol import encode
+from sim.link import Carried, LinkSpec, LossyLink
+from sim.server import EmulatorServer, Stall
+
+SPEC = LinkSpec.parse("loss=5%,delay=20ms±10ms,dup=1%,reorder=1%")
+MS = 1_000_000
+TIMEOUT_NS = 100 * MS
+_HB = int(MsgType.HEARTBEAT)
+
+
+def _heartbeat(sent_ns: int, delay_ns: int | None, forward_late_ns: int = 0) -> Carried:
+    """A holding heartbeat the host sent at ``sent_ns``, read by the link at once and planned
+    ``delay_ns`` later (None: dropped), forwarded ``forward_late_ns`` after its plan."""
+    due = None if delay_ns is None else sent_ns + delay_ns
+    sent = 0 if due is None else due + forward_late_ns
+    return Carried(_HB, sent_ns // MS, sent_ns // 1000, True, sent_ns, due, sent)
+
+
+def _every_10ms(until_ns: int, dropped: range = range(0), late: int = 0) -> tuple[Carried, ...]:
+    return tuple(
+        _heartbeat(k * 10 * MS, None if k in dropped else 20 * MS, late)
+        for k in range(until_ns // (10 * MS))
+    )
+
+
+def test_a_run_of_lost_heartbeats_is_the_links_doing() -> None:
+    # Heartbeats every 10 ms from t = 0; the link drops those sent at 100..200 ms.
+    trace = _every_10ms(400 * MS, dropped=range(10, 21))
+    last_fed = 9 * 10 * MS + 20 * MS  # the one sent at 90 ms, arriving at 110 ms
+    trip = last_fed + TIMEOUT_NS + MS
+    found = classify_trip(trip, last_fed, TIMEOUT_NS, SPEC, trace, ())
+    assert found.cause == "link"
+    assert found.dropped >= 10 and found.host_gap_ms == pytest.approx(10.0)
+    assert found.planned_gap_ms == pytest.approx(101.0)
+    assert (found.emulator_stall_ms, found.emulator_overrun) == (0.0, False)
+
+
+def test_a_host_that_went_quiet_is_the_hosts_doing() -> None:
+    # The host sends every 10 ms but nothing between 100 and 250 ms; the link loses nothing.
+    trace = tuple(c for c in _every_10ms(400 * MS) if not 100 * MS <= c.host_us * 1000 < 250 * MS)
+    last_fed = 90 * MS + 20 * MS
+    trip = last_fed + TIMEOUT_NS + MS
+    found = classify_trip(trip, last_fed, TIMEOUT_NS, SPEC, trace, ())
+    assert found.cause == "host"
+    assert found.host_gap_ms > 100.0 and found.dropped == 0
+
+
+def test_a_feed_planned_in_time_but_handled_late_is_starvation() -> None:
+    # The link planned every heartbeat in time; the board tripped anyway (its loop or the
+    # proxy thread stalled): an emulator stall overlaps the window.
+    trace = _every_10ms(400 * MS, late=0)
+    last_fed = 90 * MS + 20 * MS
+    trip = last_fed + TIMEOUT_NS + MS
+    stall = Stall(last_fed + 5 * MS, 120 * MS, True)
+    found = classify_trip(trip, last_fed, TIMEOUT_NS, SPEC, trace, (stall,))
+    assert found.cause == "starved"
+    assert found.emulator_overrun and found.emulator_stall_ms == pytest.approx(120.0)
+
+
+def test_the_bound_covers_a_simulated_link_and_ten_heartbeats_per_timeout_make_it_tiny() -> None:
+    # A link bad enough to trip often: simulate heartbeats through it and count the trips.
+    bad = LinkSpec(loss=0.4, delay_s=0.02, jitter_s=0.01, reorder=0.01)
+    period, timeout, seconds = 0.02, 0.1, 2_000.0
+    rng = random.Random(3)
+    arrivals = []
+    for k in range(round(seconds / period)):
+        if rng.random() < bad.loss or rng.random() < bad.reorder:
+            continue  # a reordered one arrives behind a newer one: it feeds nothing
+        arrivals.append(k * period + rng.uniform(0.01, 0.03))
+    arrivals.sort()
+    simulated = sum(1 for a, b in itertools.pairwise(arrivals) if b - a > timeout)
+    bound = link_trip_bound(bad, period, timeout, seconds)
+    assert 20 < simulated <= bound < 5 * simulated
+    # The soak's link: five heartbeats per timeout allowed about one trip in ten minutes;
+    # ten per timeout (the driver's default) make one implausible.
+    assert link_trip_bound(SPEC, 0.02, 0.1, 600.0) > 0.5
+    assert link_trip_bound(SPEC, 0.01, 0.1, 600.0) < 1e-4
+
+
+def test_the_link_traces_what_it_did_with_each_host_datagram() -> None:
+    board = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    board.bind(("127.0.0.1", 0))
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spec = LinkSpec(loss=0.3, delay_s=0.002, seed=5)
+    try:
+        with LossyLink(spec, [board.getsockname()], trace=100) as link:
+            for seq in range(1, 41):
+                message = Heartbeat(hold=True) if seq % 2 else Command(1, seq, 0.0, 0)
+                packet = Packet(0, seq, time.monotonic_ns() // 1000, message)
+                host.sendto(encode(packet), link.endpoints[0])
+            time.sleep(0.3)
+            trace = link.trace()
+    finally:
+        board.close()
+        host.close()
+    assert [c.seq for c in trace] == list(range(1, 41))
+    assert all(c.hold == (c.kind == _HB) for c in trace)
+    assert all(c.host_us * 1000 <= c.read_ns for c in trace)
+    dropped = [c for c in trace if c.due_ns is None]
+    carried = [c for c in trace if c.due_ns is not None]
+    assert dropped and carried
+    assert all(c.sent_ns == 0 for c in dropped)
+    assert all(c.due_ns is not None and c.sent_ns >= c.due_ns - MS for c in carried)
+
+
+def test_the_emulator_records_a_stall_when_its_loop_is_starved(tmp_path: Path) -> None:
+    with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=tmp_path) as server:
+        time.sleep(0.2)
+        before = len(server.stalls())
+        # A C call that keeps the GIL for a few hundred ms starves the loop thread.
+        started = time.monotonic_ns()
+        sum(range(40_000_000))
+        held_ms = (time.monotonic_ns() - started) / 1e6
+        time.sleep(0.2)
+        stalls = server.stalls()[before:]
+    assert held_ms > 60.0, "the GIL was not held long enough to starve the loop"
+    assert any(s.late_ns > 50 * MS and s.overrun for s in stalls), (held_ms, stalls)
+    assert all(s.deadline_ns >= started - 10 * MS for s in stalls)
