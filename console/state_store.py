@@ -6,24 +6,26 @@ One JSON file, ``observer-params.json`` in the state directory (``.jimi/`` by de
      "observer_params": {"Bench": {"r_m": 1.2, ...}, ...}}
 
 ``sha256`` is taken over the canonical JSON of ``observer_params`` (sorted keys, no spaces),
-so a torn or edited file is told from a good one. A save writes a temporary file, fsyncs
-it, moves the previous good file to ``observer-params.json.bak`` and renames the new one in
-place (then fsyncs the directory): a crash at any point leaves a good file or a good backup.
-A file that fails any check is refused with the reason; loading then falls back to the
-backup, and the next save moves the refused file to ``.corrupt`` without touching the backup.
+so a torn or edited file is told from a good one. A save goes through the project's one
+crash-safe writer, ``backend.safe_file.replace_file``: the previous good file is copied to
+``observer-params.json.bak``, then a fsynced temporary file is renamed over the state file,
+so at every instant the state file is the old or the new version, never absent or partial,
+and temporary files of a killed save are removed by the next save or load. A file that
+fails any check is refused with the reason; loading then falls back to the backup, and the
+next save copies the refused file to ``.corrupt`` without touching the backup.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Final
 
 from backend.observer import ObserverParams
+from backend.safe_file import clean_stale_temps, replace_file
 from console.errors import ConsoleError
 from console.observer import params_from_json
 
@@ -107,6 +109,8 @@ class StateStore:
     def load(self) -> LoadedState:
         """The saved beliefs: from the state file, else from its backup, else none."""
         problems = []
+        for path in (self.path, self.backup, self.refused):
+            clean_stale_temps(path)
         for path in (self.path, self.backup):
             try:
                 data = path.read_bytes()
@@ -125,35 +129,20 @@ class StateStore:
         """Replace the state file by ``beliefs`` (crash-safe; raises OSError on failure)."""
         text = encode_state(beliefs)
         self.directory.mkdir(parents=True, exist_ok=True)
-        tmp = self.directory / f"{FILE_NAME}.tmp"
-        with open(tmp, "w", encoding="utf-8") as out:
-            out.write(text)
-            out.flush()
-            os.fsync(out.fileno())
-        if self.path.exists():
-            # Only a good file becomes the backup: a refused one must not push out the last
-            # good state; it is kept aside for a person to look at.
-            keep = self.backup if self._readable(self.path) else self.refused
-            os.replace(self.path, keep)
-        os.replace(tmp, self.path)
-        _fsync_dir(self.directory)
+        # Only a good file becomes the backup: a refused one must not push out the last good
+        # state; it is kept aside for a person to look at.
+        replace_file(
+            self.path,
+            text.encode("utf-8"),
+            backup=self.backup,
+            check=lambda data: self._good(self.path, data),
+            refused=self.refused,
+        )
 
     @staticmethod
-    def _readable(path: Path) -> bool:
+    def _good(path: Path, data: bytes) -> bool:
         try:
-            decode_state(path, path.read_bytes())
-        except (OSError, StateFileError):
+            decode_state(path, data)
+        except StateFileError:
             return False
         return True
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make the renames durable (a no-op where directories cannot be opened)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -5,21 +5,21 @@ Layout (little-endian)::
     magic "JMFL" | format version u16 | payload length u16 | CONFIG struct | CRC-32 u32
 
 The payload is ``drivers.protocol.CONFIG``, the same struct the wire carries, and the CRC
-covers everything before it. A save never leaves a half-written file behind: the bytes go
-to a temporary file in the same directory, which is fsynced, renamed over the old file with
-``os.replace`` (atomic on POSIX), and the directory is fsynced so the rename itself survives
-a power cut. Before that, the previous file, if it was valid, is kept as ``.flash.bak``.
+covers everything before it. A save never leaves a half-written file behind: it goes through
+``backend.safe_file.replace_file`` (temporary file, fsync, ``os.replace``, fsync of the
+directory), which first keeps the previous file, if it was valid, as ``.flash.bak`` and
+removes temporary files that a killed save left behind.
 """
 
 from __future__ import annotations
 
-import os
 import struct
 import zlib
 from dataclasses import astuple
 from pathlib import Path
 from typing import Final
 
+from backend.safe_file import clean_stale_temps, replace_file
 from drivers.messages import BoardConfig, ErrorCode
 from drivers.protocol import CONFIG
 from sim.errors import FlashError
@@ -72,6 +72,8 @@ class FlashStore:
 
     def load(self) -> BoardConfig | None:
         """The saved config, or None when nothing was ever saved; FlashError when corrupt."""
+        for path in (self.path, self.backup_path):
+            clean_stale_temps(path)
         try:
             data = self.path.read_bytes()
         except FileNotFoundError:
@@ -88,36 +90,15 @@ class FlashStore:
         image = encode_flash(config)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            try:
-                previous = self.path.read_bytes()
-            except FileNotFoundError:
-                previous = b""
-            if previous:
-                try:
-                    decode_flash(previous)
-                except FlashError:
-                    # A corrupt file must not replace a good backup: skip the rotation.
-                    previous = b""
-            if previous:
-                self._write_atomic(self.backup_path, previous)
-            self._write_atomic(self.path, image)
+            # A corrupt file must not replace a good backup: the check skips the rotation.
+            replace_file(self.path, image, backup=self.backup_path, check=_valid_flash)
         except OSError as err:
             raise FlashError(f"cannot write {self.path.name}: {err}") from err
 
-    def _write_atomic(self, path: Path, data: bytes) -> None:
-        tmp = path.with_name(f".{path.name}.tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view) :]
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-        # fsync the directory so that the rename is durable too.
-        dir_fd = os.open(self.directory, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+
+def _valid_flash(data: bytes) -> bool:
+    try:
+        decode_flash(data)
+    except FlashError:
+        return False
+    return True
