@@ -11,6 +11,7 @@ a pipe which save it starts; the parent SIGKILLs it after a random delay.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -22,7 +23,7 @@ import pytest
 
 from backend.observer import ObserverParams
 from backend.observer.errors import ObserverError
-from console.state_store import StateStore
+from console.state_store import StateStore, decode_state
 from drivers.messages import BoardConfig, ErrorCode, Fault, MsgType, Packet, Request
 from drivers.protocol import decode, encode
 from sim.emulator import Emulator
@@ -72,12 +73,20 @@ def _last_started(pipe: int) -> int:
     return int.from_bytes(data[-4:], "little") if len(data) >= 4 else -1
 
 
+def _temps(directory: Path) -> list[str]:
+    """Temporary files of our writers in ``directory`` (``.NAME.PID.RANDOM.tmp``)."""
+    return sorted(p.name for p in directory.iterdir() if p.name.endswith(".tmp"))
+
+
 def _on_disk(directory: Path) -> dict[str, int]:
-    """The version each file holds now, read as its loader reads it (raises if partial)."""
+    """The version each file holds now, read as its loader reads it (raises if partial).
+
+    The state file itself must be readable, never only its backup: its save must have no
+    instant without the file in place."""
     flash = FlashStore(directory, "Bench").load()
     assert flash is not None
     state = StateStore(directory).load()
-    assert not state.problems or state.source is not None, state.problems
+    assert state.source == StateStore(directory).path and not state.problems, state
     return {
         "flash": flash.pos_p_gain - 1_000,
         "params": _version_of_params(ObserverParams.load(directory / "observer.toml")),
@@ -95,6 +104,7 @@ def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> 
     version = 0
     before = _on_disk(tmp_path)
     kills_in: dict[str, set[bool]] = {kind: set() for kind in KINDS}
+    left_behind = 0
     for _ in range(KILLS):
         read_end, write_end = os.pipe()
         pid = os.fork()
@@ -114,7 +124,10 @@ def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> 
         if marker < 0:
             continue  # killed before its first save began: nothing to check
         started, kind = divmod(marker, 3)
+        left_behind += bool(_temps(tmp_path))
         now = _on_disk(tmp_path)
+        # The loads removed what the killed saves left behind (the writer is gone).
+        assert _temps(tmp_path) == [], _temps(tmp_path)
         # "Old" is what this child saved last, or what was on disk before its first save.
         old = before if started == version + 1 else dict.fromkeys(KINDS, started - 1)
         for k, name in enumerate(KINDS):
@@ -134,6 +147,24 @@ def test_kill_9_during_saves_leaves_old_or_new_never_partial(tmp_path: Path) -> 
     # rename (the others are over the moment their rename is: "new" there is rare).
     assert kills_in["flash"] == {True, False}
     assert kills_in["params"] and kills_in["state"]
+    # Kills did leave temporary files behind (what the cleaning is for).
+    assert left_behind > 0
+
+
+def test_stale_temporary_files_go_only_if_ours_and_their_writer_is_gone(tmp_path: Path) -> None:
+    path = tmp_path / "observer.toml"
+    _params(1).save(path)
+    child = os.fork()
+    if child == 0:
+        os._exit(0)
+    os.waitpid(child, 0)  # a pid that is surely gone now
+    dead = tmp_path / f".observer.toml.{child}.0a1b.tmp"
+    live = tmp_path / f".observer.toml.{os.getppid()}.0a1b.tmp"
+    other = tmp_path / ".other.toml.1.0a1b.tmp"
+    for stale in (dead, live, other):
+        stale.write_text("version = 0 # half written")
+    assert _version_of_params(ObserverParams.load(path)) == 1
+    assert not dead.exists() and live.exists() and other.exists()
 
 
 def test_hand_corrupted_flash_is_refused_and_the_board_will_not_arm(tmp_path: Path) -> None:
@@ -173,15 +204,87 @@ def test_hand_corrupted_observer_params_are_refused_by_name(tmp_path: Path) -> N
         ObserverParams.load(path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="observer parameter files carry no version or checksum, and names left out take "
-    "their defaults: a file cut at a line boundary loads silently (backend/observer/params.py)",
-)
 def test_observer_params_cut_at_a_line_boundary_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "observer.toml"
     _params(1).save(path)
     lines = path.read_text().splitlines(keepends=True)
     path.write_text("".join(lines[: len(lines) // 2]))
-    with pytest.raises(ObserverError):
+    with pytest.raises(
+        ObserverError, match=r"parameters \['\w+', .*\] are missing: the file is cut short"
+    ):
         ObserverParams.load(path)
+
+
+@pytest.mark.parametrize("fmt", ["toml", "json"])
+def test_observer_params_carry_a_version_and_a_checksum(tmp_path: Path, fmt: str) -> None:
+    path = tmp_path / f"observer.{fmt}"
+    _params(1).save(path)
+    _params(2).save(path)  # version 1 is now the backup
+    backup = tmp_path / f"observer.{fmt}.bak"
+    assert _version_of_params(ObserverParams.load(backup)) == 1
+    text = path.read_text()
+    assert "jimi-observer-params" in text and "sha256" in text
+    if fmt == "json":  # the console page's layout, which its Load Cfg reads
+        assert json.loads(text)["params"] == _params(2).as_dict()
+    # A value edited by hand (still valid, still complete): only the checksum tells.
+    edited = text.replace("r_m = 2.64", "r_m = 2.65").replace('"r_m": 2.64', '"r_m": 2.65')
+    assert edited != text
+    path.write_text(edited)
+    with pytest.raises(ObserverError, match=r"checksum mismatch.*previous good file is .*\.bak"):
+        ObserverParams.load(path)
+    path.write_text(
+        text.replace("version = 1", "version = 7").replace('"version": 1', '"version": 7')
+    )
+    with pytest.raises(ObserverError, match="version 7 is not supported"):
+        ObserverParams.load(path)
+    # The next save keeps the refused file aside, not as the backup: that stays version 1.
+    path.write_text(edited)
+    _params(3).save(path)
+    assert _version_of_params(ObserverParams.load(path)) == 3
+    assert _version_of_params(ObserverParams.load(backup)) == 1
+    assert (tmp_path / f"observer.{fmt}.corrupt").read_text() == edited
+    # A hand-written file without the header still reads (missing names keep defaults).
+    path.write_text("r_m = 1.5\n" if fmt == "toml" else '{"r_m": 1.5}')
+    assert ObserverParams.load(path) == ObserverParams().with_changes(r_m=1.5)
+
+
+def test_every_save_keeps_the_file_in_place_at_each_rename(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The instants a kill is least likely to hit, checked at each one: before and after every
+    rename of a save, the file is there and holds the old or the new version."""
+    store, state = FlashStore(tmp_path, "Bench"), StateStore(tmp_path)
+    params_path = tmp_path / "observer.toml"
+    readers = {
+        "flash": lambda: store.load().pos_p_gain - 1_000,  # type: ignore[union-attr]
+        "params": lambda: _version_of_params(ObserverParams.load(params_path)),
+        # The state file itself, not the backup its loader would fall back to.
+        "state": lambda: _version_of_params(
+            decode_state(state.path, state.path.read_bytes())["Bench"]
+        ),
+    }
+    saves = {
+        "flash": lambda v: store.save(_config(v)),
+        "params": lambda v: _params(v).save(params_path),
+        "state": lambda v: state.save({"Bench": _params(v)}),
+    }
+    for save in saves.values():
+        save(1)
+    seen: list[tuple[str, int]] = []
+    real_replace = os.replace
+    current = ""
+
+    def replace(src: object, dst: object) -> None:
+        seen.append((current, readers[current]()))
+        real_replace(src, dst)  # type: ignore[arg-type]
+        seen.append((current, readers[current]()))
+
+    monkeypatch.setattr(os, "replace", replace)
+    for kind, save in saves.items():
+        current = kind
+        save(2)
+    monkeypatch.undo()
+    assert {kind for kind, _ in seen} == set(KINDS)
+    # The state file was never only in its backup: its loader read it from the file itself.
+    assert all(version in (1, 2) for _, version in seen), seen
+    assert state.load().source == state.path

@@ -12,23 +12,36 @@ emulator's truth (``sim.params``); ``ObserverParams.from_true`` copies the truth
 - the spring torque ``t_e = backend.hyposea.spring_torque(q_e, k_e, r, p)`` acts on the rotor
   as ``-t_e / g1_reduction`` and on the link as ``-g2_reduction * t_e`` (``+t_e`` on the bench).
 
-Files are TOML (``.toml``) or JSON (``.json``) with one ``name = number`` per parameter;
-missing names keep their defaults, unknown names are refused.
+Files are TOML (``.toml``) or JSON (``.json``) with one ``name = number`` per parameter.
+A saved file starts with ``format = "jimi-observer-params"``, ``version = 1`` and
+``sha256``, the SHA-256 of the parameters' canonical JSON (sorted names, no spaces): on
+load it must name every parameter and match its checksum, so a cut or edited file is
+refused with what is wrong. Saved JSON nests the values under ``"params"`` (the console
+page's Load/Save Cfg layout, which may also name a ``"board"``). A hand-written file
+without the header is a flat table read as before: missing names keep their defaults,
+unknown names are refused. Saving keeps the
+previous good file as ``NAME.bak`` (a refused one as ``NAME.corrupt``) through
+``backend.safe_file``, and removes temporary files that a killed save left behind.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-import os
-import tempfile
 import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 from backend.hyposea import HypoSeaParams
 from backend.observer.errors import ObserverError
+from backend.safe_file import clean_stale_temps, replace_file
+
+#: The header of a saved parameter file: its format name and version, and its checksum.
+FILE_FORMAT: Final = "jimi-observer-params"
+FILE_VERSION: Final = 1
+_HEADER: Final = ("format", "version", "sha256")
 
 #: Standard gravity used for the link's gravity torque [m/s^2] (MuJoCo's bench uses 9.81).
 GRAVITY_M_S2 = 9.81
@@ -203,12 +216,22 @@ class ObserverParams:
     # ------------------------------------------------------------------------ files
     @classmethod
     def load(cls, path: Path) -> ObserverParams:
-        """Read a ``.toml`` or ``.json`` file of ``name = number``."""
+        """Read a ``.toml`` or ``.json`` file of ``name = number`` (a saved one is checked
+        against its version and checksum)."""
+        fmt = _format_of(path)
+        for kept in (path, _backup_of(path)):
+            clean_stale_temps(kept)
         try:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             raise ObserverError(f"cannot read observer parameters {path}: {err}") from err
-        return cls.parse(text, fmt=_format_of(path), source=str(path))
+        try:
+            return cls.parse(text, fmt=fmt, source=str(path))
+        except ObserverError as err:
+            backup = _backup_of(path)
+            if backup.exists():
+                raise ObserverError(f"{err} (the previous good file is {backup})") from None
+            raise
 
     @classmethod
     def parse(cls, text: str, *, fmt: str = "toml", source: str = "<string>") -> ObserverParams:
@@ -219,35 +242,61 @@ class ObserverParams:
             raise ObserverError(f"{source} is not valid {fmt.upper()}: {err}") from err
         if not isinstance(document, dict):
             raise ObserverError(f"{source}: expected a table of name = number")
-        return cls.from_mapping(document, source=source)
+        header = {key: document.pop(key) for key in _HEADER if key in document}
+        if fmt == "json" and header:
+            # Our JSON is the console page's file: the values nest under "params".
+            document.pop("board", None)
+            nested = document.pop("params", None)
+            if document:
+                raise ObserverError(f"{source}: unexpected keys {sorted(document)} beside params")
+            if not isinstance(nested, dict):
+                raise ObserverError(f"{source}: params must be an object of name: number")
+            document = nested
+        # Values first, so that a bad one is refused by its name.
+        params = cls.from_mapping(document, source=source)
+        if header:
+            _check_header(header, document, source)
+        return params
 
     def dumps(self, fmt: str = "toml") -> str:
-        """The parameters as TOML or JSON text (every name, panel order)."""
+        """The parameters as TOML or JSON text: the header, then every name in panel order."""
+        values = self.as_dict()
+        header = {"format": FILE_FORMAT, "version": FILE_VERSION, "sha256": _checksum(values)}
         if fmt == "json":
-            return json.dumps(self.as_dict(), indent=2) + "\n"
-        lines = ["# HypoSEA observer parameters (see backend/observer/params.py for units)"]
-        lines += [f"{name} = {value!r}" for name, value in self.as_dict().items()]
+            return json.dumps({**header, "params": values}, indent=2) + "\n"
+        lines = [
+            "# HypoSEA observer parameters (see backend/observer/params.py for units);",
+            "# sha256 is over the parameters' canonical JSON: edit the values, drop the header.",
+            f'format = "{FILE_FORMAT}"',
+            f"version = {FILE_VERSION}",
+            f'sha256 = "{header["sha256"]}"',
+        ]
+        lines += [f"{name} = {value!r}" for name, value in values.items()]
         return "\n".join(lines) + "\n"
 
     def save(self, path: Path) -> None:
-        """Write atomically: a temporary file in the same folder, fsync, then os.replace."""
-        text = self.dumps(_format_of(path))
-        folder = path.parent
+        """Write crash-safely (``backend.safe_file``), keeping the previous good file as
+        ``NAME.bak``."""
+        fmt = _format_of(path)
+        data = self.dumps(fmt).encode("utf-8")
+
+        def good(previous: bytes) -> bool:
+            try:
+                type(self).parse(previous.decode("utf-8"), fmt=fmt)
+            except (ObserverError, UnicodeDecodeError):
+                return False
+            return True
+
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+            replace_file(
+                path,
+                data,
+                backup=_backup_of(path),
+                check=good,
+                refused=path.with_name(f"{path.name}.corrupt"),
+            )
         except OSError as err:
             raise ObserverError(f"cannot write observer parameters {path}: {err}") from err
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                handle.write(text)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except OSError as err:
-            raise ObserverError(f"cannot write observer parameters {path}: {err}") from err
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
 
     # -------------------------------------------------------------- emulator mapping
     def emulator_overrides(self) -> dict[str, dict[str, float]]:
@@ -287,8 +336,46 @@ EMULATOR_NAMES: dict[str, tuple[str, str]] = {
 _BENCH_ROD_MASS_KG = 0.2
 
 
+def _checksum(values: dict[str, Any]) -> str:
+    """SHA-256 of the parameters' canonical JSON (ValueError on NaN or infinity)."""
+    canonical = json.dumps(values, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _check_header(header: dict[str, Any], values: dict[str, Any], source: str) -> None:
+    """A saved file's header: the format, a version this code reads, every parameter named,
+    and the checksum of the values as written."""
+    missing_keys = [key for key in _HEADER if key not in header]
+    if missing_keys:
+        raise ObserverError(
+            f"{source}: a saved observer parameter file needs {list(_HEADER)}; "
+            f"{missing_keys} missing (drop all three for a hand-written file)"
+        )
+    if header["format"] != FILE_FORMAT:
+        raise ObserverError(f"{source}: format {header['format']!r} is not {FILE_FORMAT!r}")
+    if header["version"] != FILE_VERSION or isinstance(header["version"], bool):
+        raise ObserverError(
+            f"{source}: version {header['version']!r} is not supported (this reads {FILE_VERSION})"
+        )
+    missing = [f.name for f in fields(ObserverParams) if f.name not in values]
+    if missing:
+        raise ObserverError(f"{source}: parameters {missing} are missing: the file is cut short")
+    try:
+        digest = _checksum(values)
+    except ValueError as err:
+        raise ObserverError(f"{source}: {err}") from None
+    if header["sha256"] != digest:
+        raise ObserverError(f"{source}: checksum mismatch: the file is torn or was edited")
+
+
+def _backup_of(path: Path) -> Path:
+    return path.with_name(f"{path.name}.bak")
+
+
 def _format_of(path: Path) -> str:
-    suffix = path.suffix.lower()
+    # A backup or refused copy (NAME.toml.bak) is read as the file it copies.
+    kept = path.with_suffix("") if path.suffix in (".bak", ".corrupt") else path
+    suffix = kept.suffix.lower()
     if suffix == ".toml":
         return "toml"
     if suffix == ".json":
