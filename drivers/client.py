@@ -485,10 +485,18 @@ class BoardClient:
 
     async def move(self) -> None:
         """Arm the board and become its holder; heartbeats keep its watchdog fed from now on."""
-        await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
+        # Hold from the moment the MOVE leaves: when the board arms but its ACK is lost, the
+        # re-sent MOVE comes a request timeout later, which may exceed the watchdog, and the
+        # board must be fed meanwhile (a holding heartbeat feeds nothing on a board that did
+        # not arm, or that another host holds).
         self._holding = True
         # The heartbeat loop may be asleep for a listening period longer than the watchdog.
         self._wake.set()
+        try:
+            await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
+        except BaseException:
+            self._holding = False
+            raise
 
     async def stop(self) -> None:
         """Emergency stop: to the STOP-only port if known, two copies to the main port, then

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import select
+import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import replace
@@ -14,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
-from drivers.messages import Fault
+from drivers.messages import Fault, MsgType
 from sim.link import LinkSpec, LinkSpecError, LossyLink
 from sim.server import EmulatorServer
 
@@ -142,3 +145,66 @@ def test_cli_emulate_with_a_link_announces_the_link_ports(tmp_path: Path) -> Non
     finally:
         proc.terminate()
         assert proc.wait(10) == 0
+
+
+class _AckEater:
+    """A relay that forwards everything but the first ACK from the board (a lost MOVE ACK)."""
+
+    def __init__(self, board: tuple[str, int]) -> None:
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", 0))
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.bind(("127.0.0.1", 0))
+        self.board = board
+        self.eaten = 0
+        self._host: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        ack = int(MsgType.ACK)
+        while not self._stop.is_set():
+            readable, _, _ = select.select([self.front, self.up], [], [], 0.05)
+            for sock in readable:
+                data, addr = sock.recvfrom(4096)
+                if sock is self.front:
+                    self._host = addr
+                    self.up.sendto(data, self.board)
+                elif self._host is not None:
+                    if data[3] == ack and not self.eaten:
+                        self.eaten += 1
+                        continue
+                    self.front.sendto(data, self._host)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.front.close()
+        self.up.close()
+
+
+async def test_a_lost_move_ack_does_not_starve_the_watchdog(server: EmulatorServer) -> None:
+    # The re-sent MOVE comes a request timeout after the first, here longer than the
+    # watchdog: the driver must feed the board that armed meanwhile, or it trips and the
+    # re-sent MOVE finds Watchdog latched.
+    _, host, port = server.endpoints[0]
+    fw = server.firmware("Bench")
+    relay = _AckEater((host, port))
+    try:
+        async with await BoardNetwork.open("127.0.0.1") as network:
+            options = ClientOptions(request_timeout_s=0.3)
+            client = network.board(*relay.front.getsockname(), name="Bench", options=options)
+            client.start()
+            await client.next_frame(2.0)
+            client.config = await client.request_config()
+            assert client.config.watchdog_ms == 100
+            trips = fw.watchdog_trip_ns
+            await client.move()
+            await asyncio.sleep(0.3)
+            assert relay.eaten == 1
+            assert client.counters().retries >= 1
+            assert fw.armed and fw.watchdog_trip_ns == trips, hex(fw.faults)
+            await client.stop()
+    finally:
+        relay.close()
