@@ -20,6 +20,7 @@ from drivers.errors import DriverError, JimiError
 
 if TYPE_CHECKING:
     from backend.observer import ObserverParams
+    from console.boards import BoardEndpoint
 
 
 class UsageError(JimiError):
@@ -38,6 +39,29 @@ def parse_endpoint(text: str) -> tuple[str, int]:
     if not 0 < port < 65536:
         raise UsageError(f"port of {text!r} must be in 1..65535")
     return host, port
+
+
+def parse_board(text: str) -> BoardEndpoint:
+    """Parse a board of ``--boards``: HOST:PORT, or HOST:PORT/STOPPORT with the board's
+    STOP-only port (STOP goes there first, never queued behind the main port's traffic)."""
+    from console.boards import BoardEndpoint
+
+    main, sep, stop_text = text.partition("/")
+    if not sep:
+        return BoardEndpoint(*parse_endpoint(text))
+    try:
+        host, port = parse_endpoint(main)
+    except UsageError as err:
+        raise UsageError(f"{text!r}: {err} (expected HOST:PORT/STOPPORT)") from None
+    try:
+        stop_port = int(stop_text)
+    except ValueError:
+        raise UsageError(
+            f"STOP port of {text!r} is not a number (expected HOST:PORT/STOPPORT)"
+        ) from None
+    if not 0 < stop_port < 65536 or stop_port == port:
+        raise UsageError(f"STOP port of {text!r} must be in 1..65535 and differ from {port}")
+    return BoardEndpoint(host, port, stop_port)
 
 
 def default_flash_dir() -> Path:
@@ -348,7 +372,7 @@ def cmd_console(args: argparse.Namespace) -> int:
                 raise UsageError(
                     "--stand-height sets up the emulator; real boards have no use for it"
                 )
-            endpoints = tuple(BoardEndpoint(*parse_endpoint(text)) for text in args.boards)
+            endpoints = tuple(parse_board(text) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
         else:
             from console.hop_panel_mocap import embed_mocap
@@ -493,7 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     console = sub.add_parser("console", help="serve the web console (default: on the emulator)")
     console.add_argument(
-        "--boards", nargs="+", metavar="HOST:PORT", help="real boards instead of the emulator"
+        "--boards",
+        nargs="+",
+        metavar="HOST:PORT[/STOPPORT]",
+        help="real boards instead of the emulator (/STOPPORT: the board's STOP-only port)",
     )
     console.add_argument(
         "--scenario", default="jimi", help="emulator scenario (default jimi: Knee and Hip)"
