@@ -16,6 +16,7 @@ from drivers.messages import Command, Heartbeat, MsgType, Packet
 from drivers.protocol import encode
 from sim.link import Carried, LinkSpec, LossyLink
 from sim.server import EmulatorServer, Stall
+from tests.starve import hold_gil
 
 SPEC = LinkSpec.parse("loss=5%,delay=20ms±10ms,dup=1%,reorder=1%")
 MS = 1_000_000
@@ -122,12 +123,8 @@ def test_the_emulator_records_a_stall_when_its_loop_is_starved(tmp_path: Path) -
     with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=tmp_path) as server:
         time.sleep(0.2)
         before = len(server.stalls())
-        # A C call that keeps the GIL for a few hundred ms starves the loop thread.
-        started = time.monotonic_ns()
-        sum(range(40_000_000))
-        held_ms = (time.monotonic_ns() - started) / 1e6
+        started, _ = hold_gil(80.0)
         time.sleep(0.2)
         stalls = server.stalls()[before:]
-    assert held_ms > 60.0, "the GIL was not held long enough to starve the loop"
-    assert any(s.late_ns > 50 * MS and s.overrun for s in stalls), (held_ms, stalls)
+    assert any(s.late_ns > 50 * MS and s.overrun for s in stalls), stalls
     assert all(s.deadline_ns >= started - 10 * MS for s in stalls)
