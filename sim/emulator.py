@@ -26,7 +26,8 @@ class Emulator:
     """A scenario's plant with one emulated board per actuator.
 
     ``clock`` None gives the boards a simulated clock that advances with every step (so
-    watchdogs and timestamps follow simulated time). ``senders`` None collects each board's
+    watchdogs and timestamps follow simulated time). ``sample_clock`` stamps telemetry
+    (default: ``clock``); see ``Firmware``. ``senders`` None collects each board's
     outgoing datagrams in ``outbox(name)``. ``options`` are the scenario's settings (checked
     against what the scenario takes).
     """
@@ -40,6 +41,7 @@ class Emulator:
         flash_dir: Path | None = None,
         physics_hz: float = 2000.0,
         clock: Clock | None = None,
+        sample_clock: Clock | None = None,
         senders: Sequence[Send] | None = None,
         constants: FirmwareConstants | None = None,
         options: ScenarioOptions | None = None,
@@ -76,6 +78,7 @@ class Emulator:
                 k + 1,
                 dt_s=self.plant.dt,
                 clock=self.clock,
+                sample_clock=sample_clock,
                 send=senders[k] if senders is not None else self._collector(name),
                 flash=FlashStore(flash_dir, name) if flash_dir is not None else None,
                 constants=constants,

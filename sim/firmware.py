@@ -106,6 +106,7 @@ class Firmware:
         dt_s: float,
         clock: Clock,
         send: Send,
+        sample_clock: Clock | None = None,
         flash: FlashStore | None = None,
         constants: FirmwareConstants | None = None,
         seed: int = 0,
@@ -114,6 +115,11 @@ class Firmware:
         self.board_id = board_id
         self.constants = constants or FirmwareConstants()
         self._clock = clock
+        # Two clocks: datagrams are handled, the watchdog checked and replies stamped on the
+        # receive clock (when it happens); telemetry is stamped on the sample clock (when
+        # the sampled step was due), so that a loop running behind neither shifts STOP and
+        # watchdog timing nor bunches telemetry stamps together.
+        self._sample_clock = sample_clock or clock
         self._send = send
         self._flash = flash
         self._dt_ns = round(dt_s * 1e9)
@@ -509,7 +515,7 @@ class Firmware:
         values = self._telemetry_values()
         self._limited_since_bcast = False
         board_id = self.board_id
-        stamp_us = now // 1000
+        stamp_us = self._sample_clock.monotonic_ns() // 1000
         for addr, peer in peers.items():
             # What ``_reply`` does for any message, on the packed fast path (same bytes).
             peer.seq = seq = (peer.seq + 1) & U32

@@ -27,7 +27,7 @@ from typing import Final
 
 from drivers.messages import MsgType
 from drivers.protocol import MAX_DATAGRAM
-from sim.clock import MonotonicClock
+from sim.clock import ManualClock, MonotonicClock
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator
 from sim.errors import SimError
@@ -173,6 +173,10 @@ class EmulatorServer:
             self._close_sockets()
             raise SimError(f"cannot bind UDP {host}:{binding}: {err}") from err
         self._senders = [_SocketSender(s) for s in self._sockets]
+        # Real time: datagrams are handled and replies stamped on the host's monotonic clock;
+        # telemetry is stamped with the deadline of the step that sampled it, so stamps stay
+        # one broadcast period apart while the loop catches up (a resync shows as a pause).
+        self._sample_clock = ManualClock(time.monotonic_ns())
         try:
             self.emulator = Emulator(
                 scenario,
@@ -180,8 +184,8 @@ class EmulatorServer:
                 params=params,
                 flash_dir=flash_dir,
                 physics_hz=physics_hz,
-                # Real time: boards stamp datagrams with the host's monotonic clock.
                 clock=MonotonicClock() if realtime else None,
+                sample_clock=self._sample_clock if realtime else None,
                 senders=self._senders,
                 constants=constants,
                 options=ScenarioOptions(stand_height_m=stand_height_m),
@@ -316,6 +320,7 @@ class EmulatorServer:
         clock = time.monotonic_ns
         wait = select.select
         realtime = self.realtime
+        sample_clock = self._sample_clock
         next_ns = clock() + dt_ns
         while not self._stopping:
             now = clock()
@@ -336,6 +341,7 @@ class EmulatorServer:
             start = clock()
             if realtime and start < next_ns:
                 continue
+            sample_clock.now_ns = next_ns
             try:
                 emulator.step()
             except Exception as err:  # a bug in one step must not stop the boards
