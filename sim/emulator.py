@@ -126,6 +126,11 @@ class Emulator:
         if not fw.bridge_on:
             self.plant.drive(index, None)
 
+    def listened(self, now_ns: int) -> None:
+        """Every board's datagrams were read up to ``now_ns`` (``Firmware.listened``)."""
+        for fw in self.firmwares:
+            fw.listened(now_ns)
+
     def step(self) -> None:
         """One control tick on every board, then one physics step."""
         sense = self._sense

@@ -152,6 +152,8 @@ class Firmware:
         """Newest datagram seq from the holder that fed the watchdog."""
         self._armed_by = 0
         self._last_feed_ns = 0
+        self._heard_ns = 0
+        """Receive-clock time up to which the board's socket was read (0: not tracked)."""
         self.watchdog_trip_ns = 0
         """The board clock's time of the last watchdog trip (0: never)."""
         self._mode_start_ns = 0
@@ -383,6 +385,12 @@ class Firmware:
         self.faults |= int(fault)
         self.disarm()
 
+    def listened(self, now_ns: int) -> None:
+        """The board's datagrams were read up to ``now_ns`` (receive clock); called by a
+        server after each look at its sockets, so that the watchdog never counts a loop's
+        own delay between reading and ticking as the host's silence."""
+        self._heard_ns = now_ns
+
     def disarm(self) -> None:
         """Open the bridge and forget the holder and whatever commands are queued."""
         self._purge()
@@ -416,7 +424,11 @@ class Firmware:
         if self.armed:
             config = self.config
             now = self._clock.monotonic_ns()
-            if now - self._last_feed_ns > config.watchdog_ms * 1_000_000:
+            # Silence is known only up to the last read of the socket: a datagram that came
+            # in since waits for the next read, as one in a real board's receive interrupt
+            # would not. The trip itself is stamped with the time it acts.
+            heard = self._heard_ns or now
+            if heard - self._last_feed_ns > config.watchdog_ms * 1_000_000:
                 self.watchdog_trip_ns = now
                 self.latch(Fault.WATCHDOG)
         if self.armed:

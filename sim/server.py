@@ -331,6 +331,9 @@ class EmulatorServer:
                 self._loop_errors += 1
                 self._last_error = f"select: {err}"
                 return
+            if realtime:
+                # Whatever arrived by now is read below, before the next tick.
+                emulator.listened(clock())
             if readable:
                 # STOP-only sockets first, then the main ones (which look again as they go).
                 self._poll_stops()

@@ -315,6 +315,25 @@ def test_heartbeats_feed_the_watchdog() -> None:
     assert board.fw.armed and board.fw.faults == 0
 
 
+def test_the_watchdog_judges_silence_only_up_to_the_last_read_of_the_socket() -> None:
+    # A server reads the socket, then its loop is starved before the tick: the host was
+    # not silent for that delay, the board did not look. The next read decides.
+    board = Board()
+    board.configure(watchdog_ms=20)
+    move(board)
+    fw = board.fw
+    fed = fw.last_feed_ns
+    fw.listened(fed + 15_000_000)
+    board.clock.advance(60_000_000)  # the loop was starved for 45 ms after that read
+    board.tick()
+    assert fw.armed and fw.faults == 0
+    acted = board.clock.now_ns
+    fw.listened(acted)  # nothing came in: now the silence is known
+    board.tick()
+    assert not fw.armed and fw.faults == Fault.WATCHDOG
+    assert fw.watchdog_trip_ns == acted  # stamped when it acted
+
+
 def test_a_listening_heartbeat_from_the_holder_does_not_feed_the_watchdog() -> None:
     board = Board()
     board.configure(watchdog_ms=20)
