@@ -345,6 +345,11 @@ class EmulatorServer:
             if realtime and start < next_ns:
                 continue
             sample_clock.now_ns = next_ns
+            late = start - next_ns if realtime else 0
+            # Before the step: whoever sees what this step does (a late watchdog trip) finds
+            # the stall that made it late already recorded.
+            if late >= STALL_NS or self._in_stall:
+                self._note_lateness(next_ns, late)
             try:
                 emulator.step()
             except Exception as err:  # a bug in one step must not stop the boards
@@ -352,7 +357,6 @@ class EmulatorServer:
                 self._last_error = f"{type(err).__name__}: {err}"
             end = clock()
             spent = end - start
-            late = start - next_ns if realtime else 0
             self._steps += 1
             self._step_ns += spent
             self._late_ns += late
@@ -360,8 +364,6 @@ class EmulatorServer:
                 self._step_max_ns = spent
             if late > self._late_max_ns:
                 self._late_max_ns = late
-            if late >= STALL_NS or self._in_stall:
-                self._note_lateness(next_ns, late)
             next_ns += dt_ns
             if end - next_ns > MAX_LAG_NS:
                 self._overruns += 1
