@@ -15,9 +15,10 @@ blackout and takeovers by the other operator. A monitor samples the board's firm
   late; ``trips_with_emulator_overrun`` counts the held trips an emulator overrun overlapped;
   ``link_trip_bound`` is the expected number of link-caused trips the arithmetic allows;
 - ``missed_trips``: a blackout or a takeover (the board released) that did not disarm the
-  board, or disarmed it later than its timeout + one heartbeat period of the last packet that
-  fed it while the emulator loop kept time (``late_trips`` counts every late one,
-  ``late_trips_in_emulator_stall`` those the loop detected late because it was starved);
+  board (still armed three bounds after the last packet that fed it), or disarmed it later
+  than its timeout + one heartbeat period of that packet while the emulator loop kept time
+  (``late_trips`` counts every late one, ``late_trips_in_emulator_stall`` those the loop
+  detected late because it was starved);
 - ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
   drops stale ones; ``firmware.rx_stale`` counts those drops);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
@@ -56,6 +57,8 @@ _WATCHDOG = int(Fault.WATCHDOG)
 _TRACE = 50_000
 #: Trip records kept in the report.
 _TRIP_LOG = 50
+#: The longest wait for an expected trip (feeds that keep coming make it a missed one).
+_SETTLE_S = 3.0
 
 
 class SoakError(ConsoleError):
@@ -228,6 +231,8 @@ class Soak:
         self.late_trips_ms: list[float] = []
         self.late_trips = 0
         self.late_in_stall = 0
+        self._late: list[tuple[str, int, int]] = []
+        """Late trips not yet judged: (cause, trip, last feed) [ns]."""
         self.stop_ms: list[float] = []
         self.held_trips: list[TripForensics] = []
         self._explained = 0
@@ -275,7 +280,7 @@ class Soak:
             operators = (first, second)
             while time.monotonic() - start < self.seconds:
                 active = operators[self.cycles % 2]
-                self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board, server)
+                self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board)
                 self.cycles += 1
                 self._explain(fw, link, server, monitor)
                 if time.monotonic() >= next_sample:
@@ -350,13 +355,26 @@ class Soak:
     def _explain(
         self, fw: Firmware, link: LossyLink, server: EmulatorServer, monitor: Monitor
     ) -> None:
-        """Find the cause of every new trip that happened while the board was held."""
+        """Find the cause of every new trip that happened while the board was held, and of
+        every late trip."""
+        timeout_ns = fw.config.watchdog_ms * 1_000_000
+        stalls = server.stalls()
+        for why, trip_ns, feed_ns in self._late:
+            # The loop checks the watchdog at every step: a step that ran late (the loop was
+            # starved) noticed the timeout late, which is not the protocol's doing.
+            if overlapping(stalls, feed_ns + timeout_ns, trip_ns):
+                self.late_in_stall += 1
+            else:
+                self.missed_trips += 1
+                self.missed.append(
+                    f"{why}: tripped {(trip_ns - feed_ns) / 1e6:.1f} ms after the last feed"
+                )
+        self._late.clear()
         trips = monitor.trips[self._explained :]
         if not trips:
             return
         self._explained += len(trips)
-        trace, stalls = link.trace(), server.stalls()
-        timeout_ns = fw.config.watchdog_ms * 1_000_000
+        trace = link.trace()
         for trip, last_feed in trips:
             if any(a <= trip < b for a, b in self._held):
                 self.held_trips.append(
@@ -393,20 +411,27 @@ class Soak:
             op.request("command", board=board, mode="POSITION", position=position)
             time.sleep(0.02)
 
-    def _expect_trip(
-        self, fw: Firmware, server: EmulatorServer, since_trip_ns: int, why: str, armed: bool
-    ) -> None:
+    def _expect_trip(self, fw: Firmware, since_trip_ns: int, why: str, armed: bool) -> None:
         """A cause of a trip was set (the board ``armed`` then): it must disarm itself in time."""
         if not armed:
             return  # it had tripped already, while held: counted as a false trip
         self.expected_trips += 1
         timeout_ms = fw.config.watchdog_ms
         bound_ms = timeout_ms * (1 + HEARTBEAT_FRACTION)
-        if not _wait_for(lambda: fw.watchdog_trip_ns != since_trip_ns, 3 * bound_ms / 1000):
+        quiet_ns = round(3 * bound_ms * 1e6)
+
+        def settled() -> bool:
+            # Tripped, or quiet for long after the last feed: a feed that came late (a delayed
+            # datagram) restarts the wait, as the bound counts from the last packet that fed.
+            tripped = fw.watchdog_trip_ns != since_trip_ns
+            return tripped or time.monotonic_ns() - fw.last_feed_ns > quiet_ns
+
+        _wait_for(settled, _SETTLE_S)
+        if fw.watchdog_trip_ns == since_trip_ns:
             self.missed_trips += 1
             fed_ms = (time.monotonic_ns() - fw.last_feed_ns) / 1e6
             self.missed.append(
-                f"{why}: no trip within {3 * bound_ms:g} ms (armed {fw.armed}, "
+                f"{why}: no trip {3 * bound_ms:g} ms after the last feed (armed {fw.armed}, "
                 f"last fed {fed_ms:.0f} ms ago, faults 0x{fw.faults:02x})"
             )
             return
@@ -415,15 +440,9 @@ class Soak:
         self.late_trips_ms.append(after_ms - timeout_ms)
         if after_ms > bound_ms:
             self.late_trips += 1
-            # The loop checks the watchdog at every step: a step that ran late (the loop was
-            # starved) noticed the timeout late, which is not the protocol's doing.
-            due_ns = feed_ns + timeout_ms * 1_000_000
-            stalls = overlapping(server.stalls(), due_ns, trip_ns)
-            if stalls:
-                self.late_in_stall += 1
-                return
-            self.missed_trips += 1
-            self.missed.append(f"{why}: tripped {after_ms:.1f} ms after the last feed")
+            # Judged with the cycle's other trips (``_explain``), once the loop has recorded
+            # the stall that may have made it late.
+            self._late.append((why, trip_ns, feed_ns))
 
     def _cycle(
         self,
@@ -432,7 +451,6 @@ class Soak:
         fw: Firmware,
         link: LossyLink,
         board: str,
-        server: EmulatorServer,
     ) -> None:
         # 1. Arm, command, write a config, STOP.
         held = self._arm(op, fw, board)
@@ -458,7 +476,7 @@ class Soak:
         trip, armed = fw.watchdog_trip_ns, fw.armed
         self._held.append((held, time.monotonic_ns()))
         link.blackout(True)
-        self._expect_trip(fw, server, trip, "blackout", armed)
+        self._expect_trip(fw, trip, "blackout", armed)
         time.sleep(0.1)
         link.blackout(False)
         # 3. Arm again, then the other operator takes over: released, the board must trip.
@@ -469,7 +487,7 @@ class Soak:
         trip, armed = fw.watchdog_trip_ns, fw.armed
         self._held.append((held, time.monotonic_ns()))
         other.request("take_control", force=True)
-        self._expect_trip(fw, server, trip, "takeover", armed)
+        self._expect_trip(fw, trip, "takeover", armed)
 
 
 def run_soak(seconds: float, spec: LinkSpec) -> dict[str, Any]:
