@@ -19,9 +19,9 @@ load it must name every parameter and match its checksum, so a cut or edited fil
 refused with what is wrong. Saved JSON nests the values under ``"params"`` (the console
 page's Load/Save Cfg layout, which may also name a ``"board"``). A hand-written file
 without the header is a flat table read as before: missing names keep their defaults,
-unknown names are refused. Saving keeps the
-previous good file as ``NAME.bak`` (a refused one as ``NAME.corrupt``) through
-``backend.safe_file``, and removes temporary files that a killed save left behind.
+unknown names are refused. Saving keeps the previous good file as ``NAME.bak`` (a refused
+one as ``NAME.corrupt``) through ``backend.safe_file``, and removes temporary files that a
+killed save left behind.
 """
 
 from __future__ import annotations
@@ -266,7 +266,7 @@ class ObserverParams:
             return json.dumps({**header, "params": values}, indent=2) + "\n"
         lines = [
             "# HypoSEA observer parameters (see backend/observer/params.py for units);",
-            "# sha256 is over the parameters' canonical JSON: edit the values, drop the header.",
+            "# sha256 covers the values: to edit them by hand, delete format, version and sha256.",
             f'format = "{FILE_FORMAT}"',
             f"version = {FILE_VERSION}",
             f'sha256 = "{header["sha256"]}"',
