@@ -54,13 +54,13 @@ _STALLS_KEPT: Final = 4096
 
 @dataclass(frozen=True, slots=True)
 class Stall:
-    """A stretch of steps that started late: the loop was starved (host load, the GIL)."""
+    """A stretch of steps that started late, or one step that ran so long that the loop
+    resynced: the loop was starved (host load, the GIL)."""
 
     deadline_ns: int
-    """Deadline of its first late step (monotonic) [ns]."""
+    """Deadline of its first late (or overlong) step (monotonic) [ns]."""
     late_ns: int
-    """How late its latest step started; the loop ran behind from ``deadline_ns`` to
-    ``deadline_ns + late_ns`` at least [ns]."""
+    """The loop ran behind from ``deadline_ns`` to ``deadline_ns + late_ns`` at least [ns]."""
     overrun: bool
     """The loop fell more than ``MAX_LAG_NS`` behind in it and resynced."""
 
@@ -305,6 +305,17 @@ class EmulatorServer:
             self._in_stall = True
             self._stalls.append([deadline_ns, late_ns, 0])
 
+    def _note_overrun(self, deadline_ns: int, end_ns: int) -> None:
+        # A step that ran long puts the loop behind without any step starting late (the
+        # resync puts the next one on time): it is a stall too, ending when the step did.
+        if self._in_stall:
+            stall = self._stalls[-1]
+            stall[1] = max(stall[1], end_ns - stall[0])
+            stall[2] = 1
+        else:
+            self._stalls.append([deadline_ns, end_ns - deadline_ns, 1])
+        self._in_stall = False
+
     # ----------------------------------------------------------------------- the loop
     def _close_sockets(self) -> None:
         for sock in (*self._sockets, *self._stop_sockets):
@@ -367,8 +378,7 @@ class EmulatorServer:
             next_ns += dt_ns
             if end - next_ns > MAX_LAG_NS:
                 self._overruns += 1
-                if self._in_stall:
-                    self._stalls[-1][2] = 1
+                self._note_overrun(next_ns - dt_ns, end)
                 next_ns = end + dt_ns
 
     def _poll_stops(self) -> None:

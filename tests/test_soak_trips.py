@@ -128,3 +128,26 @@ def test_the_emulator_records_a_stall_when_its_loop_is_starved(tmp_path: Path) -
         stalls = server.stalls()[before:]
     assert any(s.late_ns > 50 * MS and s.overrun for s in stalls), stalls
     assert all(s.deadline_ns >= started - 10 * MS for s in stalls)
+
+
+def test_one_overlong_step_is_a_stall_too(tmp_path: Path) -> None:
+    # One step that runs 80 ms (a slow plant call, a page fault): no step starts late, as
+    # the loop resyncs, yet it was starved, and a watchdog trip in it comes late.
+    with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=tmp_path) as server:
+        time.sleep(0.2)
+        before = len(server.stalls())
+        step = server.emulator.step
+        slowed: list[int] = []
+
+        def slow_step() -> None:
+            step()
+            if not slowed:
+                slowed.append(time.monotonic_ns())
+                time.sleep(0.08)
+
+        server.emulator.step = slow_step  # type: ignore[method-assign]
+        time.sleep(0.3)
+        stalls = server.stalls()[before:]
+    assert slowed
+    long = [s for s in stalls if s.overrun and s.late_ns >= 75 * MS]
+    assert long and long[0].deadline_ns <= slowed[0] <= long[0].end_ns, stalls
