@@ -359,10 +359,13 @@ class Soak:
         every late trip."""
         timeout_ns = fw.config.watchdog_ms * 1_000_000
         stalls = server.stalls()
+        period_ns = round(timeout_ns * HEARTBEAT_FRACTION)
         for why, trip_ns, feed_ns in self._late:
             # The loop checks the watchdog at every step: a step that ran late (the loop was
-            # starved) noticed the timeout late, which is not the protocol's doing.
-            if overlapping(stalls, feed_ns + timeout_ns, trip_ns):
+            # starved) noticed the timeout late, which is not the protocol's doing, if the
+            # loop was still behind within a heartbeat period of the trip.
+            near = overlapping(stalls, feed_ns + timeout_ns, trip_ns)
+            if any(stall.end_ns >= trip_ns - period_ns for stall in near):
                 self.late_in_stall += 1
             else:
                 self.missed_trips += 1
