@@ -95,7 +95,8 @@ class ClientOptions:
     hold_heartbeat_fraction: float = 0.1
     """While holding, heartbeat every this fraction of the board's watchdog timeout: ten per
     timeout, so that only about eight lost in a row trip the board (at 5 % loss, 20 +- 10 ms
-    delay and a 100 ms timeout, under 1e-5 trips in 10 minutes; a fifth allowed about one)."""
+    delay and a 100 ms timeout, at most 1e-5 expected trips in 10 minutes; a fifth allowed
+    up to 1.8)."""
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
 
