@@ -4,11 +4,21 @@ The emulated bench and the lossy link run in this process, the console in its ow
 console --boards``, as in the lab), and two scripted operators talk to it over its websocket
 as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes, STOP, a link
 blackout and takeovers by the other operator. A monitor samples the board's firmware every
-millisecond, so every figure is the board's own:
+2 ms, so every figure is the board's own:
 
-- ``false_trips``: watchdog trips while an operator held the board and fed it;
+- ``trips_while_held``: watchdog trips while an operator held the board and fed it, each
+  explained in ``trip_log`` (``console.soak_trips``: the heartbeat gaps the host sent, the
+  link planned and the board saw, and the emulator's stalls) and counted by cause:
+  ``false_trips`` are those the link's loss and delay caused (the protocol's own false
+  trips), ``host_late_trips`` those where the console sent no feed for a timeout, and
+  ``starved_trips`` those where this process (link proxy or emulator loop) handled a feed
+  late; ``trips_with_emulator_overrun`` counts the held trips an emulator overrun overlapped;
+  ``link_trip_bound`` is the expected number of link-caused trips the arithmetic allows;
 - ``missed_trips``: a blackout or a takeover (the board released) that did not disarm the
-  board within its timeout + one heartbeat period of the last packet that fed it;
+  board (still armed three bounds after the last packet that fed it), or disarmed it later
+  than its timeout + one heartbeat period of that packet while the emulator loop kept time
+  (``late_trips`` counts every late one, ``late_trips_in_emulator_stall`` those the loop
+  detected late because it was starved);
 - ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
   drops stale ones; ``firmware.rx_stale`` counts those drops);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
@@ -32,6 +42,8 @@ from tempfile import TemporaryDirectory
 from typing import Any
 
 from console.errors import ConsoleError
+from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
+from drivers.client import ClientOptions
 from drivers.messages import Fault
 from drivers.protocol import seq_newer
 from sim.firmware import Firmware
@@ -39,8 +51,14 @@ from sim.link import LinkSpec, LossyLink
 from sim.server import EmulatorServer
 
 #: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
-HEARTBEAT_FRACTION = 0.2
+HEARTBEAT_FRACTION = ClientOptions().hold_heartbeat_fraction
 _WATCHDOG = int(Fault.WATCHDOG)
+#: Host-to-board datagrams the link keeps for explaining trips (minutes of the soak's traffic).
+_TRACE = 50_000
+#: Trip records kept in the report.
+_TRIP_LOG = 50
+#: The longest wait for an expected trip (feeds that keep coming make it a missed one).
+_SETTLE_S = 3.0
 
 
 class SoakError(ConsoleError):
@@ -68,7 +86,7 @@ class Monitor:
     """(board time of the trip, board time of the last feed before it) [ns]."""
     stale_applied: int = 0
     feed_gaps_ms: list[float] = field(default_factory=list)
-    """Gaps between successive watchdog feeds while armed, over 50 ms (the feeder's jitter)."""
+    """Gaps between successive watchdog feeds within one armed stretch, over 50 ms."""
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
 
@@ -88,13 +106,17 @@ class Monitor:
         seen_trip = fw.watchdog_trip_ns
         last_seq = fw.last_cmd_seq
         last_feed = fw.last_feed_ns
+        was_armed = fw.armed
         while not self._stop.wait(0.002):
             feed = fw.last_feed_ns
+            armed = fw.armed
             if feed != last_feed:
                 gap_ms = (feed - last_feed) / 1e6
-                if fw.armed and 50.0 < gap_ms < 10_000.0:
+                # Only within one armed stretch: a MOVE after a disarm is not a feed gap.
+                if armed and was_armed and gap_ms > 50.0:
                     self.feed_gaps_ms.append(gap_ms)
                 last_feed = feed
+            was_armed = armed
             trip = fw.watchdog_trip_ns
             if trip != seen_trip:
                 seen_trip = trip
@@ -209,7 +231,14 @@ class Soak:
         self.missed_trips = 0
         self.missed: list[str] = []
         self.late_trips_ms: list[float] = []
+        self.late_trips = 0
+        self.late_in_stall = 0
+        self._late: list[tuple[str, int, int]] = []
+        """Late trips not yet judged: (cause, trip, last feed) [ns]."""
         self.stop_ms: list[float] = []
+        self.held_trips: list[TripForensics] = []
+        self._explained = 0
+        """Trips of the monitor already looked at."""
         self.cycles = 0
         self._held: list[tuple[int, int]] = []
         """Board-clock windows [start, end) in which an operator held and fed the board."""
@@ -219,7 +248,7 @@ class Soak:
         with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=self.flash_dir) as server:
             name, host, port = server.endpoints[0]
             fw = server.firmware(name)
-            with LossyLink(self.spec, [(host, port)]) as link:
+            with LossyLink(self.spec, [(host, port)], trace=_TRACE) as link:
                 proc, url = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
                 monitor = Monitor(fw)
                 monitor.start()
@@ -255,6 +284,7 @@ class Soak:
                 active = operators[self.cycles % 2]
                 self._cycle(active, operators[(self.cycles + 1) % 2], fw, link, board)
                 self.cycles += 1
+                self._explain(fw, link, server, monitor)
                 if time.monotonic() >= next_sample:
                     rss.append(_rss_mb(proc.pid))
                     fds.append(_fds(proc.pid))
@@ -265,17 +295,31 @@ class Soak:
         finally:
             first.close()
             second.close()
-        false_trips = sum(
-            1 for trip, _ in monitor.trips if any(a <= trip < b for a, b in self._held)
-        )
+        time.sleep(0.3)  # the last trips' datagrams are in the link's trace by now
+        self._explain(fw, link, server, monitor)
+        causes = [t.cause for t in self.held_trips]
         counters = fw.counters()
+        stalls = server.stalls()
+        timeout_ms = fw.config.watchdog_ms
         return {
             "minutes": elapsed / 60.0,
             "link": self.spec_text(),
             "cycles": self.cycles,
-            "false_trips": false_trips,
+            "watchdog_ms": timeout_ms,
+            "heartbeat_period_ms": timeout_ms * HEARTBEAT_FRACTION,
+            "false_trips": causes.count("link"),
+            "host_late_trips": causes.count("host"),
+            "starved_trips": causes.count("starved"),
+            "trips_while_held": len(causes),
+            "trips_with_emulator_overrun": sum(t.emulator_overrun for t in self.held_trips),
+            "link_trip_bound": link_trip_bound(
+                self.spec, timeout_ms * HEARTBEAT_FRACTION / 1e3, timeout_ms / 1e3, elapsed
+            ),
+            "trip_log": [t.as_json() for t in self.held_trips[:_TRIP_LOG]],
             "missed_trips": self.missed_trips,
             "expected_trips": self.expected_trips,
+            "late_trips": self.late_trips,
+            "late_trips_in_emulator_stall": self.late_in_stall,
             "missed": self.missed[:20],
             "stale_commands_applied": monitor.stale_applied,
             "watchdog_trips": len(monitor.trips),
@@ -306,7 +350,41 @@ class Soak:
                 "to_host": vars(link.to_host).copy(),
             },
             "emulator_overruns": server.stats().overruns,
+            "emulator_stalls": len(stalls),
+            "emulator_stall_max_ms": max((st.late_ns for st in stalls), default=0) / 1e6,
         }
+
+    def _explain(
+        self, fw: Firmware, link: LossyLink, server: EmulatorServer, monitor: Monitor
+    ) -> None:
+        """Find the cause of every new trip that happened while the board was held, and of
+        every late trip."""
+        timeout_ns = fw.config.watchdog_ms * 1_000_000
+        stalls = server.stalls()
+        period_ns = round(timeout_ns * HEARTBEAT_FRACTION)
+        for why, trip_ns, feed_ns in self._late:
+            # The loop checks the watchdog at every step: a step that ran late (the loop was
+            # starved) noticed the timeout late, which is not the protocol's doing, if the
+            # loop was still behind within a heartbeat period of the trip.
+            near = overlapping(stalls, feed_ns + timeout_ns, trip_ns)
+            if any(stall.end_ns >= trip_ns - period_ns for stall in near):
+                self.late_in_stall += 1
+            else:
+                self.missed_trips += 1
+                self.missed.append(
+                    f"{why}: tripped {(trip_ns - feed_ns) / 1e6:.1f} ms after the last feed"
+                )
+        self._late.clear()
+        trips = monitor.trips[self._explained :]
+        if not trips:
+            return
+        self._explained += len(trips)
+        trace = link.trace()
+        for trip, last_feed in trips:
+            if any(a <= trip < b for a, b in self._held):
+                self.held_trips.append(
+                    classify_trip(trip, last_feed, timeout_ns, self.spec, trace, stalls)
+                )
 
     def spec_text(self) -> str:
         """The link as its fields (for the report)."""
@@ -322,6 +400,9 @@ class Soak:
         op.request("take_control", force=True)
         op.request("clear_faults", board=board)
         if not op.request("move", board=board).get("ok"):
+            # Which fault, for the report: e.g. a late copy of the last STOP (the link
+            # delays and duplicates) that latched Emergency Stop again after the clear.
+            op.refused[-1] += f" (board faults 0x{fw.faults:02x})"
             return None
         if not _wait_for(lambda: fw.armed, 1.0):
             return None
@@ -342,22 +423,39 @@ class Soak:
         self.expected_trips += 1
         timeout_ms = fw.config.watchdog_ms
         bound_ms = timeout_ms * (1 + HEARTBEAT_FRACTION)
-        if not _wait_for(lambda: fw.watchdog_trip_ns != since_trip_ns, 3 * bound_ms / 1000):
+        quiet_ns = round(3 * bound_ms * 1e6)
+
+        def settled() -> bool:
+            # Tripped, or quiet for long after the last feed: a feed that came late (a delayed
+            # datagram) restarts the wait, as the bound counts from the last packet that fed.
+            tripped = fw.watchdog_trip_ns != since_trip_ns
+            return tripped or time.monotonic_ns() - fw.last_feed_ns > quiet_ns
+
+        _wait_for(settled, _SETTLE_S)
+        if fw.watchdog_trip_ns == since_trip_ns:
             self.missed_trips += 1
             fed_ms = (time.monotonic_ns() - fw.last_feed_ns) / 1e6
             self.missed.append(
-                f"{why}: no trip within {3 * bound_ms:g} ms (armed {fw.armed}, "
+                f"{why}: no trip {3 * bound_ms:g} ms after the last feed (armed {fw.armed}, "
                 f"last fed {fed_ms:.0f} ms ago, faults 0x{fw.faults:02x})"
             )
             return
-        after_ms = (fw.watchdog_trip_ns - fw.last_feed_ns) / 1e6
+        trip_ns, feed_ns = fw.watchdog_trip_ns, fw.last_feed_ns
+        after_ms = (trip_ns - feed_ns) / 1e6
         self.late_trips_ms.append(after_ms - timeout_ms)
         if after_ms > bound_ms:
-            self.missed_trips += 1
-            self.missed.append(f"{why}: tripped {after_ms:.1f} ms after the last feed")
+            self.late_trips += 1
+            # Judged with the cycle's other trips (``_explain``), once the loop has recorded
+            # the stall that may have made it late.
+            self._late.append((why, trip_ns, feed_ns))
 
     def _cycle(
-        self, op: Operator, other: Operator, fw: Firmware, link: LossyLink, board: str
+        self,
+        op: Operator,
+        other: Operator,
+        fw: Firmware,
+        link: LossyLink,
+        board: str,
     ) -> None:
         # 1. Arm, command, write a config, STOP.
         held = self._arm(op, fw, board)

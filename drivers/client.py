@@ -92,8 +92,11 @@ class ClientOptions:
     """Re-sends after the first try."""
     listen_heartbeat_s: float = 0.5
     """Heartbeat period while only listening (keeps the telemetry subscription alive)."""
-    hold_heartbeat_fraction: float = 0.2
-    """While holding, heartbeat every this fraction of the board's watchdog timeout."""
+    hold_heartbeat_fraction: float = 0.1
+    """While holding, heartbeat every this fraction of the board's watchdog timeout: ten per
+    timeout, so that only about eight lost in a row trip the board (at 5 % loss, 20 +- 10 ms
+    delay and a 100 ms timeout, at most 1e-5 expected trips in 10 minutes; a fifth allowed
+    up to 1.8)."""
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
 
@@ -485,10 +488,18 @@ class BoardClient:
 
     async def move(self) -> None:
         """Arm the board and become its holder; heartbeats keep its watchdog fed from now on."""
-        await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
+        # Hold from the moment the MOVE leaves: when the board arms but its ACK is lost, the
+        # re-sent MOVE comes a request timeout later, which may exceed the watchdog, and the
+        # board must be fed meanwhile (a holding heartbeat feeds nothing on a board that did
+        # not arm, or that another host holds).
         self._holding = True
         # The heartbeat loop may be asleep for a listening period longer than the watchdog.
         self._wake.set()
+        try:
+            await self._acked(lambda rid: Request(MsgType.MOVE, rid), "MOVE")
+        except BaseException:
+            self._holding = False
+            raise
 
     async def stop(self) -> None:
         """Emergency stop: to the STOP-only port if known, two copies to the main port, then

@@ -106,6 +106,7 @@ class Firmware:
         dt_s: float,
         clock: Clock,
         send: Send,
+        sample_clock: Clock | None = None,
         flash: FlashStore | None = None,
         constants: FirmwareConstants | None = None,
         seed: int = 0,
@@ -114,6 +115,11 @@ class Firmware:
         self.board_id = board_id
         self.constants = constants or FirmwareConstants()
         self._clock = clock
+        # Two clocks: datagrams are handled, the watchdog checked and replies stamped on the
+        # receive clock (when it happens); telemetry is stamped on the sample clock (when
+        # the sampled step was due), so that a loop running behind neither shifts STOP and
+        # watchdog timing nor bunches telemetry stamps together.
+        self._sample_clock = sample_clock or clock
         self._send = send
         self._flash = flash
         self._dt_ns = round(dt_s * 1e9)
@@ -146,6 +152,8 @@ class Firmware:
         """Newest datagram seq from the holder that fed the watchdog."""
         self._armed_by = 0
         self._last_feed_ns = 0
+        self._heard_ns = 0
+        """Receive-clock time up to which the board's socket was read (0: not tracked)."""
         self.watchdog_trip_ns = 0
         """The board clock's time of the last watchdog trip (0: never)."""
         self._mode_start_ns = 0
@@ -377,6 +385,12 @@ class Firmware:
         self.faults |= int(fault)
         self.disarm()
 
+    def listened(self, now_ns: int) -> None:
+        """The board's datagrams were read up to ``now_ns`` (receive clock); called by a
+        server after each look at its sockets, so that the watchdog never counts a loop's
+        own delay between reading and ticking as the host's silence."""
+        self._heard_ns = now_ns
+
     def disarm(self) -> None:
         """Open the bridge and forget the holder and whatever commands are queued."""
         self._purge()
@@ -410,7 +424,11 @@ class Firmware:
         if self.armed:
             config = self.config
             now = self._clock.monotonic_ns()
-            if now - self._last_feed_ns > config.watchdog_ms * 1_000_000:
+            # Silence is known only up to the last read of the socket: a datagram that came
+            # in since waits for the next read, as one in a real board's receive interrupt
+            # would not. The trip itself is stamped with the time it acts.
+            heard = self._heard_ns or now
+            if heard - self._last_feed_ns > config.watchdog_ms * 1_000_000:
                 self.watchdog_trip_ns = now
                 self.latch(Fault.WATCHDOG)
         if self.armed:
@@ -509,7 +527,7 @@ class Firmware:
         values = self._telemetry_values()
         self._limited_since_bcast = False
         board_id = self.board_id
-        stamp_us = now // 1000
+        stamp_us = self._sample_clock.monotonic_ns() // 1000
         for addr, peer in peers.items():
             # What ``_reply`` does for any message, on the packed fast path (same bytes).
             peer.seq = seq = (peer.seq + 1) & U32

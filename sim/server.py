@@ -19,6 +19,7 @@ import select
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -26,7 +27,7 @@ from typing import Final
 
 from drivers.messages import MsgType
 from drivers.protocol import MAX_DATAGRAM
-from sim.clock import MonotonicClock
+from sim.clock import ManualClock, MonotonicClock
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator
 from sim.errors import SimError
@@ -45,6 +46,28 @@ _STOP_POLL_EVERY: Final = 16
 #: With a fixed base port, board i's STOP-only port is ``port + STOP_PORT_OFFSET + i``.
 STOP_PORT_OFFSET: Final = 1000
 _STOP_TYPE: Final = int(MsgType.STOP)
+#: A step starting this late after its deadline opens a stall in ``stalls()`` [ns].
+STALL_NS: Final = 5_000_000
+#: Stalls kept (the oldest are forgotten).
+_STALLS_KEPT: Final = 4096
+
+
+@dataclass(frozen=True, slots=True)
+class Stall:
+    """A stretch of steps that started late, or one step that ran so long that the loop
+    resynced: the loop was starved (host load, the GIL)."""
+
+    deadline_ns: int
+    """Deadline of its first late (or overlong) step (monotonic) [ns]."""
+    late_ns: int
+    """The loop ran behind from ``deadline_ns`` to ``deadline_ns + late_ns`` at least [ns]."""
+    overrun: bool
+    """The loop fell more than ``MAX_LAG_NS`` behind in it and resynced."""
+
+    @property
+    def end_ns(self) -> int:
+        """When the loop had caught up with this stall's first deadline [ns]."""
+        return self.deadline_ns + self.late_ns
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,6 +173,10 @@ class EmulatorServer:
             self._close_sockets()
             raise SimError(f"cannot bind UDP {host}:{binding}: {err}") from err
         self._senders = [_SocketSender(s) for s in self._sockets]
+        # Real time: datagrams are handled and replies stamped on the host's monotonic clock;
+        # telemetry is stamped with the deadline of the step that sampled it, so stamps stay
+        # one broadcast period apart while the loop catches up (a resync shows as a pause).
+        self._sample_clock = ManualClock(time.monotonic_ns())
         try:
             self.emulator = Emulator(
                 scenario,
@@ -157,8 +184,8 @@ class EmulatorServer:
                 params=params,
                 flash_dir=flash_dir,
                 physics_hz=physics_hz,
-                # Real time: boards stamp datagrams with the host's monotonic clock.
                 clock=MonotonicClock() if realtime else None,
+                sample_clock=self._sample_clock if realtime else None,
                 senders=self._senders,
                 constants=constants,
                 options=ScenarioOptions(stand_height_m=stand_height_m),
@@ -181,6 +208,9 @@ class EmulatorServer:
         self._stop_rx = 0
         self._loop_errors = 0
         self._last_error = ""
+        # Entries [deadline_ns, late_ns, overrun]; the last one grows while a stall lasts.
+        self._stalls: deque[list[int]] = deque(maxlen=_STALLS_KEPT)
+        self._in_stall = False
 
     # ------------------------------------------------------------------ public surface
     @property
@@ -259,6 +289,33 @@ class EmulatorServer:
             last_loop_error=self._last_error,
         )
 
+    def stalls(self) -> tuple[Stall, ...]:
+        """The loop's recent stalls (steps started over 5 ms late), oldest first."""
+        # list() of a deque is one C call under the GIL: a consistent snapshot.
+        return tuple(Stall(d, late, bool(over)) for d, late, over in list(self._stalls))
+
+    def _note_lateness(self, deadline_ns: int, late_ns: int) -> None:
+        if late_ns < STALL_NS:
+            self._in_stall = False
+        elif self._in_stall:
+            # The same stall goes on: it ends when the loop is back on its deadlines.
+            stall = self._stalls[-1]
+            stall[1] = deadline_ns + late_ns - stall[0]
+        else:
+            self._in_stall = True
+            self._stalls.append([deadline_ns, late_ns, 0])
+
+    def _note_overrun(self, deadline_ns: int, end_ns: int) -> None:
+        # A step that ran long puts the loop behind without any step starting late (the
+        # resync puts the next one on time): it is a stall too, ending when the step did.
+        if self._in_stall:
+            stall = self._stalls[-1]
+            stall[1] = max(stall[1], end_ns - stall[0])
+            stall[2] = 1
+        else:
+            self._stalls.append([deadline_ns, end_ns - deadline_ns, 1])
+        self._in_stall = False
+
     # ----------------------------------------------------------------------- the loop
     def _close_sockets(self) -> None:
         for sock in (*self._sockets, *self._stop_sockets):
@@ -274,6 +331,7 @@ class EmulatorServer:
         clock = time.monotonic_ns
         wait = select.select
         realtime = self.realtime
+        sample_clock = self._sample_clock
         next_ns = clock() + dt_ns
         while not self._stopping:
             now = clock()
@@ -284,6 +342,9 @@ class EmulatorServer:
                 self._loop_errors += 1
                 self._last_error = f"select: {err}"
                 return
+            if realtime:
+                # Whatever arrived by now is read below, before the next tick.
+                emulator.listened(clock())
             if readable:
                 # STOP-only sockets first, then the main ones (which look again as they go).
                 self._poll_stops()
@@ -294,6 +355,12 @@ class EmulatorServer:
             start = clock()
             if realtime and start < next_ns:
                 continue
+            sample_clock.now_ns = next_ns
+            late = start - next_ns if realtime else 0
+            # Before the step: whoever sees what this step does (a late watchdog trip) finds
+            # the stall that made it late already recorded.
+            if late >= STALL_NS or self._in_stall:
+                self._note_lateness(next_ns, late)
             try:
                 emulator.step()
             except Exception as err:  # a bug in one step must not stop the boards
@@ -301,7 +368,6 @@ class EmulatorServer:
                 self._last_error = f"{type(err).__name__}: {err}"
             end = clock()
             spent = end - start
-            late = start - next_ns if realtime else 0
             self._steps += 1
             self._step_ns += spent
             self._late_ns += late
@@ -312,6 +378,7 @@ class EmulatorServer:
             next_ns += dt_ns
             if end - next_ns > MAX_LAG_NS:
                 self._overruns += 1
+                self._note_overrun(next_ns - dt_ns, end)
                 next_ns = end + dt_ns
 
     def _poll_stops(self) -> None:
