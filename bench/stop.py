@@ -107,6 +107,16 @@ class StopButton:
         """Close the socket."""
         self.sock.close()
 
+    def _drain(self) -> None:
+        """Drop what queued up since the last STOP. A board makes every sender a telemetry
+        subscriber, so between trials this socket fills with frames nobody reads; a full
+        buffer would drop the next ACK and the STOP would wait for a resend."""
+        while True:
+            try:
+                self.sock.recv(2048)
+            except BlockingIOError:
+                return
+
     async def stop_all(
         self, addresses: list[tuple[str, int]], resend_s: float = 0.02, tries: int = 25
     ) -> tuple[float, float, dict[tuple[str, int], int]] | None:
@@ -115,6 +125,7 @@ class StopButton:
         board never acknowledged."""
         loop = asyncio.get_running_loop()
         waiting: dict[int, tuple[str, int]] = {}
+        self._drain()
         start_us = time.monotonic_ns() // 1000
         t0 = time.perf_counter()
         handled: dict[tuple[str, int], int] = {}
