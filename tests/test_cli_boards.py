@@ -63,7 +63,8 @@ def test_console_stop_reaches_the_stop_port_of_an_emulated_board(tmp_path: Path)
                 line = proc.stdout.readline()
                 if line.startswith("http://"):
                     host_port, _, token = line.strip().partition("/?token=")
-                    url = f"ws://{host_port.removeprefix('http://')}/ws?token={token}"
+                    # Requests only: no telemetry frames among the replies.
+                    url = f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
                     break
             assert url, "the console did not print its URL"
             op = Operator(url)

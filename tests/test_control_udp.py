@@ -32,7 +32,8 @@ def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str
     assert result["ticks"] > 100
     assert result["samples"] > 0
     lag = result["command_lag_ticks"]
-    assert lag["max"] < 50  # commands reach the boards and are applied
+    assert lag["p50"] < 5  # commands reach the boards and are applied (the worst case waits
+    # on the machine: it is judged below, once the run is known to have been real time)
     assert {"rms_error_mm", "peak_error_mm"} <= result.keys()
     delay_ms, gap_ms = result["command_delay_ms_p99"], result["tick_interval_ms_max"]
     if delay_ms > MAX_COMMAND_DELAY_MS or gap_ms > MAX_TICK_GAP_MS:
@@ -41,4 +42,5 @@ def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str
             f"up to {gap_ms:.0f} ms apart (every {result['tick_interval_ms']:.1f} ms of board "
             f"time on average); peak error {result['peak_error_mm']:.1f} mm"
         )
+    assert lag["max"] < 50
     assert result["peak_error_mm"] < 5.0
