@@ -316,6 +316,12 @@ class EmulatorServer:
             self._stalls.append([deadline_ns, end_ns - deadline_ns, 1])
         self._in_stall = False
 
+    @property
+    def sample_time_us(self) -> float:
+        """The deadline of the step running or last run [us]: the clock telemetry is stamped
+        with (behind the host's while the loop catches up), read beside the plant's state."""
+        return self._sample_clock.now_ns / 1000.0
+
     # ----------------------------------------------------------------------- the loop
     def _close_sockets(self) -> None:
         for sock in (*self._sockets, *self._stop_sockets):

@@ -11,7 +11,7 @@ import dataclasses
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -89,10 +89,12 @@ def viser_world_points(links: dict[str, Any], prefix: str, foot_m: tuple[float, 
 
 
 class PlantSampler:
-    """The emulator plant's (knee, hip) link angles against the host clock, every ~2 ms."""
+    """The emulator plant's (knee, hip) link angles against the clock telemetry is stamped
+    with (``clock``, us; the host's by default), every ~2 ms."""
 
-    def __init__(self, plant: JimiSeaPlant) -> None:
+    def __init__(self, plant: JimiSeaPlant, clock: Callable[[], float] | None = None) -> None:
         self.plant = plant
+        self._clock = clock or (lambda: time.monotonic_ns() / 1000.0)
         self.rows: list[tuple[float, float, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -100,7 +102,7 @@ class PlantSampler:
     def _run(self) -> None:
         while not self._stop.is_set():
             knee, hip = self.plant.joint_angles()
-            self.rows.append((time.monotonic_ns() / 1000.0, knee, hip))
+            self.rows.append((self._clock(), knee, hip))
             self._stop.wait(0.002)
 
     def __enter__(self) -> PlantSampler:
@@ -226,6 +228,9 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
     with stand_console(tmp_path / "flash") as (server, emu):
         plant = emu.emulator.plant
         assert isinstance(plant, JimiSeaPlant)
+        # Telemetry is stamped with the deadline of the step that sampled it: the plant's
+        # pose is read against the same clock, not the host's (they part while it is late).
+        clock = lambda: emu.sample_time_us  # noqa: E731
         deadline = time.monotonic() + 5
         while twin_state(server)["updates"] < 5:
             assert time.monotonic() < deadline, "the twin never drew a frame"
@@ -233,7 +238,7 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
 
         # Not armed, the preloaded leg creeps: the drawing is the plant's pose at the drawn
         # frame's time, to a millimetre (the frame's stamp against the sampler's clock).
-        with PlantSampler(plant) as still:
+        with PlantSampler(plant, clock) as still:
             time.sleep(0.1)
             state = twin_state(server)
             still.wait_past(state["board_time_us"])
@@ -281,7 +286,7 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             sine = op.request("command", board="Hip", mode="SINE_BOUNCE", position=here)
             assert sine["ok"], sine
             samples = []
-            with PlantSampler(plant) as sampler:
+            with PlantSampler(plant, clock) as sampler:
                 time.sleep(0.1)
                 for _ in range(30):
                     samples.append(twin_state(server))

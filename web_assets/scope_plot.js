@@ -27,7 +27,9 @@ export function formatValue(x) {
   if (x !== x) return "–";
   const a = Math.abs(x);
   if (a !== 0 && (a >= 1e6 || a < 1e-3)) return x.toExponential(3);
-  return x.toPrecision(6).replace(/\.?0+$/, "") || "0";
+  const text = x.toPrecision(6);
+  // Trailing zeros go only after a decimal point: 192070 has none to lose.
+  return text.includes(".") ? text.replace(/\.?0+$/, "") : text;
 }
 
 export class Plot {
