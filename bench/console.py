@@ -38,7 +38,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Final
 
-from bench.wire import cpu_seconds, start_emulator
+from bench.wire import cpu_seconds, end_emulator, start_emulator
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
 
@@ -276,11 +276,7 @@ def run_console_bench(
         finally:
             for proc in (console, emulator):
                 if proc is not None:
-                    proc.terminate()
-                    try:
-                        proc.wait(5)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
+                    end_emulator(proc)
     cpu = None if cpu0 is None or cpu1 is None else 100.0 * (cpu1 - cpu0) / (wall1 - wall0)
     return {
         **one,

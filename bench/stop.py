@@ -24,7 +24,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from bench.wire import HALF_MS_PER_S, cpu_seconds
+from bench.wire import HALF_MS_PER_S, cpu_seconds, end_emulator
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.errors import DriverError, ProtocolError
 from drivers.messages import Ack, ErrorCode, Fault, InputMode, MotorState, MsgType, Packet, Request
@@ -269,11 +269,7 @@ def run_stop_bench(
             host_cpu, wall = time.process_time() - host_cpu, time.perf_counter() - wall
             cpu_after = cpu_seconds(proc.pid)
         finally:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            end_emulator(proc)
     emulator_cpu = (
         cpu_after - cpu_before if cpu_before is not None and cpu_after is not None else None
     )

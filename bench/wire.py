@@ -38,6 +38,16 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(parts[11]) + int(parts[12])) / ticks
 
 
+def end_emulator(proc: subprocess.Popen[str]) -> None:
+    """Terminate an emulator process; kill it if it has not ended within 5 s."""
+    proc.terminate()
+    try:
+        proc.wait(5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def start_emulator(
     boards: int, physics_hz: int, host: str, flash_dir: str
 ) -> tuple[subprocess.Popen[str], list[tuple[str, str, int]]]:
@@ -130,11 +140,7 @@ def run_wire_bench(
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall_before
         finally:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            end_emulator(proc)
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall
         if cpu_before is not None and cpu_after is not None
