@@ -78,8 +78,9 @@ async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artif
             "window.jimiHop.running && window.jimiHop.counts().height >= 1", timeout=20_000
         )
         stop = panel.get_by_role("button", name="Stop hop")
-        if await stop.is_enabled():
-            await stop.click(timeout=5000)
+        # Checked and clicked in one step in the page: a run that ends itself between a
+        # separate check and click would leave the click waiting on a disabled button.
+        await stop.evaluate("(b) => { if (!b.disabled) b.click(); }")
         await expect(caption).to_contain_text("report", timeout=15_000)
         if "stopped by" in await caption.inner_text():
             break
