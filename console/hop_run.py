@@ -21,11 +21,12 @@ from dataclasses import dataclass, replace
 from typing import Any, Final, Protocol
 
 import mujoco
+import numpy as np
 
 from backend.balance.controller import ControlOutput, HopController
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump import JumpController, JumpParams
-from backend.balance.metrics import HopRecorder
+from backend.balance.metrics import CONTACT_N, HopRecorder
 from backend.balance.state import JointSample, MocapSample, Phase
 from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
 from backend.robot.description import jimi_description
@@ -320,11 +321,23 @@ def run_jump(
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=dyn.total_mass_kg)
     p = ctrl.params
     seconds = p.stand_s + p.squat_s + p.hold_s + 2.0
-    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, on_tick)
+    stages: dict[str, float] = {}
+
+    def tick(out: ControlOutput, plant: JimiSeaPlant) -> None:
+        stages.setdefault(ctrl.stage, plant.time_s)  # when each stage began, plant clock
+        if on_tick is not None:
+            on_tick(out, plant)
+
+    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, tick)
     com_z = recorder.array("com_z")
     t = recorder.array("t")
-    standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
+    # The push on the plant: from the controller's push until the foot leaves the ground
+    # (contact as in the hop report: a foot force above 2 N).
     grf = recorder.array("grf_z")
+    start = t >= stages.get("push", math.inf)
+    off = np.flatnonzero(start & (grf <= CONTACT_N))
+    push = start & (t < (t[off[0]] if off.size else math.inf))
+    standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
     weight = dyn.total_mass_kg * 9.81
     return {
         "jump_height_m": float(com_z.max()) - standing,
@@ -337,6 +350,11 @@ def run_jump(
         "peak_speed_rad_s": {
             j: float(abs(recorder.array(f"w_{j}")).max()) for j in ("hip", "knee")
         },
+        "push_peak_speed_rad_s": {
+            j: float(abs(recorder.array(f"w_{j}")[push]).max(initial=0.0)) for j in ("hip", "knee")
+        },
+        "speed_limit_rad_s": p.speed_limit_rad_s or None,
+        "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,
         "faults": {fw.name: fw.faults for fw in emulator.firmwares},
@@ -419,13 +437,17 @@ def cmd_hop(args: Any) -> int:
 
 def cmd_jump(args: Any) -> int:
     """``jimi jump``: one squat jump and its height."""
-    report = run_jump(args.scenario, seed=args.seed)
+    params = JumpParams(speed_limit_rad_s=0.0) if args.no_speed_limit else None
+    report = run_jump(args.scenario, params=params, seed=args.seed)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
+        bound = report["bound"]
         print(
             f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
-            f"({'fell' if report['fell'] else 'landed'})"
+            f"({'fell' if report['fell'] else 'landed'}); the model's bound "
+            f"{bound['height_m']:.3f} m within {bound['speed_limit_rad_s']:g} rad/s, "
+            f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s"
         )
     return 0
 
@@ -451,5 +473,10 @@ def register(subparsers: Any) -> None:
     jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
     jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
     jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument(
+        "--no-speed-limit",
+        action="store_true",
+        help="push until the leg is straight, beyond the joints' 10.6 rad/s",
+    )
     jump.add_argument("--json", action="store_true", help="print the report as JSON")
     jump.set_defaults(run=cmd_jump)

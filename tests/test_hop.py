@@ -17,6 +17,7 @@ import mujoco
 import pytest
 
 from backend.balance.gait import HopCommand
+from backend.balance.jump import JumpParams
 from backend.balance.state import Phase
 from console.cli import main as jimi
 from console.hop_run import HopRunError, Push, run_jump, run_local
@@ -157,11 +158,30 @@ def test_push_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
         Push(**kwargs)
 
 
-def test_squat_jump_on_the_boom() -> None:
+def test_squat_jump_on_the_boom_keeps_the_push_within_the_speed_limit() -> None:
+    # Issue 8: the jump pushed the knee to 15 rad/s for 0.39 m. Within 10.6 rad/s the
+    # model's bound is 0.2415 m (backend/balance/jump_bound.py); the capped push reaches
+    # 0.215 m, 89 % of it, with the knee at 10.17 rad/s while the foot is on the ground.
     report = run_jump("boom")
     assert not report["fell"]
-    assert report["jump_height_m"] >= 0.36  # the seed's robot cleared 36 cm
+    bound = report["bound"]
+    assert abs(bound["height_m"] - 0.2415) < 0.002
+    assert bound["seed_jump_m"] == 0.36 and bound["height_m"] < 0.36
+    assert 0.85 * bound["height_m"] <= report["jump_height_m"] <= bound["height_m"]
+    assert report["push_peak_speed_rad_s"]["knee"] <= 10.6
+    assert report["push_peak_speed_rad_s"]["hip"] <= 10.6
     assert report["peak_torque_nm"]["knee"] <= 65.0
+
+
+def test_uncapped_jump_passes_the_seed_figure_beyond_the_speed_limit() -> None:
+    # Without the cap the push clears the seed's 36 cm, but only by exceeding 10.6 rad/s:
+    # the bound's claim that 36 cm needs a faster knee, seen on the plant.
+    report = run_jump("boom", params=JumpParams(speed_limit_rad_s=0.0))
+    assert not report["fell"]
+    assert report["jump_height_m"] >= 0.36
+    assert (
+        report["push_peak_speed_rad_s"]["knee"] > report["bound"]["knee_speed_for_seed_jump_rad_s"]
+    )
 
 
 def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-untyped-def]

@@ -9,6 +9,13 @@ the push starts from a loaded spring instead of from a rotor that must first cat
 (0.27 m after a slow 0.8 s crouch and a pause, 0.38 m this way, on the boom). In flight the
 foot is held under the centre of mass at the landing length; the landing is a damped stance
 back to the standing height.
+
+By default the push keeps the joints within the HypoSEA-v2's 10.6 rad/s: it caps the
+centre of mass's rise at the speed the upright path allows (``jump_bound``) and takes off
+once the rise meets that cap, which only falls as the leg straightens; the flight keeps the
+take-off length while the knee spring unloads, then stretches to the landing length.
+Uncapped (``speed_limit_rad_s = 0``) the knee reaches 15 rad/s before the foot leaves the
+ground and 28.8 rad/s as the shank springs out after it.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import numpy as np
 from backend.balance.controller import ControlOutput
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
+from backend.balance.jump_bound import SPEED_LIMIT_RAD_S, jump_bound, upright_path
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -56,9 +64,39 @@ class JumpParams:
     kd: float = 25.0
     """Centre-of-mass velocity gain [1/s]."""
     torque_limit_nm: float = 62.0
+    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S
+    """The push keeps every joint within this speed (the HypoSEA-v2's 10.6 rad/s) by capping
+    the centre of mass's rise along the upright path (``jump_bound``) and takes off where the
+    bound does; 0 pushes until the leg is straight, whatever the speeds."""
+    extend_after_s: float = 0.1
+    """Speed-capped jump: the flight keeps the take-off length this long, while the knee
+    spring unloads (stretching at once kept the foot on the ground at 11 rad/s)."""
+    extend_s: float = 0.3
+    """Speed-capped jump: then the flight stretches the leg to ``landing_leg_m`` over this long."""
+    speed_margin: float = 0.7
+    """The push aims at this share of the speed cap (the force acts through the springs)."""
+    speed_gain_per_s: float = 300.0
+    """Vertical acceleration per m/s of rise beyond the aimed cap [1/s]."""
 
     def __post_init__(self) -> None:
-        for name in ("stand_s", "squat_m", "squat_s", "hold_s", "push_bw", "kp", "kd"):
+        if not (math.isfinite(self.speed_limit_rad_s) and self.speed_limit_rad_s >= 0.0):
+            raise BalanceError(
+                f"jump speed_limit_rad_s must be a finite number >= 0 (0: no cap), "
+                f"got {self.speed_limit_rad_s!r}"
+            )
+        for name in (
+            "stand_s",
+            "squat_m",
+            "squat_s",
+            "hold_s",
+            "push_bw",
+            "kp",
+            "kd",
+            "extend_after_s",
+            "extend_s",
+            "speed_margin",
+            "speed_gain_per_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise BalanceError(f"jump {name} must be a finite number > 0, got {value!r}")
@@ -91,10 +129,19 @@ class JumpController:
         self._z0 = 0.0
         self._x0 = 0.0
         self._t_stage = 0.0
+        capped = self.params.speed_limit_rad_s > 0.0
+        self._path = upright_path(dyn) if capped else None
+        limit = self.params.speed_limit_rad_s
+        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S)
+        """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
+        self._flight_leg_m = self.params.landing_leg_m
+        self.stage_times: dict[str, float] = {}
+        """When each stage began (estimate clock)."""
 
     def _stage(self, name: str, t: float) -> None:
         self.stage = name
         self._t_stage = t
+        self.stage_times[name] = t
         self.phase = {"push": Phase.STANCE, "flight": Phase.FLIGHT}.get(name, Phase.STANCE)
 
     def update(
@@ -141,10 +188,23 @@ class JumpController:
             self._stage("hold", t)
         elif self.stage == "hold" and since >= p.hold_s:
             self._stage("push", t)
-        elif self.stage == "push" and (leg >= p.max_leg_m or since > 0.6):
+        elif self.stage == "push" and (leg >= p.max_leg_m or since > 0.6 or self._at_takeoff(est)):
+            if self._path is not None:
+                # Fly with the leg as it is: stretching it to the landing length would spring
+                # the shank out far beyond the speed limit.
+                self._flight_leg_m = leg
             self._stage("flight", t)
         elif self.stage == "flight" and since > 0.1 and est.foot_xz[1] < 0.025:
             self._stage("land", t)
+
+    def _at_takeoff(self, est: RobotState) -> bool:
+        """Speed-capped push: the centre of mass rises at the cap, which only falls from here
+        on as the leg straightens, so staying down would slow the rise (the bound's take-off
+        is where the cap is met, the best apex)."""
+        if self._path is None or float(est.q[-1]) > self.bound.takeoff_knee_rad + 0.3:
+            return False
+        cap = self._path.speed_cap_mps(float(est.q[-1]), self.params.speed_limit_rad_s)
+        return est.com_v_xz[1] >= self.params.speed_margin * cap
 
     def _stance_force(self, est: RobotState, since: float) -> tuple[float, float]:
         p, m = self.params, self._mass
@@ -158,6 +218,12 @@ class JumpController:
             z_ref = self._z0 - p.squat_m
         if self.stage == "push":
             fz = p.push_bw * m * GRAVITY
+            if self._path is not None:
+                cap = p.speed_margin * self._path.speed_cap_mps(
+                    float(est.q[-1]), p.speed_limit_rad_s
+                )
+                over = m * (GRAVITY + p.speed_gain_per_s * (cap - est.com_v_xz[1]))
+                fz = min(fz, max(over, 0.0))
         else:
             acc = az_ref + p.kp * (z_ref - est.com_xz[1]) + p.kd * (vz_ref - est.com_v_xz[1])
             fz = max(m * (GRAVITY + acc), 0.0)
@@ -169,8 +235,15 @@ class JumpController:
 
     def _flight(self, est: RobotState) -> tuple[float, float]:
         p = self.params
-        px, pz = est.com_xz[0], est.com_xz[1] - p.landing_leg_m
+        # From the take-off length to the landing length with a (1 - cos) profile: slow
+        # enough for the knee, and a landing on a bent leg had no stroke left to stop the fall.
+        s = min(max(est.t_s - self._t_stage - p.extend_after_s, 0.0) / p.extend_s, 1.0)
+        span = p.landing_leg_m - self._flight_leg_m
+        leg = self._flight_leg_m + span * 0.5 * (1.0 - math.cos(math.pi * s))
+        dleg = span * 0.5 * math.pi * math.sin(math.pi * s) / p.extend_s
+        px, pz = est.com_xz[0], est.com_xz[1] - leg
         ax = 300.0 * (px - est.foot_xz[0]) + 35.0 * (est.com_v_xz[0] - est.foot_v_xz[0])
-        az = -GRAVITY + 300.0 * (pz - est.foot_xz[1]) + 35.0 * (est.com_v_xz[1] - est.foot_v_xz[1])
+        vz = est.com_v_xz[1] - dleg
+        az = -GRAVITY + 300.0 * (pz - est.foot_xz[1]) + 35.0 * (vz - est.foot_v_xz[1])
         sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))
         return float(sol.tau_nm[0]), float(sol.tau_nm[1])

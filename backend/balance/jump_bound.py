@@ -1,0 +1,209 @@
+"""How high the squat jump can go within the HypoSEA-v2 limits, from the model alone.
+
+The vertical jump keeps the body upright and the foot under the centre of mass, so the leg
+has one degree of freedom left: the knee angle ``k`` fixes the hip angle and the height
+``z(k)`` of the centre of mass above the foot. Along that path, neglecting the leg's own
+inertia (which only lowers the height):
+
+- the joint torques that hold a vertical ground force F are ``tau = -J_j^T (0, F)``, so the
+  torque limit caps the force at ``F_max(k) = tau_max / max_j |J_j,z|``;
+- the joints turn at ``v_z / z'(k)`` (knee) and ``v_z h'(k) / z'(k)`` (hip, ``h(k)`` the hip
+  angle), so the speed limit caps the centre of mass's rise at
+  ``v_max(k) = w_max |z'(k)| / max(1, |h'(k)|)``.
+
+Marching up from the squat, ``v^2`` grows by ``2 (F_max / m - g) dz`` and is clipped at
+``v_max^2``; taking off at ``k`` gives an apex ``z(k) + v^2 / 2 g``. The bound is the best
+take-off over the path and over squat depths (the march from the deepest squat dominates
+every shallower one). With the robot's kinematics ``z'(k)`` shrinks fast as the leg
+straightens, so the speed limit, not the torque, sets the bound.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.balance.errors import BalanceError
+from backend.balance.rules import GRAVITY
+from backend.hyposea import HypoSeaParams
+from backend.robot.description import HOME_KNEE_RAD, standing_pose
+from backend.robot.dynamics import FloatArray, JimiDynamics
+
+#: The HypoSEA-v2 table's limits: tested joint torque [Nm] and joint speed [rad/s].
+TORQUE_LIMIT_NM = 65.0
+SPEED_LIMIT_RAD_S = 10.6
+#: The seed's robot's squat jump [m].
+SEED_JUMP_M = 0.36
+#: The path's knee samples: from a deep squat to nearly straight [rad].
+_DEEPEST_KNEE_RAD = 2.55
+_STRAIGHTEST_KNEE_RAD = 0.15
+_SAMPLES = 480
+
+
+@dataclass(frozen=True, slots=True)
+class UprightPath:
+    """The leg's one-degree-of-freedom path: body upright, foot under the centre of mass.
+
+    Arrays run from the deepest squat to the straightest leg (knee angle decreasing).
+    """
+
+    knee_rad: FloatArray
+    hip_rad: FloatArray
+    height_m: FloatArray
+    """Centre of mass above the foot's centre."""
+    dz_dknee_m: FloatArray
+    """dz/dk (negative: the leg lengthens as the knee angle falls)."""
+    dhip_dknee: FloatArray
+    """dh/dk along the path."""
+    force_max_n: FloatArray
+    """Largest vertical ground force both joints hold within the torque limit."""
+
+    def speed_cap_mps(self, knee_rad: float, speed_limit_rad_s: float) -> float:
+        """Fastest rise of the centre of mass at this knee angle with no joint faster than
+        ``speed_limit_rad_s``."""
+        ratio = np.abs(self.dz_dknee_m) / np.maximum(1.0, np.abs(self.dhip_dknee))
+        # np.interp needs increasing abscissae: the path runs with the knee decreasing.
+        return float(speed_limit_rad_s * np.interp(knee_rad, self.knee_rad[::-1], ratio[::-1]))
+
+
+@dataclass(frozen=True, slots=True)
+class JumpBound:
+    """The highest squat jump the model allows within a torque and a speed limit."""
+
+    height_m: float
+    """Rise of the centre of mass from standing to the apex."""
+    takeoff_knee_rad: float
+    takeoff_com_above_foot_m: float
+    takeoff_speed_mps: float
+    standing_com_above_foot_m: float
+    torque_only_height_m: float
+    """The same bound with the torque limit alone (no speed limit)."""
+    knee_speed_for_seed_rad_s: float
+    """The least knee speed at take-off for the seed's 0.36 m (the speed limit alone; the
+    torque-limited push from the squat needs a little more to get there)."""
+    torque_limit_nm: float
+    speed_limit_rad_s: float
+
+    def as_dict(self) -> dict[str, float]:
+        """JSON-ready, the keys of ``jimi jump --json``'s ``bound``."""
+        return {
+            "height_m": self.height_m,
+            "takeoff_knee_rad": self.takeoff_knee_rad,
+            "takeoff_com_above_foot_m": self.takeoff_com_above_foot_m,
+            "takeoff_speed_mps": self.takeoff_speed_mps,
+            "standing_com_above_foot_m": self.standing_com_above_foot_m,
+            "torque_only_height_m": self.torque_only_height_m,
+            "knee_speed_for_seed_jump_rad_s": self.knee_speed_for_seed_rad_s,
+            "seed_jump_m": SEED_JUMP_M,
+            "torque_limit_nm": self.torque_limit_nm,
+            "speed_limit_rad_s": self.speed_limit_rad_s,
+        }
+
+
+def _upright_q(dyn: JimiDynamics, data: Any, knee_rad: float) -> FloatArray:
+    """q with the body upright and the hip angle that puts the centre of mass over the foot
+    (Newton on the hip angle from the foot-under-the-hip pose)."""
+    q = np.zeros(dyn.nv)
+    q[-1] = knee_rad
+    hip = standing_pose(dyn.description, knee_rad).hip_rad
+    step = 1e-6
+
+    def offset(h: float) -> float:
+        q[-2] = h
+        return float(dyn.world_p_com(data, q)[0] - dyn.world_p_foot(data, q)[0])
+
+    for _ in range(30):
+        dx = offset(hip)
+        if abs(dx) < 1e-11:
+            break
+        hip -= dx * step / (offset(hip + step) - dx)
+    q[-2] = hip
+    return q
+
+
+def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) -> UprightPath:
+    """Sample the upright path of the model's leg (see the module's docstring)."""
+    if not (math.isfinite(torque_limit_nm) and torque_limit_nm > 0.0):
+        raise BalanceError(f"torque_limit_nm must be a finite number > 0, got {torque_limit_nm!r}")
+    data = dyn.create_data()
+    knees = np.linspace(_DEEPEST_KNEE_RAD, _STRAIGHTEST_KNEE_RAD, _SAMPLES)
+    hips, heights, forces = [], [], []
+    for k in knees:
+        q = _upright_q(dyn, data, float(k))
+        hips.append(float(q[-2]))
+        heights.append(float(dyn.world_p_com(data, q)[2] - dyn.world_p_foot(data, q)[2]))
+        jz = np.asarray(dyn.world_J_foot(data, q))[2, -2:]
+        forces.append(torque_limit_nm / float(np.max(np.abs(jz))))
+    z, h = np.array(heights), np.array(hips)
+    return UprightPath(
+        knee_rad=knees,
+        hip_rad=h,
+        height_m=z,
+        dz_dknee_m=np.gradient(z, knees),
+        dhip_dknee=np.gradient(h, knees),
+        force_max_n=np.array(forces),
+    )
+
+
+def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple[int, float]:
+    """(index, v) of the best take-off marching up from the deepest squat."""
+    cap = speed_limit_rad_s * np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
+    v2, best, best_i, best_v = 0.0, -math.inf, 0, 0.0
+    for i in range(1, len(path.knee_rad)):
+        dz = float(path.height_m[i] - path.height_m[i - 1])
+        push = float(path.force_max_n[i - 1]) / mass_kg - GRAVITY
+        v2 = min(max(v2 + 2.0 * push * dz, 0.0), float(cap[i]) ** 2)
+        apex = float(path.height_m[i]) + v2 / (2.0 * GRAVITY)
+        if apex > best:
+            best, best_i, best_v = apex, i, math.sqrt(v2)
+    return best_i, best_v
+
+
+def jump_bound(
+    dyn: JimiDynamics,
+    torque_limit_nm: float = TORQUE_LIMIT_NM,
+    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S,
+    standing_knee_rad: float = HOME_KNEE_RAD,
+) -> JumpBound:
+    """The squat jump's bound for this model within the limits (see the module's docstring)."""
+    if not (math.isfinite(speed_limit_rad_s) and speed_limit_rad_s > 0.0):
+        raise BalanceError(
+            f"speed_limit_rad_s must be a finite number > 0, got {speed_limit_rad_s!r}"
+        )
+    path = upright_path(dyn, torque_limit_nm)
+    mass = dyn.total_mass_kg
+    data = dyn.create_data()
+    q = _upright_q(dyn, data, standing_knee_rad)
+    standing = float(dyn.world_p_com(data, q)[2] - dyn.world_p_foot(data, q)[2])
+    i, v = _march(path, mass, speed_limit_rad_s)
+    i_free, v_free = _march(path, mass, math.inf)
+    apex = float(path.height_m[i]) + v * v / (2.0 * GRAVITY)
+    apex_free = float(path.height_m[i_free]) + v_free * v_free / (2.0 * GRAVITY)
+    # Least knee speed for the seed's jump: v = sqrt(2 g (standing + 0.36 - z)) at a take-off
+    # from z, the knee at v max(1, |h'|) / |z'| (its hip share included).
+    rise = np.maximum(standing + SEED_JUMP_M - path.height_m, 0.0)
+    per_knee = np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
+    need = np.sqrt(2.0 * GRAVITY * rise) / np.maximum(per_knee, 1e-9)
+    return JumpBound(
+        height_m=apex - standing,
+        takeoff_knee_rad=float(path.knee_rad[i]),
+        takeoff_com_above_foot_m=float(path.height_m[i]),
+        takeoff_speed_mps=v,
+        standing_com_above_foot_m=standing,
+        torque_only_height_m=apex_free - standing,
+        knee_speed_for_seed_rad_s=float(np.min(need)),
+        torque_limit_nm=torque_limit_nm,
+        speed_limit_rad_s=speed_limit_rad_s,
+    )
+
+
+def rotor_joint_speed_rad_s(sea: HypoSeaParams) -> float:
+    """The joint speed at which the motor's back-EMF reaches the supply: V / (K_T N).
+
+    The rotor cannot turn faster (25.6 V / (0.3 V s/rad x 17) = 5.0 rad/s at the joint, less
+    under load); a link moves faster only while its spring unwinds.
+    """
+    return sea.supply_v / (sea.k_t_nm_per_a * sea.gear_ratio)

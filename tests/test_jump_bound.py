@@ -1,0 +1,67 @@
+"""The squat jump's bound from the model (``backend.balance.jump_bound``), checked against
+the model's own kinematics, with no plant: about 0.3 s of CPU."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from backend.balance.errors import BalanceError
+from backend.balance.jump_bound import jump_bound, rotor_joint_speed_rad_s, upright_path
+from backend.hyposea import HypoSeaParams
+from backend.robot.description import jimi_description
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.scenario import Mount, Scenario
+
+
+@pytest.fixture(scope="module")
+def dyn() -> JimiDynamics:
+    return JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.BOOM))
+
+
+def test_the_path_keeps_the_centre_of_mass_over_the_foot(dyn: JimiDynamics) -> None:
+    path = upright_path(dyn)
+    data = dyn.create_data()
+    for i in range(0, len(path.knee_rad), 60):
+        q = np.zeros(dyn.nv)
+        q[-2], q[-1] = path.hip_rad[i], path.knee_rad[i]
+        com, foot = dyn.world_p_com(data, q), dyn.world_p_foot(data, q)
+        assert abs(com[0] - foot[0]) < 1e-9
+        assert abs(com[2] - foot[2] - path.height_m[i]) < 1e-12
+    # The leg lengthens as the knee straightens, ever more slowly.
+    assert np.all(np.diff(path.height_m) > 0.0)
+    assert abs(path.dz_dknee_m[-1]) < abs(path.dz_dknee_m[0])
+
+
+def test_the_speed_limit_sets_the_bound(dyn: JimiDynamics) -> None:
+    b = jump_bound(dyn)
+    # Taking off at the bound's pose with its speed, no joint exceeds 10.6 rad/s: the knee
+    # speed is the rise over dz/dk, from a finite difference on the model.
+    path = upright_path(dyn)
+    i = int(np.argmin(np.abs(path.knee_rad - b.takeoff_knee_rad)))
+    knee_speed = b.takeoff_speed_mps / abs(path.dz_dknee_m[i])
+    hip_speed = knee_speed * abs(path.dhip_dknee[i])
+    assert knee_speed <= 10.6 + 1e-6 and hip_speed <= 10.6
+    apex = b.takeoff_com_above_foot_m + b.takeoff_speed_mps**2 / (2 * 9.81)
+    assert math.isclose(b.height_m, apex - b.standing_com_above_foot_m, abs_tol=1e-12)
+    # The torque alone would allow far more: the speed limit binds, and 36 cm is beyond it.
+    assert b.torque_only_height_m > 2.0 * b.height_m
+    assert b.height_m < 0.36 < jump_bound(dyn, speed_limit_rad_s=13.0).height_m
+    assert 10.6 < b.knee_speed_for_seed_rad_s < 13.0
+    # That knee speed is a least figure: the torque-limited push from the squat does not
+    # reach the take-off speed it needs in time at that limit (0.349 m), 13 rad/s does.
+    at_seed = jump_bound(dyn, speed_limit_rad_s=b.knee_speed_for_seed_rad_s)
+    assert b.height_m < at_seed.height_m <= 0.36
+
+
+def test_the_rotor_reaches_only_five_rad_s_at_the_joint() -> None:
+    # 25.6 V / (0.3 V s/rad x 17): the back-EMF limit, not a clamp in the controller.
+    assert rotor_joint_speed_rad_s(HypoSeaParams()) == pytest.approx(5.02, abs=0.01)
+
+
+@pytest.mark.parametrize("kwargs", [{"speed_limit_rad_s": 0.0}, {"torque_limit_nm": math.nan}])
+def test_bound_refuses_bad_limits(dyn: JimiDynamics, kwargs: dict[str, float]) -> None:
+    with pytest.raises(BalanceError, match="must be a finite number > 0"):
+        jump_bound(dyn, **kwargs)
