@@ -23,7 +23,7 @@ from typing import Any, Final, Protocol
 import mujoco
 import numpy as np
 
-from backend.balance.controller import ControlOutput, HopController
+from backend.balance.controller import FALLEN_PITCH_RAD, ControlOutput, HopController
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump import JumpController, JumpParams
 from backend.balance.metrics import CONTACT_N, HopRecorder
@@ -339,6 +339,10 @@ def run_jump(
     push = start & (t < (t[off[0]] if off.size else math.inf))
     standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
     weight = dyn.total_mass_kg * 9.81
+    # The plant's body beyond the hop controller's pitch guard is a fall, wherever the hip is:
+    # the free robot's jump tumbled onto its front (2.8 rad) and was reported as landed.
+    max_pitch = float(np.abs(recorder.array("pitch")).max())
+    fell = fell or max_pitch > FALLEN_PITCH_RAD
     return {
         "jump_height_m": float(com_z.max()) - standing,
         "standing_com_z_m": standing,
@@ -354,6 +358,7 @@ def run_jump(
             j: float(abs(recorder.array(f"w_{j}")[push]).max(initial=0.0)) for j in ("hip", "knee")
         },
         "speed_limit_rad_s": p.speed_limit_rad_s or None,
+        "max_pitch_rad": max_pitch,
         "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,

@@ -184,6 +184,14 @@ def test_uncapped_jump_passes_the_seed_figure_beyond_the_speed_limit() -> None:
     )
 
 
+def test_a_tumbled_jump_is_a_fall() -> None:
+    # The free robot's jump has no pitch rule: its body turns past the controller's 0.7 rad
+    # guard (onto its front) while the hip stays above 0.3 m; that used to read as landed.
+    report = run_jump("jimi")
+    assert report["max_pitch_rad"] > 0.7
+    assert report["fell"]
+
+
 def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-untyped-def]
     code = jimi(["hop", "--scenario", "boom", "--seconds", "3", "--transport", "local", "--json"])
     assert code == 0
