@@ -161,13 +161,13 @@ def test_push_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
 def test_squat_jump_on_the_boom_keeps_the_push_within_the_speed_limit() -> None:
     # Issue 8: the jump pushed the knee to 15 rad/s for 0.39 m. Within 10.6 rad/s the
     # model's bound is 0.2415 m (backend/balance/jump_bound.py); the capped push reaches
-    # 0.215 m, 89 % of it, with the knee at 10.17 rad/s while the foot is on the ground.
+    # 0.195 m, 81 % of it, with the knee at 9.59 rad/s while the foot is on the ground.
     report = run_jump("boom")
     assert not report["fell"]
     bound = report["bound"]
     assert abs(bound["height_m"] - 0.2415) < 0.002
     assert bound["seed_jump_m"] == 0.36 and bound["height_m"] < 0.36
-    assert 0.85 * bound["height_m"] <= report["jump_height_m"] <= bound["height_m"]
+    assert 0.75 * bound["height_m"] <= report["jump_height_m"] <= bound["height_m"]
     assert report["push_peak_speed_rad_s"]["knee"] <= 10.6
     assert report["push_peak_speed_rad_s"]["hip"] <= 10.6
     assert report["peak_torque_nm"]["knee"] <= 65.0

@@ -73,8 +73,10 @@ class JumpParams:
     spring unloads (stretching at once kept the foot on the ground at 11 rad/s)."""
     extend_s: float = 0.3
     """Speed-capped jump: then the flight stretches the leg to ``landing_leg_m`` over this long."""
-    speed_margin: float = 0.7
-    """The push aims at this share of the speed cap (the force acts through the springs)."""
+    speed_margin: float = 0.65
+    """The push aims at this share of the speed cap: the force acts through the springs,
+    whose stored torque keeps pushing after the rotor backs off. Over motion-capture seeds
+    0-3 the knee peaked at 9.6-10.2 rad/s on the ground with 0.65, 10.2-11.05 with 0.7."""
     speed_gain_per_s: float = 300.0
     """Vertical acceleration per m/s of rise beyond the aimed cap [1/s]."""
 
