@@ -66,8 +66,8 @@ class JumpParams:
     torque_limit_nm: float = 62.0
     speed_limit_rad_s: float = SPEED_LIMIT_RAD_S
     """The push keeps every joint within this speed (the HypoSEA-v2's 10.6 rad/s) by capping
-    the centre of mass's rise along the upright path (``jump_bound``) and takes off where the
-    bound does; 0 pushes until the leg is straight, whatever the speeds."""
+    the centre of mass's rise along the upright path (``jump_bound``) and takes off once the
+    rise meets the cap; 0 pushes until the leg is straight, whatever the speeds."""
     extend_after_s: float = 0.1
     """Speed-capped jump: the flight keeps the take-off length this long, while the knee
     spring unloads (stretching at once kept the foot on the ground at 11 rad/s)."""
@@ -137,13 +137,10 @@ class JumpController:
         self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S)
         """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
         self._flight_leg_m = self.params.landing_leg_m
-        self.stage_times: dict[str, float] = {}
-        """When each stage began (estimate clock)."""
 
     def _stage(self, name: str, t: float) -> None:
         self.stage = name
         self._t_stage = t
-        self.stage_times[name] = t
         self.phase = {"push": Phase.STANCE, "flight": Phase.FLIGHT}.get(name, Phase.STANCE)
 
     def update(
@@ -203,6 +200,7 @@ class JumpController:
         """Speed-capped push: the centre of mass rises at the cap, which only falls from here
         on as the leg straightens, so staying down would slow the rise (the bound's take-off
         is where the cap is met, the best apex)."""
+        # Not from the squat's bottom, where the cap is high but the rise has not begun.
         if self._path is None or float(est.q[-1]) > self.bound.takeoff_knee_rad + 0.3:
             return False
         cap = self._path.speed_cap_mps(float(est.q[-1]), self.params.speed_limit_rad_s)
