@@ -200,7 +200,8 @@ class JumpController:
         """Speed-capped push: the centre of mass rises at the cap, which only falls from here
         on as the leg straightens, so staying down would slow the rise (the bound's take-off
         is where the cap is met, the best apex)."""
-        # Not from the squat's bottom, where the cap is high but the rise has not begun.
+        # Only within 0.3 rad of the bound's take-off knee angle: a push ending deeper in the
+        # squat would leave the stroke that the bound's march still uses.
         if self._path is None or float(est.q[-1]) > self.bound.takeoff_knee_rad + 0.3:
             return False
         cap = self._path.speed_cap_mps(float(est.q[-1]), self.params.speed_limit_rad_s)
