@@ -11,13 +11,14 @@ motor voltage, and the spring and gravity torques of the raw angles) has a kinem
   Kalman value, rate and acceleration (triple pole at ``output_hz``);
 - ``"consistent"``: a critically damped third-order state-variable filter, exact differences.
 
-Either way the outputs' rates and accelerations are exact differences of their values, centred
-on the middle of the last interval. One and the same filter on every channel is what makes the
-power balance a test of the model rather than of the filter: it commutes with the model's
-linear relations, so ``L di/dt + R i + K_T w = v`` holds between the estimates when it holds
-between the signals, at one common lag, and a wrong R or K_T shows as a power error. A bare
-Kalman filter's rate and acceleration lag differently from its value, which alone leaves
-12-42 % in the bench's Total error; with the output stage it is under 2 %. Rates and
+Either way the outputs' rates and accelerations are exact differences of their values, all
+three centred on the previous sample (its value, central rate and second difference). One and
+the same filter on every channel is what makes the power balance a test of the model rather
+than of the filter: it commutes with the model's linear relations, so ``L di/dt + R i + K_T w
+= v`` holds between the estimates when it holds between the signals, at one common lag, and a
+wrong R or K_T shows as a power error. A bare Kalman filter's rate and acceleration lag
+differently from its value, which alone leaves 12-42 % in the bench's Total error; with the
+output stage it is under 1 %. Rates and
 accelerations come from the data, never from the model (a model-based filter would close the
 balances by construction, whatever the parameters). See docs/power-balance.md.
 
@@ -215,13 +216,12 @@ def _gain_near(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
 class _Channel:
     """One kinematic filter: value, rate and acceleration of one signal."""
 
-    __slots__ = ("ddx", "ddx_prev", "dx", "kddx", "kdx", "kx", "x")
+    __slots__ = ("ddx", "dx", "kddx", "kdx", "kx", "x")
 
     def __init__(self, x: float) -> None:
         self.x = x
         self.dx = 0.0
         self.ddx = 0.0
-        self.ddx_prev = 0.0
         # The Kalman filter's own state (method "kalman"); x, dx, ddx are then its outputs.
         self.kx = x
         self.kdx = 0.0
@@ -242,7 +242,6 @@ class _Channel:
         self.kx = kx = kx + k0 * e
         self.kdx = kdx = kdx + k1 * e
         self.kddx = kddx = kddx + k2 * e
-        self.ddx_prev = self.ddx
         ddx = self.ddx
         self.ddx = ddx + dt * (g0 * (kx - self.x) + g1 * (kdx - self.dx) + g2 * (kddx - ddx))
         self.dx += dt * self.ddx
@@ -253,7 +252,6 @@ class _Channel:
 
         After the step, ``dx`` is (x_k - x_{k-1}) / dt and ``ddx`` is (dx_k - dx_{k-1}) / dt.
         """
-        self.ddx_prev = self.ddx
         self.ddx += dt * (c0 * (z - self.x) - c1 * self.dx - c2 * self.ddx)
         self.dx += dt * self.ddx
         self.x += dt * self.dx
@@ -337,11 +335,13 @@ class HypoSeaObserver:
                 for channel, z in zip(channels, measured, strict=True):
                     channel.consistent(z, dt, c0, c1, c2)
             self._time += dt
-        # Both methods end in exact differences: centre every output on the middle of the
-        # last interval, where the difference dx is exact; ddx (centred one sample back) is
-        # averaged with its predecessor.
-        h = 0.5 * dt if self._time > 0.0 else 0.0
-        values = [(c.x - h * c.dx, c.dx, 0.5 * (c.ddx + c.ddx_prev)) for c in channels]
+        # Both methods end in exact differences: dx = (x_k - x_{k-1}) / dt and ddx, the second
+        # difference, is centred on x_{k-1}. So report the three at that sample: x_{k-1}, the
+        # central rate (x_k - x_{k-2}) / 2 dt and ddx. (Centred on the last interval instead,
+        # the acceleration was a whole sample older than value and rate: measured, that alone
+        # left 0.95 % of the link power in the bench's Link error; now 0.08 %.)
+        h = dt if self._time > 0.0 else 0.0
+        values = [(c.x - h * c.dx, c.dx - 0.5 * h * c.ddx, c.ddx) for c in channels]
         rotor, defl, link, current, supply, voltage, spring, sine = values
         q_e_f, dq_e_f = defl[0], defl[1]
         t_e = spring[0]
