@@ -149,6 +149,29 @@ def test_rates_follow_a_sine_with_small_lag() -> None:
     assert peaks[1] == pytest.approx(2.0 * w0 * w0, rel=0.03)
 
 
+@pytest.mark.parametrize("method", ["consistent", "kalman"])
+def test_value_rate_and_acceleration_are_of_one_instant(method: str) -> None:
+    # Any linear filter turns a sine into a sine of the same frequency, and on one sampled
+    # sine the second difference is exactly -(2 sin(w dt / 2) / dt)^2 times the value of the
+    # same instant, and the central rate sin(w dt) / dt times its quadrature. An acceleration
+    # one sample older than the value misses the first by w dt (0.6 % here).
+    obs = HypoSeaObserver(PARAMS, ObserverTuning(method=method))
+    w0 = 2 * math.pi * 2.0
+    w_acc = (2 * math.sin(w0 * DT / 2) / DT) ** 2
+    w_rate = math.sin(w0 * DT) / DT
+    acc_misses = []
+    radii = []  # (x, dx / w) on a circle
+    for k in range(round(2.0 / DT)):
+        est = obs.update(still(3.0 * math.sin(w0 * k * DT), 0.0), DT)
+        if k * DT > 1.0:
+            acc_misses.append(abs(est.ddq_r + w_acc * est.q_r))
+            radii.append(math.hypot(est.q_r, est.dq_r / w_rate))
+    amplitude = max(radii)
+    assert amplitude > 2.0
+    assert max(acc_misses) < 2e-4 * w_acc * amplitude
+    assert min(radii) > (1 - 2e-4) * amplitude
+
+
 def test_steady_gain_is_a_stable_filter() -> None:
     k0, k1, k2 = steady_gain(DT, 60.0)
     assert 0 < k0 < 1 and k1 > 0 and k2 > 0
