@@ -132,8 +132,11 @@ class HypoSeaDrive:
     def set_voltage(self, voltage_v: float | None) -> None:
         """Apply a motor voltage (limited to the bus) or open the bridge (None)."""
         if voltage_v is None or not math.isfinite(voltage_v):
+            # An open circuit carries no current from the instant it opens: no motor torque
+            # over the step either (the plant applies the current it finds at the step start).
             self.voltage_v = None
             self._duty = 0.0
+            self.current_a = 0.0
             return
         bus = self.v_bus_v
         v = voltage_v if -bus <= voltage_v <= bus else (bus if voltage_v > bus else -bus)
@@ -158,8 +161,9 @@ class HypoSeaDrive:
     def advance(self, w_r: float, dt: float) -> float:
         """Advance current, temperature and bus by dt at rotor speed w_r; return the current.
 
-        The returned end-of-step current is the one the plant applies as motor torque over
-        the step: the electromechanical mode (about 255 Hz) stays well damped at 2 kHz.
+        ``w_r`` is the rotor's speed over the step just taken (the plant calls this after
+        its mechanical step, whose motor torque was the current before it): current and
+        angles of one sample then belong to one instant (``SeaPlant.step``).
         """
         p = self._p
         if self.voltage_v is None:

@@ -123,19 +123,31 @@ class SeaPlant:
         self._qvel = self._qvel_view.tolist()
 
     def step(self) -> None:
-        """Spring and motor forces from the state now, then one mj_step for every actuator."""
+        """Spring and motor forces from the state now, one mj_step for every actuator, then
+        the currents over the step at the rotor speeds it took.
+
+        The order is what makes every sample pair quantities of one instant, as the formulas
+        of ``backend.hyposea`` do: the motor torque acting at the sampled angles is
+        ``K_T i`` of the sampled current, and the current advances over the step with the
+        step's own rotor speed (``q_r`` after minus before, over dt), not the one before it.
+        Torque from the end-of-step current and back-EMF from the previous step's speed had
+        paired a frame's current with the previous frame's angles (0.4 % of P_s in the
+        observer's Electrical balance, 0.6 % of P_m in the Rotor one). Either order is the
+        same symplectic pair: per step the electromechanical mode decays by
+        exp(-R dt / 2 L), as in continuous time.
+        """
         qpos = self._qpos
         qvel = self._qvel
         forces = self._forces
-        dt = self._dt
         for drive, rq, rv, lq, lv, k_t, ratio in self._couplings:
-            w_r = qvel[rv]
-            tau_e = drive.spring_torque_nm(qpos[rq], qpos[lq], w_r, qvel[lv])
-            i = drive.advance(w_r, dt)
-            forces[rv] = k_t * i - tau_e / ratio
+            tau_e = drive.spring_torque_nm(qpos[rq], qpos[lq], qvel[rv], qvel[lv])
+            forces[rv] = k_t * drive.current_a - tau_e / ratio
             forces[lv] = tau_e
         self._qfrc_view[:] = forces
         _mj_step(self._model, self._data)
         self._qpos = self._qpos_view.tolist()
-        self._qvel = self._qvel_view.tolist()
+        self._qvel = qvel = self._qvel_view.tolist()
+        dt = self._dt
+        for drive, _, rv, _, _, _, _ in self._couplings:
+            drive.advance(qvel[rv], dt)
         self._steps += 1

@@ -92,7 +92,8 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     result = identify_recording(rrd, params=belief)
     expected = _expected(truth)
     assert result["samples"] > 20_000, (where, result)
-    assert result["electrical_lead_samples"] == 1, where  # the emulator's step order
+    # A sample's current and angles are of one instant in the emulator (sim.sea_plant).
+    assert result["electrical_lead_samples"] == 0, where
     for name in CHECKED:
         found = result["parameters"][name]
         value, (low, high) = found["value"], found["ci95"]

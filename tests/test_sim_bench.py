@@ -7,12 +7,19 @@ import math
 import mujoco
 import pytest
 
-from backend.hyposea import HypoSeaParams, deflection, spring_energy, spring_torque
-from drivers.messages import Command, ConfigWrite, InputMode, MsgType, Packet, Request
+from backend.hyposea import (
+    HypoSeaParams,
+    deflection,
+    motor_current_step,
+    spring_energy,
+    spring_torque,
+)
+from console.power_run import SINE as POWER_SINE
+from drivers.messages import Command, ConfigWrite, Heartbeat, InputMode, MsgType, Packet, Request
 from drivers.protocol import encode
 from sim.actuator import DEFLECTION_STOP_NM_PER_RAD, HypoSeaDrive
 from sim.bench import BenchPlant, bench_xml
-from sim.emulator import Emulator
+from sim.emulator import Emulator, LocalHost
 from sim.errors import ScenarioError
 from sim.params import BenchParams, TrueParams
 from sim.scenarios import SCENARIOS, get_scenario
@@ -26,13 +33,73 @@ def test_applied_forces_are_the_shared_formulas() -> None:
     plant.place(0, q_r_rad=17 * 0.5, q_l_rad=0.2)
     plant.drive(0, 6.0)
     plant.step()
-    q_e = deflection(17 * 0.5, 0.2, p.gear_ratio)
+    # The next step's forces come from the state the sensors see before it.
+    before = plant.sense(0)
+    assert before.current_a > 0
+    plant.step()
+    q_e = deflection(before.q_r_rad, before.q_l_rad, p.gear_ratio)
     tau_e = spring_torque(q_e, p.spring_k_n_per_m, p.spring_r_m, p.pretension_m)
-    i = plant.actuator(0).current_a
-    assert i > 0
     rotor, link = plant.data.qfrc_applied.tolist()
     assert link == pytest.approx(tau_e)
-    assert rotor == pytest.approx(p.k_t_nm_per_a * i - tau_e / p.gear_ratio)
+    assert rotor == pytest.approx(p.k_t_nm_per_a * before.current_a - tau_e / p.gear_ratio)
+    # Opening the bridge stops the current, and the motor torque, at once.
+    plant.drive(0, None)
+    assert plant.actuator(0).current_a == 0.0
+
+
+def test_each_sample_obeys_the_formulas_at_one_instant() -> None:
+    # The emulator's own true states, sampled as a board samples them (before each step),
+    # during the sine bounce of `jimi power`: MuJoCo's semi-implicit Euler step with implicit
+    # joint damping is, per sample k and with v_(k+1) = (q_(k+1) - q_k) / dt,
+    #   link   J_l (v_(k+1) - v_k) / dt + b_l v_(k+1) + m_l g l_l sin q_k = tau_e(q_k)
+    #   rotor  J_r (v_(k+1) - v_k) / dt + b_r v_(k+1) + tau_e(q_k) / N    = K_T i_k
+    #   motor  i_(k+1) = motor_current_step(i_k, v_k applied, v_(k+1), dt)
+    # with i_k the current of the same sample as q_k: the pairing the observer assumes.
+    emulator = Emulator()
+    host = LocalHost(emulator)
+    host.arm(0, POWER_SINE)
+    plant = emulator.plant
+    assert isinstance(plant, BenchPlant)
+    p, bench = emulator.params.hyposea, emulator.params.bench
+    j_l = plant.link_inertia_kgm2(0)
+    mgl = 9.81 * (
+        bench.rod_mass_kg * bench.rod_length_m / 2 + bench.tip_mass_kg * bench.rod_length_m
+    )
+    states, volts = [], []
+    for k in range(2000):  # 1 s
+        if k % 100 == 0:
+            host.send(0, Heartbeat(hold=True))
+        states.append(plant.sense(0))
+        emulator.step()
+        volts.append(plant.actuator(0).voltage_v)
+    states.append(plant.sense(0))
+    dt = plant.dt
+    link_miss = rotor_miss = current_miss = link_torque = rotor_torque = 0.0
+    for k in range(200, 1999):
+        s, s1 = states[k], states[k + 1]
+        assert s1.q_l_rad - s.q_l_rad == pytest.approx(dt * s1.w_l_rad_s, abs=1e-15)
+        tau_e = spring_torque(
+            deflection(s.q_r_rad, s.q_l_rad, p.gear_ratio),
+            p.spring_k_n_per_m,
+            p.spring_r_m,
+            p.pretension_m,
+        )
+        link = j_l * (s1.w_l_rad_s - s.w_l_rad_s) / dt + bench.link_damping_nms * s1.w_l_rad_s
+        link_miss = max(link_miss, abs(link + mgl * math.sin(s.q_l_rad) - tau_e))
+        rotor = p.j_rotor_kgm2 * (s1.w_r_rad_s - s.w_r_rad_s) / dt + p.b_rotor_nms * s1.w_r_rad_s
+        motor = p.k_t_nm_per_a * s.current_a
+        rotor_miss = max(rotor_miss, abs(rotor + tau_e / p.gear_ratio - motor))
+        volt = volts[k]
+        assert volt is not None
+        stepped = motor_current_step(s.current_a, volt, s1.w_r_rad_s, dt, p)
+        current_miss = max(current_miss, abs(stepped - s1.current_a))
+        link_torque = max(link_torque, abs(tau_e))
+        rotor_torque = max(rotor_torque, abs(motor))
+    assert link_torque > 3.0 and rotor_torque > 0.2  # the bench works
+    assert link_miss < 1e-9 * link_torque
+    # The rotor body (MuJoCo needs a mass) adds 1e-10 kg m^2 to the armature.
+    assert rotor_miss < 1e-6 * rotor_torque
+    assert current_miss < 1e-12
 
 
 def test_the_spring_end_stop_engages_beyond_max_deflection() -> None:
