@@ -385,11 +385,8 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         print(f"truth: mean |Total| {mean_total:.4f} W of |P_s| {mean_ps:.4f} W; {emulator}")
         # On a loaded machine this once read 6 % (and up to 700x): the observer's period was
         # read from the emulator's host-clock stamps, which bunch up when it catches up; it
-        # is the configured period now (console/observer.py, ObserverStage). Known, open
-        # (issue 5): the live path now closes at 1.8-2.1 %, within a hair of the 2 % bound
-        # (the observer's own closure on the bench is 1.9 %, most of it the Link balance),
-        # so a miss is reported as an expected failure below, not hidden.
-        closes = mean_total < 0.02 * mean_ps
+        # is the configured period now (console/observer.py, ObserverStage).
+        assert mean_total < 0.02 * mean_ps, (mean_total, mean_ps, emulator)
         # A wrong belief does not close it: the panel's R_m (2.64 ohm for the true 1.2) alone.
         await button(page, "Revert").click()  # the editor back to the truth in use
         await expect(page.locator("#Bench-obs-r_m")).to_have_value("1.2")
@@ -401,8 +398,6 @@ async def test_observer_panel_is_live(browser: Browser, tmp_path: Path, artifact
         print(f"R_m 2.64: mean |Total| {wrong_total:.4f} W of |P_s| {wrong_ps:.4f} W; {emulator}")
         assert wrong_total > 0.02 * wrong_ps, (wrong_total, wrong_ps, emulator)
         await page.close()
-        if not closes:
-            pytest.xfail(f"Total {mean_total / mean_ps:.1%} of P_s with the truth (bound 2 %)")
 
 
 async def test_observer_joystick_mode_moves_only_while_the_deadman_is_held(
