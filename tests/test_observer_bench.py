@@ -88,11 +88,16 @@ def bench_run() -> tuple[Closure, Closure]:
 def test_balances_close_with_the_truth(bench_run: tuple[Closure, Closure]) -> None:
     good, _ = bench_run
     assert good.mean_p_s > 1.0  # a real excitation, not a still bench
-    assert good.total < 0.02
-    assert good.electrical < 0.02
-    assert good.rotor < 0.02
+    # Issue 4's bound is 2 % on each; with margin, under 1 %.
+    assert good.total < 0.01
+    assert good.rotor < 0.01  # 0.7 %: the current sensor's 10 mA noise (0.02 % without)
     assert good.spring < 1e-9  # the link follows from rotor and deflection
-    assert good.link < 0.02
+    # A sample's current and angles pair at one instant in the emulator (sim.sea_plant):
+    # paired a step apart, the Electrical error was 0.4 %; now 0.07 %.
+    assert good.electrical < 0.002
+    # The observer's value, rate and acceleration belong to one instant: with the
+    # acceleration a sample older, the Link error was 0.95 %; now 0.09 %.
+    assert good.link < 0.002
 
 
 def test_wrong_resistance_shows_in_the_electrical_balance(

@@ -15,9 +15,9 @@ def test_closure_with_the_truth_and_with_a_wrong_resistance(capsys) -> None:  # 
         jimi(["power", "--scenario", "bench", "--input", "sine", "--seconds", "3", "--json"]) == 0
     )
     good = json.loads(capsys.readouterr().out)
-    assert good["total_error_ratio"] < 0.02
+    assert good["total_error_ratio"] < 0.01  # issue 4's bound is 2 %; 0.7 % measured
     assert set(good["group_error_ratio"]) == {"electrical", "rotor", "spring", "link"}
-    assert all(ratio < 0.02 for ratio in good["group_error_ratio"].values())
+    assert all(ratio < 0.01 for ratio in good["group_error_ratio"].values())
     wrong = power_closure(seconds=3, observer_overrides={"r_m": 1.3 * good["observer"]["r_m"]})
     assert wrong["group_error_ratio"]["electrical"] > 5 * good["group_error_ratio"]["electrical"]
     assert wrong["group_error_ratio"]["rotor"] == pytest.approx(good["group_error_ratio"]["rotor"])
