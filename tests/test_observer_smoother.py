@@ -76,10 +76,12 @@ def test_bench_balances_close_on_smoothed_estimates() -> None:
     estimates = smooth_run(frames, emulator.plant.dt, truth)
     result = balance_closure([power_terms(e, truth) for e in estimates if e.time_s > 1.0])
     assert result.mean_p_s > 1.0
-    assert result.electrical < 0.02
-    assert result.rotor < 0.02
-    assert result.link < 0.02
-    assert result.total < 0.035  # group errors add: about 2.6 % here
+    assert result.electrical < 0.002  # 0.4 % with the emulator's current a step off its angles
+    assert result.rotor < 0.01
+    # t_ext is averaged over the kept estimates only: averaged over the smoother's edge too,
+    # the run's last 0.2 s left 1.4 % here; now 0.24 %.
+    assert result.link < 0.005
+    assert result.total < 0.01
     with pytest.raises(ObserverError, match="no frames"):
         smooth_run([], emulator.plant.dt, truth)
 

@@ -194,10 +194,17 @@ def smooth_run(
     t_e = smooth(raw_t_e, kernel, dt).x
     t_g = p.m_l * GRAVITY_M_S2 * p.l_l * smooth(np.sin(q_l), kernel, dt).x
     residual = p.j_l * link.ddx + p.b_l * link.dx + t_g + p.g2_reduction * t_e
-    width = 2 * (round(ext_time_constant_s / dt) // 2) + 1  # odd: the average is centred
-    t_ext = np.convolve(np.pad(residual, width // 2, mode="edge"), np.ones(width) / width, "valid")
     edge = lag + 4
     inner = slice(edge, len(raw) - edge)
+    width = 2 * (round(ext_time_constant_s / dt) // 2) + 1  # odd: the average is centred
+    # Averaged over the estimates kept only: the window reaches past them, and the residual
+    # where the smoother's window leaves the run is not the link's (it had put 14-38 % of
+    # the link power into the Link error of a bench run's last 0.2 s).
+    t_ext = np.zeros(len(raw))
+    kept = residual[inner]
+    if len(kept):
+        padded = np.pad(kept, width // 2, mode="edge")
+        t_ext[inner] = np.convolve(padded, np.ones(width) / width, "valid")
     # Columns to Python floats in one go (per-element float() costs more than the smoothing).
     columns = [
         c[inner].tolist()
