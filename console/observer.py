@@ -353,7 +353,7 @@ def emulator_truth(emulator: Any) -> tuple[ObserverParams, ...]:
     if inner.scenario != "bench":
         return ()
     # The link inertia as MuJoCo has it (the tip is a sphere, not a point): the formula's
-    # 0.7 % error in J_l alone takes the console's Total from about 1.9 % of P_s to 3 %.
+    # 0.7 % error in J_l alone takes `jimi power`'s Total from 0.7 % of P_s to 2.2 %.
     return tuple(
         ObserverParams.from_true(
             inner.params,

@@ -72,14 +72,13 @@ def test_identification_on_real_time_estimates(run: Run) -> None:
     estimates, belief, truth, _, _ = run
     result = identify(estimates, belief)
     assert result.samples == len(estimates)
-    for name in ("r_m", "k_t", "j_r", "j_l"):
+    # The small terms too, now that the real-time estimates pair value, rate and acceleration
+    # at one instant and the emulator pairs current and angles so (l_m +0.05 %, b_r -0.4 %,
+    # b_l -0.03 % here; they were -12, -15 and -38 %).
+    for name in ("r_m", "l_m", "k_t", "j_r", "b_r", "j_l", "b_l"):
         assert result[name].value == pytest.approx(getattr(truth, name), rel=0.05), name
         assert result.params.as_dict()[name] == result[name].value
     assert result["m_l*l_l"].value == pytest.approx(truth.m_l * truth.l_l, rel=0.05)
-    # Small terms are recovered less well causally (with the default Kalman filter: l_m
-    # about -12 %, b_r -15 %, b_l -38 %); smoothing is the way to identify them.
-    assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.2)
-    assert result["b_r"].value == pytest.approx(truth.b_r, rel=0.2)
     low, high = result["r_m"].interval
     assert low < result["r_m"].value < high
 

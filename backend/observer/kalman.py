@@ -84,10 +84,10 @@ class ObserverTuning:
     """"kalman" only: triple pole of the output stage that turns the Kalman state into
     exactly differenced outputs [Hz]."""
     electrical_lead: int = 0
-    """1: a frame's current and duty act with the previous frame's angles (the emulator's
-    step order: it samples, then applies the end-of-step current over the step), so the
-    angles are held back one frame to pair them; 0: they act together. ``jimi identify``
-    reports which a recording shows (``electrical_lead_samples``)."""
+    """1: a frame's current and duty act with the previous frame's angles (a board whose
+    current sample is one period later than its encoders'), so the angles are held back one
+    frame to pair them; 0: they act together, as in the emulator (``sim.sea_plant``).
+    ``jimi identify`` reports which a recording shows (``electrical_lead_samples``)."""
     link_from_deflection: bool = True
     """True: the link angle follows from rotor and deflection, ``q_l = (q_e - q_r/g1)/g2``
     (the Spring balance then closes by construction). False: it is the link encoder
