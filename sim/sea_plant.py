@@ -73,6 +73,10 @@ class SeaPlant:
             )
         )
         """Per actuator: drive, rotor qpos/dof, link qpos/dof, K_T, N (one unpack per step)."""
+        self._advances = tuple(
+            (d.advance, rv) for d, rv in zip(self._drives, self._rv, strict=True)
+        )
+        """Per actuator: the drive's current step and its rotor dof (after the mj_step)."""
         self._steps = 0
 
     @property
@@ -148,6 +152,6 @@ class SeaPlant:
         self._qpos = self._qpos_view.tolist()
         self._qvel = qvel = self._qvel_view.tolist()
         dt = self._dt
-        for drive, _, rv, _, _, _, _ in self._couplings:
-            drive.advance(qvel[rv], dt)
+        for advance, rv in self._advances:
+            advance(qvel[rv], dt)
         self._steps += 1
