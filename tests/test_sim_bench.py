@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import mujoco
+import numpy as np
 import pytest
 
 from backend.hyposea import (
@@ -100,6 +101,28 @@ def test_each_sample_obeys_the_formulas_at_one_instant() -> None:
     # The rotor body (MuJoCo needs a mass) adds 1e-10 kg m^2 to the armature.
     assert rotor_miss < 1e-6 * rotor_torque
     assert current_miss < 1e-12
+
+
+def test_a_voltage_step_moves_the_rotor_as_a_fifty_times_finer_run() -> None:
+    # The sampled current acts over the step, so the voltage a board applies at a sample
+    # moves the rotor only through the current it builds, as in continuous time. (Applying
+    # the end-of-step current instead had the rotor a whole step ahead: 7 mrad off here.)
+    def rotor_angles(physics_hz: float) -> tuple[list[float], list[float]]:
+        plant = BenchPlant(TrueParams(), physics_hz=physics_hz)
+        plant.place(0, 0.0, 0.0)
+        times, angles = [0.0], [0.0]
+        for _ in range(round(0.01 * physics_hz)):
+            plant.drive(0, 3.0)
+            plant.step()
+            times.append(plant.time_s)
+            angles.append(plant.sense(0).q_r_rad)
+        return times, angles
+
+    times, coarse = rotor_angles(2000.0)
+    fine_times, fine = rotor_angles(100_000.0)
+    reference = np.interp(times, fine_times, fine)
+    assert max(fine) > 0.05  # the rotor turns
+    assert max(abs(a - b) for a, b in zip(coarse, reference, strict=True)) < 2e-3
 
 
 def test_the_spring_end_stop_engages_beyond_max_deflection() -> None:
