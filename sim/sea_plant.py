@@ -136,8 +136,9 @@ class SeaPlant:
         step's own rotor speed (``q_r`` after minus before, over dt), not the one before it.
         Torque from the end-of-step current and back-EMF from the previous step's speed had
         paired a frame's current with the previous frame's angles (0.4 % of P_s in the
-        observer's Electrical balance, 0.6 % of P_m in the Rotor one). Either order is the
-        same symplectic pair: per step the electromechanical mode decays by
+        observer's Electrical balance, 0.6 % of P_m in the Rotor one) and run the rotor a
+        step ahead of the physics (7 mrad off a 100 kHz run after a 3 V step; 0.5 mrad now).
+        Either order is a symplectic pair: per step the electromechanical mode decays by
         exp(-R dt / 2 L), as in continuous time.
         """
         qpos = self._qpos
