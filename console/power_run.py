@@ -7,6 +7,7 @@ error left is the estimator's own. The first second is dropped (the filters sett
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -84,12 +85,17 @@ def power_closure(
         "seconds": seconds,
         "samples": len(terms),
         "mean_p_s_w": closure.mean_p_s,
-        "total_error_ratio": closure.total,
+        "total_error_ratio": _json_ratio(closure.total),
         "group_error_ratio": {
-            "electrical": closure.electrical,
-            "rotor": closure.rotor,
-            "spring": closure.spring,
-            "link": closure.link,
+            "electrical": _json_ratio(closure.electrical),
+            "rotor": _json_ratio(closure.rotor),
+            "spring": _json_ratio(closure.spring),
+            "link": _json_ratio(closure.link),
         },
         "observer": belief.as_dict(),
     }
+
+
+def _json_ratio(ratio: float) -> float | None:
+    """A closure ratio for JSON: null where the group carried no power (NaN is not JSON)."""
+    return None if math.isnan(ratio) else ratio

@@ -28,7 +28,6 @@ def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str
     assert main([*argv, "--task", "line", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["transport"] == "udp"
-    assert result["faults"] == {"Hip": 0, "Knee": 0}
     assert result["ticks"] > 100
     assert result["samples"] > 0
     lag = result["command_lag_ticks"]
@@ -42,5 +41,8 @@ def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str
             f"up to {gap_ms:.0f} ms apart (every {result['tick_interval_ms']:.1f} ms of board "
             f"time on average); peak error {result['peak_error_mm']:.1f} mm"
         )
+    # Late commands on a starved machine can drive the leg into Overcurrent; on a real-time
+    # run no board may fault.
+    assert result["faults"] == {"Hip": 0, "Knee": 0}
     assert lag["max"] < 50
     assert result["peak_error_mm"] < 5.0

@@ -39,3 +39,11 @@ def test_bad_requests_are_refused(kwargs: dict[str, object], says: str) -> None:
 def test_cli_names_a_bad_observer_override(capsys) -> None:  # type: ignore[no-untyped-def]
     assert jimi(["power", "--seconds", "2", "--observer", "r_m=fast"]) == 2
     assert "NAME=NUMBER" in capsys.readouterr().err
+
+
+def test_a_hold_with_no_power_reports_null_ratios_in_valid_json(capsys) -> None:  # type: ignore[no-untyped-def]
+    # Holding still, no power flows: the ratios are undefined, and NaN is not JSON.
+    assert jimi(["power", "--input", "hold", "--seconds", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out, parse_constant=pytest.fail)
+    assert report["total_error_ratio"] is None
+    assert set(report["group_error_ratio"].values()) == {None}
