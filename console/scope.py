@@ -31,6 +31,7 @@ import numpy as np
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse
 
+from backend.dataflow import fields_getter
 from console.auth import admit_websocket
 from console.fields import TELEMETRY_FIELDS
 from console.flows import DERIVED, ConsoleFlows
@@ -262,7 +263,7 @@ class ScopeConnection:
         for c in channels:
             if c.kind == "telemetry":
                 by_board.setdefault(c.board, []).append(c.key)
-        self._fields = {board: (names, _row_reader(names)) for board, names in by_board.items()}
+        self._fields = {board: (names, fields_getter(names)) for board, names in by_board.items()}
         self.generation += 1
         return {
             "type": "subscribed",
@@ -357,14 +358,6 @@ class ScopeConnection:
             unsubscribe()
         self._unsubscribe.clear()
         self._items.clear()
-
-
-def _row_reader(names: list[str]) -> Callable[[Any], tuple[Any, ...]]:
-    """Reads fields ``names`` of a telemetry value as one tuple."""
-    get = attrgetter(*names)
-    if len(names) == 1:
-        return lambda telemetry: (get(telemetry),)
-    return get
 
 
 def _time_of(stream: str) -> Callable[[Any], float]:

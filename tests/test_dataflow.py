@@ -31,6 +31,7 @@ from backend.dataflow import (
     Trigger,
     TriggerError,
     every,
+    fields_getter,
     freeze,
     freeze_array,
     on,
@@ -82,6 +83,14 @@ def test_freeze_array_copies_a_view_of_writeable_memory() -> None:
     base[1] = 5.0  # the producer keeps writing its buffer...
     assert frozen[0] == 0.0  # ...and the frozen value does not change
     assert not frozen.flags.writeable
+
+
+def test_fields_getter_returns_a_tuple_for_none_one_and_many_names() -> None:
+    sample = Sample(0.5, np.zeros(2))
+    assert fields_getter(())(sample) == ()
+    assert fields_getter(["t_s"])(sample) == (0.5,)
+    t_s, pos = fields_getter(("t_s", "pos_rad"))(sample)
+    assert t_s == 0.5 and pos is sample.pos_rad
 
 
 def test_freeze_walks_tuples_and_frozen_dataclasses() -> None:

@@ -34,7 +34,7 @@ from .stats import FlowFault, FlowStats, GraphStats
 from .subscriptions import Subscription, Updates
 from .topology import EdgeInfo, NodeInfo
 from .triggers import Trigger, every, on, on_any, predicate
-from .values import NO_VALUE, NOTHING, Freezer, Sentinel, freeze, freeze_array
+from .values import NO_VALUE, NOTHING, Freezer, Sentinel, fields_getter, freeze, freeze_array
 
 __all__ = [
     "NOTHING",
@@ -67,6 +67,7 @@ __all__ = [
     "Updates",
     "WrongThreadError",
     "every",
+    "fields_getter",
     "freeze",
     "freeze_array",
     "on",

@@ -11,7 +11,7 @@ import dataclasses
 import enum
 import operator
 import types
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Final, TypeAlias, TypeVar
 
 import numpy as np
@@ -53,9 +53,13 @@ _MUTABLE_HINTS: Final[Mapping[type, str]] = types.MappingProxyType(
 _Fields: TypeAlias = tuple[tuple[str, ...], Callable[[Any], tuple[Any, ...]]]
 
 
-def _one_tuple(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
-    """A getter of the fields ``names`` (none or one) as a tuple."""
-    return lambda value: tuple(getattr(value, name) for name in names)
+def fields_getter(names: Sequence[str]) -> Callable[[Any], tuple[Any, ...]]:
+    """A getter of the attributes ``names`` of a value as one tuple, whatever their number
+    (``attrgetter`` of one name returns the bare value, of none it cannot be built)."""
+    if len(names) > 1:
+        return operator.attrgetter(*names)
+    fixed = tuple(names)
+    return lambda value: tuple(getattr(value, name) for name in fixed)
 
 
 def _is_immutably_backed(array: np.ndarray[Any, Any]) -> bool:
@@ -139,9 +143,7 @@ class Freezer:
                     "declare it @dataclass(frozen=True)"
                 )
             names = tuple(f.name for f in dataclasses.fields(value))
-            # attrgetter of one name returns the bare value: ask for a tuple either way.
-            getter = operator.attrgetter(*names) if len(names) > 1 else _one_tuple(names)
-            known = self._fields[kind] = (names, getter)
+            known = self._fields[kind] = (names, fields_getter(names))
         return self._freeze_fields(value, known)
 
     def _freeze_fields(self, value: Any, known: _Fields) -> Any:
