@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from backend.arrays import frozen as frozen
 from backend.control.errors import ControlError
 from backend.robot.description import JimiDescription, Link, jimi_description
 from backend.robot.dynamics import JimiDynamics
@@ -28,13 +29,6 @@ FloatArray = npt.NDArray[np.float64]
 #: Rows of the world foot position/Jacobian that span the leg plane: x and z.
 TASK_ROWS = (0, 2)
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-def frozen(a: npt.ArrayLike) -> FloatArray:
-    """A float64 copy that cannot be written to."""
-    out = np.array(a, dtype=np.float64)
-    out.flags.writeable = False
-    return out
 
 
 def scaled_description(desc: JimiDescription, factor: float) -> JimiDescription:
@@ -178,7 +172,7 @@ class StandLeg:
         jac = pin.getFrameJacobian(model, data, foot, _LWA).tolist()
         (j00, j01), (j10, j11) = jac[x], jac[z]
         a = pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear.tolist()
-        buf = np.array(
+        buf = frozen(
             (
                 m00, m01, m10, m11,
                 n0 - g0, n1 - g1,
@@ -190,7 +184,6 @@ class StandLeg:
                 j00 * v0 + j01 * v1, j10 * v0 + j11 * v1,
             )
         )  # fmt: skip
-        buf.flags.writeable = False
         return LegTerms(
             buf[0:4].reshape(2, 2),
             buf[4:6],

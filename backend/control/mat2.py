@@ -13,6 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from backend.arrays import frozen
 from backend.control.errors import ControlError
 
 #: ((a, b), (c, d)): rows of a 2 x 2 matrix.
@@ -98,20 +99,14 @@ def array(*parts: Mat2 | Vec2) -> FloatArray:
             flat.extend(part[1])
         else:
             flat.extend(part)
-    out = np.array(flat)
-    out.flags.writeable = False
-    return out
+    return frozen(flat)
 
 
 def vec_array(x: Vec2) -> FloatArray:
     """One read-only 2-vector."""
-    out = np.array(x)
-    out.flags.writeable = False
-    return out
+    return frozen(x)
 
 
 def mat_array(a: Mat2) -> FloatArray:
     """One read-only 2 x 2 matrix."""
-    out = np.array(a)
-    out.flags.writeable = False
-    return out
+    return frozen(a)

@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import numpy.typing as npt
 
+from backend.arrays import frozen
 from backend.control import mat2
 from backend.control.compliance import contact_jacobian2, contact_offset
 from backend.control.errors import ControlError
@@ -83,7 +83,7 @@ class LegSensing:
         p = self._params
         k, r, pre = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
         # One read-only buffer, the three fields views of it (one numpy call, not three).
-        buf = np.array(
+        buf = frozen(
             (
                 *q,
                 *v,
@@ -91,7 +91,6 @@ class LegSensing:
                 spring_torque(knee.deflection * 1e-5, k, r, pre),
             )
         )
-        buf.flags.writeable = False
         return LegReading((board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6])
 
 

@@ -15,15 +15,10 @@ from typing import Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from backend.arrays import frozen as _frozen
 from backend.control.errors import ControlError
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def _frozen(a: npt.ArrayLike) -> FloatArray:
-    out = np.array(a, dtype=np.float64)
-    out.flags.writeable = False
-    return out
 
 
 def _vector(name: str, value: npt.ArrayLike, dim: int | None = None) -> FloatArray:
@@ -130,9 +125,7 @@ class Polynomial:
                 if k >= 2:
                     acc[j] = acc[j] * tau + k * (k - 1) * row[j]
         # One read-only buffer; the three fields are views of it.
-        buf = np.array((pos, vel, acc))
-        buf.flags.writeable = False
-        return buf
+        return _frozen((pos, vel, acc))
 
 
 def _boundary(

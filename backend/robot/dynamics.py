@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from backend.arrays import frozen as frozen
 from backend.robot.description import JimiDescription, jimi_description
 from backend.robot.errors import RobotModelError
 from backend.robot.scenario import ACTUATED_JOINTS, Scenario
@@ -27,13 +28,6 @@ from backend.robot.urdf import robot_urdf
 
 FloatArray = npt.NDArray[np.float64]
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-def frozen(a: npt.ArrayLike) -> FloatArray:
-    """A float64 copy that cannot be written to (values that flow are immutable)."""
-    out = np.array(a, dtype=np.float64)
-    out.flags.writeable = False
-    return out
 
 
 @dataclass(frozen=True, slots=True)
