@@ -28,20 +28,7 @@ from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from sim.server import EmulatorServer
 from tests.console_harness import TOKEN, WsClient
-
-#: The keys of ``jimi hop``'s report that the panel's report carries too.
-REPORT_KEYS = (
-    "fell",
-    "hop_hz",
-    "stance_fraction",
-    "peak_grf_bw",
-    "mean_speed_mps",
-    "apex_height_m",
-    "peak_torque_nm",
-    "peak_speed_rad_s",
-    "rotor_energy_j_per_hop",
-    "spring_energy_j_per_hop",
-)
+from tests.test_hop import HOP_KEYS
 
 
 @contextmanager
@@ -135,7 +122,7 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
     pushed = viewer.wait(lambda m: m["type"] == "hop_report", timeout=10)
     assert pushed["report"]["ticks"] == report["ticks"] > 0
     if "error" not in report:
-        assert set(REPORT_KEYS) <= set(report)
+        assert set(report) >= HOP_KEYS  # the panel's report is jimi hop's
     knee, hip = board(operator, "Knee"), board(operator, "Hip")
     assert not knee["frame"]["armed"] and not hip["frame"]["armed"]
     assert not knee["holding"] and not hip["holding"]

@@ -23,6 +23,7 @@ from console.hop_run import HopRunError, Push, run_jump, run_local
 from drivers.client import TelemetryFrame
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
+#: The keys of ``jimi hop``'s report; the console's hop panel reports them too.
 HOP_KEYS = {
     "fell",
     "hop_hz",
