@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import bisect
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,7 +37,9 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Final
 
-from bench.wire import cpu_seconds, end_emulator, start_emulator
+from backend.child_process import ChildProcess
+from bench.wire import START_TIMEOUT_S, cpu_seconds, start_emulator
+from console.serve import announced_url
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
 
@@ -102,23 +103,15 @@ _POINTS_IN_VIEW: Final = """() => {
 }"""
 
 
-def _start_console(endpoints: list[tuple[str, str, int]], workdir: str) -> tuple[Any, str]:
+def _start_console(endpoints: list[tuple[str, str, int]], workdir: str) -> tuple[ChildProcess, str]:
     """``jimi console`` on the boards, in its own process; returns it and its URL."""
     cmd = [
         sys.executable, "-m", "console.cli", "console", "--port", "0",
         "--audit-log", str(Path(workdir) / "audit.log"),
         "--boards", *(f"{host}:{port}" for _, host, port in endpoints),
     ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    for _ in range(5):
-        line = proc.stdout.readline().strip()
-        if line.startswith("http://"):
-            return proc, line
-        if not line and proc.poll() is not None:
-            break
-    proc.kill()
-    raise DriverError(f"the console did not print its URL: {cmd}")
+    child = ChildProcess(cmd, name="the console")
+    return child, child.ready(announced_url, START_TIMEOUT_S)
 
 
 def _wait_http(url: str, timeout_s: float = 30.0) -> None:
@@ -276,7 +269,7 @@ def run_console_bench(
         finally:
             for proc in (console, emulator):
                 if proc is not None:
-                    end_emulator(proc)
+                    proc.end()
     cpu = None if cpu0 is None or cpu1 is None else 100.0 * (cpu1 - cpu0) / (wall1 - wall0)
     return {
         **one,

@@ -20,7 +20,7 @@ from typing import Any
 
 from backend.dataflow import Graph
 from backend.observer import HypoSeaObserver, ObserverParams, PowerTerms, power_terms
-from bench.wire import cpu_seconds, end_emulator, start_emulator
+from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
 from drivers.counters import LatencyStats
@@ -214,7 +214,7 @@ def _run(boards: int, seconds: float, record: bool, host: str) -> dict[str, Any]
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
-            end_emulator(proc)
+            proc.end()
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall
         if cpu_before is not None and cpu_after is not None

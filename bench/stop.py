@@ -15,16 +15,13 @@ STOP-only port exists to avoid.
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
-import subprocess
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from typing import Any
 
-from bench.wire import HALF_MS_PER_S, cpu_seconds, end_emulator
+from bench.wire import HALF_MS_PER_S, cpu_seconds, emulator_records
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.errors import DriverError, ProtocolError
 from drivers.messages import Ack, ErrorCode, Fault, InputMode, MotorState, MsgType, Packet, Request
@@ -44,26 +41,6 @@ def _percentiles(samples_ms: list[float]) -> dict[str, float]:
         "p99": ordered[min(n - 1, (n * 99) // 100)],
         "max": ordered[-1],
     }
-
-
-def start_emulator(
-    boards: int, host: str, flash_dir: str
-) -> tuple[subprocess.Popen[str], list[dict[str, Any]]]:
-    """``jimi emulate`` with ``boards`` benches on ephemeral ports; their announced records."""
-    cmd = [
-        sys.executable, "-m", "console.cli", "emulate", "--scenario", "bench",
-        "--count", str(boards), "--host", host, "--port", "0", "--flash-dir", flash_dir,
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    records = []
-    for _ in range(boards):
-        line = proc.stdout.readline()
-        if not line:
-            proc.kill()
-            raise DriverError(f"emulator exited before announcing its boards: {cmd}")
-        records.append(json.loads(line))
-    return proc, records
 
 
 async def _stopped_frame(client: BoardClient, after_us: int, timeout_s: float) -> int | None:
@@ -261,7 +238,7 @@ def run_stop_bench(
     if not 1 <= period <= 2000:
         raise DriverError(f"--rate must be in 1..2000 Hz, got {rate_hz}")
     with tempfile.TemporaryDirectory() as flash_dir:
-        proc, records = start_emulator(boards, host, flash_dir)
+        proc, records = emulator_records(boards, host, flash_dir)
         try:
             cpu_before = cpu_seconds(proc.pid)
             host_cpu, wall = time.process_time(), time.perf_counter()
@@ -269,7 +246,7 @@ def run_stop_bench(
             host_cpu, wall = time.process_time() - host_cpu, time.perf_counter() - wall
             cpu_after = cpu_seconds(proc.pid)
         finally:
-            end_emulator(proc)
+            proc.end()
     emulator_cpu = (
         cpu_after - cpu_before if cpu_before is not None and cpu_after is not None else None
     )

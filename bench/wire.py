@@ -11,13 +11,13 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import replace
 from typing import Any
 
+from backend.child_process import ChildProcess
 from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
@@ -25,6 +25,8 @@ from drivers.errors import DriverError
 #: The emulator's board clock ticks in half-milliseconds.
 HALF_MS_PER_S = 2000
 WARMUP_S = 0.5
+#: How long the emulator may take to announce its boards (MuJoCo's import included) [s].
+START_TIMEOUT_S = 60.0
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -38,35 +40,40 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(parts[11]) + int(parts[12])) / ticks
 
 
-def end_emulator(proc: subprocess.Popen[str]) -> None:
-    """Terminate an emulator process; kill it if it has not ended within 5 s."""
-    proc.terminate()
+def _board_record(line: str) -> dict[str, Any] | None:
+    """A board's announcement by ``jimi emulate`` (None for any other line)."""
     try:
-        proc.wait(5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+        record = json.loads(line)
+    except ValueError:
+        return None
+    return record if isinstance(record, dict) and "board" in record else None
+
+
+def emulator_records(
+    boards: int, host: str, flash_dir: str, physics_hz: int | None = None
+) -> tuple[ChildProcess, list[dict[str, Any]]]:
+    """``jimi emulate`` with ``boards`` benches on ephemeral ports, in its own process; the
+    boards' announced records (``ChildProcessStartError`` with its stderr if it fails)."""
+    cmd = [
+        sys.executable, "-m", "console.cli", "emulate", "--scenario", "bench",
+        "--count", str(boards), "--host", host, "--port", "0", "--flash-dir", flash_dir,
+    ]  # fmt: skip
+    if physics_hz is not None:
+        cmd += ["--physics-hz", str(physics_hz)]
+    child = ChildProcess(cmd, name="the emulator")
+    try:
+        return child, [child.ready(_board_record, START_TIMEOUT_S) for _ in range(boards)]
+    except BaseException:
+        child.end()
+        raise
 
 
 def start_emulator(
     boards: int, physics_hz: int, host: str, flash_dir: str
-) -> tuple[subprocess.Popen[str], list[tuple[str, str, int]]]:
-    cmd = [
-        sys.executable, "-m", "console.cli", "emulate", "--scenario", "bench",
-        "--count", str(boards), "--host", host, "--port", "0",
-        "--physics-hz", str(physics_hz), "--flash-dir", flash_dir,
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    endpoints = []
-    assert proc.stdout is not None
-    for _ in range(boards):
-        line = proc.stdout.readline()
-        if not line:
-            proc.kill()
-            raise DriverError(f"emulator exited before announcing its boards: {cmd}")
-        record = json.loads(line)
-        endpoints.append((record["board"], record["host"], int(record["port"])))
-    return proc, endpoints
+) -> tuple[ChildProcess, list[tuple[str, str, int]]]:
+    """As ``emulator_records``; the boards as (name, host, port)."""
+    child, records = emulator_records(boards, host, flash_dir, physics_hz)
+    return child, [(r["board"], r["host"], int(r["port"])) for r in records]
 
 
 async def _measure(
@@ -140,7 +147,7 @@ def run_wire_bench(
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall_before
         finally:
-            end_emulator(proc)
+            proc.end()
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall
         if cpu_before is not None and cpu_after is not None

@@ -18,6 +18,13 @@ from console.errors import ConsoleError
 from console.runtime import ConsoleSettings
 
 
+def announced_url(line: str) -> str | None:
+    """The page's URL if ``line`` is what ``jimi console`` prints once it listens (the
+    ``url`` below), else None: what a process that started the console waits for."""
+    line = line.strip()
+    return line if line.startswith("http://") and "/?token=" in line else None
+
+
 class ConsoleServer:
     """The console on host:port; ``url`` carries the access token."""
 

@@ -31,7 +31,6 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -41,7 +40,9 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 from typing import Any
 
+from backend.child_process import ChildProcess, ChildProcessStartError
 from console.errors import ConsoleError
+from console.serve import announced_url
 from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
 from drivers.client import ClientOptions
 from drivers.messages import Fault
@@ -59,6 +60,8 @@ _TRACE = 50_000
 _TRIP_LOG = 50
 #: The longest wait for an expected trip (feeds that keep coming make it a missed one).
 _SETTLE_S = 3.0
+#: How long the console may take to print its URL [s].
+_START_TIMEOUT_S = 30.0
 
 
 class SoakError(ConsoleError):
@@ -200,24 +203,19 @@ def _fds(pid: int) -> int:
         return -1
 
 
-def _start_console(port: int, audit: Path) -> tuple[subprocess.Popen[str], str]:
+def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
     cmd = [
         sys.executable, "-m", "console.cli", "console", "--boards", f"127.0.0.1:{port}",
         "--port", "0", "--audit-log", str(audit),
     ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    for _ in range(5):
-        line = proc.stdout.readline()
-        if line.startswith("http://"):
-            host_port, _, token = line.strip().partition("/?token=")
-            # Requests only: the operator reads replies, not the binary telemetry frames.
-            url = f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
-            return proc, url
-        if not line:
-            break
-    proc.kill()
-    raise SoakError(f"the console did not start: {' '.join(cmd)}")
+    proc = ChildProcess(cmd, name="the console")
+    try:
+        page = proc.ready(announced_url, _START_TIMEOUT_S)
+    except ChildProcessStartError as err:
+        raise SoakError(str(err)) from err
+    host_port, _, token = page.partition("/?token=")
+    # Requests only: the operator reads replies, not the binary telemetry frames.
+    return proc, f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
 
 
 class Soak:
@@ -256,18 +254,14 @@ class Soak:
                     return self._run(server, fw, link, proc, url, monitor)
                 finally:
                     monitor.close()
-                    proc.terminate()
-                    try:
-                        proc.wait(10)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
+                    proc.end(grace_s=10.0)
 
     def _run(
         self,
         server: EmulatorServer,
         fw: Firmware,
         link: LossyLink,
-        proc: subprocess.Popen[str],
+        proc: ChildProcess,
         url: str,
         monitor: Monitor,
     ) -> dict[str, Any]:

@@ -1,0 +1,190 @@
+"""The one way the project starts a process it talks to: run a command, wait for its ready
+line, and fail with what it said on stderr.
+
+The emulator (``jimi emulate``), the console (``jimi console``) and the lossy link
+(``sim.link_process``) each announce themselves on stdout once they listen: a JSON record
+per board, the console's URL, the link's endpoints. ``ChildProcess`` reads that stdout line by
+line in a thread (so a child that keeps printing never blocks on a full pipe), keeps the last
+lines of its stderr (echoed to ours, as an inherited stderr would be) for the error when it
+exits or stays silent, and ends it with terminate, then kill.
+
+Errors are ``ChildProcessStartError``; a caller whose room has its own family wraps it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from types import TracebackType
+from typing import IO, Final, TypeVar
+
+from drivers.errors import JimiError
+
+T = TypeVar("T")
+
+#: Lines of a child's stderr kept for the error message.
+STDERR_LINES: Final = 30
+#: How long an ended child may take to exit after terminate before it is killed [s].
+END_GRACE_S: Final = 5.0
+
+
+class ChildProcessStartError(JimiError):
+    """A child process exited, or said nothing usable, before its ready line."""
+
+
+class ChildProcess:
+    """A command run as a child process whose stdout lines are read by a thread.
+
+    ``name`` is what error messages call it (e.g. "the emulator"). ``stdin=True`` opens a pipe
+    for ``send``; otherwise the child's stdin is closed (``/dev/null``).
+    """
+
+    def __init__(
+        self,
+        cmd: Sequence[str],
+        *,
+        name: str,
+        env: Mapping[str, str] | None = None,
+        stdin: bool = False,
+        echo_stderr: bool = True,
+    ) -> None:
+        self.name = name
+        self.cmd = tuple(cmd)
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._stderr: deque[str] = deque(maxlen=STDERR_LINES)
+        self._echo = echo_stderr
+        self._eof = False
+        try:
+            self.proc = subprocess.Popen(
+                self.cmd,
+                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                bufsize=1,
+                env=dict(env) if env is not None else None,
+            )
+        except OSError as err:
+            raise ChildProcessStartError(f"cannot start {name} ({self.cmd[0]}): {err}") from err
+        stdout, stderr = self.proc.stdout, self.proc.stderr
+        if stdout is None or stderr is None:  # never: both are pipes (narrows the types)
+            raise ChildProcessStartError(f"{name} has no stdout or stderr pipe")
+        self._readers = [
+            threading.Thread(
+                target=self._read_stdout, args=(stdout,), name=f"{name}-out", daemon=True
+            ),
+            threading.Thread(
+                target=self._read_stderr, args=(stderr,), name=f"{name}-err", daemon=True
+            ),
+        ]
+        for reader in self._readers:
+            reader.start()
+
+    @property
+    def pid(self) -> int:
+        """The child's process id."""
+        return self.proc.pid
+
+    def _read_stdout(self, stream: IO[str]) -> None:
+        for line in stream:
+            self._lines.put(line.rstrip("\n"))
+        self._lines.put(None)  # end of file: the child closed stdout or exited
+
+    def _read_stderr(self, stream: IO[str]) -> None:
+        for line in stream:
+            self._stderr.append(line.rstrip("\n"))
+            if self._echo:
+                sys.stderr.write(line)
+
+    def stderr_tail(self) -> str:
+        """The last lines the child wrote to stderr."""
+        return "\n".join(list(self._stderr))
+
+    def line(self, timeout_s: float) -> str | None:
+        """The next line of the child's stdout; None after ``timeout_s`` or at its end."""
+        if self._eof:
+            return None
+        try:
+            line = self._lines.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            return None
+        if line is None:
+            self._eof = True
+        return line
+
+    def send(self, line: str) -> None:
+        """Write one line to the child's stdin (``ChildProcessStartError`` if it is gone)."""
+        stdin = self.proc.stdin
+        if stdin is None:
+            raise ChildProcessStartError(f"{self.name} was started without a stdin pipe")
+        try:
+            stdin.write(line + "\n")
+            stdin.flush()
+        except (OSError, ValueError) as err:
+            raise ChildProcessStartError(self._failure(f"cannot be written to ({err})")) from err
+
+    def ready(self, parse: Callable[[str], T | None], timeout_s: float) -> T:
+        """Read stdout until ``parse`` makes something of a line (not None) and return it.
+
+        A child that exits, closes its stdout or stays silent for ``timeout_s`` is ended and
+        ``ChildProcessStartError`` says which, with the last lines of its stderr.
+        """
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            line = self.line(left)
+            if line is None:
+                if not self._eof:
+                    break  # silent until the deadline
+                self.end()  # its stderr is complete once it has exited
+                raise ChildProcessStartError(self._failure("exited before it was ready"))
+            value = parse(line)
+            if value is not None:
+                return value
+        self.end()
+        raise ChildProcessStartError(self._failure(f"was not ready within {timeout_s:g} s"))
+
+    def _failure(self, what: str) -> str:
+        code = self.proc.poll()
+        status = "" if code is None else f" (exit status {code})"
+        tail = self.stderr_tail()
+        said = f"; its stderr ends:\n{tail}" if tail else "; it wrote nothing to stderr"
+        return f"{self.name} {what}{status}: {' '.join(self.cmd)}{said}"
+
+    def end(self, grace_s: float = END_GRACE_S) -> int | None:
+        """Terminate the child, kill it if it has not exited within ``grace_s``; its exit
+        status (idempotent)."""
+        proc = self.proc
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if proc.stdin is not None:
+            # A broken pipe to an exited child: nothing left to flush.
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+        for reader in self._readers:
+            reader.join(1.0)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None and not any(r.is_alive() for r in self._readers):
+                stream.close()
+        return proc.returncode
+
+    def __enter__(self) -> ChildProcess:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.end()
