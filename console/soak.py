@@ -1,18 +1,19 @@
 """``jimi soak``: the console against the emulator under a lossy link, with a scripted operator.
 
-The emulated bench and the lossy link run in this process, the console in its own (``jimi
-console --boards``, as in the lab), and two scripted operators talk to it over its websocket
-as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes, STOP, a link
-blackout and takeovers by the other operator. A monitor samples the board's firmware every
-2 ms, so every figure is the board's own:
+The emulated bench runs in this process, the lossy link in its own (``sim.link_process``: the
+load of this process cannot delay what it forwards, as none delays a network), the console in
+its own (``jimi console --boards``, as in the lab), and two scripted operators talk to it over
+its websocket as browsers do: take control, MOVE, position setpoints at 50 Hz, config writes,
+STOP, a link blackout and takeovers by the other operator. A monitor samples the board's
+firmware every 2 ms, so every figure is the board's own:
 
 - ``trips_while_held``: watchdog trips while an operator held the board and fed it, each
   explained in ``trip_log`` (``console.soak_trips``: the heartbeat gaps the host sent, the
   link planned and the board saw, and the emulator's stalls) and counted by cause:
   ``false_trips`` are those the link's loss and delay caused (the protocol's own false
   trips), ``host_late_trips`` those where the console sent no feed for a timeout, and
-  ``starved_trips`` those where this process (link proxy or emulator loop) handled a feed
-  late; ``trips_with_emulator_overrun`` counts the held trips an emulator overrun overlapped;
+  ``starved_trips`` those where the link process or this process's emulator loop handled
+  a feed late; ``trips_with_emulator_overrun`` counts the held trips an emulator overrun overlapped;
   ``link_trip_bound`` is the expected number of link-caused trips the arithmetic allows;
 - ``missed_trips``: a blackout or a takeover (the board released) that did not disarm the
   board (still armed three bounds after the last packet that fed it), or disarmed it later
@@ -48,7 +49,8 @@ from drivers.client import ClientOptions
 from drivers.messages import Fault
 from drivers.protocol import seq_newer
 from sim.firmware import Firmware
-from sim.link import LinkSpec, LossyLink
+from sim.link import LinkSpec
+from sim.link_process import LinkProcess
 from sim.server import EmulatorServer
 
 #: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
@@ -246,7 +248,7 @@ class Soak:
         with EmulatorServer("bench", port=0, physics_hz=1000, flash_dir=self.flash_dir) as server:
             name, host, port = server.endpoints[0]
             fw = server.firmware(name)
-            with LossyLink(self.spec, [(host, port)], trace=_TRACE) as link:
+            with LinkProcess(self.spec, [(host, port)], trace=_TRACE) as link:
                 proc, url = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
                 monitor = Monitor(fw)
                 monitor.start()
@@ -260,7 +262,7 @@ class Soak:
         self,
         server: EmulatorServer,
         fw: Firmware,
-        link: LossyLink,
+        link: LinkProcess,
         proc: ChildProcess,
         url: str,
         monitor: Monitor,
@@ -339,17 +341,14 @@ class Soak:
                 "rx_malformed": counters.rx_malformed,
                 "rx_ignored": counters.rx_ignored,
             },
-            "link_counters": {
-                "to_board": vars(link.to_board).copy(),
-                "to_host": vars(link.to_host).copy(),
-            },
+            "link_counters": link.counters(),
             "emulator_overruns": server.stats().overruns,
             "emulator_stalls": len(stalls),
             "emulator_stall_max_ms": max((st.late_ns for st in stalls), default=0) / 1e6,
         }
 
     def _explain(
-        self, fw: Firmware, link: LossyLink, server: EmulatorServer, monitor: Monitor
+        self, fw: Firmware, link: LinkProcess, server: EmulatorServer, monitor: Monitor
     ) -> None:
         """Find the cause of every new trip that happened while the board was held, and of
         every late trip."""
@@ -373,7 +372,10 @@ class Soak:
         if not trips:
             return
         self._explained += len(trips)
-        trace = link.trace()
+        # The datagrams that can explain these trips: from a feed before the earliest one's
+        # window (a timeout and the link's delay before it) on, with a second to spare.
+        window_ns = timeout_ns + round((self.spec.delay_s + self.spec.jitter_s) * 1e9)
+        trace = link.trace(since_ns=min(t for t, _ in trips) - window_ns - 1_000_000_000)
         for trip, last_feed in trips:
             if any(a <= trip < b for a, b in self._held):
                 self.held_trips.append(
@@ -448,7 +450,7 @@ class Soak:
         op: Operator,
         other: Operator,
         fw: Firmware,
-        link: LossyLink,
+        link: LinkProcess,
         board: str,
     ) -> None:
         # 1. Arm, command, write a config, STOP.

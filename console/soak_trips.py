@@ -10,8 +10,8 @@ to drop or delay it, when it really forwarded it) and the emulator loop's stalls
   protocol's margin (heartbeat period versus timeout) was not enough for this link;
 - ``host``: the host itself sent no feed for (nearly) a timeout: the console was late (a
   starved process or a blocked event loop), and the board was right to trip;
-- ``starved``: the link meant to deliver a feed in time but the proxy thread or the emulator
-  loop handled it late (both share one starved process in a soak): not the protocol's fault.
+- ``starved``: the link meant to deliver a feed in time but the link process or the emulator
+  loop handled it late (a starved machine or interpreter): not the protocol's fault.
 
 ``link_trip_bound`` is the matching arithmetic: an upper bound on the expected number of
 link-caused trips in a run, for heartbeats alone (commands only add feeds).

@@ -8,6 +8,7 @@ still tells its hosts apart (the holder stays the holder).
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import random
 import re
@@ -156,7 +157,7 @@ class _Pending:
 _NS = 1_000_000_000
 _HEARTBEAT = int(MsgType.HEARTBEAT)
 # Trace entry slots: kind, seq, host_us, hold, read_ns, due_ns (-1: none), sent_ns.
-_DUE, _SENT = 5, 6
+_READ, _DUE, _SENT = 4, 5, 6
 
 
 class LossyLink:
@@ -207,12 +208,16 @@ class LossyLink:
         """Front addresses hosts should talk to, one per board, in the boards' order."""
         return [sock.getsockname()[:2] for sock in self._fronts]
 
-    def trace(self) -> tuple[Carried, ...]:
-        """The traced host-to-board datagrams, oldest first (empty without ``trace``)."""
+    def trace(self, since_ns: int = 0) -> tuple[Carried, ...]:
+        """The traced host-to-board datagrams the link read at or after ``since_ns``
+        (monotonic), oldest first (empty without ``trace``)."""
         if self._trace is None:
             return ()
         # list() of a deque runs under the GIL in one C call: a consistent snapshot.
-        entries = [tuple(e) for e in list(self._trace)]
+        snapshot = list(self._trace)
+        # Entries are appended as they are read: their read times ascend.
+        first = bisect.bisect_left(snapshot, since_ns, key=lambda e: e[_READ])
+        entries = [tuple(e) for e in snapshot[first:]]
         return tuple(
             Carried(k, seq, host, bool(hold), read, None if due < 0 else due, sent)
             for k, seq, host, hold, read, due, sent in entries

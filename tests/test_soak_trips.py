@@ -3,6 +3,7 @@ the cause a soak gives each trip, and the bound on trips the link alone can caus
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import random
 import socket
@@ -14,7 +15,9 @@ import pytest
 from console.soak_trips import classify_trip, link_trip_bound
 from drivers.messages import Command, Heartbeat, MsgType, Packet
 from drivers.protocol import encode
+from sim.errors import SimError
 from sim.link import Carried, LinkSpec, LossyLink
+from sim.link_process import LinkProcess
 from sim.server import EmulatorServer, Stall
 from tests.starve import hold_gil
 
@@ -117,6 +120,54 @@ def test_the_link_traces_what_it_did_with_each_host_datagram() -> None:
     assert dropped and carried
     assert all(c.sent_ns == 0 for c in dropped)
     assert all(c.due_ns is not None and c.sent_ns >= c.due_ns - MS for c in carried)
+
+
+def test_the_link_in_its_own_process_traces_blacks_out_and_counts() -> None:
+    # The soak's link: a child process answering requests on its stdin.
+    board = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    board.bind(("127.0.0.1", 0))
+    board.settimeout(2.0)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spec = LinkSpec(loss=0.3, delay_s=0.002, seed=5)
+
+    def send(seqs: range) -> None:
+        for seq in seqs:
+            packet = Packet(0, seq, time.monotonic_ns() // 1000, Heartbeat(hold=True))
+            host.sendto(encode(packet), link.endpoints[0])
+
+    try:
+        with LinkProcess(spec, [board.getsockname()], trace=100) as link:
+            send(range(1, 21))
+            time.sleep(0.3)
+            middle = time.monotonic_ns()
+            link.blackout(True)  # in force once it returns
+            send(range(21, 31))
+            time.sleep(0.1)
+            link.blackout(False)
+            send(range(31, 41))
+            time.sleep(0.3)
+            trace, recent = link.trace(), link.trace(since_ns=middle)
+            counters = link.counters()
+            with pytest.raises(SimError, match="allowed: blackout"):
+                link.request("blackout", on="yes")
+            assert link.trace() == trace  # a refused request changed nothing
+            forwarded = 0
+            with contextlib.suppress(TimeoutError):
+                while board.recv(4096):
+                    forwarded += 1
+                    board.settimeout(0.2)
+    finally:
+        board.close()
+        host.close()
+    assert [c.seq for c in trace] == list(range(1, 41))
+    assert [c.seq for c in recent] == list(range(21, 41))
+    blacked = [c for c in trace if 21 <= c.seq <= 30]
+    assert all(c.due_ns is None and c.sent_ns == 0 for c in blacked)
+    assert counters["to_board"]["received"] == 40
+    assert counters["to_board"]["blacked_out"] == 10
+    carried = [c for c in trace if c.due_ns is not None]
+    assert forwarded == len(carried) == 30 - counters["to_board"]["dropped"] > 0
+    assert all(c.sent_ns >= c.due_ns for c in carried if c.due_ns is not None)
 
 
 def test_the_emulator_records_a_stall_when_its_loop_is_starved(tmp_path: Path) -> None:
