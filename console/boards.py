@@ -37,6 +37,9 @@ OFFLINE_AFTER_S: Final = 1.0
 #: How often ``watch`` looks, and how often a quiet board is asked who it is [s].
 _WATCH_PERIOD_S: Final = 0.25
 _PROBE_EVERY_S: Final = 1.0
+#: How long the start keeps asking a silent board who it is before naming it by its address
+#: (a loaded machine, an emulator still starting); the names are fixed from then on [s].
+NAME_WAIT_S: Final = 2.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,8 +77,16 @@ class BoardHub:
         """Open the socket, ask every endpoint who it is, start heartbeats, fetch configs."""
         loopback = all(resolve_host(e.host).startswith("127.") for e in self._endpoints)
         self._network = await BoardNetwork.open("127.0.0.1" if loopback else "0.0.0.0")
+        deadline = time.monotonic() + NAME_WAIT_S
         candidates = [(e.host, e.port) for e in self._endpoints]
         found = {(b.host, b.port) for b in await discover(self._network, candidates, retries=2)}
+        # Every flow, panel and the twin (which needs Knee and Hip) is keyed by the names
+        # found here: a board slow to answer its first requests is asked again for a while
+        # rather than named by its address for the console's whole life.
+        while time.monotonic() < deadline and (
+            silent := [(h, p) for h, p in candidates if (resolve_host(h), p) not in found]
+        ):
+            found |= {(b.host, b.port) for b in await discover(self._network, silent, retries=2)}
         for endpoint in self._endpoints:
             client = self._network.board(
                 endpoint.host, endpoint.port, options=self._options, stop_port=endpoint.stop_port
@@ -93,7 +104,10 @@ class BoardHub:
             self._online[name] = online
             self._answered[name] = time.monotonic() if online else -1e9
             if not online:
-                _log.warning("board at %s:%d did not answer", endpoint.host, endpoint.port)
+                _log.warning(
+                    "board at %s:%d did not answer within %g s: named %s",
+                    endpoint.host, endpoint.port, NAME_WAIT_S, name,
+                )  # fmt: skip
             client.start()
         for name, client in self._clients.items():
             if self._online[name]:

@@ -5,9 +5,10 @@ started again on the same port."""
 from __future__ import annotations
 
 import socket
+import threading
 from pathlib import Path
 
-from console.boards import BoardEndpoint
+from console.boards import BoardEndpoint, BoardHub
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from sim.server import EmulatorServer
@@ -85,3 +86,21 @@ def test_a_board_off_at_start_is_picked_up_when_it_answers(tmp_path: Path) -> No
                 assert state["frame"]["values"]["v_supply_mv"] > 20_000
         finally:
             ws.close()
+
+
+async def test_boards_slow_to_answer_at_start_keep_their_names(tmp_path: Path) -> None:
+    # JIMI's Knee and Hip bound but silent for 1 s (an emulator still starting): the first
+    # discovery (about 0.6 s) misses them; asked again, they are named by their own names, so
+    # the twin, which needs Knee and Hip, finds them (not a board named by its address).
+    server = EmulatorServer(scenario="jimi", host="127.0.0.1", port=0, flash_dir=tmp_path)
+    starter = threading.Timer(1.0, server.start)
+    starter.start()
+    hub = BoardHub([BoardEndpoint(h, p) for _, h, p in server.endpoints])
+    try:
+        await hub.start()
+        assert hub.names == [name for name, _, _ in server.endpoints] == ["Knee", "Hip"]
+        assert all(hub.online(name) for name in hub.names)
+    finally:
+        starter.join()
+        await hub.close()
+        server.stop()
