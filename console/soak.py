@@ -215,9 +215,14 @@ def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
         page = proc.ready(announced_url, _START_TIMEOUT_S)
     except ChildProcessStartError as err:
         raise SoakError(str(err)) from err
+    return proc, requests_url(page)
+
+
+def requests_url(page: str) -> str:
+    """The websocket URL for requests only (``telemetry=off``: an operator reads replies, not
+    the binary telemetry frames) of the console whose page is at ``page``."""
     host_port, _, token = page.partition("/?token=")
-    # Requests only: the operator reads replies, not the binary telemetry frames.
-    return proc, f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
+    return f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
 
 
 class Soak:

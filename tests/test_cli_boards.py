@@ -4,16 +4,17 @@ one place, and a console STOP that reaches the STOP port of an emulated board.""
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from backend.child_process import ChildProcess
 from console.boards import BoardEndpoint
 from console.cli import UsageError, build_parser, parse_board
-from console.soak import Operator
+from console.serve import announced_url
+from console.soak import Operator, requests_url
 from drivers.messages import Fault
 from sim.server import EmulatorServer
 
@@ -55,19 +56,8 @@ def test_console_stop_reaches_the_stop_port_of_an_emulated_board(tmp_path: Path)
             sys.executable, "-m", "console.cli", "console", "--boards",
             f"{host}:{port}/{stop_port}", "--port", "0", "--state-dir", str(tmp_path),
         ]  # fmt: skip
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
-        try:
-            assert proc.stdout is not None
-            url = ""
-            for _ in range(5):
-                line = proc.stdout.readline()
-                if line.startswith("http://"):
-                    host_port, _, token = line.strip().partition("/?token=")
-                    # Requests only: no telemetry frames among the replies.
-                    url = f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
-                    break
-            assert url, "the console did not print its URL"
-            op = Operator(url)
+        with ChildProcess(cmd, name="the console", env=env) as proc:
+            op = Operator(requests_url(proc.ready(announced_url, 30.0)))
             try:
                 assert op.request("take_control")["ok"]
                 assert op.request("move", board=name)["ok"]
@@ -79,8 +69,5 @@ def test_console_stop_reaches_the_stop_port_of_an_emulated_board(tmp_path: Path)
             while server.stats().stop_port_stops == 0 and time.monotonic() < deadline:
                 time.sleep(0.01)
             stats = server.stats()
-        finally:
-            proc.terminate()
-            proc.wait(10)
     assert stats.stop_port_stops >= 1 and stats.stop_port_refused == 0
     assert not fw.armed and fw.faults & Fault.EMERGENCY_STOP

@@ -6,7 +6,6 @@ import asyncio
 import json
 import select
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from backend.child_process import ChildProcess
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.messages import Fault, MsgType
 from sim.link import LinkSpec, LinkSpecError, LossyLink
@@ -131,20 +131,17 @@ async def test_blackout_trips_the_watchdog(server: EmulatorServer) -> None:
 
 
 def test_cli_emulate_with_a_link_announces_the_link_ports(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
+    proc = ChildProcess(
         [sys.executable, "-m", "console.cli", "emulate", "--port", "0",
          "--flash-dir", str(tmp_path), "--link", "loss=1%,delay=1ms"],
-        stdout=subprocess.PIPE,
-        text=True,
+        name="the emulator",
     )  # fmt: skip
     try:
-        assert proc.stdout is not None
-        line = json.loads(proc.stdout.readline())
+        line = proc.ready(json.loads, 30.0)
         assert line["board"] == "Bench" and line["link"] == "loss=1%,delay=1ms"
         assert line["port"] != line["board_port"]
     finally:
-        proc.terminate()
-        assert proc.wait(10) == 0
+        assert proc.end() == 0  # a clean exit on SIGTERM
 
 
 class _AckEater:

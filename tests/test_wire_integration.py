@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import subprocess
 import sys
 import time
 from collections.abc import AsyncIterator, Iterator
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from backend.child_process import ChildProcess
 from console.cli import main as jimi
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
 from drivers.discovery import discover, port_range
@@ -170,15 +170,13 @@ async def test_discovery_names_the_boards(tmp_path: Path) -> None:
 
 
 def test_cli_emulate_announces_boards_and_probe_reads_them(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    proc = subprocess.Popen(
+    proc = ChildProcess(
         [sys.executable, "-m", "console.cli", "emulate", "--port", "0", "--count", "2",
          "--flash-dir", str(tmp_path)],
-        stdout=subprocess.PIPE,
-        text=True,
+        name="the emulator",
     )  # fmt: skip
     try:
-        assert proc.stdout is not None
-        lines = [json.loads(proc.stdout.readline()) for _ in range(2)]
+        lines = [proc.ready(json.loads, 30.0) for _ in range(2)]
         assert [line["board"] for line in lines] == ["Bench1", "Bench2"]
         assert all(line["host"] == "127.0.0.1" and line["port"] > 0 for line in lines)
         endpoint = f"{lines[1]['host']}:{lines[1]['port']}"
@@ -191,8 +189,7 @@ def test_cli_emulate_announces_boards_and_probe_reads_them(tmp_path: Path, capsy
         assert report["counters"]["malformed"] == 0
         assert report["last_frame"]["telemetry"]["mode_name"] == "IDLE"
     finally:
-        proc.terminate()
-        assert proc.wait(10) == 0
+        assert proc.end() == 0  # a clean exit on SIGTERM
 
 
 def test_cli_refuses_bad_arguments_clearly(capsys) -> None:  # type: ignore[no-untyped-def]
