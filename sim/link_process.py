@@ -7,7 +7,8 @@ waits for the interpreter lock and forwards datagrams late: a soak measured feed
 own time, as a network does.
 
 The child prints one ready line, ``{"endpoints": [[host, port], ...]}``, once its front
-sockets are bound, then answers one JSON request per stdin line with one JSON reply line:
+sockets are bound, then answers one JSON request per stdin line with one JSON reply line
+carrying the request's ``id``:
 
 - ``{"op": "blackout", "on": true}``: force a blackout on (or off); ``{"ok": true}``;
 - ``{"op": "trace", "since_ns": N}``: the traced host-to-board datagrams read at or after
@@ -24,6 +25,7 @@ import argparse
 import json
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, fields
 from types import TracebackType
@@ -64,6 +66,7 @@ class LinkProcess:
         ]  # fmt: skip
         self._child: ChildProcess | None = None
         self._lock = threading.Lock()
+        self._id = 0
         self.endpoints: list[Address] = []
         """Front addresses hosts should talk to, one per board, once started."""
 
@@ -100,14 +103,21 @@ class LinkProcess:
             child = self._child
             if child is None:
                 raise SimError(f"the link process is not running (asked for {op!r})")
+            self._id += 1
             try:
-                child.send(json.dumps({"op": op, **args}))
+                child.send(json.dumps({"op": op, "id": self._id, **args}))
             except ChildProcessStartError as err:
                 raise SimError(str(err)) from err
-            line = child.line(REPLY_TIMEOUT_S)
-        if line is None:
-            raise SimError(f"the link process did not answer {op!r} within {REPLY_TIMEOUT_S} s")
-        reply: dict[str, Any] = json.loads(line)
+            deadline = time.monotonic() + REPLY_TIMEOUT_S
+            reply: dict[str, Any] = {}
+            # A reply to an earlier request that timed out comes first: skip it.
+            while reply.get("id") != self._id:
+                line = child.line(deadline - time.monotonic())
+                if line is None:
+                    raise SimError(
+                        f"the link process did not answer {op!r} within {REPLY_TIMEOUT_S} s"
+                    )
+                reply = json.loads(line)
         if not reply.get("ok"):
             raise SimError(f"the link process refused {op!r}: {reply.get('error')}")
         return reply
@@ -132,12 +142,19 @@ class LinkProcess:
 
 # ----------------------------------------------------------------------------- the child
 def _answer(link: LossyLink, line: str) -> dict[str, Any]:
-    """The reply to one request line (an error reply for anything malformed)."""
+    """The reply to one request line, with the request's ``id`` (an error reply for anything
+    malformed)."""
     try:
         request = json.loads(line)
     except ValueError:
         return {"ok": False, "error": f"not JSON: {line[:80]!r}"}
-    op = request.get("op") if isinstance(request, dict) else None
+    if not isinstance(request, dict):
+        return {"ok": False, "error": f"not a JSON object: {line[:80]!r}"}
+    return {"id": request.get("id"), **_reply(link, request, line)}
+
+
+def _reply(link: LossyLink, request: dict[str, Any], line: str) -> dict[str, Any]:
+    op = request.get("op")
     if op == "blackout" and isinstance(request.get("on"), bool):
         link.blackout(request["on"])
         return {"ok": True}
@@ -165,7 +182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the link until stdin closes, answering requests (see the module docstring)."""
     parser = argparse.ArgumentParser(prog="python -m sim.link_process")
     parser.add_argument("--spec", required=True, help="the LinkSpec's fields as JSON")
-    parser.add_argument("--board", type=_board, action="append", required=True)
+    parser.add_argument(
+        "--board", type=_board, action="append", required=True, help="HOST:PORT, one per board"
+    )
     parser.add_argument("--host", default="127.0.0.1", help="where the fronts listen")
     parser.add_argument("--trace", type=int, default=0, help="host datagrams kept in the trace")
     args = parser.parse_args(argv)
