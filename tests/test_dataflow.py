@@ -22,6 +22,7 @@ from backend.dataflow import (
     FlowNotFoundError,
     FlowRemovedError,
     FlowStats,
+    Freezer,
     Graph,
     HasDependentsError,
     Kind,
@@ -93,6 +94,19 @@ def test_freeze_walks_tuples_and_frozen_dataclasses() -> None:
     assert value[1].pos_rad[0] == 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         value[1].t_s = 2.0  # type: ignore[misc]
+
+
+def test_a_known_dataclass_type_is_checked_every_time() -> None:
+    # The freezer remembers a type's fields and skips numbers-only instances in one pass;
+    # a later instance of the same type holding an array or a list must still be caught.
+    freezer = Freezer()
+    plain = Sample(0.5, 2.0)  # type: ignore[arg-type]
+    assert freezer(plain) is plain
+    held = Sample(1.0, np.zeros(2))
+    assert freezer(held) is held
+    assert not held.pos_rad.flags.writeable
+    with pytest.raises(MutableValueError, match="use a tuple"):
+        freezer(Sample(2.0, [1.0]))  # type: ignore[arg-type]
 
 
 def test_mutable_values_are_refused_with_a_hint() -> None:

@@ -6,6 +6,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from backend.hyposea import spring_torque
@@ -16,7 +17,7 @@ from backend.observer import (
     ObserverTuning,
     power_terms,
 )
-from backend.observer.kalman import steady_gain
+from backend.observer.kalman import _gain_near, steady_gain
 from backend.observer.params import GRAVITY_M_S2
 
 DT = 0.0005
@@ -165,6 +166,40 @@ def test_bad_dt_and_tuning_are_refused() -> None:
         ObserverTuning(method="magic")
     with pytest.raises(ObserverError, match="bandwidth_hz"):
         ObserverTuning(bandwidth_hz=0.0)
+
+
+def test_kalman_step_matches_its_matrix_form() -> None:
+    # The per-frame step is unrolled into scalars for speed; it must stay the filter its
+    # docstring states: predict with F, correct with the gain, then the output stage as an
+    # explicit chain (ddx first, then dx, then x) toward the Kalman state.
+    tuning = ObserverTuning()
+    obs = HypoSeaObserver(PARAMS, tuning)
+    k = np.array(_gain_near(DT, tuning.bandwidth_hz))  # the grid gain the observer uses
+    w = 2 * math.pi * tuning.output_hz
+    g = np.array([w**3, 3 * w**2, 3 * w])
+    f = np.array([[1.0, DT, DT * DT / 2], [0.0, 1.0, DT], [0.0, 0.0, 1.0]])
+    frames = [
+        still(0.3 * math.sin(n * 0.02), 0.02 * math.cos(n * 0.03), 2.0 * math.sin(n * 0.05))
+        for n in range(400)
+    ]
+    obs.update(frames[0], DT)
+    # The channels whose measurement is a plain scaling: rotor angle, current, supply.
+    picked = {0: lambda fr: fr.position / 1e5, 3: lambda fr: fr.real_current_ma * 1e-3}
+    picked[4] = lambda fr: fr.v_supply_mv * 1e-3
+    kalman = {ch: np.array([obs._channels[ch].x, 0.0, 0.0]) for ch in picked}
+    out = {ch: np.array([obs._channels[ch].x, 0.0, 0.0]) for ch in picked}
+    for frame in frames[1:]:
+        obs.update(frame, DT)
+        for ch, measure in picked.items():
+            c = obs._channels[ch]
+            pred = f @ kalman[ch]
+            kalman[ch] = pred + k * (measure(frame) - pred[0])
+            ddx = out[ch][2] + DT * float(g @ (kalman[ch] - out[ch]))
+            dx = out[ch][1] + DT * ddx
+            out[ch] = np.array([out[ch][0] + DT * dx, dx, ddx])
+            scale = 1.0 + np.abs(out[ch])
+            assert np.all(np.abs(np.array([c.x, c.dx, c.ddx]) - out[ch]) <= 1e-12 * scale)
+            assert np.all(np.abs(np.array([c.kx, c.kdx, c.kddx]) - kalman[ch]) <= 1e-12 * scale)
 
 
 def test_update_is_cheap() -> None:

@@ -147,7 +147,11 @@ class Freezer:
     def _freeze_fields(self, value: Any, known: _Fields) -> Any:
         names, getter = known
         atoms = ATOMS
-        for name, old in zip(names, getter(value), strict=True):
+        held = getter(value)
+        # Fields of numbers only (an estimate, power terms): one C-level pass, no loop.
+        if atoms.issuperset(map(type, held)):
+            return value
+        for name, old in zip(names, held, strict=True):
             if type(old) in atoms:
                 continue  # most fields are numbers: no call, no rebinding
             new = self(old)
