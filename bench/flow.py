@@ -3,9 +3,20 @@
 Two emulated boards (another process) broadcast at 2 kHz while sine-bouncing; each frame
 enters a dataflow graph as a source, runs through the observer and the power balance as
 inline flows, and is recorded to an .rrd file with its power terms. Latency is the driver's
-arrival timestamp to the moment the power terms are out; the longest pause is the worst
-lateness of a 1 ms ticker on the same event loop (garbage collection, bursts of datagrams;
-the recorder writes in a process of its own and leaves the loop a hand-over per block).
+arrival timestamp to the moment the power terms are out.
+
+A pause is a stretch in which the host loop could not take in anything new: no datagram read,
+no flow run for it, no task woken (a garbage collection, a burst of datagrams, the OS taking
+the CPU away). Two views of it, and the longest pause is the longer of their worst:
+
+- ``loop_turn_ms``: the loop's own turns, from one poll of its sockets to the next
+  (``bench.loop_watch``), the whole stretch however it began;
+- ``pause_ms``: how late a 1 ms ticker on the same loop wakes. It misses the part of a stall
+  before its deadline, but also sees the OS waking the loop late from an idle poll.
+
+``cpu_per_frame_us`` is the loop thread's CPU time (``time.thread_time``) for one frame's chain
+(flows, observer, power terms, recorder rows), apart from the decode before it;
+``loop_cpu_per_frame_us`` is all of the loop thread's CPU over the run divided by the frames.
 """
 
 from __future__ import annotations
@@ -15,11 +26,13 @@ import gc
 import tempfile
 import time
 from dataclasses import fields, replace
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
 from backend.dataflow import Graph
 from backend.observer import HypoSeaObserver, ObserverParams, PowerTerms, power_terms
+from bench.loop_watch import LoopWatch
 from bench.wire import cpu_seconds, end_emulator, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
@@ -28,6 +41,7 @@ from drivers.errors import DriverError
 from drivers.messages import InputMode
 
 POWER_FIELDS = tuple(f.name for f in fields(PowerTerms))
+_power_values = attrgetter(*POWER_FIELDS)
 #: Telemetry period at 2 kHz.
 DT_S = 5e-4
 TICK_S = 0.001
@@ -42,6 +56,8 @@ async def _measure(
     worst_at = 0.0
     pauses: list[float] = []
     tick_cpu: list[float] = []
+    frame_cpu: list[float] = []
+    thread_time = time.thread_time
     # Garbage collections during the measurement: (start, duration, generation).
     collections: list[tuple[float, float, int]] = []
     gc_started = [0.0]
@@ -83,29 +99,43 @@ async def _measure(
                     frame: TelemetryFrame = source.value
                     latencies.append(float(monotonic_us() - frame.host_time_us))
                     if recorder is not None:
-                        values = [getattr(terms, f) for f in POWER_FIELDS]
+                        values = _power_values(terms)
                         recorder.add(
                             name, "power", POWER_FIELDS, frame.board_time_us, frame.seq,
                             frame.host_time_us, values,
                         )  # fmt: skip
 
                 graph.subscribe(power, done)
-                client.subscribe(source.push)
-                if recorder is not None:
-                    client.subscribe(recorder.add_frame)
+
+                def feed(
+                    frame: TelemetryFrame,
+                    push: Any = source.push,
+                    add_frame: Any = recorder.add_frame if recorder is not None else None,
+                ) -> None:
+                    started = thread_time()
+                    push(frame)
+                    if add_frame is not None:
+                        add_frame(frame)
+                    frame_cpu.append(thread_time() - started)
+
+                client.subscribe(feed)
             await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
             # What start-up built (modules, graph, clients) never dies: out of the collector's
             # way, so a collection walks only what the steady flow allocates.
             gc.collect()
             gc.freeze()
             latencies.clear()
+            frame_cpu.clear()
+            watch = LoopWatch(asyncio.get_running_loop())
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
             writer0 = cpu_seconds(writer_pid) if writer_pid is not None else None
             cpu0, wall0 = time.process_time(), time.perf_counter()
+            loop_cpu0 = thread_time()
             end = wall0 + seconds
             gc.callbacks.append(gc_watch)
+            watch.start()
             try:
                 while (now := time.perf_counter()) < end:
                     busy = time.thread_time()
@@ -119,8 +149,10 @@ async def _measure(
                         worst_pause = pause
                         worst_at = now
             finally:
+                watch.stop()
                 gc.callbacks.remove(gc_watch)
                 gc.unfreeze()
+            loop_cpu = thread_time() - loop_cpu0
             cpu1, wall1 = time.process_time(), time.perf_counter()
             writer1 = cpu_seconds(writer_pid) if writer_pid is not None else None
             gc_after = _gc_totals()
@@ -142,10 +174,21 @@ async def _measure(
     elapsed = wall1 - wall0
     flushes = recorder.flush_times if recorder is not None else []
     worst_end = worst_at + TICK_S + worst_pause
+    turns = watch.turns
+    frames = len(frame_cpu)
     return {
         "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
-        "longest_pause_ms": worst_pause * 1e3,
+        "longest_pause_ms": max(worst_pause, max(turns, default=0.0)) * 1e3,
         "pause_ms": {**_spread(pauses), "over_2ms": sum(1 for p in pauses if p > 0.002)},
+        "loop_turn_ms": {
+            **_spread(turns),
+            "over_2ms": sum(1 for t in turns if t > 0.002),
+            "turns": len(turns),
+        }
+        if watch.available
+        else None,
+        "cpu_per_frame_us": {k: v * 1e3 for k, v in _spread(frame_cpu).items()},
+        "loop_cpu_per_frame_us": loop_cpu / frames * 1e6 if frames else None,
         # What overlapped the longest pause: a collection, a recorder write (its ms), neither.
         "longest_pause_with": {
             "gc_ms": [d * 1e3 for t, d, _ in collections if t < worst_end and t + d > worst_at],

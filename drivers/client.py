@@ -25,6 +25,7 @@ from drivers.counters import (
     SequenceTracker,
 )
 from drivers.errors import BoardRefused, BoardTimeout, DriverError, ProtocolError
+from drivers.frozen import quick_constructor
 from drivers.messages import (
     Ack,
     BoardConfig,
@@ -80,6 +81,9 @@ class TelemetryFrame:
     host_time_us: int
     """Host monotonic time at arrival."""
     telemetry: Telemetry
+
+
+_new_frame = quick_constructor(TelemetryFrame)  # one per datagram (drivers.frozen)
 
 
 @dataclass(frozen=True, slots=True)
@@ -353,7 +357,7 @@ class BoardClient:
 
     def _on_telemetry(self, packet: Packet, telemetry: Telemetry, arrival_us: int) -> None:
         self._frames += 1
-        frame = TelemetryFrame(self.name, packet.seq, packet.timestamp_us, arrival_us, telemetry)
+        frame = _new_frame(self.name, packet.seq, packet.timestamp_us, arrival_us, telemetry)
         self.latest = frame
         for callback in self._callbacks:
             try:

@@ -15,6 +15,7 @@ from operator import attrgetter
 from typing import Final
 
 from drivers.errors import ProtocolError, ProtocolReason
+from drivers.frozen import quick_constructor
 from drivers.messages import (
     REQUEST_KINDS,
     Ack,
@@ -156,6 +157,11 @@ def encode(packet: Packet) -> bytes:
     return body + CRC.pack(zlib.crc32(body))
 
 
+# Made once per datagram: the quick constructors (drivers.frozen) build them.
+_new_packet = quick_constructor(Packet)
+_new_telemetry = quick_constructor(Telemetry)
+
+
 def decode(data: bytes, *, from_board: bool | None = None) -> Packet:
     """Parse one datagram, checking every rule; ``from_board`` checks the direction.
 
@@ -203,13 +209,13 @@ def decode(data: bytes, *, from_board: bool | None = None) -> Packet:
         raise ProtocolError(
             ProtocolReason.WRONG_DIRECTION, f"{MsgType(kind).name} is only sent by {side}"
         )
-    return Packet(board_id, seq, ts, _decode_payload(kind, data, HEADER.size))
+    return _new_packet(board_id, seq, ts, _decode_payload(kind, data, HEADER.size))
 
 
 def _decode_payload(kind: int, data: bytes, at: int) -> Message:
     if kind == MsgType.TELEMETRY:
         values = TELEMETRY.unpack_from(data, at)
-        tel = Telemetry(*values)
+        tel = _new_telemetry(*values)
         if not math.isfinite(tel.temp_c):
             raise ProtocolError(ProtocolReason.BAD_VALUE, f"temp_c {tel.temp_c} is not finite")
         if tel.faults & ~_KNOWN_FAULTS:

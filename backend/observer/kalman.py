@@ -38,6 +38,7 @@ import numpy as np
 from backend.hyposea import spring_torque
 from backend.observer.errors import ObserverError
 from backend.observer.params import GRAVITY_M_S2, ObserverParams
+from drivers.frozen import quick_constructor
 from drivers.messages import COUNTS_PER_RAD, PWM_FULL_SCALE
 
 
@@ -149,6 +150,9 @@ class Estimate:
     """Motor current rate [A/s]."""
     settled: bool
     """False while the filter is still converging after its first frame."""
+
+
+_new_estimate = quick_constructor(Estimate)  # one per frame (drivers.frozen)
 
 
 def steady_gain(dt: float, bandwidth_hz: float) -> tuple[float, float, float]:
@@ -361,7 +365,7 @@ class HypoSeaObserver:
             residual = p.j_l * link[2] + p.b_l * link[1] + t_g + p.g2_reduction * t_e
             a = 1.0 - math.exp(-dt / self.tuning.ext_time_constant_s)
             self._t_ext += a * (residual - self._t_ext)
-        est = Estimate(
+        est = _new_estimate(
             self._time,
             rotor[0],
             rotor[1],

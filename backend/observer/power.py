@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from backend.observer.kalman import Estimate
 from backend.observer.params import ObserverParams
+from drivers.frozen import quick_constructor
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +71,9 @@ class PowerTerms:
         return self.p_s, self.p_m, self.p_er, self.p_el
 
 
+_new_power_terms = quick_constructor(PowerTerms)  # one per frame (drivers.frozen)
+
+
 def power_terms(est: Estimate, params: ObserverParams) -> PowerTerms:
     """All power terms and balances of ``est`` under the belief ``params``."""
     p = params
@@ -93,7 +97,7 @@ def power_terms(est: Estimate, params: ObserverParams) -> PowerTerms:
     rotor = p_m - p_r - p_fr - p_er
     spring = p_er - p_el - p_e
     link = p_el - p_l - p_fl - p_g - p_ext
-    return PowerTerms(
+    return _new_power_terms(
         p_s,
         p_r_res,
         p_l_ind,
