@@ -15,15 +15,19 @@ receives the datagrams.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import struct
 import sys
 import time
-from typing import Any, BinaryIO, Final, TextIO
+from typing import TYPE_CHECKING, Any, BinaryIO, Final, TextIO
 
 import numpy as np
-import rerun as rr
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    import rerun as rr
 
 APPLICATION_ID: Final = "jimi-console"
 #: Layout version of what the recorder writes; a reader refuses others.
@@ -86,6 +90,8 @@ def write_block(
     named: set[str],
 ) -> None:
     """Send one block to the recording as columns (names logged once per entity)."""
+    import rerun as rr  # imported by run() first: cached
+
     path = entity(str(header["board"]), str(header["kind"]))
     names = [str(n) for n in header["names"]]
     if path not in named:
@@ -112,6 +118,10 @@ def _report(out: TextIO, **what: Any) -> None:
 
 def run(path: str, source: BinaryIO, out: TextIO) -> int:
     """Write the blocks of ``source`` to ``path`` until the end marker; 0, or 1 on failure."""
+    # Imported here, not at the top: rerun starts threads on import, and they must inherit
+    # the priority main() set (the recorder imports this module for encode_block only).
+    import rerun as rr
+
     failed = False
     stream = rr.RecordingStream(APPLICATION_ID)
     try:
@@ -155,7 +165,31 @@ def main() -> int:
     if len(sys.argv) != 2:
         sys.stderr.write("usage: python -m console.rrd_writer FILE.rrd (blocks on stdin)\n")
         return 2
+    _yield_the_cpu()
     return run(sys.argv[1], sys.stdin.buffer, sys.stdout)
+
+
+#: How much lower the writer's scheduling priority is than its parent's.
+NICENESS: Final = 10
+
+
+def _yield_the_cpu() -> None:
+    """Lower this process's priority, every thread of it, before rerun starts its own.
+
+    The writer only has to keep up on average (the recorder queues seconds of blocks), while
+    the loop that receives the datagrams must run the moment a frame lands: on a machine
+    with few cores, a block's several ms of encoding would otherwise take a core from it.
+    On Linux a priority is per thread and new threads inherit it; numpy's are already up.
+    """
+    target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + NICENESS)
+    try:
+        threads = [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: this thread, and those started from now on
+        threads = [0]
+    for tid in threads:
+        # Where that is not allowed, the writer still works, only at the same priority.
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, target)
 
 
 if __name__ == "__main__":

@@ -94,6 +94,25 @@ async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:
     json.dumps(summary)
 
 
+def test_the_writer_runs_below_the_receiving_loop(tmp_path: Path) -> None:
+    # Every thread of the writer (rerun's own included) yields the CPU to this process.
+    from console.rrd_writer import NICENESS
+
+    with Recorder(tmp_path / "run.rrd", flush_s=0.0) as recorder:
+        for i in range(50):
+            recorder.add_frame(_frame(i))
+        deadline = time.monotonic() + 10.0
+        while recorder.flushes < 50 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the writer reports its blocks: its threads are up
+        threads = Path(f"/proc/{recorder.writer_pid}/task")
+        if not threads.is_dir():
+            pytest.skip("no /proc to read the writer's threads from")
+        # Field 19 of a task's stat is its nice value (after the ')' that ends the name).
+        nice = [int(t.read_text().rsplit(")", 1)[1].split()[16]) for t in threads.glob("*/stat")]
+    assert len(nice) > 1  # the writer's main thread and rerun's
+    assert set(nice) == {min(19, os.nice(0) + NICENESS)}
+
+
 def test_a_dead_writer_is_reported(tmp_path: Path) -> None:
     recorder = Recorder(tmp_path / "run.rrd", flush_s=0.0)  # every row is a block
     recorder.add_frame(_frame(0))
