@@ -10,12 +10,7 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
-import contextlib
-import json
-import queue
 import subprocess
-import sys
-import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -27,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from console.errors import ConsoleError
+from console.rrd_pipe import PipeBroken, WriterPipe
 from console.rrd_writer import HEADER_LEN, encode_block
 from drivers.client import TelemetryFrame
 from drivers.messages import Telemetry
@@ -45,10 +41,10 @@ class RecordingError(ConsoleError):
         super().__init__("RECORDING", message)
 
 
-#: Blocks (one per series per ~100 ms flush) the writer may fall behind before ``flush``
+#: Blocks (one per series per ~100 ms flush) the pipe may fall behind before ``flush``
 #: waits for it.
 QUEUE_BLOCKS = 64
-#: How long ``flush`` waits for room in the queue before it calls the writer stuck [s].
+#: How long ``flush`` waits for the writer to take anything before it calls it stuck [s].
 STUCK_S = 10.0
 #: How long ``close`` waits for the writer to write the rest and close the file [s].
 CLOSE_S = 60.0
@@ -71,14 +67,8 @@ class _Series:
         self.values: NDArray[np.float64] = np.empty((FLUSH_ROWS, len(names)), np.float64)
 
     def take(self, key: tuple[str, str]) -> Block:
-        """The rows buffered so far as a block; the buffers start again empty.
-
-        New arrays rather than reused ones: the feeder thread writes the block out later,
-        so the arrays handed over must never be written again.
-        """
+        """The rows buffered so far as a block; the buffers start again empty."""
         block = (key, self.names, self.index[: self.rows], self.values[: self.rows])
-        self.index = np.empty_like(self.index)
-        self.values = np.empty_like(self.values)
         self.rows = 0
         return block
 
@@ -88,11 +78,11 @@ class Recorder:
 
     The writing (Arrow columns, ``rr.send_columns``, rerun's encoder: several ms of CPU per
     block) happens in a process of its own (``console.rrd_writer``), fed raw arrays through a
-    pipe by a feeder thread that only copies bytes. A writer thread would share the
-    interpreter lock with the loop that receives the datagrams and stretch its pauses at
-    every handover; this way the loop spends an array row per frame and a queue put per
-    block. A writer that falls ``QUEUE_BLOCKS`` behind makes ``flush`` wait (nothing is
-    dropped); one that fails or dies has its error raised by the next ``flush`` or ``close``.
+    non-blocking pipe from the caller's own thread (``console.rrd_pipe``): no thread shares
+    the interpreter lock with the loop that receives the datagrams. The loop spends an array
+    row per frame and a copy into the pipe per block. A writer that falls ``QUEUE_BLOCKS``
+    behind makes ``flush`` wait (nothing is dropped); one that fails or dies has its error
+    raised by the next ``flush`` or ``close``.
     """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S) -> None:
@@ -107,10 +97,8 @@ class Recorder:
         self._flush_s = flush_s
         self._series: dict[tuple[str, str], _Series] = {}
         self._last_flush = time.monotonic()
-        self._blocks: queue.Queue[Block | None] = queue.Queue(QUEUE_BLOCKS)
         self._failure: str | None = None
         self._closed = False
-        self._diagnostics: deque[str] = deque(maxlen=5)
         self.frames = 0
         """Telemetry frames recorded."""
         self.flushes = 0
@@ -120,16 +108,8 @@ class Recorder:
         self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
         """(perf_counter at start, seconds) of the latest writes, in the writer process (the
         clock is the system's monotonic one, shared by processes)."""
-        self._writer = subprocess.Popen(
-            [sys.executable, "-m", "console.rrd_writer", str(path)],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        self._feeder = threading.Thread(target=self._feed, name="rrd-feeder", daemon=True)
-        self._reader = threading.Thread(target=self._read, name="rrd-reports", daemon=True)
-        self._feeder.start()
-        self._reader.start()
+        self._pipe = WriterPipe(path)
+        self._writer = self._pipe.process
 
     @property
     def writer_pid(self) -> int:
@@ -194,14 +174,18 @@ class Recorder:
         if self._closed:
             raise RecordingError(f"{self.path.name} is closed")
         self._last_flush = time.monotonic()
-        for key, series in self._series.items():
-            if not series.rows:
-                continue
-            try:
-                self._blocks.put(series.take(key), timeout=STUCK_S)
-            except queue.Full:
-                self._failure = f"the writer is stuck ({QUEUE_BLOCKS} blocks behind)"
-                raise self._failed() from None
+        pipe = self._pipe
+        try:
+            for key, series in self._series.items():
+                if series.rows:
+                    (board, kind), names, index, values = series.take(key)
+                    pipe.send(b"".join(encode_block(board, kind, names, index, values)))
+            self._take_reports()
+            if pipe.behind > QUEUE_BLOCKS and not pipe.wait_for_room(QUEUE_BLOCKS, STUCK_S):
+                self._failure = f"the writer is stuck ({pipe.behind} blocks behind)"
+        except PipeBroken as err:
+            self._failure = self._failure or f"the writer's pipe broke: {err}"
+        self._check()
 
     def _check(self) -> None:
         if self._failure is None and self._writer.poll() is not None and not self._closed:
@@ -210,38 +194,15 @@ class Recorder:
             raise self._failed()
 
     def _failed(self) -> RecordingError:
-        said = "; ".join(self._diagnostics)
+        said = "; ".join(self._pipe.diagnostics)
         detail = f" ({said})" if said else ""
         return RecordingError(f"writing {self.path.name} failed: {self._failure}{detail}")
 
-    def _feed(self) -> None:
-        """The feeder thread: blocks to the writer's stdin (the writes release the lock)."""
-        pipe = self._writer.stdin
-        assert pipe is not None
-        block: Block | None = None
-        try:
-            while (block := self._blocks.get()) is not None:
-                (board, kind), names, index, values = block
-                for piece in encode_block(board, kind, names, index, values):
-                    pipe.write(piece)
-                pipe.flush()
-            pipe.write(HEADER_LEN.pack(0))
-            pipe.close()
-        except OSError as err:  # the writer died: the next flush or close says so
-            self._failure = self._failure or f"the writer's pipe broke: {err}"
-            while block is not None:
-                block = self._blocks.get()  # drain to the end, so flush and close never block
-
-    def _read(self) -> None:
-        """The reports thread: what the writer says, line by line."""
-        out = self._writer.stdout
-        assert out is not None
-        for line in out:
-            try:
-                report = json.loads(line)
-            except ValueError:
-                self._diagnostics.append(line.decode(errors="replace").strip())
-                continue
+    def _take_reports(self) -> None:
+        """Count what the writer reported: blocks written and their time, or its failure."""
+        reports = self._pipe.reports
+        while reports:
+            report = reports.popleft()
             if "wrote" in report:
                 started, spent = report["wrote"]
                 self.flushes += 1
@@ -254,20 +215,25 @@ class Recorder:
         """Write the rest, wait for the writer, and close the file."""
         if self._closed:
             return
+        pipe = self._pipe
         try:
             self.flush()
         finally:
             self._closed = True
-            try:
-                self._blocks.put(None, timeout=STUCK_S)
-            except queue.Full:
-                # A writer that reads nothing: kill it, so that its pipe breaks and the
-                # feeder drains the queue down to the end marker, which then fits.
+            if self._failure is None:
+                try:
+                    pipe.send(HEADER_LEN.pack(0))  # the end marker
+                    if not pipe.wait_for_room(0, STUCK_S):
+                        self._failure = f"the writer was stuck for {STUCK_S} s"
+                except PipeBroken as err:
+                    self._failure = f"the writer's pipe broke: {err}"
+            if self._failure is not None and self._writer.poll() is None:
+                # It cannot finish the file now (or reads nothing): do not wait for it.
                 self._writer.kill()
-                self._failure = self._failure or f"the writer was stuck for {STUCK_S} s"
-                with contextlib.suppress(queue.Full):  # the joins below give up in time
-                    self._blocks.put(None, timeout=STUCK_S)
-            self._feeder.join(CLOSE_S)
+            pipe.close_input()
+            if not pipe.read_to_end(CLOSE_S):
+                self._writer.kill()
+                self._failure = self._failure or f"the writer did not finish in {CLOSE_S} s"
             try:
                 code = self._writer.wait(CLOSE_S)
             except subprocess.TimeoutExpired:
@@ -277,9 +243,8 @@ class Recorder:
             else:
                 if code != 0 and self._failure is None:
                     self._failure = f"the writer process ended with exit code {code}"
-            self._reader.join(CLOSE_S)
-            if self._writer.stdout is not None:
-                self._writer.stdout.close()
+            pipe.close_output()
+            self._take_reports()
         if self._failure is not None:
             raise self._failed()
 

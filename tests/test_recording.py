@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import json
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -99,11 +101,12 @@ def test_the_writer_runs_below_the_receiving_loop(tmp_path: Path) -> None:
     from console.rrd_writer import NICENESS
 
     with Recorder(tmp_path / "run.rrd", flush_s=0.0) as recorder:
-        for i in range(50):
-            recorder.add_frame(_frame(i))
         deadline = time.monotonic() + 10.0
-        while recorder.flushes < 50 and time.monotonic() < deadline:
-            time.sleep(0.01)  # the writer reports its blocks: its threads are up
+        i = 0
+        while recorder.flushes < 20 and time.monotonic() < deadline:
+            recorder.add_frame(_frame(i))  # each row a block; reports are read as it goes
+            i += 1
+            time.sleep(0.01)  # once the writer reports blocks, its threads are up
         threads = Path(f"/proc/{recorder.writer_pid}/task")
         if not threads.is_dir():
             pytest.skip("no /proc to read the writer's threads from")
@@ -111,6 +114,39 @@ def test_the_writer_runs_below_the_receiving_loop(tmp_path: Path) -> None:
         nice = [int(t.read_text().rsplit(")", 1)[1].split()[16]) for t in threads.glob("*/stat")]
     assert len(nice) > 1  # the writer's main thread and rerun's
     assert set(nice) == {min(19, os.nice(0) + NICENESS)}
+
+
+def test_the_recorder_runs_no_thread_and_the_loop_feeds_the_pipe(tmp_path: Path) -> None:
+    # No thread may share the interpreter lock with the receiving loop; a block larger than
+    # the pipe holds is written to its end by the loop's writer callback, with no later call.
+    names = tuple(f"v{k}" for k in range(64))
+    rows = recorder_module.FLUSH_ROWS
+
+    async def record() -> tuple[int, int, int]:
+        threads = threading.active_count()
+        recorder = Recorder(tmp_path / "big.rrd", flush_s=1e9)
+        os.kill(recorder.writer_pid, signal.SIGSTOP)  # the pipe fills and stays full
+        try:
+            for blocks in range(20):  # 20 x 2000 rows x 67 x 8 bytes: about 21 MB
+                for i in range(rows):
+                    n = blocks * rows + i
+                    recorder.add("Hip", "wide", names, n, n, n, [float(n)] * len(names))
+            behind = recorder._pipe.behind
+        finally:
+            os.kill(recorder.writer_pid, signal.SIGCONT)
+        for _ in range(3000):
+            if recorder._pipe.behind == 0:
+                break
+            await asyncio.sleep(0.01)  # nothing but the loop runs the pipe now
+        left = recorder._pipe.behind
+        recorder.close()
+        return threading.active_count() - threads, behind, left
+
+    extra_threads, behind, left = asyncio.run(record())
+    assert extra_threads == 0
+    assert behind > 0 and left == 0
+    series = read_recording(tmp_path / "big.rrd")[("Hip", "wide")]
+    assert series.seq.tolist() == list(range(20 * rows))
 
 
 def test_a_dead_writer_is_reported(tmp_path: Path) -> None:
