@@ -43,7 +43,7 @@ class RecordingError(ConsoleError):
 
 #: Blocks (one per series per ~100 ms flush) the pipe may fall behind before ``flush``
 #: waits for it.
-QUEUE_BLOCKS = 64
+QUEUE_BLOCKS = 256
 #: How long ``flush`` waits for the writer to take anything before it calls it stuck [s].
 STUCK_S = 10.0
 #: How long ``close`` waits for the writer to write the rest and close the file [s].
@@ -180,6 +180,8 @@ class Recorder:
                 if series.rows:
                     (board, kind), names, index, values = series.take(key)
                     pipe.send(b"".join(encode_block(board, kind, names, index, values)))
+            pipe.pump()
+            pipe.read_reports()
             self._take_reports()
             if pipe.behind > QUEUE_BLOCKS and not pipe.wait_for_room(QUEUE_BLOCKS, STUCK_S):
                 self._failure = f"the writer is stuck ({pipe.behind} blocks behind)"

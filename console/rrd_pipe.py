@@ -30,6 +30,9 @@ except ImportError:  # not a POSIX system: the pipe keeps its default size
 
 #: The writer's input pipe is asked to hold this much (Linux allows up to 1 MB unprivileged).
 PIPE_BYTES = 1 << 20
+#: At most this much is copied into the pipe per call (per loop turn), so that a flush of
+#: several blocks never holds the loop for long.
+PUMP_BYTES = 1 << 16
 
 
 class PipeBroken(Exception):
@@ -39,7 +42,7 @@ class PipeBroken(Exception):
 class WriterPipe:
     """Starts ``python -m console.rrd_writer PATH`` and talks to it without blocking.
 
-    ``send`` queues a block and writes what fits; ``behind`` counts the blocks not yet
+    ``send`` queues a block; ``pump`` writes what fits; ``behind`` counts the blocks not yet
     wholly in the pipe. Reports (one JSON object per line) are parsed into ``reports``;
     other lines the writer prints (a traceback) are kept in ``diagnostics``.
     """
@@ -74,22 +77,22 @@ class WriterPipe:
         return len(self._pending)
 
     def send(self, block: bytes) -> None:
-        """Queue ``block`` and write what the pipe takes now; PipeBroken if it is gone."""
+        """Queue ``block`` for the pipe (``pump`` writes it)."""
         self._pending.append(memoryview(block))
-        self.pump()
-        self.read_reports()
 
-    def pump(self) -> None:
-        """Write queued bytes until the pipe is full or nothing is left."""
+    def pump(self, limit: int = PUMP_BYTES) -> None:
+        """Write up to ``limit`` queued bytes, less if the pipe is full; PipeBroken if the
+        writer is gone. What is left is written by the running loop's writer callback."""
         pending = self._pending
-        while pending:
+        while pending and limit > 0:
             try:
-                sent = os.write(self._in, pending[0])
+                sent = os.write(self._in, pending[0][:limit])
             except BlockingIOError:
                 break
             except OSError as err:  # EPIPE: the writer is gone
                 self._unwatch()
                 raise PipeBroken(str(err)) from err
+            limit -= sent
             if sent < len(pending[0]):
                 pending[0] = pending[0][sent:]
             else:

@@ -170,7 +170,7 @@ def main() -> int:
 
 
 #: How much lower the writer's scheduling priority is than its parent's.
-NICENESS: Final = 10
+NICENESS: Final = 5
 
 
 def _yield_the_cpu() -> None:
