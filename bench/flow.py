@@ -14,6 +14,8 @@ the CPU away). Two views of it, and the longest pause is the longer of their wor
 - ``pause_ms``: how late a 1 ms ticker on the same loop wakes. It misses the part of a stall
   before its deadline, but also sees the OS waking the loop late from an idle poll.
 
+Latency starts when the driver reads the datagram, so the time it waited in the socket while
+the loop was busy is in ``sample_to_power_us`` (from the board's sample stamp) instead.
 ``cpu_per_frame_us`` is the loop thread's CPU time (``time.thread_time``) for one frame's chain
 (flows, observer, power terms, recorder rows), apart from the decode before it;
 ``loop_cpu_per_frame_us`` is all of the loop thread's CPU over the run divided by the frames.
@@ -52,6 +54,7 @@ async def _measure(
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     latencies: list[float] = []
+    from_sample: list[float] = []
     worst_pause = 0.0
     worst_at = 0.0
     pauses: list[float] = []
@@ -97,7 +100,9 @@ async def _measure(
 
                 def done(terms: PowerTerms, source: Any = source, name: str = name) -> None:
                     frame: TelemetryFrame = source.value
-                    latencies.append(float(monotonic_us() - frame.host_time_us))
+                    now_us = monotonic_us()
+                    latencies.append(float(now_us - frame.host_time_us))
+                    from_sample.append(float(now_us - frame.board_time_us))
                     if recorder is not None:
                         values = _power_values(terms)
                         recorder.add(
@@ -125,6 +130,7 @@ async def _measure(
             gc.collect()
             gc.freeze()
             latencies.clear()
+            from_sample.clear()
             frame_cpu.clear()
             watch = LoopWatch(asyncio.get_running_loop())
             gc_before = _gc_totals()
@@ -171,6 +177,7 @@ async def _measure(
         if recorder is not None:
             recorder.close()
     lat = LatencyStats.of(latencies)
+    sampled = LatencyStats.of(from_sample)
     elapsed = wall1 - wall0
     flushes = recorder.flush_times if recorder is not None else []
     worst_end = worst_at + TICK_S + worst_pause
@@ -178,6 +185,10 @@ async def _measure(
     frames = len(frame_cpu)
     return {
         "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
+        # From the board's sample stamp (the emulator's clock is this host's monotonic one):
+        # adds the emulator's own lateness and the time a datagram waited in the socket
+        # before the loop read it, which latency_us (from the read) leaves out.
+        "sample_to_power_us": {"p50": sampled.p50, "p99": sampled.p99, "max": sampled.max},
         "longest_pause_ms": max(worst_pause, max(turns, default=0.0)) * 1e3,
         "pause_ms": {**_spread(pauses), "over_2ms": sum(1 for p in pauses if p > 0.002)},
         "loop_turn_ms": {

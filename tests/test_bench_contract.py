@@ -26,6 +26,11 @@ def test_flow_bench_reports_its_keys() -> None:
     assert set(result["latency_us"]) == {"p50", "p99", "max"}
     assert result["power_terms_hz"] > 0 and result["faulted_flows"] == []
     assert result["recorder"]["frames"] > 0
+    turns = result["loop_turn_ms"]
+    assert turns["turns"] > 0 and result["longest_pause_ms"] >= turns["max"]
+    assert result["longest_pause_ms"] >= result["pause_ms"]["max"]
+    assert set(result["cpu_per_frame_us"]) == {"p50", "p99", "max"}
+    assert set(result["sample_to_power_us"]) == {"p50", "p99", "max"}
     json.dumps(result)
 
 
