@@ -169,7 +169,7 @@ def test_bad_dt_and_tuning_are_refused() -> None:
 
 
 def test_kalman_step_matches_its_matrix_form() -> None:
-    # The per-frame step is unrolled into scalars for speed; it must stay the filter its
+    # The per-frame step is written out in scalars for speed; it must stay the filter its
     # docstring states: predict with F, correct with the gain, then the output stage as an
     # explicit chain (ddx first, then dx, then x) toward the Kalman state.
     tuning = ObserverTuning()

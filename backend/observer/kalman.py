@@ -231,6 +231,27 @@ class _Channel:
         self.kdx = 0.0
         self.kddx = 0.0
 
+    def kalman(
+        self, z: float, dt: float, k: tuple[float, float, float], g: tuple[float, float, float]
+    ) -> None:
+        """Kalman step (predict by dt at constant acceleration, correct with z), then the
+        output stage: ``x, dx, ddx`` follow the Kalman state as a chain of exact differences
+        driven by its acceleration, pulled onto its rate and value with gains g1, g2."""
+        k0, k1, k2 = k
+        g0, g1, g2 = g
+        kddx = self.kddx
+        kdx = self.kdx + dt * kddx
+        kx = self.kx + dt * (self.kdx + 0.5 * dt * kddx)
+        e = z - kx
+        self.kx = kx = kx + k0 * e
+        self.kdx = kdx = kdx + k1 * e
+        self.kddx = kddx = kddx + k2 * e
+        self.ddx_prev = self.ddx
+        ddx = self.ddx
+        self.ddx = ddx + dt * (g0 * (kx - self.x) + g1 * (kdx - self.dx) + g2 * (kddx - ddx))
+        self.dx += dt * self.ddx
+        self.x += dt * self.dx
+
     def consistent(self, z: float, dt: float, c0: float, c1: float, c2: float) -> None:
         """One step of d3x/dt3 = c0 (z - x) - c1 dx - c2 ddx as a chain of exact differences.
 
@@ -240,38 +261,6 @@ class _Channel:
         self.ddx += dt * (c0 * (z - self.x) - c1 * self.dx - c2 * self.ddx)
         self.dx += dt * self.ddx
         self.x += dt * self.dx
-
-
-def _kalman_steps(
-    channels: tuple[_Channel, ...],
-    measured: tuple[float, ...],
-    dt: float,
-    k: tuple[float, float, float],
-    g: tuple[float, float, float],
-) -> None:
-    """One Kalman step per channel (predict by dt at constant acceleration, correct with its
-    z), then the output stage: ``x, dx, ddx`` follow the Kalman state as a chain of exact
-    differences driven by its acceleration, pulled onto its rate and value with gains g1, g2.
-
-    All channels in one loop with the gains unpacked once: this runs per frame per board.
-    """
-    k0, k1, k2 = k
-    g0, g1, g2 = g
-    half_dt = 0.5 * dt
-    for c, z in zip(channels, measured, strict=True):
-        kddx = c.kddx
-        kdx0 = c.kdx
-        kdx = kdx0 + dt * kddx
-        kx = c.kx + dt * (kdx0 + half_dt * kddx)
-        e = z - kx
-        c.kx = kx = kx + k0 * e
-        c.kdx = kdx = kdx + k1 * e
-        c.kddx = kddx = kddx + k2 * e
-        ddx = c.ddx
-        c.ddx_prev = ddx
-        c.ddx = ddx = ddx + dt * (g0 * (kx - c.x) + g1 * (kdx - c.dx) + g2 * (kddx - ddx))
-        c.dx = dx = c.dx + dt * ddx
-        c.x += dt * dx
 
 
 class HypoSeaObserver:
@@ -344,7 +333,8 @@ class HypoSeaObserver:
                 gain = self._gain
                 w = 2 * math.pi * self.tuning.output_hz
                 stage = (w * w * w, 3 * w * w, 3 * w)
-                _kalman_steps(channels, measured, dt, gain, stage)
+                for channel, z in zip(channels, measured, strict=True):
+                    channel.kalman(z, dt, gain, stage)
             else:
                 w = 2 * math.pi * self.tuning.bandwidth_hz
                 c0, c1, c2 = w * w * w, 3 * w * w, 3 * w
