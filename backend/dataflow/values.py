@@ -106,6 +106,9 @@ class Freezer:
         known = self._fields.get(kind)
         if known is not None:
             # A frozen dataclass type seen before: the hot path of every telemetry value.
+            # Fields of numbers only (an estimate, power terms): one C-level pass, no loop.
+            if ATOMS.issuperset(map(type, known[1](value))):
+                return value
             frozen: T = self._freeze_fields(value, known)
             return frozen
         frozen = self._freeze(value, kind)
@@ -149,7 +152,11 @@ class Freezer:
     def _freeze_fields(self, value: Any, known: _Fields) -> Any:
         names, getter = known
         atoms = ATOMS
-        for name, old in zip(names, getter(value), strict=True):
+        held = getter(value)
+        # Fields of numbers only (an estimate, power terms): one C-level pass, no loop.
+        if atoms.issuperset(map(type, held)):
+            return value
+        for name, old in zip(names, held, strict=True):
             if type(old) in atoms:
                 continue  # most fields are numbers: no call, no rebinding
             new = self(old)
