@@ -263,10 +263,15 @@ def cmd_power(args: argparse.Namespace) -> int:
     print(
         f"{args.scenario}, {args.input}, {args.seconds} s: mean |P_s| {result['mean_p_s_w']:.3f} W"
     )
-    print(f"  Total error      {100 * result['total_error_ratio']:7.3f} % of P_s")
+    print(f"  Total error      {_percent(result['total_error_ratio'])} of P_s")
     for group, ratio in result["group_error_ratio"].items():
-        print(f"  {group:16} {100 * ratio:7.3f} %")
+        print(f"  {group:16} {_percent(ratio)}")
     return 0
+
+
+def _percent(ratio: float | None) -> str:
+    """A closure ratio as a percentage, or n/a where no power went through the group."""
+    return f"{'n/a':>9}" if ratio is None else f"{100 * ratio:7.3f} %"
 
 
 # -- jimi bench -----------------------------------------------------------------------------

@@ -69,22 +69,25 @@ def power_closure(
     observer = HypoSeaObserver(belief)
     dt = emulator.plant.dt
     terms = []
+    settle = round(SETTLE_S / dt)  # on the step count: a float sum of dt can fall short of it
     for k in range(round(seconds / dt)):
         if k % 100 == 0:
             host.send(0, Heartbeat(hold=True))
         emulator.step()
         estimate = observer.update(firmware.telemetry(), dt)
-        if estimate.time_s >= SETTLE_S:
+        if k >= settle:
             terms.append(power_terms(estimate, belief))
     if firmware.faults:
         raise PowerRunError(f"the bench faulted during the run (faults 0x{firmware.faults:02x})")
+    if not terms:
+        raise PowerRunError(f"--seconds {seconds} leaves no samples after the {SETTLE_S} s settle")
     closure = balance_closure(terms)
     return {
         "scenario": scenario,
         "input": input_mode,
         "seconds": seconds,
         "samples": len(terms),
-        "mean_p_s_w": closure.mean_p_s,
+        "mean_p_s_w": _json_ratio(closure.mean_p_s),
         "total_error_ratio": _json_ratio(closure.total),
         "group_error_ratio": {
             "electrical": _json_ratio(closure.electrical),
@@ -97,5 +100,5 @@ def power_closure(
 
 
 def _json_ratio(ratio: float) -> float | None:
-    """A closure ratio for JSON: null where the group carried no power (NaN is not JSON)."""
-    return None if math.isnan(ratio) else ratio
+    """A closure figure for JSON: null where it is undefined (NaN and inf are not JSON)."""
+    return ratio if math.isfinite(ratio) else None

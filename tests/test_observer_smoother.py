@@ -84,6 +84,8 @@ def test_bench_balances_close_on_smoothed_estimates() -> None:
     assert result.total < 0.01
     with pytest.raises(ObserverError, match="no frames"):
         smooth_run([], emulator.plant.dt, truth)
+    with pytest.raises(ObserverError, match="ext_time_constant_s must be > 0"):
+        smooth_run(frames, emulator.plant.dt, truth, ext_time_constant_s=-0.1)
 
 
 def test_fixed_lag_stream_matches_the_batch_smoother() -> None:

@@ -29,6 +29,7 @@ def test_closure_with_the_truth_and_with_a_wrong_resistance(capsys) -> None:  # 
         ({"scenario": "jimi"}, "bench"),
         ({"input_mode": "dance"}, "--input"),
         ({"seconds": 0.5}, "--seconds"),
+        ({"seconds": 1.0001}, "no samples"),
     ],
 )
 def test_bad_requests_are_refused(kwargs: dict[str, object], says: str) -> None:
@@ -47,3 +48,5 @@ def test_a_hold_with_no_power_reports_null_ratios_in_valid_json(capsys) -> None:
     report = json.loads(capsys.readouterr().out, parse_constant=pytest.fail)
     assert report["total_error_ratio"] is None
     assert set(report["group_error_ratio"].values()) == {None}
+    assert jimi(["power", "--input", "hold", "--seconds", "2"]) == 0  # and as text
+    assert "n/a" in capsys.readouterr().out

@@ -118,7 +118,10 @@ class Estimate:
     """The panel's ESTIMATED VALUES of one HypoSEA at one instant (SI units)."""
 
     time_s: float
-    """Sum of the dt given to the observer since its first frame."""
+    """Sum of the dt given to the observer since its first frame [s]: the filter's clock at
+    the latest frame. The real-time filter's values, rate and acceleration are centred one
+    frame back, at the previous frame (time_s minus that frame's dt); the smoother's estimates
+    are stamped with their own sample."""
     q_r: float
     """Rotor (motor shaft) angle [rad]."""
     dq_r: float

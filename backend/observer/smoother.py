@@ -163,6 +163,8 @@ def smooth_run(
     """
     if not (math.isfinite(dt) and dt > 0):
         raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
+    if not (math.isfinite(ext_time_constant_s) and ext_time_constant_s > 0):
+        raise ObserverError(f"ext_time_constant_s must be > 0, got {ext_time_constant_s!r}")
     p = params
     raw = np.array(
         [(f.position, f.deflection, f.real_current_ma, f.v_supply_mv, f.pwm) for f in frames],
