@@ -21,6 +21,7 @@ from backend.control.compliance import (
     impedance_control,
     stiffness_control,
 )
+from backend.control.controllers import ControllerOptions
 from backend.robot import Mount, Scenario
 from sim.jimi_plant import JimiPlant
 from tests.control_rig import DT_S, RigidLeg, free_leg, hold
@@ -202,3 +203,24 @@ def test_coulomb_friction_opposes_the_sliding_velocity() -> None:
         coulomb_friction(-0.1, 40.0, [1.0])
     with pytest.raises(ControlError, match="slide speed"):
         coulomb_friction(0.5, 40.0, [1.0], slide_speed_m_s=0.0)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "0.5"])
+def test_a_bad_friction_coefficient_gets_one_message_wherever_it_is_given(
+    leg: StandLeg, bad: object
+) -> None:
+    """The Coulomb model, the hybrid law and the controller options say the same thing."""
+    allowed = "must be a finite number >= 0"
+    with pytest.raises(ControlError, match=f"friction coefficient {allowed}"):
+        coulomb_friction(bad, 40.0, [1.0])  # type: ignore[arg-type]
+    q, v = leg.dynamics.home(), np.zeros(2)
+    gains = HybridGains(np.ones(2), np.ones(2), ForceGains(1.0, 0.0, 1.0))
+    frame = ConstraintFrame.make(0.0, (True, False))
+    ref = quintic(leg.foot(q), leg.foot(q), 1.0).sample(0.0)
+    with pytest.raises(ControlError, match=f"friction coefficient {allowed}"):
+        hybrid_control(
+            leg, gains, frame, ref, (0.0, 40.0), (0.0, 40.0), ForceState.start(), q, v, 1e-3,
+            friction=bad,  # type: ignore[arg-type]
+        )  # fmt: skip
+    with pytest.raises(ControlError, match=f"plate_friction {allowed}"):
+        ControllerOptions(plate_friction=bad)  # type: ignore[arg-type]

@@ -289,6 +289,16 @@ class HybridOutput:
 SLIDE_SPEED_M_S = 0.02
 
 
+def friction_coefficient(value: float, name: str = "friction coefficient") -> float:
+    """``value`` checked as a Coulomb coefficient mu (the one place that says what is allowed).
+
+    ControlError naming ``name`` unless it is a finite number >= 0.
+    """
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+        raise ControlError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def coulomb_force(
     coefficient: float, normal_n: float, speed_m_s: float, slide_speed_m_s: float = SLIDE_SPEED_M_S
 ) -> float:
@@ -309,10 +319,7 @@ def coulomb_friction(
 
     ControlError for a negative or non-finite coefficient or slide speed.
     """
-    if not (math.isfinite(coefficient) and coefficient >= 0.0):
-        raise ControlError(
-            f"friction coefficient must be a finite number >= 0, got {coefficient!r}"
-        )
+    friction_coefficient(coefficient)
     if not (math.isfinite(slide_speed_m_s) and slide_speed_m_s > 0.0):
         raise ControlError(f"slide speed must be a finite number > 0, got {slide_speed_m_s!r}")
     v = np.asarray(velocity, dtype=np.float64).ravel().tolist()
@@ -358,8 +365,8 @@ def hybrid_control(
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-    if friction is not None and not (math.isfinite(friction) and friction >= 0.0):
-        raise ControlError(f"friction coefficient must be a finite number >= 0, got {friction!r}")
+    if friction is not None:
+        friction_coefficient(friction)
     # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic).
     rot, axes = frame.rotation2, frame.position_axes
     t = leg.terms(q, v) if terms is None else terms

@@ -35,6 +35,7 @@ from backend.control.compliance import (
     HybridGains,
     Impedance,
     explicit_force_control,
+    friction_coefficient,
     hybrid_control,
     impedance_control,
     stiffness_control,
@@ -103,9 +104,8 @@ class ControllerOptions:
             raise ControlError(f"integral_gain must be >= 0, got {self.integral_gain!r}")
         if not (math.isfinite(self.stiffness_n_per_m) and self.stiffness_n_per_m > 0.0):
             raise ControlError(f"stiffness must be > 0 N/m, got {self.stiffness_n_per_m!r}")
-        mu = self.plate_friction
-        if mu is not None and not (math.isfinite(mu) and mu >= 0.0):
-            raise ControlError(f"plate_friction must be a number >= 0, got {mu!r}")
+        if self.plate_friction is not None:
+            friction_coefficient(self.plate_friction, "plate_friction")
 
 
 class LegController(Protocol):
