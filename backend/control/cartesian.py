@@ -144,7 +144,7 @@ def inverse_jacobian_control(
     """
     t = leg.terms(q, v)
     inv = _inverse(leg, q, t)[0]
-    dq = mat2.apply(inv, _error(foot_ref.position, t.foot))
+    dq = mat2.apply(inv, _error(foot_ref.position, t.floats.foot))
     return _joint_servo(joint_gains, t, dq, mat2.apply(inv, mat2.v2(foot_ref.velocity)), v)
 
 
@@ -159,7 +159,7 @@ def _joint_servo(
     """Kp dq + Kv (qd_cmd - qd) + g(q) + feedforward: the joint servo under the
     inverse-Jacobian and resolved-rate schemes."""
     (kp0, kp1), (kv0, kv1) = gains.kp.tolist(), gains.kv.tolist()
-    (v0, v1), (g0, g1) = np.asarray(v, dtype=np.float64).tolist(), t.gravity.tolist()
+    (v0, v1), (g0, g1) = np.asarray(v, dtype=np.float64).tolist(), t.floats.gravity
     return mat2.vec_array(
         (
             kp0 * dq[0] + kv0 * (qd_cmd[0] - v0) + g0 + feedforward[0],
@@ -171,7 +171,8 @@ def _joint_servo(
 def _inverse(leg: StandLeg, q: npt.ArrayLike, t: LegTerms) -> tuple[Mat2, float, bool]:
     """The (damped) inverse of the terms' J, the damping and the singularity flag: the
     Jacobian set-up every Cartesian law shares."""
-    return _damped(mat2.m2(t.jacobian), leg.manipulability(q, t.jacobian), False)
+    j = t.floats.jacobian
+    return _damped(j, leg.manipulability_of(j), False)
 
 
 def _task_pd(kp: npt.ArrayLike, kv: npt.ArrayLike, foot_ref: TrajectorySample, t: LegTerms) -> Vec2:
@@ -179,14 +180,14 @@ def _task_pd(kp: npt.ArrayLike, kv: npt.ArrayLike, foot_ref: TrajectorySample, t
     return _pd_force(
         mat2.m2(task_gain("kp", kp)),
         mat2.m2(task_gain("kv", kv)),
-        _error(foot_ref.position, t.foot),
-        _error(foot_ref.velocity, t.foot_velocity),
+        _error(foot_ref.position, t.floats.foot),
+        _error(foot_ref.velocity, t.floats.foot_velocity),
     )
 
 
-def _error(wanted: FloatArray, actual: FloatArray) -> Vec2:
-    """wanted - actual of two 2-vectors, as floats."""
-    (a, b), (c, d) = wanted.tolist(), actual.tolist()
+def _error(wanted: FloatArray, actual: Vec2) -> Vec2:
+    """wanted - actual, as floats."""
+    (a, b), (c, d) = wanted.tolist(), actual
     return a - c, b - d
 
 
@@ -211,9 +212,9 @@ def transpose_jacobian_control(
     No inverse is needed, so it stays defined at the singularity; g(q) is added when asked.
     """
     t = leg.terms(q, v)
-    tau = mat2.apply_t(mat2.m2(t.jacobian), _task_pd(kp, kv, foot_ref, t))
+    tau = mat2.apply_t(t.floats.jacobian, _task_pd(kp, kv, foot_ref, t))
     if gravity:
-        g0, g1 = t.gravity.tolist()
+        g0, g1 = t.floats.gravity
         tau = (tau[0] + g0, tau[1] + g1)
     return mat2.vec_array(tau)
 
@@ -237,7 +238,7 @@ def resolved_rate(
     return RateCommand(mat2.vec_array(qd), inv.near_singular)
 
 
-def _rate(gain_per_s: npt.ArrayLike, foot_ref: TrajectorySample, foot: FloatArray) -> Vec2:
+def _rate(gain_per_s: npt.ArrayLike, foot_ref: TrajectorySample, foot: Vec2) -> Vec2:
     """xd_d + K (x_d - x): the foot velocity RMRC resolves."""
     k = mat2.apply(mat2.m2(task_gain("gain", gain_per_s)), _error(foot_ref.position, foot))
     vx, vz = foot_ref.velocity.tolist()
@@ -263,7 +264,7 @@ def resolved_rate_control(
     """
     t = leg.terms(q, v)
     inv, _, near = _inverse(leg, q, t)
-    qd_cmd = mat2.apply(inv, _rate(gain_per_s, foot_ref, t.foot))
+    qd_cmd = mat2.apply(inv, _rate(gain_per_s, foot_ref, t.floats.foot))
     (c0, c1) = np.asarray(q_command, dtype=np.float64).tolist()
     (q0, q1) = np.asarray(q, dtype=np.float64).tolist()
     b0, b1 = leg.damping.tolist()
@@ -285,12 +286,12 @@ def resolved_acceleration(
     computed torque tau = M qdd + C qd + g + F (the model-based part of fig. 5)."""
     t = leg.terms(q, v)
     pd = _task_pd(kp, kv, foot_ref, t)
-    (a0, a1), (jd0, jd1) = foot_ref.acceleration.tolist(), t.jdot_v.tolist()
+    (a0, a1), (jd0, jd1) = foot_ref.acceleration.tolist(), t.floats.jdot_v
     inv = _inverse(leg, q, t)[0]
     qdd = mat2.apply(inv, (a0 + pd[0] - jd0, a1 + pd[1] - jd1))
     # M qdd + C v + g + F from the same pass (what RNEA with this qdd gives, plus friction).
-    mq = mat2.apply(mat2.m2(t.mass_matrix), qdd)
-    (c0, c1), (g0, g1), (f0, f1) = t.coriolis_v.tolist(), t.gravity.tolist(), t.friction.tolist()
+    mq = mat2.apply(t.floats.mass_matrix, qdd)
+    (c0, c1), (g0, g1), (f0, f1) = t.floats.coriolis_v, t.floats.gravity, t.floats.friction
     return mat2.vec_array((mq[0] + c0 + g0 + f0, mq[1] + c1 + g1 + f1))
 
 
@@ -335,16 +336,16 @@ def operational_terms(
 ) -> tuple[Mat2, Vec2, Vec2, bool]:
     """(M_x, V_x, G_x, near singular) from the terms, as floats: ``operational_space`` for
     the laws that go on computing with them."""
-    j = mat2.m2(t.jacobian)
+    j = t.floats.jacobian
     inv, damping, near = _inverse(leg, q, t)
-    (a, b), (c, d) = mat2.mul_t(mat2.mul(j, mat2.inverse(mat2.m2(t.mass_matrix))), j)
+    (a, b), (c, d) = mat2.mul_t(mat2.mul(j, mat2.inverse(t.floats.mass_matrix)), j)
     m_x = mat2.inverse(((a + damping, b), (c, d + damping)))
     off = 0.5 * (m_x[0][1] + m_x[1][0])  # symmetric by construction; drop round-off asymmetry
     m_x = (m_x[0][0], off), (off, m_x[1][1])
-    (c0, c1), (f0, f1) = t.coriolis_v.tolist(), t.friction.tolist()
+    (c0, c1), (f0, f1) = t.floats.coriolis_v, t.floats.friction
     cf = mat2.apply_t(inv, (c0 + f0, c1 + f1))  # J^-T (C v + F)
-    mj = mat2.apply(m_x, mat2.v2(t.jdot_v))
-    g_x = mat2.apply_t(inv, mat2.v2(t.gravity))
+    mj = mat2.apply(m_x, t.floats.jdot_v)
+    g_x = mat2.apply_t(inv, t.floats.gravity)
     return m_x, (cf[0] - mj[0], cf[1] - mj[1]), g_x, near
 
 
@@ -364,4 +365,4 @@ def operational_space_control(
     a0, a1 = foot_ref.acceleration.tolist()
     f = mat2.apply(m_x, (a0 + pd[0], a1 + pd[1]))
     force = (f[0] + v_x[0] + g_x[0], f[1] + v_x[1] + g_x[1])
-    return mat2.vec_array(mat2.apply_t(mat2.m2(t.jacobian), force))
+    return mat2.vec_array(mat2.apply_t(t.floats.jacobian, force))

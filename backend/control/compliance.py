@@ -77,12 +77,12 @@ def stiffness_control(
     force f displaces it by K_p^-1 f.
     """
     t = leg.terms(q, v)
-    (x0, x1), (t0, t1) = t.foot.tolist(), np.asarray(foot_target, dtype=np.float64).tolist()
+    (x0, x1), (t0, t1) = t.floats.foot, np.asarray(foot_target, dtype=np.float64).tolist()
     k = mat2.apply(mat2.m2(task_gain("stiffness", stiffness)), (x0 - t0, x1 - t1))
-    d = mat2.apply(mat2.m2(task_gain("damping", damping)), mat2.v2(t.foot_velocity))
-    tau = mat2.apply_t(mat2.m2(t.jacobian), (-k[0] - d[0], -k[1] - d[1]))
+    d = mat2.apply(mat2.m2(task_gain("damping", damping)), t.floats.foot_velocity)
+    tau = mat2.apply_t(t.floats.jacobian, (-k[0] - d[0], -k[1] - d[1]))
     if gravity:
-        g0, g1 = t.gravity.tolist()
+        g0, g1 = t.floats.gravity
         tau = (tau[0] + g0, tau[1] + g1)
     return mat2.vec_array(tau)
 
@@ -131,18 +131,18 @@ def impedance_control(
     the closed loop is the desired impedance when the model is exact (``terms``:
     ``leg.terms(q, v)`` when the caller has them already).
     """
-    f0, f1 = np.asarray(contact_force, dtype=np.float64).tolist()
+    f0, f1 = mat2.as_vec2(contact_force, "contact force")
     t = leg.terms(q, v) if terms is None else terms
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
-    (x0, x1), (r0, r1) = t.foot.tolist(), foot_ref.position.tolist()
-    (u0, u1), (w0, w1) = t.foot_velocity.tolist(), foot_ref.velocity.tolist()
+    (x0, x1), (r0, r1) = t.floats.foot, foot_ref.position.tolist()
+    (u0, u1), (w0, w1) = t.floats.foot_velocity, foot_ref.velocity.tolist()
     b = mat2.apply(mat2.m2(impedance.damping), (u0 - w0, u1 - w1))
     k = mat2.apply(mat2.m2(impedance.stiffness), (x0 - r0, x1 - r1))
     acc = mat2.apply(impedance.mass_inverse, (f0 - b[0] - k[0], f1 - b[1] - k[1]))
     a0, a1 = foot_ref.acceleration.tolist()
     mf = mat2.apply(m_x, (a0 + acc[0], a1 + acc[1]))
     force = (mf[0] + v_x[0] + g_x[0] - f0, mf[1] + v_x[1] + g_x[1] - f1)
-    return mat2.vec_array(mat2.apply_t(mat2.m2(t.jacobian), force))
+    return mat2.vec_array(mat2.apply_t(t.floats.jacobian, force))
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +246,8 @@ class ConstraintFrame:
     """``rotation`` as floats (the tick's arithmetic)."""
     position_axes: tuple[bool, bool]
     """The diagonal of S."""
+    aligned: bool
+    """{C} is world (x, z) itself (angle 0): the tick skips the rotations."""
 
     @classmethod
     def make(cls, angle_rad: float, position_axes: tuple[bool, bool]) -> ConstraintFrame:
@@ -256,7 +258,7 @@ class ConstraintFrame:
         c, s = math.cos(angle_rad), math.sin(angle_rad)
         sel = np.diag([1.0 if a else 0.0 for a in axes])
         rot: Mat2 = ((c, -s), (s, c))
-        return cls(frozen(rot), frozen(sel), frozen(np.eye(2) - sel), rot, axes)
+        return cls(frozen(rot), frozen(sel), frozen(np.eye(2) - sel), rot, axes, angle_rad == 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -367,18 +369,24 @@ def hybrid_control(
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
     if friction is not None:
         friction_coefficient(friction)
-    # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic).
-    rot, axes = frame.rotation2, frame.position_axes
+    # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic);
+    # in a world-aligned frame (both of the stand's tasks) the rotations are skipped.
+    rot, axes, aligned = frame.rotation2, frame.position_axes, frame.aligned
     t = leg.terms(q, v) if terms is None else terms
+    tf = t.floats
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
-    x_c = mat2.apply_t(rot, mat2.v2(t.foot))
-    xd_c = mat2.apply_t(rot, mat2.v2(t.foot_velocity))
-    m_c = mat2.mul(mat2.transpose(rot), mat2.mul(m_x, rot))
-    p_c = mat2.apply_t(rot, mat2.v2(foot_ref.position))
-    v_c = mat2.apply_t(rot, mat2.v2(foot_ref.velocity))
-    a_c = mat2.apply_t(rot, mat2.v2(foot_ref.acceleration))
-    f_c = mat2.apply_t(rot, mat2.v2(np.asarray(contact_force, dtype=np.float64)))
-    wanted = np.asarray(desired_force_c, dtype=np.float64).tolist()
+    p_ref, v_ref = foot_ref.position.tolist(), foot_ref.velocity.tolist()
+    a_ref = foot_ref.acceleration.tolist()
+    f_in = mat2.as_vec2(contact_force, "contact force")
+    if aligned:
+        x_c, xd_c, m_c, f_c = tf.foot, tf.foot_velocity, m_x, f_in
+        p_c, v_c, a_c = p_ref, v_ref, a_ref
+    else:
+        x_c, xd_c = mat2.apply_t(rot, tf.foot), mat2.apply_t(rot, tf.foot_velocity)
+        m_c = mat2.mul(mat2.transpose(rot), mat2.mul(m_x, rot))
+        p_c, v_c = mat2.apply_t(rot, (p_ref[0], p_ref[1])), mat2.apply_t(rot, (v_ref[0], v_ref[1]))
+        a_c, f_c = mat2.apply_t(rot, (a_ref[0], a_ref[1])), mat2.apply_t(rot, f_in)
+    wanted = mat2.as_vec2(desired_force_c, "desired force")
     kp, kv, g = gains.kp_per_s2.tolist(), gains.kv_per_s.tolist(), gains.force
     lim = g.integral_limit_ns
     normal_n = sum(max(wanted[j], 0.0) for j in (0, 1) if not axes[j])
@@ -408,15 +416,15 @@ def hybrid_control(
             )
             f_axis[j] = -push - m_axis * g.kv_per_s * xd_c[j]
     ma = mat2.apply(m_c, (acc[0], acc[1]))
-    f_world = mat2.apply(rot, (ma[0] + f_axis[0], ma[1] + f_axis[1]))
+    f_c_sum = (ma[0] + f_axis[0], ma[1] + f_axis[1])
+    f_world = f_c_sum if aligned else mat2.apply(rot, f_c_sum)
     force = (f_world[0] + v_x[0] + g_x[0], f_world[1] + v_x[1] + g_x[1])
-    jac = mat2.m2(t.jacobian)
+    jac = tf.jacobian
     tau = mat2.apply_t(jac, force)
     if cancel[0] or cancel[1]:
         offset = contact_offset(contact_offset_m)
-        tau_c = mat2.apply_t(
-            contact_jacobian2(jac, offset), mat2.apply(rot, (cancel[0], cancel[1]))
-        )
+        c_world = (cancel[0], cancel[1]) if aligned else mat2.apply(rot, (cancel[0], cancel[1]))
+        tau_c = mat2.apply_t(contact_jacobian2(jac, offset), c_world)
         tau = (tau[0] + tau_c[0], tau[1] + tau_c[1])
     buf = mat2.array(tau, (integral[0], integral[1]), (e_f[0], e_f[1]))
     return HybridOutput(buf[0:2], ForceState(buf[2:4], (estimates[0], estimates[1])), buf[4:6])

@@ -52,7 +52,7 @@ from backend.control.joint import (
 )
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.names import CONTROLLER_INFO, PD_VARIANTS, TaskName, controller_tasks
-from backend.control.sensing import MAX_GAP_S, LegReading, contact_force_estimate
+from backend.control.sensing import MAX_GAP_S, LegReading, contact_force_floats
 from backend.control.tasks import Reference, StandTask
 
 #: Joint PD gains of the five study variants and of the PID [Nm/rad, Nm s/rad]: about 15 rad/s
@@ -270,7 +270,7 @@ class ImpedanceLaw:
             self.impedance = Impedance.make(mass, 2.0 * math.sqrt(self.k) * root, self.k)
         m, q, v = self.model, reading.q, reading.v
         terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
-        f = contact_force_estimate(m, reading, self.offset, terms)
+        f = contact_force_floats(m, reading, self.offset, terms)
         return impedance_control(m, self.impedance, ref.foot, f, q, v, terms)
 
 
@@ -295,7 +295,7 @@ class ForceLaw:
         """The force (or hybrid) law."""
         m, q, v, dt = self.model, reading.q, reading.v, reading.dt_s
         terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
-        f = contact_force_estimate(m, reading, self.offset, terms)
+        f = contact_force_floats(m, reading, self.offset, terms)
         wanted = (0.0, ref.normal_force_n)
         if self.hybrid:
             out = hybrid_control(

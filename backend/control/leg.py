@@ -20,6 +20,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from backend.control.errors import ControlError
+from backend.control.mat2 import Mat2, Vec2
 from backend.robot.description import JimiDescription, Link, jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
@@ -61,25 +62,79 @@ def scaled_description(desc: JimiDescription, factor: float) -> JimiDescription:
 
 
 @dataclass(frozen=True, slots=True)
-class LegTerms:
-    """Model terms of the stand leg at one state (all in (hip, knee) / world (x, z))."""
+class TermFloats:
+    """The terms of ``LegTerms`` as float tuples: the laws compute on floats (numpy's call
+    overhead on 2 x 2 arrays costs more than the arithmetic), so the tick reads these and
+    never converts."""
 
-    mass_matrix: FloatArray
-    """M(q), 2 x 2."""
-    coriolis_v: FloatArray
+    mass_matrix: Mat2
+    """M(q)."""
+    coriolis_v: Vec2
     """C(q, v) v."""
-    gravity: FloatArray
+    gravity: Vec2
     """g(q)."""
-    friction: FloatArray
-    """F(qd) = b qd, viscous joint friction."""
-    foot: FloatArray
-    """Foot centre (x, z) in world."""
-    jacobian: FloatArray
-    """J(q): d(foot x, z)/d(hip, knee), 2 x 2."""
-    jdot_v: FloatArray
-    """dJ/dt v: the foot's acceleration when qdd = 0."""
-    foot_velocity: FloatArray
+    friction: Vec2
+    """F(qd)."""
+    foot: Vec2
+    """Foot centre (x, z)."""
+    jacobian: Mat2
+    """J(q)."""
+    jdot_v: Vec2
+    """dJ/dt v."""
+    foot_velocity: Vec2
     """J v."""
+
+
+@dataclass(frozen=True, slots=True)
+class LegTerms:
+    """Model terms of the stand leg at one state (all in (hip, knee) / world (x, z)).
+
+    Held as floats (``floats``, what the control laws read); each array property makes a
+    read-only array on access (a microsecond each, which the tick does not spend).
+    """
+
+    floats: TermFloats
+    """The terms as Python floats."""
+
+    @property
+    def mass_matrix(self) -> FloatArray:
+        """M(q), 2 x 2."""
+        return frozen(self.floats.mass_matrix)
+
+    @property
+    def coriolis_v(self) -> FloatArray:
+        """C(q, v) v."""
+        return frozen(self.floats.coriolis_v)
+
+    @property
+    def gravity(self) -> FloatArray:
+        """g(q)."""
+        return frozen(self.floats.gravity)
+
+    @property
+    def friction(self) -> FloatArray:
+        """F(qd) = b qd, viscous joint friction."""
+        return frozen(self.floats.friction)
+
+    @property
+    def foot(self) -> FloatArray:
+        """Foot centre (x, z) in world."""
+        return frozen(self.floats.foot)
+
+    @property
+    def jacobian(self) -> FloatArray:
+        """J(q): d(foot x, z)/d(hip, knee), 2 x 2."""
+        return frozen(self.floats.jacobian)
+
+    @property
+    def jdot_v(self) -> FloatArray:
+        """dJ/dt v: the foot's acceleration when qdd = 0."""
+        return frozen(self.floats.jdot_v)
+
+    @property
+    def foot_velocity(self) -> FloatArray:
+        """J v."""
+        return frozen(self.floats.foot_velocity)
 
 
 class StandLeg:
@@ -161,46 +216,33 @@ class StandLeg:
         ``computeAllTerms`` gives M (armature included), C v + g, g, the joint Jacobians and
         the joints' accelerations with qdd = 0, so the foot's classical acceleration read
         after it is dJ/dt v: no second forward pass. The separate queries above would take
-        eight passes and eight state checks. Every field is a view of one read-only buffer
-        (numpy costs about a microsecond per small array, as much as the pass itself).
+        eight passes and eight state checks. The terms are kept as floats (``LegTerms``):
+        numpy costs about a microsecond per small array, as much as the pass itself.
         """
         qa, va = self.dynamics.check_state(q, v)
         model, data, foot = self.dynamics.model, self._data, self._foot_id
         pin.computeAllTerms(model, data, qa, va)
-        pin.updateFramePlacements(model, data)
-        # Python floats from pinocchio's arrays, then one numpy array: cheaper than numpy
-        # arithmetic on each piece (x and z are rows 0 and 2 of the world quantities).
+        # Python floats from pinocchio's arrays: cheaper than numpy arithmetic on each piece
+        # (x and z are rows 0 and 2 of the world quantities). Only the foot's frame is placed.
         (m00, m01), (m10, m11) = data.M.tolist()
         (n0, n1), (g0, g1), (v0, v1) = data.nle.tolist(), data.g.tolist(), va.tolist()
         b0, b1 = self._damping
         x, z = TASK_ROWS
-        p = data.oMf[foot].translation.tolist()
+        p = pin.updateFramePlacement(model, data, foot).translation.tolist()
         jac = pin.getFrameJacobian(model, data, foot, _LWA).tolist()
         (j00, j01), (j10, j11) = jac[x], jac[z]
         a = pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear.tolist()
-        buf = np.array(
-            (
-                m00, m01, m10, m11,
-                n0 - g0, n1 - g1,
-                g0, g1,
-                b0 * v0, b1 * v1,
-                p[x], p[z],
-                j00, j01, j10, j11,
-                a[x], a[z],
-                j00 * v0 + j01 * v1, j10 * v0 + j11 * v1,
-            )
-        )  # fmt: skip
-        buf.flags.writeable = False
-        return LegTerms(
-            buf[0:4].reshape(2, 2),
-            buf[4:6],
-            buf[6:8],
-            buf[8:10],
-            buf[10:12],
-            buf[12:16].reshape(2, 2),
-            buf[16:18],
-            buf[18:20],
+        floats = TermFloats(
+            ((m00, m01), (m10, m11)),
+            (n0 - g0, n1 - g1),
+            (g0, g1),
+            (b0 * v0, b1 * v1),
+            (p[x], p[z]),
+            ((j00, j01), (j10, j11)),
+            (a[x], a[z]),
+            (j00 * v0 + j01 * v1, j10 * v0 + j11 * v1),
         )
+        return LegTerms(floats)
 
     def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:
         """|det J| / (l1 l2) = |sin(knee)|: 1 with the knee at a right angle, 0 leg straight.
@@ -209,4 +251,9 @@ class StandLeg:
         """
         jac = self.jacobian(q) if jacobian is None else jacobian
         (a, b), (c, d) = jac.tolist()
+        return self.manipulability_of(((a, b), (c, d)))
+
+    def manipulability_of(self, jacobian: Mat2) -> float:
+        """``manipulability`` of a Jacobian given as floats (``LegTerms.floats.jacobian``)."""
+        (a, b), (c, d) = jacobian
         return float(abs(a * d - b * c)) / self._links_m2

@@ -42,6 +42,20 @@ def v2(a: FloatArray) -> Vec2:
     return x, y
 
 
+def as_vec2(value: npt.ArrayLike, what: str) -> Vec2:
+    """Two numbers as a Vec2: a tuple of two floats as it is (the laws pass those every
+    tick), anything else through numpy; ControlError naming ``what`` for another shape."""
+    if type(value) is tuple and len(value) == 2:
+        x, y = value
+        if type(x) is float and type(y) is float:
+            return x, y
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (2,):
+        raise ControlError(f"{what} must be 2 numbers (x, z or hip, knee), got shape {a.shape}")
+    x, y = a.tolist()
+    return x, y
+
+
 def mul(a: Mat2, b: Mat2) -> Mat2:
     """a b."""
     (p, r), (s, u) = a

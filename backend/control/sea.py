@@ -17,10 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import numpy.typing as npt
 
 from backend.control.errors import ControlError
+from backend.control.mat2 import as_vec2
 from backend.hyposea import (
     HypoSeaParams,
     spring_peak_deflection,
@@ -34,6 +34,9 @@ RAD_PER_COUNT = 1e-5
 #: Saturated requests are clamped to this fraction of the reachable torque (keeps the
 #: inverse well conditioned: the stiffness vanishes at the peak).
 SATURATION_FRACTION = 0.999
+#: A Newton step shorter than this ends the inversion [rad]: far below a count of the rotor
+#: (1e-5 rad, 6e-7 rad of deflection through the ratio 17).
+NEWTON_STEP_RAD = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,9 +129,10 @@ def deflection_for_torque(
         q = abs(guess_rad)
     else:
         q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair guess
+    tol = 1e-12 * max(tau_max, 1.0)
     for _ in range(100):
         f = spring_torque(q, k, r, p) - target
-        if abs(f) <= 1e-12 * max(tau_max, 1.0):
+        if abs(f) <= tol:
             break
         if f < 0.0:
             lo = q
@@ -138,7 +142,15 @@ def deflection_for_torque(
         step = q - f / slope if slope > 0.0 else math.nan
         # Newton when it stays inside the bracket, else bisect (the slope vanishes at the
         # peak and, without pretension, at zero).
-        q = step if lo < step < hi else 0.5 * (lo + hi)
+        if lo < step < hi:
+            if abs(step - q) < NEWTON_STEP_RAD:
+                # Converged: the step's own error is of its square (1e-18 rad), so the
+                # torque there need not be evaluated again (one call fewer per joint).
+                q = step
+                break
+            q = step
+        else:
+            q = 0.5 * (lo + hi)
     return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
 
 
@@ -212,19 +224,11 @@ class TorqueLoop:
         self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike
     ) -> tuple[RotorSetpoint, RotorSetpoint]:
         """(hip, knee) torques at (hip, knee) link angles -> (hip, knee) rotor setpoints."""
-        tau = np.asarray(tau_nm, dtype=np.float64)
-        q = np.asarray(link_rad, dtype=np.float64)
-        if tau.shape != (2,) or q.shape != (2,):
-            raise ControlError(
-                f"torques and link angles must be (hip, knee), got shapes {tau.shape}, {q.shape}"
-            )
+        t0, t1 = as_vec2(tau_nm, "torques (hip, knee)")
+        q0, q1 = as_vec2(link_rad, "link angles (hip, knee)")
         lim, last, p = self._limit, self._last, self.params
-        hip = rotor_setpoint(
-            float(tau[0]), float(q[0]), p, saturate=True, limit=lim, guess_rad=last[0]
-        )
-        knee = rotor_setpoint(
-            float(tau[1]), float(q[1]), p, saturate=True, limit=lim, guess_rad=last[1]
-        )
+        hip = rotor_setpoint(t0, q0, p, saturate=True, limit=lim, guess_rad=last[0])
+        knee = rotor_setpoint(t1, q1, p, saturate=True, limit=lim, guess_rad=last[1])
         self._last = [hip.deflection.deflection_rad, knee.deflection.deflection_rad]
         self.saturations += int(hip.deflection.saturated) + int(knee.deflection.saturated)
         return hip, knee

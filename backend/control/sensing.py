@@ -19,6 +19,7 @@ from backend.control import mat2
 from backend.control.compliance import contact_jacobian2, contact_offset
 from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, LegTerms, StandLeg
+from backend.control.mat2 import Vec2
 from backend.hyposea import HypoSeaParams, spring_torque
 from drivers.messages import Telemetry
 
@@ -108,9 +109,19 @@ def contact_force_estimate(
     with J_c the Jacobian of the contact point at ``contact_offset_m`` from the foot centre
     (``terms``: ``leg.terms`` at the reading, if the caller has them).
     """
+    return mat2.vec_array(contact_force_floats(leg, reading, contact_offset_m, terms))
+
+
+def contact_force_floats(
+    leg: StandLeg,
+    reading: LegReading,
+    contact_offset_m: npt.ArrayLike,
+    terms: LegTerms | None = None,
+) -> Vec2:
+    """``contact_force_estimate`` as floats, for the laws that go on computing with it."""
     t = leg.terms(reading.q, reading.v) if terms is None else terms
-    (g0, g1), (c0, c1) = t.gravity.tolist(), t.coriolis_v.tolist()
-    (f0, f1), (s0, s1) = t.friction.tolist(), reading.spring_torque_nm.tolist()
-    jac = contact_jacobian2(mat2.m2(t.jacobian), contact_offset(contact_offset_m))
+    (g0, g1), (c0, c1) = t.floats.gravity, t.floats.coriolis_v
+    (f0, f1), (s0, s1) = t.floats.friction, reading.spring_torque_nm.tolist()
+    jac = contact_jacobian2(t.floats.jacobian, contact_offset(contact_offset_m))
     rhs = (g0 + c0 + f0 - s0, g1 + c1 + f1 - s1)
-    return mat2.vec_array(mat2.apply(mat2.inverse(mat2.transpose(jac)), rhs))
+    return mat2.apply(mat2.inverse(mat2.transpose(jac)), rhs)

@@ -110,8 +110,11 @@ class StandLoop:
         self.sensing_time_s = reading.t_s
         ref = self.task.reference(reading.t_s)
         tau = frozen(self.controller.torque(reading, self.task, ref))
-        if not all(map(math.isfinite, tau.tolist())):
+        t0, t1 = tau.tolist()
+        if not (math.isfinite(t0) and math.isfinite(t1)):
             # Never send a non-finite torque: hold the springs as they are instead.
             tau = reading.spring_torque_nm
-        cmd_hip, cmd_knee = self.torque_loop.commands(tau, reading.q)
+            t0, t1 = tau.tolist()
+        q0, q1 = reading.q.tolist()
+        cmd_hip, cmd_knee = self.torque_loop.commands((t0, t1), (q0, q1))
         return StandTick(reading, ref, tau, cmd_hip, cmd_knee)
