@@ -234,7 +234,7 @@ def resolved_rate(
 ) -> RateCommand:
     """Resolved motion rate control (RMRC): joint velocity from the foot velocity wanted."""
     inv = damped_inverse(leg, q)
-    qd = mat2.apply(mat2.m2(inv.inverse), _rate(gain_per_s, foot_ref, leg.foot(q)))
+    qd = mat2.apply(mat2.m2(inv.inverse), _rate(gain_per_s, foot_ref, mat2.v2(leg.foot(q))))
     return RateCommand(mat2.vec_array(qd), inv.near_singular)
 
 

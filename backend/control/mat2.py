@@ -45,7 +45,7 @@ def v2(a: FloatArray) -> Vec2:
 def as_vec2(value: npt.ArrayLike, what: str) -> Vec2:
     """Two numbers as a Vec2: a tuple of two floats as it is (the laws pass those every
     tick), anything else through numpy; ControlError naming ``what`` for another shape."""
-    if type(value) is tuple and len(value) == 2:
+    if isinstance(value, tuple) and len(value) == 2:
         x, y = value
         if type(x) is float and type(y) is float:
             return x, y
