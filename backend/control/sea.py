@@ -34,9 +34,10 @@ RAD_PER_COUNT = 1e-5
 #: Saturated requests are clamped to this fraction of the reachable torque (keeps the
 #: inverse well conditioned: the stiffness vanishes at the peak).
 SATURATION_FRACTION = 0.999
-#: A Newton step shorter than this ends the inversion [rad]: far below a count of the rotor
-#: (1e-5 rad, 6e-7 rad of deflection through the ratio 17).
-NEWTON_STEP_RAD = 1e-9
+#: A Newton step shorter than this ends the inversion [rad]: the next one would be of its
+#: square (1e-14 rad), and a count of the rotor is 1e-5 rad (6e-7 rad of deflection through
+#: the ratio 17).
+NEWTON_STEP_RAD = 1e-7
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,7 +145,7 @@ def deflection_for_torque(
         # peak and, without pretension, at zero).
         if lo < step < hi:
             if abs(step - q) < NEWTON_STEP_RAD:
-                # Converged: the step's own error is of its square (1e-18 rad), so the
+                # Converged: the step's own error is of its square (1e-14 rad), so the
                 # torque there need not be evaluated again (one call fewer per joint).
                 q = step
                 break
