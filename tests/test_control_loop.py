@@ -47,6 +47,21 @@ def test_the_torque_loop_sends_the_rotor_angle_whose_spring_gives_the_torque() -
         loop.commands([1.0, 2.0, 3.0], q)
 
 
+def test_the_loops_commands_are_its_setpoints_tick_after_tick() -> None:
+    """``commands`` (the tick's lean path) sends exactly the counts ``setpoints`` gives, over
+    a torque sweep that starts each inversion from the last one and crosses saturation."""
+    lean, full = TorqueLoop(PARAMS), TorqueLoop(PARAMS)
+    q = (-0.54, 1.4)
+    peak = reachable_torque_nm(PARAMS)
+    for tau in np.linspace(-1.2 * peak, 1.2 * peak, 401).tolist():
+        hip, knee = lean.commands((tau, -0.5 * tau), q)
+        want = full.setpoints((tau, -0.5 * tau), q)
+        assert (hip.position, knee.position) == (want[0].counts, want[1].counts)
+    assert lean.saturations == full.saturations > 0
+    with pytest.raises(ControlError, match="finite"):
+        lean.commands((float("nan"), 0.0), q)
+
+
 def test_sensing_differentiates_the_link_encoders_on_board_time() -> None:
     sensing = LegSensing(PARAMS)
     speed = np.array([0.8, -1.5])  # rad/s

@@ -125,6 +125,17 @@ def deflection_for_torque(
                 f"{math.degrees(peak.deflection_rad):.2f} deg)"
             )
         target, saturated = SATURATION_FRACTION * tau_max, True
+    q = _invert(target, k, r, p, lim, guess_rad)
+    return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
+
+
+def _invert(
+    target: float, k: float, r: float, p: float, lim: SpringLimit, guess_rad: float | None
+) -> float:
+    """q_e in [0, the limit's deflection] with tau_e(q_e) = ``target`` (0 <= target <= the
+    limit's torque): safeguarded Newton from ``guess_rad``, bisection when a step leaves the
+    bracket (the slope vanishes at the peak and, without pretension, at zero)."""
+    q_max, tau_max = lim.deflection_rad, lim.torque_nm
     lo, hi = 0.0, q_max
     if guess_rad is not None and math.isfinite(guess_rad) and 0.0 < abs(guess_rad) < q_max:
         q = abs(guess_rad)
@@ -141,18 +152,15 @@ def deflection_for_torque(
             hi = q
         slope = spring_stiffness(q, k, r, p)
         step = q - f / slope if slope > 0.0 else math.nan
-        # Newton when it stays inside the bracket, else bisect (the slope vanishes at the
-        # peak and, without pretension, at zero).
         if lo < step < hi:
             if abs(step - q) < NEWTON_STEP_RAD:
                 # Converged: the step's own error is of its square (1e-14 rad), so the
                 # torque there need not be evaluated again (one call fewer per joint).
-                q = step
-                break
+                return step
             q = step
         else:
             q = 0.5 * (lo + hi)
-    return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
+    return q
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,7 +243,32 @@ class TorqueLoop:
         return hip, knee
 
     def commands(self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike) -> tuple[Command, Command]:
-        """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques."""
-        hip, knee = self.setpoints(tau_nm, link_rad)
+        """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques.
+
+        The same setpoints as ``setpoints`` without the records of each (the tick's path).
+        """
+        t0, t1 = as_vec2(tau_nm, "torques (hip, knee)")
+        q0, q1 = as_vec2(link_rad, "link angles (hip, knee)")
+        if not all(map(math.isfinite, (t0, t1, q0, q1))):
+            raise ControlError(
+                f"torques and link angles must be finite, got {(t0, t1)}, {(q0, q1)}"
+            )
+        lim, last, p = self._limit, self._last, self.params
+        k, r, pre, n, tau_max = (
+            p.spring_k_n_per_m,
+            p.spring_r_m,
+            p.pretension_m,
+            p.gear_ratio,
+            lim.torque_nm,
+        )
+        counts = [0, 0]
+        for j, (tau, link) in enumerate(((t0, q0), (t1, q1))):
+            target = abs(tau)
+            if target > tau_max:
+                target = SATURATION_FRACTION * tau_max
+                self.saturations += 1
+            q_e = math.copysign(_invert(target, k, r, pre, lim, last[j]), tau)
+            last[j] = q_e
+            counts[j] = round(n * (link + q_e) / RAD_PER_COUNT)
         mode = int(InputMode.POSITION)
-        return Command(mode, hip.counts, 0.0, 0), Command(mode, knee.counts, 0.0, 0)
+        return Command(mode, counts[0], 0.0, 0), Command(mode, counts[1], 0.0, 0)
