@@ -430,6 +430,36 @@ def hybrid_control(
     return HybridOutput(buf[0:2], ForceState(buf[2:4], (estimates[0], estimates[1])), buf[4:6])
 
 
+#: How far the knee's torque command leads its spring: its torque error is added once more.
+SPRING_LEAD_GAIN = 1.0
+
+
+def spring_lag_compensation(
+    tau_nm: Vec2,
+    spring_torque_nm: Vec2,
+    contact_jacobian: Mat2,
+    lead_gain: float = SPRING_LEAD_GAIN,
+) -> Vec2:
+    """(hip, knee) torques that keep the plate's normal force through the springs' lag.
+
+    Quasi-statically the plate pushes f = J_c^-T (b - tau_e) (b = g + C qd + F; row 1 is the
+    normal, world z), so a spring behind its command moves the normal force as much as the
+    command. The hip is the slow one on a scrape: at mu 1 it must wind 20 Nm more into its
+    spring within 0.1 s, about 0.7 rad of deflection, 12 rad of rotor, which the rotor's speed
+    covers in 0.14 s; the knee's change is small. So the knee is given the hip's pending share
+    of the normal force, (A_z,hip / A_z,knee) (tau_hip - tau_e,hip) with A = J_c^-T, and its
+    own lag is led by ``lead_gain`` times its torque error. Where the knee has no hold on the
+    normal force (A_z,knee near 0) the torques are left as they are.
+    """
+    (h, k), (e_h, e_k) = tau_nm, spring_torque_nm
+    a = mat2.inverse(mat2.transpose(contact_jacobian))
+    (_, _), (a_zh, a_zk) = a
+    if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
+        return tau_nm
+    knee = k + (a_zh / a_zk) * (h - e_h)
+    return h, knee + lead_gain * (knee - e_k)
+
+
 def explicit_force_control(
     leg: StandLeg,
     gains: ForceGains,

@@ -19,6 +19,7 @@ from typing import Final, Protocol
 
 import numpy as np
 
+from backend.control import mat2
 from backend.control.cartesian import (
     inverse_jacobian_control,
     operational_space,
@@ -34,10 +35,12 @@ from backend.control.compliance import (
     ForceState,
     HybridGains,
     Impedance,
+    contact_jacobian2,
     explicit_force_control,
     friction_coefficient,
     hybrid_control,
     impedance_control,
+    spring_lag_compensation,
     stiffness_control,
 )
 from backend.control.errors import ControlError
@@ -297,17 +300,23 @@ class ForceLaw:
         terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
         f = contact_force_floats(m, reading, self.offset, terms)
         wanted = (0.0, ref.normal_force_n)
-        if self.hybrid:
-            out = hybrid_control(
-                m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-                contact_offset_m=self.offset, terms=terms, friction=self.friction,
-            )  # fmt: skip
-        else:
+        if not self.hybrid:
             out = explicit_force_control(
                 m, FORCE_GAINS, wanted, f, self.state, q, v, dt, terms=terms
             )
+            self.state = out.state
+            return out.tau_nm
+        out = hybrid_control(
+            m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
+            contact_offset_m=self.offset, terms=terms, friction=self.friction,
+        )  # fmt: skip
         self.state = out.state
-        return out.tau_nm
+        # The friction fed forward asks the hip for fast torque changes its spring lags: the
+        # knee keeps the normal force meanwhile (without it: 13.7 N off at mu 1, see docs).
+        jac_c = contact_jacobian2(terms.floats.jacobian, self.offset)
+        h, k = out.tau_nm.tolist()
+        e_h, e_k = reading.spring_torque_nm.tolist()
+        return mat2.vec_array(spring_lag_compensation((h, k), (e_h, e_k), jac_c))
 
 
 Factory = Callable[[StandLeg, ControllerOptions], LegController]
