@@ -93,18 +93,30 @@ def test_the_foot_presses_40_n_on_the_plate_within_5_percent(controller: str) ->
     assert abs(result["mean_force_n"] - PRESS_N) < 0.05 * PRESS_N
 
 
-@pytest.fixture(scope="module")
-def scrape() -> Callable[[float], dict[str, object]]:
-    """The hybrid scrape on a plate of friction mu, each mu run once for the module."""
-    results: dict[float, dict[str, object]] = {}
+#: A rubber mat on the plate: a softer contact impedance (MuJoCo's solimp 0.5-0.6, was
+#: 0.9-0.95) on the foot's and the plate's geoms, so 3.8 mm at 40 N (10 kN/m).
+MAT_SOLIMP = (0.5, 0.6, 0.001)
+#: The time constant the two geoms' mix gives the plate contact anyway (5 and 20 ms averaged).
+MAT_SOLREF_S = 0.0125
 
-    def at(friction: float) -> dict[str, object]:
-        if friction not in results:
+
+@pytest.fixture(scope="module")
+def scrape() -> Callable[[float, bool], dict[str, object]]:
+    """The hybrid scrape on a plate of friction mu (on the rubber mat), each run once."""
+    results: dict[tuple[float, bool], dict[str, object]] = {}
+
+    def at(friction: float, mat: bool = False) -> dict[str, object]:
+        if (friction, mat) not in results:
             emulator = Emulator("stand")
-            emulator.plant.model.geom_friction[:, 0] = friction
+            model = emulator.plant.model
+            model.geom_friction[:, 0] = friction
+            if mat:
+                for name in ("foot", "force_plate"):
+                    model.geom(name).solimp[:3] = MAT_SOLIMP
+                    model.geom(name).solref[0] = MAT_SOLREF_S
             options = ControllerOptions(plate_friction=friction)
-            results[friction] = run("hybrid", "scrape", options, emulator=emulator)
-        return results[friction]
+            results[friction, mat] = run("hybrid", "scrape", options, emulator=emulator)
+        return results[friction, mat]
 
     return at
 
@@ -130,9 +142,10 @@ def test_hybrid_scraping_slides_10_cm_within_5_mm_on_average_40_n(
             1.0,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="MuJoCo's convex contact lifts a sliding foot at about 0.8 mu v_t: at "
-                "mu 1 it climbs out of its 1 mm penetration every ~35 ms and the plate reads 0 "
-                "for a step (whatever impratio, cone or solref; see docs/control.md)",
+                reason="MuJoCo's soft contact carries a foot sliding at mu 1 only near zero "
+                "penetration: on the plant's plate it leaves it for single steps and the plate "
+                "reads 0 (noslip, solreffriction, margin, condim 6 do not change it); it holds "
+                "on a rubber mat, tested below (see docs/control.md)",
             ),
         ),
     ],
@@ -141,6 +154,19 @@ def test_hybrid_scraping_holds_40_n_within_5_percent_while_sliding(
     scrape: Callable[[float], dict[str, object]], friction: float
 ) -> None:
     result = scrape(friction)
+    assert result["peak_force_error_n"] < 0.05 * PRESS_N
+
+
+def test_hybrid_scraping_at_mu_1_on_a_rubber_mat_holds_40_n_within_5_percent(
+    scrape: Callable[[float, bool], dict[str, object]],
+) -> None:
+    """On a compliant mat the sliding foot keeps the plate, and the knee keeps the normal
+    force while the hip's spring lags the 20 Nm the friction asks of it: without the knee's
+    share of it (``spring_lag_compensation``) the plate read 53.7 and 29.8 N at the start and
+    the end of the slide, 34 % off."""
+    result = scrape(1.0, True)
+    assert result["faults"] == {"Knee": 0, "Hip": 0}
+    assert result["peak_error_mm"] < 5.0
     assert result["peak_force_error_n"] < 0.05 * PRESS_N
 
 
