@@ -283,7 +283,9 @@ class ForceLaw:
 
     The hybrid law feeds the plate's friction forward along x from a Coulomb model
     (``compliance.coulomb_force``, coefficient ``friction``) rather than cancelling the
-    measured tangential force, which makes a foot starting from rest stick and jump."""
+    measured tangential force, which makes a foot starting from rest stick and jump; the knee
+    then keeps the normal force while the hip's spring lags that friction's torque
+    (``compliance.spring_lag_compensation``)."""
 
     def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:
         self.model, self.hybrid = model, hybrid
