@@ -19,6 +19,7 @@ from backend.control.compliance import (
     explicit_force_control,
     hybrid_control,
     impedance_control,
+    spring_lag_compensation,
     stiffness_control,
 )
 from backend.control.controllers import ControllerOptions
@@ -224,3 +225,23 @@ def test_a_bad_friction_coefficient_gets_one_message_wherever_it_is_given(
         )  # fmt: skip
     with pytest.raises(ControlError, match=f"plate_friction {allowed}"):
         ControllerOptions(plate_friction=bad)  # type: ignore[arg-type]
+
+
+def test_the_knee_takes_the_hips_pending_share_of_the_normal_force() -> None:
+    """Quasi-static plate force f = J_c^-T (b - tau_e): with the hip's spring behind its command,
+    the knee's new command gives the normal force the original command asked for."""
+    jac_c = ((0.31, 0.12), (-0.05, 0.22))
+    a = np.linalg.inv(np.array(jac_c).T)
+    b = np.array([1.5, -0.7])
+    tau, spring = (-16.8, -10.7), (-8.5, -10.7)  # the hip 8.3 Nm behind, the knee on time
+    hip, knee = spring_lag_compensation(tau, spring, jac_c, lead_gain=0.0)
+    assert hip == tau[0]
+    wanted = (a @ (b - np.array(tau)))[1]
+    assert (a @ (b - np.array([spring[0], knee])))[1] == pytest.approx(wanted, abs=1e-12)
+    assert knee != pytest.approx(tau[1])  # a real correction, not the command as it was
+    # The lead: once more the knee's own torque error on top.
+    led = spring_lag_compensation(tau, (spring[0], -9.7), jac_c, lead_gain=1.0)[1]
+    plain = spring_lag_compensation(tau, (spring[0], -9.7), jac_c, lead_gain=0.0)[1]
+    assert led - (-9.7) == pytest.approx(2.0 * (plain - (-9.7)))
+    # Springs on time: nothing to share.
+    assert spring_lag_compensation(tau, tau, jac_c) == pytest.approx(tau)
