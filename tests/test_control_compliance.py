@@ -245,3 +245,32 @@ def test_the_knee_takes_the_hips_pending_share_of_the_normal_force() -> None:
     assert led - (-9.7) == pytest.approx(2.0 * (plain - (-9.7)))
     # Springs on time: nothing to share.
     assert spring_lag_compensation(tau, tau, jac_c) == pytest.approx(tau)
+
+
+def test_a_rotated_constraint_frame_gives_the_same_law_as_the_world_aligned_one(
+    leg: StandLeg,
+) -> None:
+    """{C} turned by 90 degrees with its x the force axis is the world's z force axis and x
+    position axis again: the rotated path of the tick (the aligned one skips the rotations)
+    must give the same torques, force errors and memory."""
+    q = leg.dynamics.home()
+    v = np.array([0.3, -0.4])
+    x0 = leg.foot(q)
+    ref = quintic(x0, x0 + np.array([0.05, 0.0]), 1.0).sample(0.4)
+    force = ForceGains(400.0, 2000.0, 40.0)
+    state = ForceState.start(2e4)
+    kw = {"contact_offset_m": (0.0, -0.02), "friction": 0.8}
+    world = hybrid_control(
+        leg, HybridGains(np.array([900.0, 0.0]), np.array([60.0, 0.0]), force),
+        ConstraintFrame.make(0.0, (True, False)), ref, (0.0, 40.0), (3.0, 37.0), state, q, v,
+        1e-3, **kw,  # type: ignore[arg-type]
+    )  # fmt: skip
+    turned = hybrid_control(
+        leg, HybridGains(np.array([0.0, 900.0]), np.array([0.0, 60.0]), force),
+        ConstraintFrame.make(np.pi / 2, (False, True)), ref, (40.0, 0.0), (3.0, 37.0), state, q,
+        v, 1e-3, **kw,  # type: ignore[arg-type]
+    )  # fmt: skip
+    assert np.abs(world.tau_nm).max() > 1.0
+    np.testing.assert_allclose(turned.tau_nm, world.tau_nm, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(turned.force_error_n, world.force_error_n[::-1], atol=1e-9)
+    np.testing.assert_allclose(turned.state.integral_ns, world.state.integral_ns[::-1], atol=1e-12)
