@@ -86,12 +86,21 @@ class Polynomial:
     """Length of the segment."""
     coefficients: FloatArray
     """(order + 1) x dim, lowest power first."""
-    _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+    _rows: tuple[tuple[tuple[float, ...], ...], ...] = field(init=False, repr=False, compare=False)
     _ends: tuple[FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        # The coefficients as Python floats, once: ``sample`` runs every servo tick.
-        object.__setattr__(self, "_rows", tuple(map(tuple, self.coefficients.tolist())))
+        # The coefficients of p, p' and p'' as Python floats, highest power first, once:
+        # ``sample`` runs every servo tick, and Horner's rule then needs no branch.
+        c = self.coefficients.tolist()
+        derivatives = (
+            [tuple(row) for row in c],
+            [tuple(k * x for x in c[k]) for k in range(1, len(c))],
+            [tuple(k * (k - 1) * x for x in c[k]) for k in range(2, len(c))],
+        )
+        zero = tuple(0.0 for _ in c[0])
+        rows = tuple(tuple(reversed(d)) if d else (zero,) for d in derivatives)
+        object.__setattr__(self, "_rows", rows)
         # The samples held before the start and after the end (a servo holds them for long).
         object.__setattr__(self, "_ends", (self._evaluate(0.0), self._evaluate(self.duration_s)))
 
@@ -118,19 +127,22 @@ class Polynomial:
         """(position, velocity, acceleration) rows at local time ``tau``, read-only."""
         # Horner's rule on Python floats: for a few coefficients of a few axes it is several
         # times faster than numpy's per-call overhead (a servo loop samples every tick).
-        rows = self._rows
-        dim = len(rows[0])
-        pos, vel, acc = [0.0] * dim, [0.0] * dim, [0.0] * dim
-        for k in range(len(rows) - 1, -1, -1):
-            row = rows[k]
-            for j in range(dim):
-                pos[j] = pos[j] * tau + row[j]
-                if k >= 1:
-                    vel[j] = vel[j] * tau + k * row[j]
-                if k >= 2:
-                    acc[j] = acc[j] * tau + k * (k - 1) * row[j]
+        out: list[tuple[float, ...]] = []
+        for rows in self._rows:  # p, p', p''
+            if len(rows[0]) == 2:  # the leg's plane or its two joints: unrolled
+                a, b = rows[0]
+                for c0, c1 in rows[1:]:
+                    a = a * tau + c0
+                    b = b * tau + c1
+                out.append((a, b))
+            else:
+                value = list(rows[0])
+                for row in rows[1:]:
+                    for j, c in enumerate(row):
+                        value[j] = value[j] * tau + c
+                out.append(tuple(value))
         # One read-only buffer; the three fields are views of it.
-        buf = np.array((pos, vel, acc))
+        buf = np.array(out)
         buf.flags.writeable = False
         return buf
 
