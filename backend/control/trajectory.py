@@ -87,7 +87,9 @@ class Polynomial:
     coefficients: FloatArray
     """(order + 1) x dim, lowest power first."""
     _rows: tuple[tuple[tuple[float, ...], ...], ...] = field(init=False, repr=False, compare=False)
-    _ends: tuple[FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+    _ends: tuple[tuple[FloatArray, FloatArray, FloatArray], ...] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         # The coefficients of p, p' and p'' as Python floats, highest power first, once:
@@ -102,7 +104,9 @@ class Polynomial:
         rows = tuple(tuple(reversed(d)) if d else (zero,) for d in derivatives)
         object.__setattr__(self, "_rows", rows)
         # The samples held before the start and after the end (a servo holds them for long).
-        object.__setattr__(self, "_ends", (self._evaluate(0.0), self._evaluate(self.duration_s)))
+        # The samples' rows too, so that a held sample makes no new views.
+        ends = (self._evaluate(0.0), self._evaluate(self.duration_s))
+        object.__setattr__(self, "_ends", tuple((e[0], e[1], e[2]) for e in ends))
 
     @property
     def t_start_s(self) -> float:
@@ -118,9 +122,9 @@ class Polynomial:
         """Evaluate position, velocity and acceleration at the clamped local time."""
         tau = t_s - self.t0_s
         if tau <= 0.0 or tau >= self.duration_s:
-            buf = self._ends[0 if tau <= 0.0 else 1]
-        else:
-            buf = self._evaluate(tau)
+            p, v, a = self._ends[0 if tau <= 0.0 else 1]
+            return TrajectorySample(t_s, p, v, a)
+        buf = self._evaluate(tau)
         return TrajectorySample(t_s, buf[0], buf[1], buf[2])
 
     def _evaluate(self, tau: float) -> FloatArray:
