@@ -19,8 +19,10 @@ from backend.control.compliance import (
     explicit_force_control,
     hybrid_control,
     impedance_control,
+    spring_lag_compensation,
     stiffness_control,
 )
+from backend.control.controllers import ControllerOptions
 from backend.robot import Mount, Scenario
 from sim.jimi_plant import JimiPlant
 from tests.control_rig import DT_S, RigidLeg, free_leg, hold
@@ -202,3 +204,73 @@ def test_coulomb_friction_opposes_the_sliding_velocity() -> None:
         coulomb_friction(-0.1, 40.0, [1.0])
     with pytest.raises(ControlError, match="slide speed"):
         coulomb_friction(0.5, 40.0, [1.0], slide_speed_m_s=0.0)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "0.5"])
+def test_a_bad_friction_coefficient_gets_one_message_wherever_it_is_given(
+    leg: StandLeg, bad: object
+) -> None:
+    """The Coulomb model, the hybrid law and the controller options say the same thing."""
+    allowed = "must be a finite number >= 0"
+    with pytest.raises(ControlError, match=f"friction coefficient {allowed}"):
+        coulomb_friction(bad, 40.0, [1.0])  # type: ignore[arg-type]
+    q, v = leg.dynamics.home(), np.zeros(2)
+    gains = HybridGains(np.ones(2), np.ones(2), ForceGains(1.0, 0.0, 1.0))
+    frame = ConstraintFrame.make(0.0, (True, False))
+    ref = quintic(leg.foot(q), leg.foot(q), 1.0).sample(0.0)
+    with pytest.raises(ControlError, match=f"friction coefficient {allowed}"):
+        hybrid_control(
+            leg, gains, frame, ref, (0.0, 40.0), (0.0, 40.0), ForceState.start(), q, v, 1e-3,
+            friction=bad,  # type: ignore[arg-type]
+        )  # fmt: skip
+    with pytest.raises(ControlError, match=f"plate_friction {allowed}"):
+        ControllerOptions(plate_friction=bad)  # type: ignore[arg-type]
+
+
+def test_the_knee_takes_the_hips_pending_share_of_the_normal_force() -> None:
+    """Quasi-static plate force f = J_c^-T (b - tau_e): with the hip's spring behind its command,
+    the knee's new command gives the normal force the original command asked for."""
+    jac_c = ((0.31, 0.12), (-0.05, 0.22))
+    a = np.linalg.inv(np.array(jac_c).T)
+    b = np.array([1.5, -0.7])
+    tau, spring = (-16.8, -10.7), (-8.5, -10.7)  # the hip 8.3 Nm behind, the knee on time
+    hip, knee = spring_lag_compensation(tau, spring, jac_c, lead_gain=0.0)
+    assert hip == tau[0]
+    wanted = (a @ (b - np.array(tau)))[1]
+    assert (a @ (b - np.array([spring[0], knee])))[1] == pytest.approx(wanted, abs=1e-12)
+    assert knee != pytest.approx(tau[1])  # a real correction, not the command as it was
+    # The lead: once more the knee's own torque error on top.
+    led = spring_lag_compensation(tau, (spring[0], -9.7), jac_c, lead_gain=1.0)[1]
+    plain = spring_lag_compensation(tau, (spring[0], -9.7), jac_c, lead_gain=0.0)[1]
+    assert led - (-9.7) == pytest.approx(2.0 * (plain - (-9.7)))
+    # Springs on time: nothing to share.
+    assert spring_lag_compensation(tau, tau, jac_c) == pytest.approx(tau)
+
+
+def test_a_rotated_constraint_frame_gives_the_same_law_as_the_world_aligned_one(
+    leg: StandLeg,
+) -> None:
+    """{C} turned by 90 degrees with its x the force axis is the world's z force axis and x
+    position axis again: the rotated path of the tick (the aligned one skips the rotations)
+    must give the same torques, force errors and memory."""
+    q = leg.dynamics.home()
+    v = np.array([0.3, -0.4])
+    x0 = leg.foot(q)
+    ref = quintic(x0, x0 + np.array([0.05, 0.0]), 1.0).sample(0.4)
+    force = ForceGains(400.0, 2000.0, 40.0)
+    state = ForceState.start(2e4)
+    kw = {"contact_offset_m": (0.0, -0.02), "friction": 0.8}
+    world = hybrid_control(
+        leg, HybridGains(np.array([900.0, 0.0]), np.array([60.0, 0.0]), force),
+        ConstraintFrame.make(0.0, (True, False)), ref, (0.0, 40.0), (3.0, 37.0), state, q, v,
+        1e-3, **kw,  # type: ignore[arg-type]
+    )  # fmt: skip
+    turned = hybrid_control(
+        leg, HybridGains(np.array([0.0, 900.0]), np.array([0.0, 60.0]), force),
+        ConstraintFrame.make(np.pi / 2, (False, True)), ref, (40.0, 0.0), (3.0, 37.0), state, q,
+        v, 1e-3, **kw,  # type: ignore[arg-type]
+    )  # fmt: skip
+    assert np.abs(world.tau_nm).max() > 1.0
+    np.testing.assert_allclose(turned.tau_nm, world.tau_nm, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(turned.force_error_n, world.force_error_n[::-1], atol=1e-9)
+    np.testing.assert_allclose(turned.state.integral_ns, world.state.integral_ns[::-1], atol=1e-12)

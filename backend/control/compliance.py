@@ -77,12 +77,12 @@ def stiffness_control(
     force f displaces it by K_p^-1 f.
     """
     t = leg.terms(q, v)
-    (x0, x1), (t0, t1) = t.foot.tolist(), np.asarray(foot_target, dtype=np.float64).tolist()
+    (x0, x1), (t0, t1) = t.floats.foot, np.asarray(foot_target, dtype=np.float64).tolist()
     k = mat2.apply(mat2.m2(task_gain("stiffness", stiffness)), (x0 - t0, x1 - t1))
-    d = mat2.apply(mat2.m2(task_gain("damping", damping)), mat2.v2(t.foot_velocity))
-    tau = mat2.apply_t(mat2.m2(t.jacobian), (-k[0] - d[0], -k[1] - d[1]))
+    d = mat2.apply(mat2.m2(task_gain("damping", damping)), t.floats.foot_velocity)
+    tau = mat2.apply_t(t.floats.jacobian, (-k[0] - d[0], -k[1] - d[1]))
     if gravity:
-        g0, g1 = t.gravity.tolist()
+        g0, g1 = t.floats.gravity
         tau = (tau[0] + g0, tau[1] + g1)
     return mat2.vec_array(tau)
 
@@ -131,18 +131,18 @@ def impedance_control(
     the closed loop is the desired impedance when the model is exact (``terms``:
     ``leg.terms(q, v)`` when the caller has them already).
     """
-    f0, f1 = np.asarray(contact_force, dtype=np.float64).tolist()
+    f0, f1 = mat2.as_vec2(contact_force, "contact force")
     t = leg.terms(q, v) if terms is None else terms
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
-    (x0, x1), (r0, r1) = t.foot.tolist(), foot_ref.position.tolist()
-    (u0, u1), (w0, w1) = t.foot_velocity.tolist(), foot_ref.velocity.tolist()
+    (x0, x1), (r0, r1) = t.floats.foot, foot_ref.position.tolist()
+    (u0, u1), (w0, w1) = t.floats.foot_velocity, foot_ref.velocity.tolist()
     b = mat2.apply(mat2.m2(impedance.damping), (u0 - w0, u1 - w1))
     k = mat2.apply(mat2.m2(impedance.stiffness), (x0 - r0, x1 - r1))
     acc = mat2.apply(impedance.mass_inverse, (f0 - b[0] - k[0], f1 - b[1] - k[1]))
     a0, a1 = foot_ref.acceleration.tolist()
     mf = mat2.apply(m_x, (a0 + acc[0], a1 + acc[1]))
     force = (mf[0] + v_x[0] + g_x[0] - f0, mf[1] + v_x[1] + g_x[1] - f1)
-    return mat2.vec_array(mat2.apply_t(mat2.m2(t.jacobian), force))
+    return mat2.vec_array(mat2.apply_t(t.floats.jacobian, force))
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +246,8 @@ class ConstraintFrame:
     """``rotation`` as floats (the tick's arithmetic)."""
     position_axes: tuple[bool, bool]
     """The diagonal of S."""
+    aligned: bool
+    """{C} is world (x, z) itself (angle 0): the tick skips the rotations."""
 
     @classmethod
     def make(cls, angle_rad: float, position_axes: tuple[bool, bool]) -> ConstraintFrame:
@@ -256,7 +258,7 @@ class ConstraintFrame:
         c, s = math.cos(angle_rad), math.sin(angle_rad)
         sel = np.diag([1.0 if a else 0.0 for a in axes])
         rot: Mat2 = ((c, -s), (s, c))
-        return cls(frozen(rot), frozen(sel), frozen(np.eye(2) - sel), rot, axes)
+        return cls(frozen(rot), frozen(sel), frozen(np.eye(2) - sel), rot, axes, angle_rad == 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -289,6 +291,16 @@ class HybridOutput:
 SLIDE_SPEED_M_S = 0.02
 
 
+def friction_coefficient(value: float, name: str = "friction coefficient") -> float:
+    """``value`` checked as a Coulomb coefficient mu (the one place that says what is allowed).
+
+    ControlError naming ``name`` unless it is a finite number >= 0.
+    """
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+        raise ControlError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def coulomb_force(
     coefficient: float, normal_n: float, speed_m_s: float, slide_speed_m_s: float = SLIDE_SPEED_M_S
 ) -> float:
@@ -309,10 +321,7 @@ def coulomb_friction(
 
     ControlError for a negative or non-finite coefficient or slide speed.
     """
-    if not (math.isfinite(coefficient) and coefficient >= 0.0):
-        raise ControlError(
-            f"friction coefficient must be a finite number >= 0, got {coefficient!r}"
-        )
+    friction_coefficient(coefficient)
     if not (math.isfinite(slide_speed_m_s) and slide_speed_m_s > 0.0):
         raise ControlError(f"slide speed must be a finite number > 0, got {slide_speed_m_s!r}")
     v = np.asarray(velocity, dtype=np.float64).ravel().tolist()
@@ -358,20 +367,26 @@ def hybrid_control(
     """
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-    if friction is not None and not (math.isfinite(friction) and friction >= 0.0):
-        raise ControlError(f"friction coefficient must be a finite number >= 0, got {friction!r}")
-    # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic).
-    rot, axes = frame.rotation2, frame.position_axes
+    if friction is not None:
+        friction_coefficient(friction)
+    # On floats, axis by axis (2 x 2 numpy costs more in call overhead than in arithmetic);
+    # in a world-aligned frame (both of the stand's tasks) the rotations are skipped.
+    rot, axes, aligned = frame.rotation2, frame.position_axes, frame.aligned
     t = leg.terms(q, v) if terms is None else terms
+    tf = t.floats
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
-    x_c = mat2.apply_t(rot, mat2.v2(t.foot))
-    xd_c = mat2.apply_t(rot, mat2.v2(t.foot_velocity))
-    m_c = mat2.mul(mat2.transpose(rot), mat2.mul(m_x, rot))
-    p_c = mat2.apply_t(rot, mat2.v2(foot_ref.position))
-    v_c = mat2.apply_t(rot, mat2.v2(foot_ref.velocity))
-    a_c = mat2.apply_t(rot, mat2.v2(foot_ref.acceleration))
-    f_c = mat2.apply_t(rot, mat2.v2(np.asarray(contact_force, dtype=np.float64)))
-    wanted = np.asarray(desired_force_c, dtype=np.float64).tolist()
+    p_ref, v_ref = foot_ref.position.tolist(), foot_ref.velocity.tolist()
+    a_ref = foot_ref.acceleration.tolist()
+    f_in = mat2.as_vec2(contact_force, "contact force")
+    if aligned:
+        x_c, xd_c, m_c, f_c = tf.foot, tf.foot_velocity, m_x, f_in
+        p_c, v_c, a_c = p_ref, v_ref, a_ref
+    else:
+        x_c, xd_c = mat2.apply_t(rot, tf.foot), mat2.apply_t(rot, tf.foot_velocity)
+        m_c = mat2.mul(mat2.transpose(rot), mat2.mul(m_x, rot))
+        p_c, v_c = mat2.apply_t(rot, (p_ref[0], p_ref[1])), mat2.apply_t(rot, (v_ref[0], v_ref[1]))
+        a_c, f_c = mat2.apply_t(rot, (a_ref[0], a_ref[1])), mat2.apply_t(rot, f_in)
+    wanted = mat2.as_vec2(desired_force_c, "desired force")
     kp, kv, g = gains.kp_per_s2.tolist(), gains.kv_per_s.tolist(), gains.force
     lim = g.integral_limit_ns
     normal_n = sum(max(wanted[j], 0.0) for j in (0, 1) if not axes[j])
@@ -401,18 +416,48 @@ def hybrid_control(
             )
             f_axis[j] = -push - m_axis * g.kv_per_s * xd_c[j]
     ma = mat2.apply(m_c, (acc[0], acc[1]))
-    f_world = mat2.apply(rot, (ma[0] + f_axis[0], ma[1] + f_axis[1]))
+    f_c_sum = (ma[0] + f_axis[0], ma[1] + f_axis[1])
+    f_world = f_c_sum if aligned else mat2.apply(rot, f_c_sum)
     force = (f_world[0] + v_x[0] + g_x[0], f_world[1] + v_x[1] + g_x[1])
-    jac = mat2.m2(t.jacobian)
+    jac = tf.jacobian
     tau = mat2.apply_t(jac, force)
     if cancel[0] or cancel[1]:
         offset = contact_offset(contact_offset_m)
-        tau_c = mat2.apply_t(
-            contact_jacobian2(jac, offset), mat2.apply(rot, (cancel[0], cancel[1]))
-        )
+        c_world = (cancel[0], cancel[1]) if aligned else mat2.apply(rot, (cancel[0], cancel[1]))
+        tau_c = mat2.apply_t(contact_jacobian2(jac, offset), c_world)
         tau = (tau[0] + tau_c[0], tau[1] + tau_c[1])
     buf = mat2.array(tau, (integral[0], integral[1]), (e_f[0], e_f[1]))
     return HybridOutput(buf[0:2], ForceState(buf[2:4], (estimates[0], estimates[1])), buf[4:6])
+
+
+#: How far the knee's torque command leads its spring: its torque error is added once more.
+SPRING_LEAD_GAIN = 1.0
+
+
+def spring_lag_compensation(
+    tau_nm: Vec2,
+    spring_torque_nm: Vec2,
+    contact_jacobian: Mat2,
+    lead_gain: float = SPRING_LEAD_GAIN,
+) -> Vec2:
+    """(hip, knee) torques that keep the plate's normal force through the springs' lag.
+
+    Quasi-statically the plate pushes f = J_c^-T (b - tau_e) (b = g + C qd + F; row 1 is the
+    normal, world z), so a spring behind its command moves the normal force as much as the
+    command. The hip is the slow one on a scrape: at mu 1 it must wind 20 Nm more into its
+    spring within 0.1 s, about 0.7 rad of deflection, 12 rad of rotor, which the rotor's speed
+    covers in 0.14 s; the knee's change is small. So the knee is given the hip's pending share
+    of the normal force, (A_z,hip / A_z,knee) (tau_hip - tau_e,hip) with A = J_c^-T, and its
+    own lag is led by ``lead_gain`` times its torque error. Where the knee has no hold on the
+    normal force (A_z,knee near 0) the torques are left as they are.
+    """
+    (h, k), (e_h, e_k) = tau_nm, spring_torque_nm
+    a = mat2.inverse(mat2.transpose(contact_jacobian))
+    (_, _), (a_zh, a_zk) = a
+    if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
+        return tau_nm
+    knee = k + (a_zh / a_zk) * (h - e_h)
+    return h, knee + lead_gain * (knee - e_k)
 
 
 def explicit_force_control(

@@ -19,6 +19,7 @@ from typing import Final, Protocol
 
 import numpy as np
 
+from backend.control import mat2
 from backend.control.cartesian import (
     inverse_jacobian_control,
     operational_space,
@@ -34,9 +35,12 @@ from backend.control.compliance import (
     ForceState,
     HybridGains,
     Impedance,
+    contact_jacobian2,
     explicit_force_control,
+    friction_coefficient,
     hybrid_control,
     impedance_control,
+    spring_lag_compensation,
     stiffness_control,
 )
 from backend.control.errors import ControlError
@@ -51,7 +55,7 @@ from backend.control.joint import (
 )
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.names import CONTROLLER_INFO, PD_VARIANTS, TaskName, controller_tasks
-from backend.control.sensing import MAX_GAP_S, LegReading, contact_force_estimate
+from backend.control.sensing import MAX_GAP_S, LegReading, contact_force_floats
 from backend.control.tasks import Reference, StandTask
 
 #: Joint PD gains of the five study variants and of the PID [Nm/rad, Nm s/rad]: about 15 rad/s
@@ -103,9 +107,8 @@ class ControllerOptions:
             raise ControlError(f"integral_gain must be >= 0, got {self.integral_gain!r}")
         if not (math.isfinite(self.stiffness_n_per_m) and self.stiffness_n_per_m > 0.0):
             raise ControlError(f"stiffness must be > 0 N/m, got {self.stiffness_n_per_m!r}")
-        mu = self.plate_friction
-        if mu is not None and not (math.isfinite(mu) and mu >= 0.0):
-            raise ControlError(f"plate_friction must be a number >= 0, got {mu!r}")
+        if self.plate_friction is not None:
+            friction_coefficient(self.plate_friction, "plate_friction")
 
 
 class LegController(Protocol):
@@ -270,7 +273,7 @@ class ImpedanceLaw:
             self.impedance = Impedance.make(mass, 2.0 * math.sqrt(self.k) * root, self.k)
         m, q, v = self.model, reading.q, reading.v
         terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
-        f = contact_force_estimate(m, reading, self.offset, terms)
+        f = contact_force_floats(m, reading, self.offset, terms)
         return impedance_control(m, self.impedance, ref.foot, f, q, v, terms)
 
 
@@ -280,7 +283,9 @@ class ForceLaw:
 
     The hybrid law feeds the plate's friction forward along x from a Coulomb model
     (``compliance.coulomb_force``, coefficient ``friction``) rather than cancelling the
-    measured tangential force, which makes a foot starting from rest stick and jump."""
+    measured tangential force, which makes a foot starting from rest stick and jump; the knee
+    then keeps the normal force while the hip's spring lags that friction's torque
+    (``compliance.spring_lag_compensation``)."""
 
     def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:
         self.model, self.hybrid = model, hybrid
@@ -295,19 +300,25 @@ class ForceLaw:
         """The force (or hybrid) law."""
         m, q, v, dt = self.model, reading.q, reading.v, reading.dt_s
         terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
-        f = contact_force_estimate(m, reading, self.offset, terms)
+        f = contact_force_floats(m, reading, self.offset, terms)
         wanted = (0.0, ref.normal_force_n)
-        if self.hybrid:
-            out = hybrid_control(
-                m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-                contact_offset_m=self.offset, terms=terms, friction=self.friction,
-            )  # fmt: skip
-        else:
+        if not self.hybrid:
             out = explicit_force_control(
                 m, FORCE_GAINS, wanted, f, self.state, q, v, dt, terms=terms
             )
+            self.state = out.state
+            return out.tau_nm
+        out = hybrid_control(
+            m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
+            contact_offset_m=self.offset, terms=terms, friction=self.friction,
+        )  # fmt: skip
         self.state = out.state
-        return out.tau_nm
+        # The friction fed forward asks the hip for fast torque changes its spring lags: the
+        # knee keeps the normal force meanwhile (without it: 13.7 N off at mu 1, see docs).
+        jac_c = contact_jacobian2(terms.floats.jacobian, self.offset)
+        h, k = out.tau_nm.tolist()
+        e_h, e_k = reading.spring_torque_nm.tolist()
+        return mat2.vec_array(spring_lag_compensation((h, k), (e_h, e_k), jac_c))
 
 
 Factory = Callable[[StandLeg, ControllerOptions], LegController]

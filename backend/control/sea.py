@@ -17,10 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import numpy.typing as npt
 
 from backend.control.errors import ControlError
+from backend.control.mat2 import as_vec2
 from backend.hyposea import (
     HypoSeaParams,
     spring_peak_deflection,
@@ -34,6 +34,10 @@ RAD_PER_COUNT = 1e-5
 #: Saturated requests are clamped to this fraction of the reachable torque (keeps the
 #: inverse well conditioned: the stiffness vanishes at the peak).
 SATURATION_FRACTION = 0.999
+#: A Newton step shorter than this ends the inversion [rad]: the next one would be of its
+#: square (1e-14 rad), and a count of the rotor is 1e-5 rad (6e-7 rad of deflection through
+#: the ratio 17).
+NEWTON_STEP_RAD = 1e-7
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,14 +125,26 @@ def deflection_for_torque(
                 f"{math.degrees(peak.deflection_rad):.2f} deg)"
             )
         target, saturated = SATURATION_FRACTION * tau_max, True
+    q = _invert(target, k, r, p, lim, guess_rad)
+    return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
+
+
+def _invert(
+    target: float, k: float, r: float, p: float, lim: SpringLimit, guess_rad: float | None
+) -> float:
+    """q_e in [0, the limit's deflection] with tau_e(q_e) = ``target`` (0 <= target <= the
+    limit's torque): safeguarded Newton from ``guess_rad``, bisection when a step leaves the
+    bracket (the slope vanishes at the peak and, without pretension, at zero)."""
+    q_max, tau_max = lim.deflection_rad, lim.torque_nm
     lo, hi = 0.0, q_max
     if guess_rad is not None and math.isfinite(guess_rad) and 0.0 < abs(guess_rad) < q_max:
         q = abs(guess_rad)
     else:
         q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair guess
+    tol = 1e-12 * max(tau_max, 1.0)
     for _ in range(100):
         f = spring_torque(q, k, r, p) - target
-        if abs(f) <= 1e-12 * max(tau_max, 1.0):
+        if abs(f) <= tol:
             break
         if f < 0.0:
             lo = q
@@ -136,10 +152,15 @@ def deflection_for_torque(
             hi = q
         slope = spring_stiffness(q, k, r, p)
         step = q - f / slope if slope > 0.0 else math.nan
-        # Newton when it stays inside the bracket, else bisect (the slope vanishes at the
-        # peak and, without pretension, at zero).
-        q = step if lo < step < hi else 0.5 * (lo + hi)
-    return DeflectionCommand(math.copysign(target, tau_nm), math.copysign(q, tau_nm), saturated)
+        if lo < step < hi:
+            if abs(step - q) < NEWTON_STEP_RAD:
+                # Converged: the step's own error is of its square (1e-14 rad), so the
+                # torque there need not be evaluated again (one call fewer per joint).
+                return step
+            q = step
+        else:
+            q = 0.5 * (lo + hi)
+    return q
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,25 +233,42 @@ class TorqueLoop:
         self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike
     ) -> tuple[RotorSetpoint, RotorSetpoint]:
         """(hip, knee) torques at (hip, knee) link angles -> (hip, knee) rotor setpoints."""
-        tau = np.asarray(tau_nm, dtype=np.float64)
-        q = np.asarray(link_rad, dtype=np.float64)
-        if tau.shape != (2,) or q.shape != (2,):
-            raise ControlError(
-                f"torques and link angles must be (hip, knee), got shapes {tau.shape}, {q.shape}"
-            )
+        t0, t1 = as_vec2(tau_nm, "torques (hip, knee)")
+        q0, q1 = as_vec2(link_rad, "link angles (hip, knee)")
         lim, last, p = self._limit, self._last, self.params
-        hip = rotor_setpoint(
-            float(tau[0]), float(q[0]), p, saturate=True, limit=lim, guess_rad=last[0]
-        )
-        knee = rotor_setpoint(
-            float(tau[1]), float(q[1]), p, saturate=True, limit=lim, guess_rad=last[1]
-        )
+        hip = rotor_setpoint(t0, q0, p, saturate=True, limit=lim, guess_rad=last[0])
+        knee = rotor_setpoint(t1, q1, p, saturate=True, limit=lim, guess_rad=last[1])
         self._last = [hip.deflection.deflection_rad, knee.deflection.deflection_rad]
         self.saturations += int(hip.deflection.saturated) + int(knee.deflection.saturated)
         return hip, knee
 
     def commands(self, tau_nm: npt.ArrayLike, link_rad: npt.ArrayLike) -> tuple[Command, Command]:
-        """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques."""
-        hip, knee = self.setpoints(tau_nm, link_rad)
+        """The POSITION-mode COMMANDs of the (hip, knee) boards for these torques.
+
+        The same setpoints as ``setpoints`` without the records of each (the tick's path).
+        """
+        t0, t1 = as_vec2(tau_nm, "torques (hip, knee)")
+        q0, q1 = as_vec2(link_rad, "link angles (hip, knee)")
+        if not all(map(math.isfinite, (t0, t1, q0, q1))):
+            raise ControlError(
+                f"torques and link angles must be finite, got {(t0, t1)}, {(q0, q1)}"
+            )
+        lim, last, p = self._limit, self._last, self.params
+        k, r, pre, n, tau_max = (
+            p.spring_k_n_per_m,
+            p.spring_r_m,
+            p.pretension_m,
+            p.gear_ratio,
+            lim.torque_nm,
+        )
+        counts = [0, 0]
+        for j, (tau, link) in enumerate(((t0, q0), (t1, q1))):
+            target = abs(tau)
+            if target > tau_max:
+                target = SATURATION_FRACTION * tau_max
+                self.saturations += 1
+            q_e = math.copysign(_invert(target, k, r, pre, lim, last[j]), tau)
+            last[j] = q_e
+            counts[j] = round(n * (link + q_e) / RAD_PER_COUNT)
         mode = int(InputMode.POSITION)
-        return Command(mode, hip.counts, 0.0, 0), Command(mode, knee.counts, 0.0, 0)
+        return Command(mode, counts[0], 0.0, 0), Command(mode, counts[1], 0.0, 0)
