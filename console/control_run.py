@@ -77,9 +77,11 @@ def cmd_control(args: argparse.Namespace) -> int:
         raise ControlRunError(str(err)) from None
     runner = run_headless if args.headless else run_udp
     result = runner(args.controller, args.task, options, scenario=args.scenario)
+    # A run a board ended (a fault or its watchdog disarmed it) still reports, but fails.
+    code = 0 if result.get("completed", True) and not any(result["faults"].values()) else 1
     if args.json:
         print(json.dumps(result, indent=2))
-        return 0
+        return code
     print(
         f"{result['controller']} on {result['task']} ({result['transport']}), "
         f"{result['ticks']} ticks"
@@ -87,7 +89,12 @@ def cmd_control(args: argparse.Namespace) -> int:
     for key, value in result.items():
         if key.endswith(("_mm", "_rad", "_n", "_ratio", "_n_per_m")):
             print(f"  {key:30} {value}")
-    return 0
+    if code:
+        print(
+            f"  the run did not end cleanly: completed {result.get('completed', True)}, "
+            f"faults {result['faults']}"
+        )
+    return code
 
 
 def register(subparsers: Any) -> None:

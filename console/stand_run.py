@@ -51,9 +51,10 @@ RUN_CONFIG: Final = BoardConfig(
     pos_p_gain=400_000,
 )
 PHYSICS_HZ: Final = 2000.0
-#: Over UDP the emulator shares the process (and its interpreter lock) with the controller:
-#: at 1 kHz physics (one step per telemetry frame) both keep up on a loaded machine.
-UDP_PHYSICS_HZ: Final = 1000.0
+#: Over UDP the stand runs in a process of its own at the boards' 2 kHz. At 1 kHz, with the
+#: sampled current acting over each step (one step of actuation delay), the boards' position
+#: loop at RUN_CONFIG's gain drove the Hip into Overcurrent within 0.1 s.
+UDP_PHYSICS_HZ: Final = 2000.0
 #: A UDP run gives up after this many times the task's length (its board time is simulated
 #: time, which falls behind the wall clock when the emulator cannot keep real time).
 UDP_SLACK_S: Final = 10.0
@@ -125,6 +126,8 @@ class _Run:
         """Knee frames that arrived while a tick computed (UDP runs: latest wins)."""
         self.command_lags: list[int] = []
         """Per tick, the Knee commands sent but not yet applied (UDP runs)."""
+        self.disarmed = False
+        """A board disarmed before the run's end (UDP runs): the report is of a partial run."""
 
     def tick(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> StandTick:
         out = self.loop.step(hip, knee, board_time_us)
@@ -158,6 +161,7 @@ class _Run:
             "saturated_torque_requests": loop.torque_loop.saturations,
             "skipped_frames": self.skipped_frames,
             "faults": faults,
+            "completed": not self.disarmed,
         }
         if self.command_lags:
             lags = np.array(self.command_lags)
@@ -329,8 +333,16 @@ async def _udp_loop(
                 await fresh.wait()
                 fresh.clear()
                 frame, latest_hip = knee.latest, hip.latest
-                if frame is None or latest_hip is None or not frame.telemetry.armed:
+                if frame is None or latest_hip is None:
                     continue
+                armed = frame.telemetry.armed and latest_hip.telemetry.armed
+                if not armed:
+                    if run is None:
+                        continue
+                    # A board disarmed mid-run (a fault, its watchdog): the run ends now and
+                    # reports what it measured, instead of waiting out its time budget.
+                    run.disarmed = True
+                    break
                 if run is None:
                     run = _Run(loop, instruments)
                     # A loaded machine runs the emulator slower than real time: allow for it.

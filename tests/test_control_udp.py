@@ -25,24 +25,25 @@ MAX_TICK_GAP_MS = 50.0
 
 def test_jimi_control_over_udp_tracks_the_line(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["control", "--scenario", "stand", "--controller", "computed_torque"]
-    assert main([*argv, "--task", "line", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out)
+    code = main([*argv, "--task", "line", "--json"])
+    result = json.loads(capsys.readouterr().out)  # a report always, even of a partial run
     assert result["transport"] == "udp"
-    assert result["ticks"] > 100
+    assert {"rms_error_mm", "peak_error_mm", "faults", "completed"} <= result.keys()
     assert result["samples"] > 0
-    lag = result["command_lag_ticks"]
-    assert lag["p50"] < 5  # commands reach the boards and are applied (the worst case waits
-    # on the machine: it is judged below, once the run is known to have been real time)
-    assert {"rms_error_mm", "peak_error_mm"} <= result.keys()
     delay_ms, gap_ms = result["command_delay_ms_p99"], result["tick_interval_ms_max"]
     if delay_ms > MAX_COMMAND_DELAY_MS or gap_ms > MAX_TICK_GAP_MS:
+        # Late commands on a starved machine can drive the leg into Overcurrent: the run then
+        # ends at once, reports what it measured and exits 1.
         pytest.skip(
             f"not real time on this machine: commands acted after {delay_ms:.1f} ms, ticks "
             f"up to {gap_ms:.0f} ms apart (every {result['tick_interval_ms']:.1f} ms of board "
-            f"time on average); peak error {result['peak_error_mm']:.1f} mm"
+            f"time on average); peak error {result['peak_error_mm']:.1f} mm; completed "
+            f"{result['completed']}, faults {result['faults']}"
         )
-    # Late commands on a starved machine can drive the leg into Overcurrent; on a real-time
-    # run no board may fault.
+    # On a real-time run no board faults, the run completes, and commands act at once.
     assert result["faults"] == {"Hip": 0, "Knee": 0}
-    assert lag["max"] < 50
+    assert result["completed"] and code == 0
+    assert result["ticks"] > 100
+    lag = result["command_lag_ticks"]
+    assert lag["p50"] < 5 and lag["max"] < 50
     assert result["peak_error_mm"] < 5.0
