@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from backend.balance.errors import BalanceError
-from backend.balance.jump_bound import jump_bound, rotor_joint_speed_rad_s, upright_path
+from backend.balance.jump_bound import (
+    _upright_q,
+    jump_bound,
+    rotor_joint_speed_rad_s,
+    upright_path,
+)
 from backend.hyposea import HypoSeaParams
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
@@ -37,13 +42,28 @@ def test_the_path_keeps_the_centre_of_mass_over_the_foot(dyn: JimiDynamics) -> N
 
 def test_the_speed_limit_sets_the_bound(dyn: JimiDynamics) -> None:
     b = jump_bound(dyn)
-    # Taking off at the bound's pose with its speed, no joint exceeds 10.6 rad/s: the knee
-    # speed is the rise over dz/dk, from a finite difference on the model.
-    path = upright_path(dyn)
-    i = int(np.argmin(np.abs(path.knee_rad - b.takeoff_knee_rad)))
-    knee_speed = b.takeoff_speed_mps / abs(path.dz_dknee_m[i])
-    hip_speed = knee_speed * abs(path.dhip_dknee[i])
-    assert knee_speed <= 10.6 + 1e-6 and hip_speed <= 10.6
+    # Taking off at the bound's pose with its speed, no joint exceeds 10.6 rad/s. The joint
+    # speeds come from the model, not from the path's sampled slopes that the bound clipped
+    # with: central differences of the centre of mass's height over the foot, and of the hip
+    # angle, along the upright pose 0.1 mrad either side of the take-off knee angle.
+    data = dyn.create_data()
+
+    def height_and_hip(knee_rad: float) -> tuple[float, float]:
+        q = _upright_q(dyn, data, knee_rad)
+        com, foot = dyn.world_p_com(data, q), dyn.world_p_foot(data, q)
+        return float(com[2] - foot[2]), float(q[-2])
+
+    step = 1e-4
+    (z_hi, hip_hi), (z_lo, hip_lo) = (
+        height_and_hip(b.takeoff_knee_rad + step),
+        height_and_hip(b.takeoff_knee_rad - step),
+    )
+    knee_speed = b.takeoff_speed_mps / abs((z_hi - z_lo) / (2 * step))
+    hip_speed = knee_speed * abs((hip_hi - hip_lo) / (2 * step))
+    # Within the limit up to the path's sampling (0.005 rad: 2e-6 of the speed), and at it:
+    # the speed limit, not the torque, ends the push.
+    assert 10.5 < knee_speed <= 10.6 * (1 + 1e-5)
+    assert hip_speed < knee_speed
     apex = b.takeoff_com_above_foot_m + b.takeoff_speed_mps**2 / (2 * 9.81)
     assert math.isclose(b.height_m, apex - b.standing_com_above_foot_m, abs_tol=1e-12)
     # The torque alone would allow far more: the speed limit binds, and 36 cm is beyond it.
