@@ -22,6 +22,7 @@ from typing import Any, Final, Protocol
 
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from backend.balance.controller import FALLEN_PITCH_RAD, ControlOutput, HopController
 from backend.balance.gait import GaitParams, HopCommand
@@ -95,6 +96,13 @@ def check_run(scenario: str, seconds: float) -> None:
         raise HopRunError(f"--scenario must be one of {SCENARIOS}, got {scenario!r}")
     if not (math.isfinite(seconds) and 1.0 <= seconds <= 600.0):
         raise HopRunError(f"--seconds must lie in [1, 600], got {seconds!r}")
+
+
+def tumbled(pitch_rad: npt.ArrayLike) -> bool:
+    """Whether the plant's body pitched beyond the hop controller's guard (``FALLEN_PITCH_RAD``,
+    either way) at any sample: a fall wherever the hip is. The free robot's jump tumbled onto
+    its front (2.8 rad) with the hip above ``FALLEN_HIP_Z_M`` and was reported as landed."""
+    return bool(np.any(np.abs(np.asarray(pitch_rad, dtype=np.float64)) > FALLEN_PITCH_RAD))
 
 
 class PlantTruth:
@@ -339,10 +347,9 @@ def run_jump(
     push = start & (t < (t[off[0]] if off.size else math.inf))
     standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
     weight = dyn.total_mass_kg * 9.81
-    # The plant's body beyond the hop controller's pitch guard is a fall, wherever the hip is:
-    # the free robot's jump tumbled onto its front (2.8 rad) and was reported as landed.
-    max_pitch = float(np.abs(recorder.array("pitch")).max())
-    fell = fell or max_pitch > FALLEN_PITCH_RAD
+    pitch = recorder.array("pitch")
+    max_pitch = float(np.abs(pitch).max())
+    fell = fell or tumbled(pitch)
     return {
         "jump_height_m": float(com_z.max()) - standing,
         "standing_com_z_m": standing,

@@ -14,13 +14,15 @@ import socket
 from dataclasses import replace
 
 import mujoco
+import numpy as np
 import pytest
 
+from backend.balance.controller import FALLEN_PITCH_RAD
 from backend.balance.gait import HopCommand
 from backend.balance.jump import JumpParams
 from backend.balance.state import Phase
 from console.cli import main as jimi
-from console.hop_run import HopRunError, Push, run_jump, run_local
+from console.hop_run import HopRunError, Push, run_jump, run_local, tumbled
 from drivers.client import TelemetryFrame
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
@@ -185,12 +187,16 @@ def test_uncapped_jump_passes_the_seed_figure_beyond_the_speed_limit() -> None:
     )
 
 
-def test_a_tumbled_jump_is_a_fall() -> None:
-    # The free robot's jump has no pitch rule: its body turns past the controller's 0.7 rad
-    # guard (onto its front) while the hip stays above 0.3 m; that used to read as landed.
-    report = run_jump("jimi")
-    assert report["max_pitch_rad"] > 0.7
-    assert report["fell"]
+def test_a_pitch_beyond_the_guard_is_a_fall_wherever_the_hip_is() -> None:
+    # The rule that reports a tumbled jump as a fall (the free robot's jump once went onto its
+    # front, 2.8 rad, with the hip above 0.3 m and read as landed): any one sample past the hop
+    # controller's guard, onto the front or the back, and nothing within it.
+    guard = FALLEN_PITCH_RAD
+    assert not tumbled([0.0, 0.3, -(guard - 0.01), guard])
+    assert not tumbled([])
+    assert tumbled([0.0, 0.1, guard + 0.01, 0.2])
+    assert tumbled(np.array([0.0, -(guard + 0.01)]))
+    assert tumbled([0.0, 2.8, 0.0])
 
 
 def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-untyped-def]
