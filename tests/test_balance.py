@@ -13,6 +13,7 @@ from backend.balance.contact import ContactThresholds, foot_force_n
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
+from backend.balance.jump import JumpParams
 from backend.balance.metrics import _debounced, low_pass_50hz
 from backend.balance.rules import (
     GRAVITY,
@@ -114,6 +115,9 @@ def test_foot_force_inverts_the_static_joint_torques() -> None:
         (lambda: GaitParams(touchdown_leg_m=0.7), "touchdown_leg_m"),
         (lambda: GaitParams(swing_kp=math.nan), "swing_kp"),
         (lambda: ContactThresholds(liftoff_bw=0.5), "hysteresis"),
+        (lambda: JumpParams(speed_margin=1.2), r"speed_margin .* must lie in \(0, 1\]"),
+        (lambda: JumpParams(speed_margin=0.0), r"speed_margin .* must lie in \(0, 1\]"),
+        (lambda: JumpParams(speed_margin=math.nan), r"speed_margin .* must lie in \(0, 1\]"),
     ],
 )
 def test_bad_settings_are_refused(make, says: str) -> None:  # type: ignore[no-untyped-def]

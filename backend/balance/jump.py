@@ -96,7 +96,6 @@ class JumpParams:
             "kd",
             "extend_after_s",
             "extend_s",
-            "speed_margin",
             "speed_gain_per_s",
         ):
             value = getattr(self, name)
@@ -104,6 +103,12 @@ class JumpParams:
                 raise BalanceError(f"jump {name} must be a finite number > 0, got {value!r}")
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
+        # A share of the speed cap: above 1 the push would aim beyond the joints' limit.
+        if not (math.isfinite(self.speed_margin) and 0.0 < self.speed_margin <= 1.0):
+            raise BalanceError(
+                f"jump speed_margin is a share of the speed cap and must lie in (0, 1], "
+                f"got {self.speed_margin!r}"
+            )
 
 
 class JumpController:
