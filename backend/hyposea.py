@@ -150,6 +150,15 @@ def deflection(q_r: float, q_l: float, gear_ratio: float) -> float:
     return q_r / gear_ratio - q_l
 
 
+def rotor_joint_speed_rad_s(p: HypoSeaParams) -> float:
+    """The joint speed at which the motor's back-EMF reaches the supply: V / (K_T N) [rad/s].
+
+    The rotor cannot turn faster (25.6 V / (0.3 V s/rad x 17) = 5.0 rad/s at the joint, less
+    under load); a link moves faster only while its spring unwinds.
+    """
+    return p.supply_v / (p.k_t_nm_per_a * p.gear_ratio)
+
+
 def motor_current_step(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoSeaParams) -> float:
     """Advance L di/dt + R i + K_T w = v by dt exactly for constant v and w (stable at any dt)."""
     i_ss = (v - p.k_t_nm_per_a * w_rad_s) / p.r_ohm

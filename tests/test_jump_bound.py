@@ -12,10 +12,9 @@ from backend.balance.errors import BalanceError
 from backend.balance.jump_bound import (
     _upright_q,
     jump_bound,
-    rotor_joint_speed_rad_s,
     upright_path,
 )
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import HypoSeaParams, rotor_joint_speed_rad_s
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
@@ -38,6 +37,10 @@ def test_the_path_keeps_the_centre_of_mass_over_the_foot(dyn: JimiDynamics) -> N
     # The leg lengthens as the knee straightens, ever more slowly.
     assert np.all(np.diff(path.height_m) > 0.0)
     assert abs(path.dz_dknee_m[-1]) < abs(path.dz_dknee_m[0])
+    # A value that flows: its arrays are read-only.
+    for name in ("knee_rad", "hip_rad", "height_m", "dz_dknee_m", "dhip_dknee", "force_max_n"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(path, name)[0] = 0.0
 
 
 def test_the_speed_limit_sets_the_bound(dyn: JimiDynamics) -> None:

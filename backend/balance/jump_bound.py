@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from backend.arrays import frozen
 from backend.balance.errors import BalanceError
 from backend.balance.rules import GRAVITY
-from backend.hyposea import HypoSeaParams
 from backend.robot.description import HOME_KNEE_RAD, standing_pose
 from backend.robot.dynamics import FloatArray, JimiDynamics
 
@@ -51,7 +51,9 @@ class UprightPath:
     """
 
     knee_rad: FloatArray
+    """Knee angle k of each sample [rad]."""
     hip_rad: FloatArray
+    """Hip angle h(k) that keeps the body upright with the centre of mass over the foot [rad]."""
     height_m: FloatArray
     """Centre of mass above the foot's centre."""
     dz_dknee_m: FloatArray
@@ -59,7 +61,7 @@ class UprightPath:
     dhip_dknee: FloatArray
     """dh/dk along the path."""
     force_max_n: FloatArray
-    """Largest vertical ground force both joints hold within the torque limit."""
+    """Largest vertical ground force both joints hold within the torque limit [N]."""
 
     def speed_cap_mps(self, knee_rad: float, speed_limit_rad_s: float) -> float:
         """Fastest rise of the centre of mass at this knee angle with no joint faster than
@@ -76,16 +78,22 @@ class JumpBound:
     height_m: float
     """Rise of the centre of mass from standing to the apex."""
     takeoff_knee_rad: float
+    """Knee angle of the best take-off along the upright path."""
     takeoff_com_above_foot_m: float
+    """Centre of mass above the foot at that take-off."""
     takeoff_speed_mps: float
+    """Rise of the centre of mass at that take-off."""
     standing_com_above_foot_m: float
+    """Centre of mass above the foot standing (before the crouch)."""
     torque_only_height_m: float
     """The same bound with the torque limit alone (no speed limit)."""
     knee_speed_for_seed_rad_s: float
     """The least knee speed at take-off for the seed's 0.36 m (the speed limit alone; the
     torque-limited push from the squat needs a little more to get there)."""
     torque_limit_nm: float
+    """Joint torque limit the bound was computed within."""
     speed_limit_rad_s: float
+    """Joint speed limit the bound was computed within."""
 
     def as_dict(self) -> dict[str, float]:
         """JSON-ready, the keys of ``jimi jump --json``'s ``bound``."""
@@ -139,12 +147,12 @@ def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) ->
         forces.append(torque_limit_nm / float(np.max(np.abs(jz))))
     z, h = np.array(heights), np.array(hips)
     return UprightPath(
-        knee_rad=knees,
-        hip_rad=h,
-        height_m=z,
-        dz_dknee_m=np.gradient(z, knees),
-        dhip_dknee=np.gradient(h, knees),
-        force_max_n=np.array(forces),
+        knee_rad=frozen(knees),
+        hip_rad=frozen(h),
+        height_m=frozen(z),
+        dz_dknee_m=frozen(np.gradient(z, knees)),
+        dhip_dknee=frozen(np.gradient(h, knees)),
+        force_max_n=frozen(forces),
     )
 
 
@@ -198,12 +206,3 @@ def jump_bound(
         torque_limit_nm=torque_limit_nm,
         speed_limit_rad_s=speed_limit_rad_s,
     )
-
-
-def rotor_joint_speed_rad_s(sea: HypoSeaParams) -> float:
-    """The joint speed at which the motor's back-EMF reaches the supply: V / (K_T N).
-
-    The rotor cannot turn faster (25.6 V / (0.3 V s/rad x 17) = 5.0 rad/s at the joint, less
-    under load); a link moves faster only while its spring unwinds.
-    """
-    return sea.supply_v / (sea.k_t_nm_per_a * sea.gear_ratio)
