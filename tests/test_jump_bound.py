@@ -38,7 +38,15 @@ def test_the_path_keeps_the_centre_of_mass_over_the_foot(dyn: JimiDynamics) -> N
     assert np.all(np.diff(path.height_m) > 0.0)
     assert abs(path.dz_dknee_m[-1]) < abs(path.dz_dknee_m[0])
     # A value that flows: its arrays are read-only.
-    for name in ("knee_rad", "hip_rad", "height_m", "dz_dknee_m", "dhip_dknee", "force_max_n"):
+    for name in (
+        "knee_rad",
+        "hip_rad",
+        "height_m",
+        "dz_dknee_m",
+        "dhip_dknee",
+        "force_max_n",
+        "rise_per_joint_speed_m",
+    ):
         with pytest.raises(ValueError, match="read-only"):
             getattr(path, name)[0] = 0.0
 

@@ -62,13 +62,16 @@ class UprightPath:
     """dh/dk along the path."""
     force_max_n: FloatArray
     """Largest vertical ground force both joints hold within the torque limit [N]."""
+    rise_per_joint_speed_m: FloatArray
+    """|dz/dk| / max(1, |dh/dk|): the centre of mass's rise per rad/s of the faster joint
+    [m/rad], so the speed limit caps the rise at ``w_max`` times this."""
 
     def speed_cap_mps(self, knee_rad: float, speed_limit_rad_s: float) -> float:
         """Fastest rise of the centre of mass at this knee angle with no joint faster than
         ``speed_limit_rad_s``."""
-        ratio = np.abs(self.dz_dknee_m) / np.maximum(1.0, np.abs(self.dhip_dknee))
         # np.interp needs increasing abscissae: the path runs with the knee decreasing.
-        return float(speed_limit_rad_s * np.interp(knee_rad, self.knee_rad[::-1], ratio[::-1]))
+        per = np.interp(knee_rad, self.knee_rad[::-1], self.rise_per_joint_speed_m[::-1])
+        return float(speed_limit_rad_s * per)
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,19 +149,21 @@ def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) ->
         jz = np.asarray(dyn.world_J_foot(data, q))[2, -2:]
         forces.append(torque_limit_nm / float(np.max(np.abs(jz))))
     z, h = np.array(heights), np.array(hips)
+    dz, dh = np.gradient(z, knees), np.gradient(h, knees)
     return UprightPath(
         knee_rad=frozen(knees),
         hip_rad=frozen(h),
         height_m=frozen(z),
-        dz_dknee_m=frozen(np.gradient(z, knees)),
-        dhip_dknee=frozen(np.gradient(h, knees)),
+        dz_dknee_m=frozen(dz),
+        dhip_dknee=frozen(dh),
         force_max_n=frozen(forces),
+        rise_per_joint_speed_m=frozen(np.abs(dz) / np.maximum(1.0, np.abs(dh))),
     )
 
 
 def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple[int, float]:
     """(index, v) of the best take-off marching up from the deepest squat."""
-    cap = speed_limit_rad_s * np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
+    cap = speed_limit_rad_s * path.rise_per_joint_speed_m
     v2, best, best_i, best_v = 0.0, -math.inf, 0, 0.0
     for i in range(1, len(path.knee_rad)):
         dz = float(path.height_m[i] - path.height_m[i - 1])
@@ -193,8 +198,7 @@ def jump_bound(
     # Least knee speed for the seed's jump: v = sqrt(2 g (standing + 0.36 - z)) at a take-off
     # from z, the knee at v max(1, |h'|) / |z'| (its hip share included).
     rise = np.maximum(standing + SEED_JUMP_M - path.height_m, 0.0)
-    per_knee = np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
-    need = np.sqrt(2.0 * GRAVITY * rise) / np.maximum(per_knee, 1e-9)
+    need = np.sqrt(2.0 * GRAVITY * rise) / np.maximum(path.rise_per_joint_speed_m, 1e-9)
     return JumpBound(
         height_m=apex - standing,
         takeoff_knee_rad=float(path.knee_rad[i]),
