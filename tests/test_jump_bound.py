@@ -96,3 +96,14 @@ def test_the_rotor_reaches_only_five_rad_s_at_the_joint() -> None:
 def test_bound_refuses_bad_limits(dyn: JimiDynamics, kwargs: dict[str, float]) -> None:
     with pytest.raises(BalanceError, match="must be a finite number > 0"):
         jump_bound(dyn, **kwargs)
+
+
+def test_the_bound_takes_a_path_already_sampled(dyn: JimiDynamics) -> None:
+    # The jump controller samples the path once for its push and its bound.
+    path = upright_path(dyn)
+    assert jump_bound(dyn, path=path) == jump_bound(dyn)
+    assert jump_bound(dyn, speed_limit_rad_s=13.0, path=path) == jump_bound(
+        dyn, speed_limit_rad_s=13.0
+    )
+    with pytest.raises(BalanceError, match=r"sampled within 65\.0 Nm"):
+        jump_bound(dyn, torque_limit_nm=50.0, path=path)

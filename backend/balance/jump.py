@@ -30,7 +30,7 @@ import numpy as np
 from backend.balance.controller import ControlOutput
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
-from backend.balance.jump_bound import SPEED_LIMIT_RAD_S, jump_bound, upright_path
+from backend.balance.jump_bound import SPEED_LIMIT_RAD_S, UprightPath, jump_bound, upright_path
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -136,10 +136,11 @@ class JumpController:
         self._z0 = 0.0
         self._x0 = 0.0
         self._t_stage = 0.0
-        capped = self.params.speed_limit_rad_s > 0.0
-        self._path = upright_path(dyn) if capped else None
+        # One sampling of the path serves the push's cap and the bound.
+        path = upright_path(dyn)
         limit = self.params.speed_limit_rad_s
-        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S)
+        self._path = path if limit > 0.0 else None
+        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S, path=path)
         """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
         self._flight_leg_m = self.params.landing_leg_m
 
@@ -209,8 +210,12 @@ class JumpController:
         # squat would leave the stroke that the bound's march still uses.
         if self._path is None or float(est.q[-1]) > self.bound.takeoff_knee_rad + 0.3:
             return False
-        cap = self._path.speed_cap_mps(float(est.q[-1]), self.params.speed_limit_rad_s)
-        return est.com_v_xz[1] >= self.params.speed_margin * cap
+        return est.com_v_xz[1] >= self._aimed_rise_mps(self._path, float(est.q[-1]))
+
+    def _aimed_rise_mps(self, path: UprightPath, knee_rad: float) -> float:
+        """The rise the speed-capped push aims at: ``speed_margin`` of the path's cap here."""
+        p = self.params
+        return p.speed_margin * path.speed_cap_mps(knee_rad, p.speed_limit_rad_s)
 
     def _stance_force(self, est: RobotState, since: float) -> tuple[float, float]:
         p, m = self.params, self._mass
@@ -225,9 +230,7 @@ class JumpController:
         if self.stage == "push":
             fz = p.push_bw * m * GRAVITY
             if self._path is not None:
-                cap = p.speed_margin * self._path.speed_cap_mps(
-                    float(est.q[-1]), p.speed_limit_rad_s
-                )
+                cap = self._aimed_rise_mps(self._path, float(est.q[-1]))
                 over = m * (GRAVITY + p.speed_gain_per_s * (cap - est.com_v_xz[1]))
                 fz = min(fz, max(over, 0.0))
         else:

@@ -62,6 +62,8 @@ class UprightPath:
     """dh/dk along the path."""
     force_max_n: FloatArray
     """Largest vertical ground force both joints hold within the torque limit [N]."""
+    torque_limit_nm: float
+    """Joint torque limit that ``force_max_n`` holds within [Nm]."""
     rise_per_joint_speed_m: FloatArray
     """|dz/dk| / max(1, |dh/dk|): the centre of mass's rise per rad/s of the faster joint
     [m/rad], so the speed limit caps the rise at ``w_max`` times this."""
@@ -157,8 +159,14 @@ def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) ->
         dz_dknee_m=frozen(dz),
         dhip_dknee=frozen(dh),
         force_max_n=frozen(forces),
+        torque_limit_nm=torque_limit_nm,
         rise_per_joint_speed_m=frozen(np.abs(dz) / np.maximum(1.0, np.abs(dh))),
     )
+
+
+def _apex_m(height_m: float, rise_mps: float) -> float:
+    """Centre of mass above the foot at the apex of a flight from this height and rise."""
+    return height_m + rise_mps * rise_mps / (2.0 * GRAVITY)
 
 
 def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple[int, float]:
@@ -169,9 +177,10 @@ def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple
         dz = float(path.height_m[i] - path.height_m[i - 1])
         push = float(path.force_max_n[i - 1]) / mass_kg - GRAVITY
         v2 = min(max(v2 + 2.0 * push * dz, 0.0), float(cap[i]) ** 2)
-        apex = float(path.height_m[i]) + v2 / (2.0 * GRAVITY)
+        v = math.sqrt(v2)
+        apex = _apex_m(float(path.height_m[i]), v)
         if apex > best:
-            best, best_i, best_v = apex, i, math.sqrt(v2)
+            best, best_i, best_v = apex, i, v
     return best_i, best_v
 
 
@@ -180,21 +189,32 @@ def jump_bound(
     torque_limit_nm: float = TORQUE_LIMIT_NM,
     speed_limit_rad_s: float = SPEED_LIMIT_RAD_S,
     standing_knee_rad: float = HOME_KNEE_RAD,
+    path: UprightPath | None = None,
 ) -> JumpBound:
-    """The squat jump's bound for this model within the limits (see the module's docstring)."""
+    """The squat jump's bound for this model within the limits (see the module's docstring).
+
+    ``path`` is this model's ``upright_path`` if the caller has sampled it already (it takes
+    a few hundred model evaluations); its torque limit must then be ``torque_limit_nm``.
+    """
     if not (math.isfinite(speed_limit_rad_s) and speed_limit_rad_s > 0.0):
         raise BalanceError(
             f"speed_limit_rad_s must be a finite number > 0, got {speed_limit_rad_s!r}"
         )
-    path = upright_path(dyn, torque_limit_nm)
+    if path is None:
+        path = upright_path(dyn, torque_limit_nm)
+    elif path.torque_limit_nm != torque_limit_nm:
+        raise BalanceError(
+            f"the path was sampled within {path.torque_limit_nm!r} Nm; a bound within "
+            f"{torque_limit_nm!r} Nm needs a path sampled within that limit"
+        )
     mass = dyn.total_mass_kg
     data = dyn.create_data()
     q = _upright_q(dyn, data, standing_knee_rad)
     standing = float(dyn.world_p_com(data, q)[2] - dyn.world_p_foot(data, q)[2])
     i, v = _march(path, mass, speed_limit_rad_s)
     i_free, v_free = _march(path, mass, math.inf)
-    apex = float(path.height_m[i]) + v * v / (2.0 * GRAVITY)
-    apex_free = float(path.height_m[i_free]) + v_free * v_free / (2.0 * GRAVITY)
+    apex = _apex_m(float(path.height_m[i]), v)
+    apex_free = _apex_m(float(path.height_m[i_free]), v_free)
     # Least knee speed for the seed's jump: v = sqrt(2 g (standing + 0.36 - z)) at a take-off
     # from z, the knee at v max(1, |h'|) / |z'| (its hip share included).
     rise = np.maximum(standing + SEED_JUMP_M - path.height_m, 0.0)
