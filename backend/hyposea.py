@@ -14,7 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, Final
+
+#: The HypoSEA-v2 table's limits at the joint (seed 000): the largest tested torque and the
+#: largest controlled speed. One place for the description, the URDF and the reports.
+JOINT_TORQUE_LIMIT_NM: Final = 65.0
+JOINT_SPEED_LIMIT_RAD_S: Final = 10.6
 
 
 class ModelError(ValueError):

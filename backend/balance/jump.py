@@ -30,11 +30,11 @@ import numpy as np
 from backend.balance.controller import ControlOutput
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
-from backend.balance.jump_bound import SPEED_LIMIT_RAD_S, UprightPath, jump_bound, upright_path
+from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.errors import RobotModelError
 from backend.robot.inverse_dynamics import flight_inverse_dynamics, stance_inverse_dynamics
@@ -64,7 +64,7 @@ class JumpParams:
     kd: float = 25.0
     """Centre-of-mass velocity gain [1/s]."""
     torque_limit_nm: float = 62.0
-    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S
+    speed_limit_rad_s: float = JOINT_SPEED_LIMIT_RAD_S
     """The push keeps every joint within this speed (the HypoSEA-v2's 10.6 rad/s) by capping
     the centre of mass's rise along the upright path (``jump_bound``) and takes off once the
     rise meets the cap; 0 pushes until the leg is straight, whatever the speeds."""
@@ -140,7 +140,7 @@ class JumpController:
         path = upright_path(dyn)
         limit = self.params.speed_limit_rad_s
         self._path = path if limit > 0.0 else None
-        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S, path=path)
+        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or JOINT_SPEED_LIMIT_RAD_S, path=path)
         """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
         self._flight_leg_m = self.params.landing_leg_m
 

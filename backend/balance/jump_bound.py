@@ -29,12 +29,10 @@ import numpy as np
 from backend.arrays import frozen
 from backend.balance.errors import BalanceError
 from backend.balance.rules import GRAVITY
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
 from backend.robot.description import HOME_KNEE_RAD, standing_pose
 from backend.robot.dynamics import FloatArray, JimiDynamics
 
-#: The HypoSEA-v2 table's limits: tested joint torque [Nm] and joint speed [rad/s].
-TORQUE_LIMIT_NM = 65.0
-SPEED_LIMIT_RAD_S = 10.6
 #: The seed's robot's squat jump [m].
 SEED_JUMP_M = 0.36
 #: The path's knee samples: from a deep squat to nearly straight [rad].
@@ -137,8 +135,18 @@ def _upright_q(dyn: JimiDynamics, data: Any, knee_rad: float) -> FloatArray:
     return q
 
 
-def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) -> UprightPath:
-    """Sample the upright path of the model's leg (see the module's docstring)."""
+def description_torque_limit_nm(dyn: JimiDynamics) -> float:
+    """The joint torque limit of the model's description: the bound holds one limit for both
+    joints (each a HypoSEA-v2), the lower of the two."""
+    d = dyn.description
+    return min(d.hip.torque_limit_nm, d.knee.torque_limit_nm)
+
+
+def upright_path(dyn: JimiDynamics, torque_limit_nm: float | None = None) -> UprightPath:
+    """Sample the upright path of the model's leg (see the module's docstring); the torque
+    limit is the description's unless given."""
+    if torque_limit_nm is None:
+        torque_limit_nm = description_torque_limit_nm(dyn)
     if not (math.isfinite(torque_limit_nm) and torque_limit_nm > 0.0):
         raise BalanceError(f"torque_limit_nm must be a finite number > 0, got {torque_limit_nm!r}")
     data = dyn.create_data()
@@ -186,8 +194,8 @@ def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple
 
 def jump_bound(
     dyn: JimiDynamics,
-    torque_limit_nm: float = TORQUE_LIMIT_NM,
-    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S,
+    torque_limit_nm: float | None = None,
+    speed_limit_rad_s: float = JOINT_SPEED_LIMIT_RAD_S,
     standing_knee_rad: float = HOME_KNEE_RAD,
     path: UprightPath | None = None,
 ) -> JumpBound:
@@ -195,6 +203,7 @@ def jump_bound(
 
     ``path`` is this model's ``upright_path`` if the caller has sampled it already (it takes
     a few hundred model evaluations); its torque limit must then be ``torque_limit_nm``.
+    The limits are the description's torque and the HypoSEA-v2's speed unless given.
     """
     if not (math.isfinite(speed_limit_rad_s) and speed_limit_rad_s > 0.0):
         raise BalanceError(
@@ -202,7 +211,7 @@ def jump_bound(
         )
     if path is None:
         path = upright_path(dyn, torque_limit_nm)
-    elif path.torque_limit_nm != torque_limit_nm:
+    elif torque_limit_nm is not None and path.torque_limit_nm != torque_limit_nm:
         raise BalanceError(
             f"the path was sampled within {path.torque_limit_nm!r} Nm; a bound within "
             f"{torque_limit_nm!r} Nm needs a path sampled within that limit"
@@ -227,6 +236,6 @@ def jump_bound(
         standing_com_above_foot_m=standing,
         torque_only_height_m=apex_free - standing,
         knee_speed_for_seed_rad_s=float(np.min(need)),
-        torque_limit_nm=torque_limit_nm,
+        torque_limit_nm=path.torque_limit_nm,
         speed_limit_rad_s=speed_limit_rad_s,
     )

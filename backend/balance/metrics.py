@@ -17,10 +17,9 @@ import numpy as np
 from backend.balance.errors import BalanceError
 from backend.balance.hop_log import per_hop_log
 from backend.balance.rules import GRAVITY, peak_grf_n
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM
 
-#: HypoSEA-v2 limits (seed 000): tested joint torque, joint speed, spring stroke.
-TORQUE_LIMIT_NM = 65.0
-SPEED_LIMIT_RAD_S = 10.6
+#: HypoSEA-v2 spring stroke limit (seed 000); the joint limits are backend.hyposea's.
 STROKE_LIMIT_M = 0.048
 #: The foot counts as on the ground above this normal force [N].
 CONTACT_N = 2.0
@@ -176,8 +175,8 @@ class HopRecorder:
             "peak_speed_rad_s": peak_w,
             "peak_spring_stroke_m": stroke,
             "margins": {
-                "torque_nm": TORQUE_LIMIT_NM - max(peak_tau.values()),
-                "speed_rad_s": SPEED_LIMIT_RAD_S - max(peak_w.values()),
+                "torque_nm": JOINT_TORQUE_LIMIT_NM - max(peak_tau.values()),
+                "speed_rad_s": JOINT_SPEED_LIMIT_RAD_S - max(peak_w.values()),
                 "spring_stroke_m": STROKE_LIMIT_M - max(stroke.values()),
             },
             "rotor_energy_j_per_hop": rotor_pos / hops if hops else 0.0,

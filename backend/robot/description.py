@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import JOINT_TORQUE_LIMIT_NM, HypoSeaParams
 from backend.robot.errors import RobotModelError
 from backend.robot.solids import (
     ACTUATOR_RGBA,
@@ -194,7 +194,7 @@ def _joint(
         range_rad,
         armature_kgm2=sea.j_rotor_kgm2 * n2 if reflect_rotor else 0.0,
         damping_nms=sea.b_rotor_nms * n2 if reflect_rotor else 0.0,
-        torque_limit_nm=65.0,  # max tested joint torque of the HypoSEA-v2 (seed 000)
+        torque_limit_nm=JOINT_TORQUE_LIMIT_NM,
     )
 
 

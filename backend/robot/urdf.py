@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
 from backend.robot.description import JimiDescription, JointSpec, Link
 from backend.robot.scenario import BASE_PITCH, BASE_X, BASE_Z, Mount, Scenario
 from backend.robot.solids import Axis, Part, Shape, Vec3
@@ -19,8 +20,6 @@ from backend.robot.xml_text import num, sub, to_text, vec
 
 #: Position limit written for the base coordinates, which have none (URDF needs a value).
 BASE_LIMIT = 1000.0
-#: Max controlled joint velocity of the HypoSEA-v2 (seed 000).
-JOINT_VELOCITY_LIMIT_RAD_S = 10.6
 #: rpy turning a link's z axis onto the named axis (URDF cylinders lie along z).
 _RPY_Z_ONTO = {
     Axis.X: (0.0, math.pi / 2.0, 0.0),
@@ -87,7 +86,7 @@ def _hinge(root: ET.Element, joint: JointSpec, parent: str, child: str) -> None:
         lower=num(lo),
         upper=num(hi),
         effort=num(joint.torque_limit_nm),
-        velocity=num(JOINT_VELOCITY_LIMIT_RAD_S),
+        velocity=num(JOINT_SPEED_LIMIT_RAD_S),
     )
     # URDF has no armature: dynamics.py sets pinocchio's model.armature from the description.
     sub(el, "dynamics", damping=num(joint.damping_nms), friction="0.0")
