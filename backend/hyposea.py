@@ -170,6 +170,18 @@ def motor_current_step(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoS
     return i_ss + (i_a - i_ss) * math.exp(-p.r_ohm * dt / p.l_h)
 
 
+def motor_current_mean(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoSeaParams) -> float:
+    """Mean current over the step that ``motor_current_step`` advances from ``i_a`` [A].
+
+    The current relaxes to i_ss = (v - K_T w) / R with the time constant L / R, so its mean
+    over dt is i_ss + (i_a - i_ss) (L / (R dt)) (1 - exp(-R dt / L)); times v, the electrical
+    energy the step draws, over dt.
+    """
+    i_ss = (v - p.k_t_nm_per_a * w_rad_s) / p.r_ohm
+    tau = p.l_h / p.r_ohm
+    return i_ss + (i_a - i_ss) * tau / dt * (1.0 - math.exp(-dt / tau))
+
+
 def winding_temp_step(temp_c: float, i_a: float, dt: float, p: HypoSeaParams) -> float:
     """Advance the one-node thermal model C dT/dt = R i^2 - (T - T_amb) / R_th by dt."""
     heat_w = p.r_ohm * i_a * i_a

@@ -29,7 +29,7 @@ from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump import JumpController, JumpParams
 from backend.balance.metrics import CONTACT_N, HopRecorder
 from backend.balance.state import JointSample, MocapSample, Phase
-from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
+from backend.hyposea import HypoSeaParams, motor_current_mean, spring_energy, spring_torque
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
@@ -116,17 +116,44 @@ class PlantTruth:
         self._foot = int(mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_SITE, "foot"))
         p = plant.params.hyposea
         self._k, self._r, self._p = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
-        self._kt = p.k_t_nm_per_a
+        self._drives = (plant.actuator(KNEE), plant.actuator(HIP))
+        # The motors' work since the last record, over this long.
+        self._rotor_j = self._elec_j = self._since_s = 0.0
+
+    def step(self) -> None:
+        """One emulator step, adding the motors' work over it to what ``record`` reports.
+
+        The plant applies the current it finds at the step's start, i_k, and moves the rotor
+        by dt w_(k+1) (``sim.sea_plant.SeaPlant.step``): the rotor's power over step k is
+        K_T i_k w_(k+1), not the product of one sample's current and speed. The electrical
+        power is the step's voltage times the current's mean over the step. Every step counts,
+        not only the recorded ones: the stiff rotor loop's current swings by amps within a
+        millisecond (3.3 A r.m.s. per millisecond on the boom, against 5.7 A r.m.s.), so one
+        step's power does not stand for the next one's.
+        """
+        plant = self.plant
+        drives = self._drives
+        i_knee, i_hip = drives[0].current_a, drives[1].current_a
+        self.emulator.step()
+        dt = plant.dt
+        for board, drive, i_k in ((KNEE, drives[0], i_knee), (HIP, drives[1], i_hip)):
+            v = drive.voltage_v
+            if v is None:
+                continue  # the bridge opened at this step's start: no current over it
+            w = plant.sense(board).w_r_rad_s
+            sea = drive.params
+            self._rotor_j += sea.k_t_nm_per_a * i_k * w * dt
+            self._elec_j += v * motor_current_mean(i_k, v, w, dt, sea) * dt
+        self._since_s += dt
 
     def record(self) -> float:
-        """One sample; returns the hip axis height."""
+        """One sample (its powers the means since the last sample); returns the hip axis height."""
         plant = self.plant
+        span = self._since_s or 1.0
+        p_rotor, p_elec = self._rotor_j / span, self._elec_j / span
+        self._rotor_j = self._elec_j = self._since_s = 0.0
         knee_e, hip_e = plant.deflections()
         s_knee, s_hip = plant.sense(KNEE), plant.sense(HIP)
-        p_elec = 0.0
-        for board, s in ((KNEE, s_knee), (HIP, s_hip)):
-            loop = self.emulator.firmwares[board].loop
-            p_elec += loop.pwm * 1e-4 * s.v_bus_v * s.current_a
         pose = plant.body_pose()
         k, r, p = self._k, self._r, self._p
         com = plant.data.subtree_com[self._body]
@@ -142,8 +169,7 @@ class PlantTruth:
             q_e_hip=hip_e,
             q_e_knee=knee_e,
             p_elec=p_elec,
-            p_rotor=self._kt
-            * (s_knee.current_a * s_knee.w_r_rad_s + s_hip.current_a * s_hip.w_r_rad_s),
+            p_rotor=p_rotor,
             e_spring=spring_energy(knee_e, k, r, p) + spring_energy(hip_e, k, r, p),
             com_x=float(com[0]),
             foot_x=float(plant.data.site_xpos[self._foot][0]),
@@ -235,7 +261,7 @@ def _local_loop(
     for n in range(round(seconds / plant.dt)):
         if push is not None:
             plant.data.xfrc_applied[body, 0] = push.force_n(plant.time_s)
-        emulator.step()
+        truth.step()
         for data in stream.poll(clock.monotonic_ns()):
             pending.append(decode_mocap(data)[1])
         fresh = False

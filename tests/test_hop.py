@@ -20,10 +20,24 @@ import pytest
 from backend.balance.controller import FALLEN_PITCH_RAD
 from backend.balance.gait import HopCommand
 from backend.balance.jump import JumpParams
+from backend.balance.metrics import HopRecorder
 from backend.balance.state import Phase
+from backend.hyposea import motor_current_step
 from console.cli import main as jimi
-from console.hop_run import HopRunError, Push, run_jump, run_local, tumbled
+from console.hop_run import (
+    HopRunError,
+    PlantTruth,
+    Push,
+    hop_board_config,
+    hop_params,
+    run_jump,
+    run_local,
+    tumbled,
+)
 from drivers.client import TelemetryFrame
+from drivers.messages import COUNTS_PER_RAD, Command, InputMode
+from sim.emulator import Emulator, LocalHost
+from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapSender, MocapSettings, decode_mocap
 
 #: The keys of ``jimi hop``'s report; the console's hop panel reports them too.
@@ -197,6 +211,54 @@ def test_a_pitch_beyond_the_guard_is_a_fall_wherever_the_hip_is() -> None:
     assert tumbled([0.0, 0.1, guard + 0.01, 0.2])
     assert tumbled(np.array([0.0, -(guard + 0.01)]))
     assert tumbled([0.0, 2.8, 0.0])
+
+
+def test_the_truth_pairs_a_steps_current_with_the_motion_over_it() -> None:
+    # The plant applies the current it finds at a step's start, i_k, while the rotor turns by
+    # q_(k+1) - q_k (sim/sea_plant.py), and the winding relaxes over the step at that speed.
+    # So the motor's work over a step is K_T i_k (q_(k+1) - q_k), here from the rotor's angles,
+    # and the electrical energy the step's voltage times the current's integral, here from
+    # 100 exact sub-steps of the winding at the step's speed (q_(k+1) - q_k) / dt. 0.2 s of
+    # the boom standing with its boards holding, the knee's rotor set 0.2 rad (at the joint)
+    # deeper at the start, a record after every step.
+    emulator = Emulator("boom", params=hop_params())
+    plant = emulator.plant
+    assert isinstance(plant, JimiSeaPlant)
+    host = LocalHost(emulator)
+    for k, fw in enumerate(emulator.firmwares):
+        host.arm(k, hop_board_config(fw.loop.position))
+    knee_counts = emulator.firmwares[KNEE].loop.position + round(0.2 * 17 * COUNTS_PER_RAD)
+    host.send(KNEE, Command(int(InputMode.POSITION), knee_counts, 0.0, 0))
+    recorder = HopRecorder(rate_hz=1.0 / plant.dt, mass_kg=8.3)
+    truth = PlantTruth(emulator, plant, recorder)
+    dt = plant.dt
+    work = electrical = work_one_sample = 0.0
+    for _ in range(400):
+        before = [(plant.sense(b).q_r_rad, plant.actuator(b).current_a) for b in (KNEE, HIP)]
+        truth.step()
+        truth.record()
+        host.drain()
+        for b, (q_r, i_k) in zip((KNEE, HIP), before, strict=True):
+            after, drive = plant.sense(b), plant.actuator(b)
+            sea, v = drive.params, drive.voltage_v
+            if v is None:
+                continue
+            w = (after.q_r_rad - q_r) / dt
+            work += sea.k_t_nm_per_a * i_k * (after.q_r_rad - q_r)
+            work_one_sample += sea.k_t_nm_per_a * after.current_a * after.w_r_rad_s * dt
+            # Simpson's rule over the winding's current at 100 sub-steps.
+            currents = [i_k]
+            for _sub in range(100):
+                currents.append(motor_current_step(currents[-1], v, w, dt / 100, sea))
+            weights = [1] + [4 if j % 2 else 2 for j in range(1, 100)] + [1]
+            charge = sum(c * wt for c, wt in zip(currents, weights, strict=True)) * dt / 300
+            electrical += v * charge
+    assert all(fw.faults == 0 for fw in emulator.firmwares)
+    assert abs(work) > 0.05 and electrical > 1.0  # J: the motors did work
+    assert float(recorder.array("p_rotor").sum() * dt) == pytest.approx(work, rel=1e-9)
+    assert float(recorder.array("p_elec").sum() * dt) == pytest.approx(electrical, rel=1e-9)
+    # One sample's current and speed (the old pairing) are measurably off.
+    assert abs(work_one_sample - work) > 1e-3 * abs(work)
 
 
 def test_cli_hop_reports_the_contract_keys(capsys) -> None:  # type: ignore[no-untyped-def]
