@@ -117,6 +117,9 @@ class PlantTruth:
         p = plant.params.hyposea
         self._k, self._r, self._p = p.spring_k_n_per_m, p.spring_r_m, p.pretension_m
         self._drives = (plant.actuator(KNEE), plant.actuator(HIP))
+        # The emulator's own step, taken now: a real-time loop may wrap emulator.step in one
+        # that calls this.
+        self._emulator_step = emulator.step
         # The motors' work since the last record, over this long.
         self._rotor_j = self._elec_j = self._since_s = 0.0
 
@@ -134,7 +137,7 @@ class PlantTruth:
         plant = self.plant
         drives = self._drives
         i_knee, i_hip = drives[0].current_a, drives[1].current_a
-        self.emulator.step()
+        self._emulator_step()
         dt = plant.dt
         for board, drive, i_k in ((KNEE, drives[0], i_knee), (HIP, drives[1], i_hip)):
             v = drive.voltage_v

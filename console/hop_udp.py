@@ -62,6 +62,7 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
     truth = PlantTruth(emulator, plant, recorder)
     sender = MocapSender(plant.body_pose, ("127.0.0.1", mocap_port), MocapSettings(seed=seed))
     step = emulator.step
+    measured_step = truth.step  # the motors' power over every step that is recorded
     steps = 0
     recording = False
     hip_low = False
@@ -69,7 +70,10 @@ def _plant_process(scenario: str, mocap_port: int, seed: int, conn: Connection) 
     def step_and_watch() -> None:
         # Runs in the server's loop thread, after every physics step.
         nonlocal steps, hip_low
-        step()
+        if recording:
+            measured_step()
+        else:
+            step()
         steps += 1
         sender.pump(time.monotonic_ns())
         if recording and steps % _RECORD_EVERY == 0 and truth.record() < FALLEN_HIP_Z_M:

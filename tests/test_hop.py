@@ -3,7 +3,8 @@
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
 on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
-10 s hops, one 8 s pushed hop, a 6 s and a 10 s run), 4 s for the jump.
+10 s hops, one 8 s pushed hop, a 6 s and a 10 s run), about 2 s for each of the two boom
+jumps.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The squat jump's bound from the model (``backend.balance.jump_bound``), checked against
-the model's own kinematics, with no plant: about 0.3 s of CPU."""
+the model's own kinematics, with no plant: about 0.5 s of CPU."""
 
 from __future__ import annotations
 
