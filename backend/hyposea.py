@@ -14,7 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, Final
+
+#: The HypoSEA-v2 table's limits at the joint (seed 000): the largest tested torque and the
+#: largest controlled speed. One place for the description, the URDF and the reports.
+JOINT_TORQUE_LIMIT_NM: Final = 65.0
+JOINT_SPEED_LIMIT_RAD_S: Final = 10.6
 
 
 class ModelError(ValueError):
@@ -150,10 +155,31 @@ def deflection(q_r: float, q_l: float, gear_ratio: float) -> float:
     return q_r / gear_ratio - q_l
 
 
+def rotor_joint_speed_rad_s(p: HypoSeaParams) -> float:
+    """The joint speed at which the motor's back-EMF reaches the supply: V / (K_T N) [rad/s].
+
+    The rotor cannot turn faster (25.6 V / (0.3 V s/rad x 17) = 5.0 rad/s at the joint, less
+    under load); a link moves faster only while its spring unwinds.
+    """
+    return p.supply_v / (p.k_t_nm_per_a * p.gear_ratio)
+
+
 def motor_current_step(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoSeaParams) -> float:
     """Advance L di/dt + R i + K_T w = v by dt exactly for constant v and w (stable at any dt)."""
     i_ss = (v - p.k_t_nm_per_a * w_rad_s) / p.r_ohm
     return i_ss + (i_a - i_ss) * math.exp(-p.r_ohm * dt / p.l_h)
+
+
+def motor_current_mean(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoSeaParams) -> float:
+    """Mean current over the step that ``motor_current_step`` advances from ``i_a`` [A].
+
+    The current relaxes to i_ss = (v - K_T w) / R with the time constant L / R, so its mean
+    over dt is i_ss + (i_a - i_ss) (L / (R dt)) (1 - exp(-R dt / L)); times v, the electrical
+    energy the step draws, over dt.
+    """
+    i_ss = (v - p.k_t_nm_per_a * w_rad_s) / p.r_ohm
+    tau = p.l_h / p.r_ohm
+    return i_ss + (i_a - i_ss) * tau / dt * (1.0 - math.exp(-dt / tau))
 
 
 def winding_temp_step(temp_c: float, i_a: float, dt: float, p: HypoSeaParams) -> float:

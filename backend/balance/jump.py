@@ -30,11 +30,11 @@ import numpy as np
 from backend.balance.controller import ControlOutput
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
-from backend.balance.jump_bound import SPEED_LIMIT_RAD_S, jump_bound, upright_path
+from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.errors import RobotModelError
 from backend.robot.inverse_dynamics import flight_inverse_dynamics, stance_inverse_dynamics
@@ -64,7 +64,7 @@ class JumpParams:
     kd: float = 25.0
     """Centre-of-mass velocity gain [1/s]."""
     torque_limit_nm: float = 62.0
-    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S
+    speed_limit_rad_s: float = JOINT_SPEED_LIMIT_RAD_S
     """The push keeps every joint within this speed (the HypoSEA-v2's 10.6 rad/s) by capping
     the centre of mass's rise along the upright path (``jump_bound``) and takes off once the
     rise meets the cap; 0 pushes until the leg is straight, whatever the speeds."""
@@ -96,7 +96,6 @@ class JumpParams:
             "kd",
             "extend_after_s",
             "extend_s",
-            "speed_margin",
             "speed_gain_per_s",
         ):
             value = getattr(self, name)
@@ -104,6 +103,12 @@ class JumpParams:
                 raise BalanceError(f"jump {name} must be a finite number > 0, got {value!r}")
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
+        # A share of the speed cap: above 1 the push would aim beyond the joints' limit.
+        if not (math.isfinite(self.speed_margin) and 0.0 < self.speed_margin <= 1.0):
+            raise BalanceError(
+                f"jump speed_margin is a share of the speed cap and must lie in (0, 1], "
+                f"got {self.speed_margin!r}"
+            )
 
 
 class JumpController:
@@ -131,10 +136,11 @@ class JumpController:
         self._z0 = 0.0
         self._x0 = 0.0
         self._t_stage = 0.0
-        capped = self.params.speed_limit_rad_s > 0.0
-        self._path = upright_path(dyn) if capped else None
+        # One sampling of the path serves the push's cap and the bound.
+        path = upright_path(dyn)
         limit = self.params.speed_limit_rad_s
-        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or SPEED_LIMIT_RAD_S)
+        self._path = path if limit > 0.0 else None
+        self.bound = jump_bound(dyn, speed_limit_rad_s=limit or JOINT_SPEED_LIMIT_RAD_S, path=path)
         """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
         self._flight_leg_m = self.params.landing_leg_m
 
@@ -204,8 +210,12 @@ class JumpController:
         # squat would leave the stroke that the bound's march still uses.
         if self._path is None or float(est.q[-1]) > self.bound.takeoff_knee_rad + 0.3:
             return False
-        cap = self._path.speed_cap_mps(float(est.q[-1]), self.params.speed_limit_rad_s)
-        return est.com_v_xz[1] >= self.params.speed_margin * cap
+        return est.com_v_xz[1] >= self._aimed_rise_mps(self._path, float(est.q[-1]))
+
+    def _aimed_rise_mps(self, path: UprightPath, knee_rad: float) -> float:
+        """The rise the speed-capped push aims at: ``speed_margin`` of the path's cap here."""
+        p = self.params
+        return p.speed_margin * path.speed_cap_mps(knee_rad, p.speed_limit_rad_s)
 
     def _stance_force(self, est: RobotState, since: float) -> tuple[float, float]:
         p, m = self.params, self._mass
@@ -220,9 +230,7 @@ class JumpController:
         if self.stage == "push":
             fz = p.push_bw * m * GRAVITY
             if self._path is not None:
-                cap = p.speed_margin * self._path.speed_cap_mps(
-                    float(est.q[-1]), p.speed_limit_rad_s
-                )
+                cap = self._aimed_rise_mps(self._path, float(est.q[-1]))
                 over = m * (GRAVITY + p.speed_gain_per_s * (cap - est.com_v_xz[1]))
                 fz = min(fz, max(over, 0.0))
         else:

@@ -26,15 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from backend.arrays import frozen
 from backend.balance.errors import BalanceError
 from backend.balance.rules import GRAVITY
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
 from backend.robot.description import HOME_KNEE_RAD, standing_pose
 from backend.robot.dynamics import FloatArray, JimiDynamics
 
-#: The HypoSEA-v2 table's limits: tested joint torque [Nm] and joint speed [rad/s].
-TORQUE_LIMIT_NM = 65.0
-SPEED_LIMIT_RAD_S = 10.6
 #: The seed's robot's squat jump [m].
 SEED_JUMP_M = 0.36
 #: The path's knee samples: from a deep squat to nearly straight [rad].
@@ -51,7 +49,9 @@ class UprightPath:
     """
 
     knee_rad: FloatArray
+    """Knee angle k of each sample [rad]."""
     hip_rad: FloatArray
+    """Hip angle h(k) that keeps the body upright with the centre of mass over the foot [rad]."""
     height_m: FloatArray
     """Centre of mass above the foot's centre."""
     dz_dknee_m: FloatArray
@@ -59,14 +59,19 @@ class UprightPath:
     dhip_dknee: FloatArray
     """dh/dk along the path."""
     force_max_n: FloatArray
-    """Largest vertical ground force both joints hold within the torque limit."""
+    """Largest vertical ground force both joints hold within the torque limit [N]."""
+    torque_limit_nm: float
+    """Joint torque limit that ``force_max_n`` holds within [Nm]."""
+    rise_per_joint_speed_m: FloatArray
+    """|dz/dk| / max(1, |dh/dk|): the centre of mass's rise per rad/s of the faster joint
+    [m/rad], so the speed limit caps the rise at ``w_max`` times this."""
 
     def speed_cap_mps(self, knee_rad: float, speed_limit_rad_s: float) -> float:
         """Fastest rise of the centre of mass at this knee angle with no joint faster than
         ``speed_limit_rad_s``."""
-        ratio = np.abs(self.dz_dknee_m) / np.maximum(1.0, np.abs(self.dhip_dknee))
         # np.interp needs increasing abscissae: the path runs with the knee decreasing.
-        return float(speed_limit_rad_s * np.interp(knee_rad, self.knee_rad[::-1], ratio[::-1]))
+        per = np.interp(knee_rad, self.knee_rad[::-1], self.rise_per_joint_speed_m[::-1])
+        return float(speed_limit_rad_s * per)
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,16 +81,22 @@ class JumpBound:
     height_m: float
     """Rise of the centre of mass from standing to the apex."""
     takeoff_knee_rad: float
+    """Knee angle of the best take-off along the upright path."""
     takeoff_com_above_foot_m: float
+    """Centre of mass above the foot at that take-off."""
     takeoff_speed_mps: float
+    """Rise of the centre of mass at that take-off."""
     standing_com_above_foot_m: float
+    """Centre of mass above the foot standing (before the crouch)."""
     torque_only_height_m: float
     """The same bound with the torque limit alone (no speed limit)."""
     knee_speed_for_seed_rad_s: float
     """The least knee speed at take-off for the seed's 0.36 m (the speed limit alone; the
     torque-limited push from the squat needs a little more to get there)."""
     torque_limit_nm: float
+    """Joint torque limit the bound was computed within."""
     speed_limit_rad_s: float
+    """Joint speed limit the bound was computed within."""
 
     def as_dict(self) -> dict[str, float]:
         """JSON-ready, the keys of ``jimi jump --json``'s ``bound``."""
@@ -124,8 +135,18 @@ def _upright_q(dyn: JimiDynamics, data: Any, knee_rad: float) -> FloatArray:
     return q
 
 
-def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) -> UprightPath:
-    """Sample the upright path of the model's leg (see the module's docstring)."""
+def description_torque_limit_nm(dyn: JimiDynamics) -> float:
+    """The joint torque limit of the model's description: the bound holds one limit for both
+    joints (each a HypoSEA-v2), the lower of the two."""
+    d = dyn.description
+    return min(d.hip.torque_limit_nm, d.knee.torque_limit_nm)
+
+
+def upright_path(dyn: JimiDynamics, torque_limit_nm: float | None = None) -> UprightPath:
+    """Sample the upright path of the model's leg (see the module's docstring); the torque
+    limit is the description's unless given."""
+    if torque_limit_nm is None:
+        torque_limit_nm = description_torque_limit_nm(dyn)
     if not (math.isfinite(torque_limit_nm) and torque_limit_nm > 0.0):
         raise BalanceError(f"torque_limit_nm must be a finite number > 0, got {torque_limit_nm!r}")
     data = dyn.create_data()
@@ -138,55 +159,75 @@ def upright_path(dyn: JimiDynamics, torque_limit_nm: float = TORQUE_LIMIT_NM) ->
         jz = np.asarray(dyn.world_J_foot(data, q))[2, -2:]
         forces.append(torque_limit_nm / float(np.max(np.abs(jz))))
     z, h = np.array(heights), np.array(hips)
+    dz, dh = np.gradient(z, knees), np.gradient(h, knees)
     return UprightPath(
-        knee_rad=knees,
-        hip_rad=h,
-        height_m=z,
-        dz_dknee_m=np.gradient(z, knees),
-        dhip_dknee=np.gradient(h, knees),
-        force_max_n=np.array(forces),
+        knee_rad=frozen(knees),
+        hip_rad=frozen(h),
+        height_m=frozen(z),
+        dz_dknee_m=frozen(dz),
+        dhip_dknee=frozen(dh),
+        force_max_n=frozen(forces),
+        torque_limit_nm=torque_limit_nm,
+        rise_per_joint_speed_m=frozen(np.abs(dz) / np.maximum(1.0, np.abs(dh))),
     )
+
+
+def _apex_m(height_m: float, rise_mps: float) -> float:
+    """Centre of mass above the foot at the apex of a flight from this height and rise."""
+    return height_m + rise_mps * rise_mps / (2.0 * GRAVITY)
 
 
 def _march(path: UprightPath, mass_kg: float, speed_limit_rad_s: float) -> tuple[int, float]:
     """(index, v) of the best take-off marching up from the deepest squat."""
-    cap = speed_limit_rad_s * np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
+    cap = speed_limit_rad_s * path.rise_per_joint_speed_m
     v2, best, best_i, best_v = 0.0, -math.inf, 0, 0.0
     for i in range(1, len(path.knee_rad)):
         dz = float(path.height_m[i] - path.height_m[i - 1])
         push = float(path.force_max_n[i - 1]) / mass_kg - GRAVITY
         v2 = min(max(v2 + 2.0 * push * dz, 0.0), float(cap[i]) ** 2)
-        apex = float(path.height_m[i]) + v2 / (2.0 * GRAVITY)
+        v = math.sqrt(v2)
+        apex = _apex_m(float(path.height_m[i]), v)
         if apex > best:
-            best, best_i, best_v = apex, i, math.sqrt(v2)
+            best, best_i, best_v = apex, i, v
     return best_i, best_v
 
 
 def jump_bound(
     dyn: JimiDynamics,
-    torque_limit_nm: float = TORQUE_LIMIT_NM,
-    speed_limit_rad_s: float = SPEED_LIMIT_RAD_S,
+    torque_limit_nm: float | None = None,
+    speed_limit_rad_s: float = JOINT_SPEED_LIMIT_RAD_S,
     standing_knee_rad: float = HOME_KNEE_RAD,
+    path: UprightPath | None = None,
 ) -> JumpBound:
-    """The squat jump's bound for this model within the limits (see the module's docstring)."""
+    """The squat jump's bound for this model within the limits (see the module's docstring).
+
+    ``path`` is this model's ``upright_path`` if the caller has sampled it already (it takes
+    a few hundred model evaluations); its torque limit must then be ``torque_limit_nm``.
+    The limits are the description's torque and the HypoSEA-v2's speed unless given.
+    """
     if not (math.isfinite(speed_limit_rad_s) and speed_limit_rad_s > 0.0):
         raise BalanceError(
             f"speed_limit_rad_s must be a finite number > 0, got {speed_limit_rad_s!r}"
         )
-    path = upright_path(dyn, torque_limit_nm)
+    if path is None:
+        path = upright_path(dyn, torque_limit_nm)
+    elif torque_limit_nm is not None and path.torque_limit_nm != torque_limit_nm:
+        raise BalanceError(
+            f"the path was sampled within {path.torque_limit_nm!r} Nm; a bound within "
+            f"{torque_limit_nm!r} Nm needs a path sampled within that limit"
+        )
     mass = dyn.total_mass_kg
     data = dyn.create_data()
     q = _upright_q(dyn, data, standing_knee_rad)
     standing = float(dyn.world_p_com(data, q)[2] - dyn.world_p_foot(data, q)[2])
     i, v = _march(path, mass, speed_limit_rad_s)
     i_free, v_free = _march(path, mass, math.inf)
-    apex = float(path.height_m[i]) + v * v / (2.0 * GRAVITY)
-    apex_free = float(path.height_m[i_free]) + v_free * v_free / (2.0 * GRAVITY)
+    apex = _apex_m(float(path.height_m[i]), v)
+    apex_free = _apex_m(float(path.height_m[i_free]), v_free)
     # Least knee speed for the seed's jump: v = sqrt(2 g (standing + 0.36 - z)) at a take-off
     # from z, the knee at v max(1, |h'|) / |z'| (its hip share included).
     rise = np.maximum(standing + SEED_JUMP_M - path.height_m, 0.0)
-    per_knee = np.abs(path.dz_dknee_m) / np.maximum(1.0, np.abs(path.dhip_dknee))
-    need = np.sqrt(2.0 * GRAVITY * rise) / np.maximum(per_knee, 1e-9)
+    need = np.sqrt(2.0 * GRAVITY * rise) / np.maximum(path.rise_per_joint_speed_m, 1e-9)
     return JumpBound(
         height_m=apex - standing,
         takeoff_knee_rad=float(path.knee_rad[i]),
@@ -195,15 +236,6 @@ def jump_bound(
         standing_com_above_foot_m=standing,
         torque_only_height_m=apex_free - standing,
         knee_speed_for_seed_rad_s=float(np.min(need)),
-        torque_limit_nm=torque_limit_nm,
+        torque_limit_nm=path.torque_limit_nm,
         speed_limit_rad_s=speed_limit_rad_s,
     )
-
-
-def rotor_joint_speed_rad_s(sea: HypoSeaParams) -> float:
-    """The joint speed at which the motor's back-EMF reaches the supply: V / (K_T N).
-
-    The rotor cannot turn faster (25.6 V / (0.3 V s/rad x 17) = 5.0 rad/s at the joint, less
-    under load); a link moves faster only while its spring unwinds.
-    """
-    return sea.supply_v / (sea.k_t_nm_per_a * sea.gear_ratio)
