@@ -159,6 +159,9 @@ async def _measure(
                 gc.callbacks.remove(gc_watch)
                 gc.unfreeze()
             loop_cpu = thread_time() - loop_cpu0
+            # Frames keep arriving until the clients stop: only those inside the window count.
+            frames = len(frame_cpu)
+            powered = len(latencies)
             cpu1, wall1 = time.process_time(), time.perf_counter()
             writer1 = cpu_seconds(writer_pid) if writer_pid is not None else None
             gc_after = _gc_totals()
@@ -176,29 +179,34 @@ async def _measure(
         await network.close()
         if recorder is not None:
             recorder.close()
-    lat = LatencyStats.of(latencies)
-    sampled = LatencyStats.of(from_sample)
+    lat = LatencyStats.of(latencies[:powered])
+    sampled = LatencyStats.of(from_sample[:powered])
     elapsed = wall1 - wall0
     flushes = recorder.flush_times if recorder is not None else []
-    worst_end = worst_at + TICK_S + worst_pause
     turns = watch.turns
-    frames = len(frame_cpu)
+    # What overlapped the longest pause is looked for in the window of whichever view saw it.
+    if turns.max_s > worst_pause:
+        worst_at, worst_end = turns.max_began, turns.max_began + turns.max_s
+    else:
+        worst_end = worst_at + TICK_S + worst_pause
     return {
         "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
         # From the board's sample stamp (the emulator's clock is this host's monotonic one):
         # adds the emulator's own lateness and the time a datagram waited in the socket
         # before the loop read it, which latency_us (from the read) leaves out.
         "sample_to_power_us": {"p50": sampled.p50, "p99": sampled.p99, "max": sampled.max},
-        "longest_pause_ms": max(worst_pause, max(turns, default=0.0)) * 1e3,
+        "longest_pause_ms": max(worst_pause, turns.max_s) * 1e3,
         "pause_ms": {**_spread(pauses), "over_2ms": sum(1 for p in pauses if p > 0.002)},
         "loop_turn_ms": {
-            **_spread(turns),
-            "over_2ms": sum(1 for t in turns if t > 0.002),
-            "turns": len(turns),
+            "p50": turns.quantile(0.5) * 1e3,
+            "p99": turns.quantile(0.99) * 1e3,
+            "max": turns.max_s * 1e3,
+            "over_2ms": turns.over,
+            "turns": turns.count,
         }
         if watch.available
         else None,
-        "cpu_per_frame_us": {k: v * 1e3 for k, v in _spread(frame_cpu).items()},
+        "cpu_per_frame_us": {k: v * 1e3 for k, v in _spread(frame_cpu[:frames]).items()},
         "loop_cpu_per_frame_us": loop_cpu / frames * 1e6 if frames else None,
         # What overlapped the longest pause: a collection, a recorder write (its ms), neither.
         "longest_pause_with": {
@@ -211,7 +219,7 @@ async def _measure(
         "loop_cpu_per_tick_ms": _spread(tick_cpu),
         "cpu_s": cpu1 - cpu0,
         "stopped_cleanly": stopped,
-        "power_terms_hz": lat.count / elapsed,
+        "power_terms_hz": powered / elapsed,
         "lost_frames": sum(a.lost - b.lost for a, b in zip(after, before, strict=True)),
         "faulted_flows": [f.name for f in stats.flows if f.faulted],
         "gc_collections": {g: gc_after[g] - gc_before[g] for g in gc_after},

@@ -27,7 +27,10 @@ def test_flow_bench_reports_its_keys() -> None:
     assert result["power_terms_hz"] > 0 and result["faulted_flows"] == []
     assert result["recorder"]["frames"] > 0
     turns = result["loop_turn_ms"]
-    assert turns["turns"] > 0 and result["longest_pause_ms"] >= turns["max"]
+    # Quantiles of the binned turns stay in order and the exact counts agree with them.
+    assert turns["turns"] > 0 and 0 < turns["p50"] <= turns["p99"] <= turns["max"]
+    assert 0 <= turns["over_2ms"] <= turns["turns"]
+    assert (turns["over_2ms"] > 0) == (turns["max"] > 2.0)
     assert result["longest_pause_ms"] >= result["pause_ms"]["max"]
     assert set(result["cpu_per_frame_us"]) == {"p50", "p99", "max"}
     assert set(result["sample_to_power_us"]) == {"p50", "p99", "max"}
