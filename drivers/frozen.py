@@ -27,7 +27,8 @@ def quick_constructor(cls: type[T]) -> Callable[..., T]:
     Takes the same arguments as ``cls`` and returns a genuine ``cls``; the arguments are not
     type-checked by mypy, so use it only on the hot paths. Refused (``DriverError``) for a
     class it cannot build faithfully: not a frozen dataclass with slots, or one with a
-    ``__post_init__``, a field left out of ``__init__`` or a default factory.
+    ``__post_init__``, a base other than ``object``, ``init=False`` or a hand-written
+    ``__init__``, a field left out of ``__init__``, keyword-only or with a default factory.
     """
     name = getattr(cls, "__qualname__", repr(cls))
     params = getattr(cls, "__dataclass_params__", None)
@@ -35,11 +36,21 @@ def quick_constructor(cls: type[T]) -> Callable[..., T]:
         raise DriverError(f"{name} must be a dataclass(frozen=True, slots=True)")
     if hasattr(cls, "__post_init__"):
         raise DriverError(f"{name} has a __post_init__, which a quick constructor would skip")
+    if cls.__bases__ != (object,):
+        # A base's slots or fields would be laid out apart from the twin's.
+        raise DriverError(f"{name} must derive from object alone, not {cls.__bases__}")
+    init = vars(cls).get("__init__")
+    code = getattr(init, "__code__", None)
+    if not params.init or code is None or code.co_filename != "<string>":
+        # init=False or a hand-written __init__ (the generated one is compiled from a
+        # string, a written one from its module's file): its checks would be skipped.
+        raise DriverError(f"{name} must keep the __init__ the dataclass generates")
     spec: list[tuple[str, Any, Any]] = []
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if not field.init or field.default_factory is not dataclasses.MISSING:
+        if not field.init or field.default_factory is not dataclasses.MISSING or field.kw_only:
             raise DriverError(
-                f"{name}.{field.name}: only plain fields (in __init__, no default factory)"
+                f"{name}.{field.name}: only plain fields"
+                " (in __init__, no default factory, not keyword-only)"
             )
         spec.append((field.name, field.type, dataclasses.field(default=field.default)))
     # Same name, so a wrong call reads "Telemetry.__init__() missing ..."; no eq, repr or
@@ -49,6 +60,14 @@ def quick_constructor(cls: type[T]) -> Callable[..., T]:
     )
     if vars(twin)["__slots__"] != vars(cls)["__slots__"]:
         raise DriverError(f"{name}: its slots differ from its fields")
+    # Probe the switch once now, so a layout Python refuses fails at import, never per frame.
+    try:
+        probe: Any = object.__new__(twin)
+        probe.__class__ = cls
+    except TypeError as err:
+        raise DriverError(
+            f"{name}: its layout cannot be built by a quick constructor: {err}"
+        ) from err
 
     def construct(*args: Any, **kwargs: Any) -> T:
         value = twin(*args, **kwargs)
