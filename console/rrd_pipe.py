@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import json
 import os
-import select
+import selectors
 import subprocess
 import sys
 import time
@@ -30,8 +30,9 @@ except ImportError:  # not a POSIX system: the pipe keeps its default size
 
 #: The writer's input pipe is asked to hold this much (Linux allows up to 1 MB unprivileged).
 PIPE_BYTES = 1 << 20
-#: At most this much is copied into the pipe per call (per loop turn), so that a flush of
-#: several blocks never holds the loop for long.
+#: With an event loop running, at most this much is copied into the pipe per call (per loop
+#: turn), so that a flush of several blocks never holds the loop for long; without one, a
+#: call writes until the pipe is full, as nothing else would write the rest in time.
 PUMP_BYTES = 1 << 16
 
 
@@ -80,9 +81,12 @@ class WriterPipe:
         """Queue ``block`` for the pipe (``pump`` writes it)."""
         self._pending.append(memoryview(block))
 
-    def pump(self, limit: int = PUMP_BYTES) -> None:
+    def pump(self, limit: int | None = None) -> None:
         """Write up to ``limit`` queued bytes, less if the pipe is full; PipeBroken if the
-        writer is gone. What is left is written by the running loop's writer callback."""
+        writer is gone. ``None``: ``PUMP_BYTES`` when an event loop runs in this thread (its
+        writer callback writes the rest), else until the pipe is full."""
+        if limit is None:
+            limit = PUMP_BYTES if _loop_running() else sys.maxsize
         pending = self._pending
         while pending and limit > 0:
             try:
@@ -112,7 +116,7 @@ class WriterPipe:
             if left <= 0:
                 return False
             before = (len(self._pending), len(self._pending[0]))
-            select.select([self._out], [self._in], [], min(left, 0.05))
+            self._wait(selectors.EVENT_WRITE, min(left, 0.05))
             self.read_reports()
             self.pump()
             if not self._pending or (len(self._pending), len(self._pending[0])) != before:
@@ -136,8 +140,7 @@ class WriterPipe:
         """Read reports until the writer closes its output; False after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            readable, _, _ = select.select([self._out], [], [], min(left, 0.1))
-            if not readable:
+            if not self._wait(0, min(left, 0.1)):
                 continue
             try:
                 data = os.read(self._out, 1 << 16)
@@ -149,6 +152,16 @@ class WriterPipe:
                 return True
             self._lines(data)
         return False
+
+    def _wait(self, input_events: int, timeout_s: float) -> bool:
+        """Wait until the output is readable (or, with ``EVENT_WRITE``, the input takes
+        bytes); True if either is ready. A selector, not ``select.select``: that one fails
+        for descriptors numbered 1024 and above, which a busy console can reach."""
+        with selectors.DefaultSelector() as sel:
+            sel.register(self._out, selectors.EVENT_READ)
+            if input_events:
+                sel.register(self._in, input_events)
+            return bool(sel.select(timeout_s))
 
     def _lines(self, data: bytes) -> None:
         *lines, self._partial = (self._partial + data).split(b"\n")
@@ -198,3 +211,12 @@ class WriterPipe:
         # (the writer's exit), never raised into the loop.
         with contextlib.suppress(PipeBroken):
             self.pump()
+
+
+def _loop_running() -> bool:
+    """True when an asyncio event loop runs in this thread."""
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        return False
+    return True

@@ -203,3 +203,83 @@ def test_a_stuck_writer_is_reported_and_closed(
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.kill(recorder.writer_pid, signal.SIGKILL)
+
+
+def _big_block(rows: int) -> bytes:
+    from console.rrd_writer import encode_block
+
+    index = np.repeat(np.arange(rows, dtype=np.int64)[:, None], 3, axis=1)
+    values = np.ones((rows, 4))
+    return b"".join(bytes(p) for p in encode_block("Hip", "x", tuple("abcd"), index, values))
+
+
+def test_without_a_loop_a_pump_fills_the_pipe_and_with_one_it_writes_a_slice(
+    tmp_path: Path,
+) -> None:
+    # 8000 rows x 7 x 8 bytes: about 450 kB, more than a loop's slice and less than the
+    # enlarged pipe. A synchronous caller has no writer callback to finish it later.
+    from console.rrd_pipe import PUMP_BYTES, WriterPipe
+
+    block = _big_block(8000)
+    pipe = WriterPipe(tmp_path / "sync.rrd")
+    os.kill(pipe.process.pid, signal.SIGSTOP)  # nothing is read: only the pipe holds bytes
+    try:
+        import fcntl
+
+        size = fcntl.fcntl(pipe._in, getattr(fcntl, "F_GETPIPE_SZ", 1032))
+        if size < 2 * len(block):
+            pytest.skip(f"the OS gave the pipe {size} bytes; the test needs {2 * len(block)}")
+        pipe.send(block)
+        pipe.pump()
+        sync_behind = pipe.behind
+
+        async def in_a_loop() -> int:
+            pipe.send(block)
+            pipe.pump()
+            left = pipe.behind
+            pipe._unwatch()
+            return left
+
+        loop_behind = asyncio.run(in_a_loop())
+    finally:
+        os.kill(pipe.process.pid, signal.SIGCONT)
+    assert len(block) > PUMP_BYTES
+    assert sync_behind == 0 and loop_behind == 1
+    assert pipe.wait_for_room(0, 30.0)
+    pipe.close_input()
+    assert pipe.read_to_end(30.0)
+    pipe.process.wait(30)
+    pipe.close_output()
+    assert read_recording(tmp_path / "sync.rrd")[("Hip", "x")].seq.size == 16_000
+
+
+def test_the_pipe_waits_on_descriptors_above_1024(tmp_path: Path) -> None:
+    import resource
+
+    from console.rrd_pipe import WriterPipe
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if max(soft, hard if hard != resource.RLIM_INFINITY else 4096) < 1200:
+        pytest.skip(f"only {soft}/{hard} descriptors allowed; the test needs 1200")
+    if soft < 1200:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (1200, hard))
+    held = []
+    try:
+        null = os.open(os.devnull, os.O_RDONLY)
+        held.append(null)
+        while held[-1] < 1030:
+            held.append(os.dup(null))
+        pipe = WriterPipe(tmp_path / "high.rrd")
+        assert pipe._in > 1024 and pipe._out > 1024
+        pipe.send(_big_block(10))
+        assert pipe.wait_for_room(0, 30.0)
+        pipe.close_input()
+        assert pipe.read_to_end(30.0)
+        pipe.process.wait(30)
+        pipe.close_output()
+    finally:
+        for fd in held:
+            os.close(fd)
+        if soft < 1200:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    assert read_recording(tmp_path / "high.rrd")[("Hip", "x")].seq.size == 10
