@@ -67,7 +67,11 @@ class _Series:
         self.values: NDArray[np.float64] = np.empty((FLUSH_ROWS, len(names)), np.float64)
 
     def take(self, key: tuple[str, str]) -> Block:
-        """The rows buffered so far as a block; the buffers start again empty."""
+        """The rows buffered so far as a block; the buffers start again empty.
+
+        The block's arrays are views of this series' buffers, not copies: the next rows
+        ``add``-ed overwrite them. Encode the block (into the pipe's bytes) before adding more.
+        """
         block = (key, self.names, self.index[: self.rows], self.values[: self.rows])
         self.rows = 0
         return block
