@@ -8,13 +8,15 @@ line in a thread (so a child that keeps printing never blocks on a full pipe), k
 lines of its stderr (echoed to ours, as an inherited stderr would be) for the error when it
 exits or stays silent, and ends it with terminate, then kill.
 
-Errors are ``ChildProcessStartError``; a caller whose room has its own family wraps it.
+Errors are ``ChildProcessStartError`` (a ``BackendError``); a caller whose room has its own
+family wraps it. Stdout lines nobody takes are kept up to ``STDOUT_LINES``, the oldest
+dropped: a child that keeps printing after its ready line costs no growing memory.
 """
 
 from __future__ import annotations
 
 import contextlib
-import queue
+import os
 import subprocess
 import sys
 import threading
@@ -24,17 +26,19 @@ from collections.abc import Callable, Mapping, Sequence
 from types import TracebackType
 from typing import IO, Final, TypeVar
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 T = TypeVar("T")
 
 #: Lines of a child's stderr kept for the error message.
 STDERR_LINES: Final = 30
+#: Lines of a child's stdout kept until read (the oldest are dropped beyond it).
+STDOUT_LINES: Final = 1000
 #: How long an ended child may take to exit after terminate before it is killed [s].
 END_GRACE_S: Final = 5.0
 
 
-class ChildProcessStartError(JimiError):
+class ChildProcessStartError(BackendError):
     """A child process exited, or said nothing usable, before its ready line."""
 
 
@@ -56,7 +60,8 @@ class ChildProcess:
     ) -> None:
         self.name = name
         self.cmd = tuple(cmd)
-        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._lines: deque[str | None] = deque(maxlen=STDOUT_LINES)
+        self._arrived = threading.Condition()
         self._stderr: deque[str] = deque(maxlen=STDERR_LINES)
         self._echo = echo_stderr
         self._eof = False
@@ -91,16 +96,31 @@ class ChildProcess:
         """The child's process id."""
         return self.proc.pid
 
+    def _put(self, line: str | None) -> None:
+        with self._arrived:
+            self._lines.append(line)
+            self._arrived.notify()
+
     def _read_stdout(self, stream: IO[str]) -> None:
-        for line in stream:
-            self._lines.put(line.rstrip("\n"))
-        self._lines.put(None)  # end of file: the child closed stdout or exited
+        try:
+            with contextlib.suppress(OSError, ValueError):  # a stream ``end`` let go of
+                for line in stream:
+                    self._put(line.rstrip("\n"))
+        finally:
+            self._put(None)  # end of file: the child closed stdout or exited
+            with contextlib.suppress(OSError, ValueError):
+                stream.close()
 
     def _read_stderr(self, stream: IO[str]) -> None:
-        for line in stream:
-            self._stderr.append(line.rstrip("\n"))
-            if self._echo:
-                sys.stderr.write(line)
+        try:
+            with contextlib.suppress(OSError, ValueError):
+                for line in stream:
+                    self._stderr.append(line.rstrip("\n"))
+                    if self._echo:
+                        sys.stderr.write(line)
+        finally:
+            with contextlib.suppress(OSError, ValueError):
+                stream.close()
 
     def stderr_tail(self) -> str:
         """The last lines the child wrote to stderr."""
@@ -110,10 +130,10 @@ class ChildProcess:
         """The next line of the child's stdout; None after ``timeout_s`` or at its end."""
         if self._eof:
             return None
-        try:
-            line = self._lines.get(timeout=max(0.0, timeout_s))
-        except queue.Empty:
-            return None
+        with self._arrived:
+            if not self._arrived.wait_for(lambda: self._lines, max(0.0, timeout_s)):
+                return None
+            line = self._lines.popleft()
         if line is None:
             self._eof = True
         return line
@@ -143,7 +163,11 @@ class ChildProcess:
                     break  # silent until the deadline
                 self.end()  # its stderr is complete once it has exited
                 raise ChildProcessStartError(self._failure("exited before it was ready"))
-            value = parse(line)
+            try:
+                value = parse(line)
+            except BaseException:
+                self.end()  # a caller's parser failing must not leave the child running
+                raise
             if value is not None:
                 return value
         self.end()
@@ -171,11 +195,10 @@ class ChildProcess:
             # A broken pipe to an exited child: nothing left to flush.
             with contextlib.suppress(OSError):
                 proc.stdin.close()
-        for reader in self._readers:
+        for reader, stream in zip(self._readers, (proc.stdout, proc.stderr), strict=True):
             reader.join(1.0)
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None and not any(r.is_alive() for r in self._readers):
-                stream.close()
+            if reader.is_alive() and stream is not None:
+                _let_go(stream)  # a grandchild still holds the pipe open
         return proc.returncode
 
     def __enter__(self) -> ChildProcess:
@@ -188,3 +211,19 @@ class ChildProcess:
         tb: TracebackType | None,
     ) -> None:
         self.end()
+
+
+def _let_go(stream: IO[str]) -> None:
+    """Release our end of a pipe a reader thread is blocked on, without waiting for it.
+
+    ``close`` would wait for the reader's lock, and closing the descriptor would let the
+    reader read a reused number. Pointing the descriptor at /dev/null drops our hold on the
+    pipe; the reader's pending read ends when the pipe does, its next read sees the end of
+    file and the reader closes the stream.
+    """
+    with contextlib.suppress(OSError, ValueError):
+        null = os.open(os.devnull, os.O_RDONLY)
+        try:
+            os.dup2(null, stream.fileno())
+        finally:
+            os.close(null)

@@ -3,11 +3,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import sys
+import time
 
 import pytest
 
-from backend.child_process import ChildProcess, ChildProcessStartError
+from backend.child_process import STDOUT_LINES, ChildProcess, ChildProcessStartError
+from backend.errors import BackendError
 
 
 def _python(code: str) -> list[str]:
@@ -52,3 +57,52 @@ def test_end_kills_a_child_that_ignores_terminate() -> None:
     child = ChildProcess(_python(code), name="the stubborn")
     assert child.ready(_number, 10.0) == 1
     assert child.end(grace_s=0.3) == -9  # SIGKILL after the grace
+
+
+def test_a_parser_that_raises_ends_the_child() -> None:
+    def refuse(line: str) -> int | None:
+        raise ValueError(f"cannot parse {line!r}")
+
+    child = ChildProcess(_python("import time; print('x', flush=True); time.sleep(60)"), name="p")
+    with pytest.raises(ValueError, match="cannot parse 'x'"):
+        child.ready(refuse, 10.0)
+    assert child.proc.poll() is not None  # ended, not left running
+
+
+def test_end_lets_go_of_a_pipe_a_grandchild_still_holds() -> None:
+    code = "import subprocess, sys\n"
+    code += "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+    code += "print(p.pid, flush=True)"
+    child = ChildProcess(_python(code), name="the parent")
+    grandchild = child.ready(_number, 10.0)
+    try:
+        assert child.proc.stdout is not None
+        pipe = os.fstat(child.proc.stdout.fileno()).st_ino
+        child.end()
+        held = set()
+        for fd in os.listdir("/proc/self/fd"):
+            with contextlib.suppress(OSError):
+                held.add(os.stat(f"/proc/self/fd/{fd}").st_ino)
+        assert pipe not in held  # our end is released though the grandchild keeps its own
+    finally:
+        os.kill(grandchild, signal.SIGKILL)
+    deadline = time.monotonic() + 10
+    while child._readers[0].is_alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not child._readers[0].is_alive()  # its reader saw the end and stopped
+
+
+def test_unread_stdout_is_bounded_to_the_latest_lines() -> None:
+    code = f"for i in range({STDOUT_LINES * 3}): print(i)"
+    child = ChildProcess(_python(code), name="the chatterer")
+    child.proc.wait(30)
+    child._readers[0].join(30)
+    lines = []
+    while (line := child.line(1.0)) is not None:
+        lines.append(int(line))
+    assert lines == list(range(STDOUT_LINES * 2 + 1, STDOUT_LINES * 3))  # and the end mark
+    child.end()
+
+
+def test_its_error_belongs_to_the_backend_family() -> None:
+    assert issubclass(ChildProcessStartError, BackendError)
