@@ -16,6 +16,7 @@ dropped: a child that keeps printing after its ready line costs no growing memor
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -24,7 +25,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from types import TracebackType
-from typing import IO, Final, TypeVar
+from typing import IO, Any, Final, TypeVar
 
 from backend.errors import BackendError
 
@@ -126,6 +127,11 @@ class ChildProcess:
         """The last lines the child wrote to stderr."""
         return "\n".join(list(self._stderr))
 
+    @property
+    def at_end(self) -> bool:
+        """True once ``line`` has returned the end of the child's stdout."""
+        return self._eof
+
     def line(self, timeout_s: float) -> str | None:
         """The next line of the child's stdout; None after ``timeout_s`` or at its end."""
         if self._eof:
@@ -147,7 +153,7 @@ class ChildProcess:
             stdin.write(line + "\n")
             stdin.flush()
         except (OSError, ValueError) as err:
-            raise ChildProcessStartError(self._failure(f"cannot be written to ({err})")) from err
+            raise ChildProcessStartError(self.failure(f"cannot be written to ({err})")) from err
 
     def ready(self, parse: Callable[[str], T | None], timeout_s: float) -> T:
         """Read stdout until ``parse`` makes something of a line (not None) and return it.
@@ -162,7 +168,7 @@ class ChildProcess:
                 if not self._eof:
                     break  # silent until the deadline
                 self.end()  # its stderr is complete once it has exited
-                raise ChildProcessStartError(self._failure("exited before it was ready"))
+                raise ChildProcessStartError(self.failure("exited before it was ready"))
             try:
                 value = parse(line)
             except BaseException:
@@ -171,9 +177,10 @@ class ChildProcess:
             if value is not None:
                 return value
         self.end()
-        raise ChildProcessStartError(self._failure(f"was not ready within {timeout_s:g} s"))
+        raise ChildProcessStartError(self.failure(f"was not ready within {timeout_s:g} s"))
 
-    def _failure(self, what: str) -> str:
+    def failure(self, what: str) -> str:
+        """A message: this child ``what``, its exit status, command and stderr's last lines."""
         code = self.proc.poll()
         status = "" if code is None else f" (exit status {code})"
         tail = self.stderr_tail()
@@ -227,3 +234,12 @@ def _let_go(stream: IO[str]) -> None:
             os.dup2(null, stream.fileno())
         finally:
             os.close(null)
+
+
+def json_record(line: str, key: str) -> dict[str, Any] | None:
+    """``line`` as a JSON object if it is one holding ``key`` (a ready line), else None."""
+    try:
+        record = json.loads(line)
+    except ValueError:
+        return None
+    return record if isinstance(record, dict) and key in record else None

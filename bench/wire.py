@@ -9,7 +9,6 @@ host's monotonic clock.
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import sys
 import tempfile
@@ -17,7 +16,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from backend.child_process import ChildProcess
+from backend.child_process import ChildProcess, json_record
 from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
@@ -42,11 +41,7 @@ def cpu_seconds(pid: int) -> float | None:
 
 def _board_record(line: str) -> dict[str, Any] | None:
     """A board's announcement by ``jimi emulate`` (None for any other line)."""
-    try:
-        record = json.loads(line)
-    except ValueError:
-        return None
-    return record if isinstance(record, dict) and "board" in record else None
+    return json_record(line, "board")
 
 
 def emulator_records(

@@ -378,7 +378,8 @@ class Soak:
             return
         self._explained += len(trips)
         # The datagrams that can explain these trips: from a feed before the earliest one's
-        # window (a timeout and the link's delay before it) on, with a second to spare.
+        # window (a timeout and the link's delay before it) on, with a second to spare; the
+        # trace adds the one datagram read before that, so the last feed is there however old.
         window_ns = timeout_ns + round((self.spec.delay_s + self.spec.jitter_s) * 1e9)
         trace = link.trace(since_ns=min(t for t, _ in trips) - window_ns - 1_000_000_000)
         for trip, last_feed in trips:

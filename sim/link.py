@@ -210,13 +210,16 @@ class LossyLink:
 
     def trace(self, since_ns: int = 0) -> tuple[Carried, ...]:
         """The traced host-to-board datagrams the link read at or after ``since_ns``
-        (monotonic), oldest first (empty without ``trace``)."""
+        (monotonic), and the one read last before it, oldest first (empty without ``trace``).
+
+        The one before is what a reader of a window needs to know what came last before it
+        (a trip's cause is read from the last feed before its window)."""
         if self._trace is None:
             return ()
         # list() of a deque runs under the GIL in one C call: a consistent snapshot.
         snapshot = list(self._trace)
         # Entries are appended as they are read: their read times ascend.
-        first = bisect.bisect_left(snapshot, since_ns, key=lambda e: e[_READ])
+        first = max(0, bisect.bisect_left(snapshot, since_ns, key=lambda e: e[_READ]) - 1)
         entries = [tuple(e) for e in snapshot[first:]]
         return tuple(
             Carried(k, seq, host, bool(hold), read, None if due < 0 else due, sent)

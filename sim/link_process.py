@@ -12,7 +12,8 @@ carrying the request's ``id``:
 
 - ``{"op": "blackout", "on": true}``: force a blackout on (or off); ``{"ok": true}``;
 - ``{"op": "trace", "since_ns": N}``: the traced host-to-board datagrams read at or after
-  ``N`` (monotonic, the same clock in every process), as ``Carried`` fields in order;
+  ``N`` (monotonic, the same clock in every process) and the one read last before it, as
+  ``Carried`` fields in order;
 - ``{"op": "counters"}``: ``{"to_board": {...}, "to_host": {...}}`` (``LinkCounters``).
 
 A malformed request gets ``{"ok": false, "error": ...}`` and changes nothing. The child ends
@@ -31,7 +32,7 @@ from dataclasses import asdict, fields
 from types import TracebackType
 from typing import Any, Final
 
-from backend.child_process import ChildProcess, ChildProcessStartError
+from backend.child_process import ChildProcess, ChildProcessStartError, json_record
 from sim.errors import SimError
 from sim.link import Address, Carried, LinkSpec, LossyLink
 
@@ -43,11 +44,8 @@ _SPEC_FIELDS: Final = frozenset(f.name for f in fields(LinkSpec))
 
 
 def _ready(line: str) -> list[Address] | None:
-    try:
-        record = json.loads(line)
-    except ValueError:
-        return None
-    if not isinstance(record, dict) or "endpoints" not in record:
+    record = json_record(line, "endpoints")
+    if record is None:
         return None
     return [(str(host), int(port)) for host, port in record["endpoints"]]
 
@@ -113,11 +111,15 @@ class LinkProcess:
             # A reply to an earlier request that timed out comes first: skip it.
             while reply.get("id") != self._id:
                 line = child.line(deadline - time.monotonic())
+                if line is None and child.at_end:
+                    self._child = None
+                    child.end()  # its stderr is complete once it has exited
+                    raise SimError(child.failure(f"ended before it answered {op!r}"))
                 if line is None:
                     raise SimError(
                         f"the link process did not answer {op!r} within {REPLY_TIMEOUT_S} s"
                     )
-                reply = json.loads(line)
+                reply = _reply_of(op, line)
         if not reply.get("ok"):
             raise SimError(f"the link process refused {op!r}: {reply.get('error')}")
         return reply
@@ -138,6 +140,17 @@ class LinkProcess:
         """What the link did so far, per direction (``to_board``, ``to_host``)."""
         reply = self.request("counters")
         return {"to_board": reply["to_board"], "to_host": reply["to_host"]}
+
+
+def _reply_of(op: str, line: str) -> dict[str, Any]:
+    """The reply a line carries (``SimError`` if it is not a JSON object)."""
+    try:
+        reply = json.loads(line)
+    except ValueError:
+        reply = None
+    if not isinstance(reply, dict):
+        raise SimError(f"the link process answered {op!r} with {line[:80]!r}, not a JSON object")
+    return reply
 
 
 # ----------------------------------------------------------------------------- the child

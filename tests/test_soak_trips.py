@@ -7,6 +7,7 @@ import contextlib
 import itertools
 import random
 import socket
+import sys
 import time
 from pathlib import Path
 
@@ -150,7 +151,10 @@ def test_the_link_in_its_own_process_traces_blacks_out_and_counts() -> None:
             counters = link.counters()
             with pytest.raises(SimError, match="allowed: blackout"):
                 link.request("blackout", on="yes")
-            assert link.trace() == trace  # a refused request changed nothing
+            # A refused request changed nothing: no blackout, the link still carries.
+            send(range(41, 51))
+            time.sleep(0.3)
+            after, counters_after = link.trace(), link.counters()
             forwarded = 0
             with contextlib.suppress(TimeoutError):
                 while board.recv(4096):
@@ -160,14 +164,47 @@ def test_the_link_in_its_own_process_traces_blacks_out_and_counts() -> None:
         board.close()
         host.close()
     assert [c.seq for c in trace] == list(range(1, 41))
-    assert [c.seq for c in recent] == list(range(21, 41))
+    # From the middle on, and the one datagram read last before it.
+    assert [c.seq for c in recent] == list(range(20, 41))
+    assert recent[0].read_ns < middle <= recent[1].read_ns
     blacked = [c for c in trace if 21 <= c.seq <= 30]
     assert all(c.due_ns is None and c.sent_ns == 0 for c in blacked)
     assert counters["to_board"]["received"] == 40
     assert counters["to_board"]["blacked_out"] == 10
     carried = [c for c in trace if c.due_ns is not None]
-    assert forwarded == len(carried) == 30 - counters["to_board"]["dropped"] > 0
+    assert len(carried) == 30 - counters["to_board"]["dropped"] > 0
     assert all(c.sent_ns >= c.due_ns for c in carried if c.due_ns is not None)
+    assert after[:40] == trace and [c.seq for c in after[40:]] == list(range(41, 51))
+    carried_after = [c for c in after[40:] if c.due_ns is not None]
+    assert counters_after["to_board"]["blacked_out"] == 10 and carried_after
+    assert forwarded == len(carried) + len(carried_after)
+
+
+def test_a_dead_link_child_is_told_from_a_silent_one() -> None:
+    board = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    board.bind(("127.0.0.1", 0))
+    try:
+        with LinkProcess(LinkSpec(), [board.getsockname()]) as link:
+            assert link._child is not None
+            link._child.proc.kill()
+            with pytest.raises(SimError, match=r"ended before it answered 'counters'.*status -9"):
+                link.counters()
+            with pytest.raises(SimError, match="not running"):
+                link.counters()
+    finally:
+        board.close()
+
+
+@pytest.mark.parametrize("answer", ["oops", "[1, 2]"])
+def test_a_reply_that_is_not_a_json_object_is_a_sim_error(answer: str) -> None:
+    # A child that announces itself as the link does, then answers every request wrongly.
+    code = "import json, sys\n"
+    code += "print(json.dumps({'endpoints': [['127.0.0.1', 9]]}), flush=True)\n"
+    code += f"for line in sys.stdin: print({answer!r}, flush=True)"
+    link = LinkProcess(LinkSpec(), [("127.0.0.1", 9)])
+    link._cmd = [sys.executable, "-c", code]
+    with link, pytest.raises(SimError, match=r"answered 'counters' with .*not a JSON object"):
+        link.counters()
 
 
 def test_the_emulator_records_a_stall_when_its_loop_is_starved(tmp_path: Path) -> None:
