@@ -105,10 +105,8 @@ class Freezer:
             return value
         known = self._fields.get(kind)
         if known is not None:
-            # A frozen dataclass type seen before: the hot path of every telemetry value.
-            # Fields of numbers only (an estimate, power terms): one C-level pass, no loop.
-            if ATOMS.issuperset(map(type, known[1](value))):
-                return value
+            # A frozen dataclass type seen before: the hot path of every telemetry value
+            # (``_freeze_fields`` returns at once when its fields are all numbers).
             frozen: T = self._freeze_fields(value, known)
             return frozen
         frozen = self._freeze(value, kind)
