@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import bisect
 import json
-import sys
 import tempfile
 import time
 import urllib.error
@@ -39,7 +38,7 @@ from typing import Any, Final
 
 from backend.child_process import ChildProcess
 from bench.wire import START_TIMEOUT_S, cpu_seconds, start_emulator
-from console.serve import announced_url
+from console.serve import start_console_process
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
 
@@ -105,13 +104,8 @@ _POINTS_IN_VIEW: Final = """() => {
 
 def _start_console(endpoints: list[tuple[str, str, int]], workdir: str) -> tuple[ChildProcess, str]:
     """``jimi console`` on the boards, in its own process; returns it and its URL."""
-    cmd = [
-        sys.executable, "-m", "console.cli", "console", "--port", "0",
-        "--audit-log", str(Path(workdir) / "audit.log"),
-        "--boards", *(f"{host}:{port}" for _, host, port in endpoints),
-    ]  # fmt: skip
-    child = ChildProcess(cmd, name="the console")
-    return child, child.ready(announced_url, START_TIMEOUT_S)
+    boards = [(host, port) for _, host, port in endpoints]
+    return start_console_process(boards, Path(workdir) / "audit.log", START_TIMEOUT_S)
 
 
 def _wait_http(url: str, timeout_s: float = 30.0) -> None:

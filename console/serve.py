@@ -7,12 +7,16 @@ token) is known, and printable, before the first request.
 from __future__ import annotations
 
 import socket
+import sys
 import threading
 import time
+from collections.abc import Sequence
+from pathlib import Path
 from types import TracebackType
 
 import uvicorn
 
+from backend.child_process import ChildProcess
 from console.app import create_app
 from console.errors import ConsoleError
 from console.runtime import ConsoleSettings
@@ -23,6 +27,20 @@ def announced_url(line: str) -> str | None:
     ``url`` below), else None: what a process that started the console waits for."""
     line = line.strip()
     return line if line.startswith("http://") and "/?token=" in line else None
+
+
+def start_console_process(
+    boards: Sequence[tuple[str, int]], audit_log: Path, timeout_s: float
+) -> tuple[ChildProcess, str]:
+    """``jimi console`` on ``boards`` (host, port) on an ephemeral port, in its own process;
+    the process and its page's URL once it listens (``ChildProcessStartError`` with its
+    stderr if it fails or stays silent for ``timeout_s``)."""
+    cmd = [
+        sys.executable, "-m", "console.cli", "console", "--port", "0",
+        "--audit-log", str(audit_log), "--boards", *(f"{h}:{p}" for h, p in boards),
+    ]  # fmt: skip
+    child = ChildProcess(cmd, name="the console")
+    return child, child.ready(announced_url, timeout_s)
 
 
 class ConsoleServer:

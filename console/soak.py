@@ -32,7 +32,6 @@ import argparse
 import json
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -43,7 +42,7 @@ from typing import Any
 
 from backend.child_process import ChildProcess, ChildProcessStartError
 from console.errors import ConsoleError
-from console.serve import announced_url
+from console.serve import start_console_process
 from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
 from drivers.client import ClientOptions
 from drivers.messages import Fault
@@ -206,13 +205,8 @@ def _fds(pid: int) -> int:
 
 
 def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
-    cmd = [
-        sys.executable, "-m", "console.cli", "console", "--boards", f"127.0.0.1:{port}",
-        "--port", "0", "--audit-log", str(audit),
-    ]  # fmt: skip
-    proc = ChildProcess(cmd, name="the console")
     try:
-        page = proc.ready(announced_url, _START_TIMEOUT_S)
+        proc, page = start_console_process([("127.0.0.1", port)], audit, _START_TIMEOUT_S)
     except ChildProcessStartError as err:
         raise SoakError(str(err)) from err
     return proc, requests_url(page)
