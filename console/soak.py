@@ -32,7 +32,6 @@ import argparse
 import json
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -43,7 +42,7 @@ from typing import Any
 
 from backend.child_process import ChildProcess, ChildProcessStartError
 from console.errors import ConsoleError
-from console.serve import announced_url
+from console.serve import start_console_process
 from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
 from drivers.client import ClientOptions
 from drivers.messages import Fault
@@ -206,13 +205,8 @@ def _fds(pid: int) -> int:
 
 
 def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
-    cmd = [
-        sys.executable, "-m", "console.cli", "console", "--boards", f"127.0.0.1:{port}",
-        "--port", "0", "--audit-log", str(audit),
-    ]  # fmt: skip
-    proc = ChildProcess(cmd, name="the console")
     try:
-        page = proc.ready(announced_url, _START_TIMEOUT_S)
+        proc, page = start_console_process([("127.0.0.1", port)], audit, _START_TIMEOUT_S)
     except ChildProcessStartError as err:
         raise SoakError(str(err)) from err
     return proc, requests_url(page)
@@ -378,7 +372,8 @@ class Soak:
             return
         self._explained += len(trips)
         # The datagrams that can explain these trips: from a feed before the earliest one's
-        # window (a timeout and the link's delay before it) on, with a second to spare.
+        # window (a timeout and the link's delay before it) on, with a second to spare; the
+        # trace adds the one datagram read before that, so the last feed is there however old.
         window_ns = timeout_ns + round((self.spec.delay_s + self.spec.jitter_s) * 1e9)
         trace = link.trace(since_ns=min(t for t, _ in trips) - window_ns - 1_000_000_000)
         for trip, last_feed in trips:
