@@ -6,4 +6,6 @@ from drivers.errors import JimiError
 
 
 class BackendError(JimiError):
-    """Something the backend's own machinery (not one model or flow) could not do."""
+    """Anything the backend room refuses or cannot do: each part (dataflow, observer, control,
+    robot, balance, tuning, the physical models) has its own subclass; this one is also raised
+    directly by the backend's own machinery (e.g. starting a child process)."""

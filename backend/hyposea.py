@@ -16,13 +16,15 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Final
 
+from backend.errors import BackendError
+
 #: The HypoSEA-v2 table's limits at the joint (seed 000): the largest tested torque and the
 #: largest controlled speed. One place for the description, the URDF and the reports.
 JOINT_TORQUE_LIMIT_NM: Final = 65.0
 JOINT_SPEED_LIMIT_RAD_S: Final = 10.6
 
 
-class ModelError(ValueError):
+class ModelError(BackendError, ValueError):
     """A physical parameter set is invalid (names the parameter and the allowed range)."""
 
 

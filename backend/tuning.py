@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class TuningError(JimiError):
+class TuningError(BackendError):
     """A step response cannot be measured (says why)."""
 
 

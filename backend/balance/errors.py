@@ -1,9 +1,9 @@
-"""The balance controller's exception family, rooted in the project-wide ``JimiError``."""
+"""The balance controller's exception family, part of the backend room's ``BackendError`` family."""
 
 from __future__ import annotations
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class BalanceError(JimiError):
+class BalanceError(BackendError):
     """A gait command, gain set or estimator input is invalid; the message says why."""

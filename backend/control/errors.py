@@ -1,9 +1,9 @@
-"""The controllers' exception family, rooted in the project-wide ``JimiError``."""
+"""The controllers' exception family, part of the backend room's ``BackendError`` family."""
 
 from __future__ import annotations
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class ControlError(JimiError):
+class ControlError(BackendError):
     """A trajectory, gain set or control query is invalid; the message says why."""

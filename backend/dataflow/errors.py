@@ -1,11 +1,11 @@
-"""The dataflow engine's exception family, rooted in the project-wide ``JimiError``."""
+"""The dataflow engine's exception family, part of the backend room's ``BackendError`` family."""
 
 from __future__ import annotations
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class DataflowError(JimiError):
+class DataflowError(BackendError):
     """Something was asked of the dataflow graph that it cannot do."""
 
 

@@ -1,9 +1,9 @@
-"""The observer's exception, rooted in the project-wide ``JimiError``."""
+"""The observer's exception, part of the backend room's ``BackendError`` family."""
 
 from __future__ import annotations
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class ObserverError(JimiError):
+class ObserverError(BackendError):
     """Observer parameters, a parameter file or an observer input is invalid; says why."""

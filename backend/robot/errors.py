@@ -1,9 +1,9 @@
-"""The robot model's exception family, rooted in the project-wide ``JimiError``."""
+"""The robot model's exception family, part of the backend room's ``BackendError`` family."""
 
 from __future__ import annotations
 
-from drivers.errors import JimiError
+from backend.errors import BackendError
 
 
-class RobotModelError(JimiError):
+class RobotModelError(BackendError):
     """A robot description, scenario or dynamics query is invalid; the message says why."""
