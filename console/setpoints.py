@@ -14,16 +14,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM, HypoSeaParams
 from console.errors import ConsoleError
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, InputMode
 
 #: Max tested joint torque of the HypoSEA-v2 (seed 000) [Nm].
-MAX_TORQUE_NM: Final = 65.0
+MAX_TORQUE_NM: Final = JOINT_TORQUE_LIMIT_NM
 #: PWM duty range [1e-4].
 MAX_PWM: Final = 10_000
 #: Max joint velocity of the HypoSEA-v2 (seed 000), at the rotor [counts/s].
-MAX_ROTOR_COUNTS_PER_S: Final = 10.6 * HypoSeaParams().gear_ratio * COUNTS_PER_RAD
+MAX_ROTOR_COUNTS_PER_S: Final = (
+    JOINT_SPEED_LIMIT_RAD_S * HypoSeaParams().gear_ratio * COUNTS_PER_RAD
+)
 #: The position setpoint may run ahead of top speed by what top speed covers in this long:
 #: a step (a new torque Mode, a jog) is fine, a stream faster than the actuator is not.
 BURST_S: Final = 0.1
