@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import statistics
 import struct
 import threading
 import time
@@ -129,9 +130,11 @@ def test_stream_delivers_every_sample_at_2_khz(server: ConsoleServer) -> None:
     seqs = [f[0] for f in frames]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     assert len(times) > 1500, len(times)
-    # Board time only grows; the emulator stamps in bursts, so look at the mean period.
-    assert all(b > a for a, b in itertools.pairwise(times))
-    assert (times[-1] - times[0]) / (len(times) - 1) == pytest.approx(0.0005, rel=0.1)
+    # Board time only grows, by one 0.5 ms period per sample: the median step, since an
+    # emulator that fell 50 ms behind on a loaded machine resyncs its clock with one jump.
+    steps = [b - a for a, b in itertools.pairwise(times)]
+    assert all(step > 0 for step in steps)
+    assert statistics.median(steps) == pytest.approx(0.0005, rel=0.1)
 
 
 def test_bad_subscribe_is_refused_and_the_stream_continues(server: ConsoleServer) -> None:
