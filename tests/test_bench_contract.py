@@ -31,7 +31,8 @@ def test_flow_bench_reports_its_keys() -> None:
     assert turns["turns"] > 0 and 0 < turns["p50"] <= turns["p99"] <= turns["max"]
     assert 0 <= turns["over_2ms"] <= turns["turns"]
     assert (turns["over_2ms"] > 0) == (turns["max"] > 2.0)
-    assert result["longest_pause_ms"] >= result["pause_ms"]["max"]
+    # The longest pause is the worse of the two views, as the bench's docstring promises.
+    assert result["longest_pause_ms"] == max(result["pause_ms"]["max"], turns["max"])
     assert set(result["cpu_per_frame_us"]) == {"p50", "p99", "max"}
     assert set(result["sample_to_power_us"]) == {"p50", "p99", "max"}
     json.dumps(result)
