@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from bench.console import CHROMIUM, run_console_bench
+from bench.console import run_console_bench
 from console.cli import BENCHES
 from drivers.errors import DriverError
+from tests.browser import needs_chromium
 
 
 def test_refuses_bad_arguments() -> None:
@@ -19,7 +20,7 @@ def test_refuses_bad_arguments() -> None:
         run_console_bench(seconds=1, browsers=0)
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 def test_tiny_run_has_the_contract_keys() -> None:
     # One browser keeps the run short; the CLI's default connects three.
     result = run_console_bench(seconds=0.5, fill_s=0.5, browsers=1)

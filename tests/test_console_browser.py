@@ -14,7 +14,6 @@ import json
 import os
 import sys
 import time
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +25,12 @@ from playwright.async_api import (
     Locator,
     Page,
     Route,
-    async_playwright,
     expect,
 )
 
 from console.serve import ConsoleServer
 from sim.server import EmulatorServer
+from tests.browser import needs_chromium
 from tests.console_harness import (
     TOKEN,
     WsClient,
@@ -41,23 +40,11 @@ from tests.console_harness import (
 from tests.test_console_jog import fresh, wait_still
 from tests.test_console_jog_browser import MOVED, long_watchdog, position, until
 
-CHROMIUM = Path("/usr/bin/chromium")
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium (apt-get install chromium)"
-)
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+pytestmark = needs_chromium
 PANEL = "#board-Bench"
 #: How long a live value may take to change on a loaded machine (it takes ~40 ms when idle).
 LIVE_MS = 10_000
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture
-async def browser() -> AsyncIterator[Browser]:
-    async with async_playwright() as pw:
-        chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield chromium
-        await chromium.close()
 
 
 async def probe(emu: EmulatorServer) -> dict[str, Any]:

@@ -7,21 +7,18 @@ Skipped only without /usr/bin/chromium.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.async_api import Browser, async_playwright, expect
+from playwright.async_api import Browser, expect
 
 from console.serve import ConsoleServer
+from tests.browser import needs_chromium
 from tests.console_harness import WsClient
 from tests.test_console_hop import hop_console
 
-CHROMIUM = Path("/usr/bin/chromium")
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium (apt-get install chromium)"
-)
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+pytestmark = needs_chromium
 #: Distinct colours a drawn chart shows beyond its background (the traces, axes and text).
 DRAWN_PIXELS = 200
 
@@ -30,14 +27,6 @@ DRAWN_PIXELS = 200
 def console(tmp_path: Path) -> Iterator[ConsoleServer]:
     with hop_console(tmp_path / "flash") as (server, _emu):
         yield server
-
-
-@pytest.fixture
-async def browser() -> AsyncIterator[Browser]:
-    async with async_playwright() as pw:
-        chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield chromium
-        await chromium.close()
 
 
 #: Counts the pixels of a canvas that differ from its background colour.

@@ -10,33 +10,21 @@ at once; the bound is for a loaded machine). Skipped only without /usr/bin/chrom
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
-import pytest
-from playwright.async_api import Browser, BrowserContext, Page, async_playwright, expect
+from playwright.async_api import Browser, BrowserContext, Page, expect
 
 from console.serve import ConsoleServer
+from tests.browser import needs_chromium
 from tests.console_harness import TOKEN, WsClient, running_console
 from tests.test_console_jog import fresh, wait_still
 
-CHROMIUM = Path("/usr/bin/chromium")
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium (apt-get install chromium)"
-)
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+pytestmark = needs_chromium
 PANEL = "#board-Bench"
 #: Movement that counts as "the leg moved" [counts] (0.1 rad at the rotor).
 MOVED = 10_000
-
-
-@pytest.fixture
-async def browser() -> AsyncIterator[Browser]:
-    async with async_playwright() as pw:
-        chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield chromium
-        await chromium.close()
 
 
 def long_watchdog(server: ConsoleServer) -> None:

@@ -29,6 +29,7 @@ from console.scope import BACKLOG_FRAMES, ScopeConnection, channel_catalog
 from console.serve import ConsoleServer
 from drivers.client import TelemetryFrame
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, Telemetry
+from tests.browser import launch, needs_chromium
 from tests.console_harness import TOKEN, WsClient, running_console
 
 DEFAULTS = {f.name: getattr(BoardConfig(), f.name) for f in fields(BoardConfig)}
@@ -308,8 +309,6 @@ def test_a_slow_browser_loses_the_oldest_frames_counted() -> None:
 
 # -- the page in a real Chromium -----------------------------------------------------------
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 TRACE_PIXELS = """() => {
   const c = document.querySelector('.plot-canvas');
   const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
@@ -489,7 +488,7 @@ def samples_of(name: str) -> str:
     return f"(s.rings.get('{name}')?.n ?? 0)"
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
@@ -503,7 +502,7 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
             started = time.monotonic()
             recorder = Recorder(server, ["Bench.position", "Bench.deflection"])
             async with recorder, async_playwright() as pw:
-                browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+                browser = await launch(pw)
                 page = await browser.new_page(viewport={"width": 1500, "height": 900})
                 # The main page links the scope; its visit leaves the token cookie that the
                 # scope page and its websocket then use.
@@ -638,7 +637,7 @@ async def wait_scope(page: Any, condition: str, timeout: float = 5000) -> None:
     await page.wait_for_function(script, timeout=timeout)
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_scope_zooms_while_streaming_fixes_y_and_retriggers(tmp_path: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
@@ -650,7 +649,7 @@ async def test_scope_zooms_while_streaming_fixes_y_and_retriggers(tmp_path: Path
             here = armed["frame"]["values"]["position"]
             assert op.request("command", board="Bench", mode="SINE_BOUNCE", position=here)["ok"]
             async with async_playwright() as pw:
-                browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+                browser = await launch(pw)
                 page = await browser.new_page(viewport={"width": 1500, "height": 900})
                 errors: list[str] = []
                 page.on("pageerror", lambda err: errors.append(str(err)))

@@ -21,10 +21,9 @@ from console.scope import ScopeConnection, channel_catalog
 from console.scope_gaps import LastSample, find_gaps
 from drivers.client import TelemetryFrame
 from drivers.messages import BoardConfig, Telemetry
+from tests.browser import launch, needs_chromium
 from tests.console_harness import TOKEN, WsClient, linked_console
 from tests.test_console_scope import (
-    ARGS,
-    CHROMIUM,
     TWO_FRAMES,
     Recorder,
     _FakeClient,
@@ -138,7 +137,7 @@ def _check_broken(segments: list[list[float]], col_s: float, gap: tuple[float, f
     assert any(abs(a - after) <= col_s + 1e-6 for a, _ in segments), (segments, gap)
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
@@ -154,7 +153,7 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
         # What the board's frames were, as a second scope connection received them.
         recorder = Recorder(server, ["Bench.position"])
         async with recorder, async_playwright() as pw:
-            browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            browser = await launch(pw)
             page = await browser.new_page(viewport={"width": 1500, "height": 900})
             errors: list[str] = []
             page.on("pageerror", lambda err: errors.append(str(err)))

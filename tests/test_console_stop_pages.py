@@ -10,18 +10,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import pytest
 from playwright.async_api import Page, async_playwright, expect
 
 from console.cli import probe
 from sim.server import EmulatorServer
+from tests.browser import launch, needs_chromium
 from tests.console_harness import TOKEN, WsClient, running_console
 
-CHROMIUM = Path("/usr/bin/chromium")
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium (apt-get install chromium)"
-)
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+pytestmark = needs_chromium
 
 
 def arm(op: WsClient, emu: EmulatorServer, boards: list[str]) -> None:
@@ -80,7 +76,7 @@ async def test_the_scope_page_stops_every_board(tmp_path: Path, artifacts: Path)
             assert op.request("take_control")["ok"]
             long_watchdogs(op, ["Bench"])
             async with async_playwright() as pw:
-                browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+                browser = await launch(pw)
                 page = await browser.new_page(viewport={"width": 1500, "height": 900})
                 errors: list[str] = []
                 page.on("pageerror", lambda err: errors.append(str(err)))
@@ -108,7 +104,7 @@ async def test_the_twin_page_stops_every_board(tmp_path: Path, artifacts: Path) 
             assert op.request("take_control")["ok"]
             long_watchdogs(op, boards)
             async with async_playwright() as pw:
-                browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+                browser = await launch(pw)
                 page = await browser.new_page(viewport={"width": 1200, "height": 900})
                 errors: list[str] = []
                 page.on("pageerror", lambda err: errors.append(str(err)))

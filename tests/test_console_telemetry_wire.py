@@ -28,6 +28,7 @@ from console.telemetry_wire import (
 from drivers.messages import Fault, Heartbeat, Packet, Telemetry
 from drivers.protocol import decode, encode
 from sim.server import EmulatorServer
+from tests.browser import launch, needs_chromium
 from tests.console_harness import TOKEN, WsClient, running_console
 
 
@@ -215,11 +216,7 @@ def test_a_slow_reader_gets_the_latest_values_and_skips_are_counted(tmp_path: Pa
         assert now > heard_after - 300_000, (now, heard_after)
 
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-
-
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_a_busy_page_shows_the_ticks_skipped_for_it(tmp_path: Path) -> None:
     """The page's main thread blocked for 1.5 s (no frame drawn, none acknowledged): the
     server skips the ticks meanwhile, and the page shows the count its next frame carries."""
@@ -227,7 +224,7 @@ async def test_a_busy_page_shows_the_ticks_skipped_for_it(tmp_path: Path) -> Non
 
     with running_console(tmp_path / "flash") as (server, _emu):
         async with async_playwright() as pw:
-            browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            browser = await launch(pw)
             page = await browser.new_page()
             await page.goto(server.url)
             await expect(page.locator("#link-state")).to_have_text("live", timeout=10_000)

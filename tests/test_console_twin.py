@@ -38,10 +38,8 @@ from sim.emulator import Emulator
 from sim.headless import arm_boards
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.server import EmulatorServer
+from tests.browser import launch, needs_chromium
 from tests.console_harness import TOKEN, WsClient
-
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 
 @contextmanager
@@ -208,7 +206,7 @@ def test_a_bad_frame_never_ends_the_twin() -> None:
         TwinOptions(rate_hz=0)
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
@@ -249,7 +247,7 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
         assert ghost == pytest.approx(drawn, abs=2e-3)  # not armed: the target is where it is
 
         async with async_playwright() as pw:
-            browser = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            browser = await launch(pw)
             page = await browser.new_page(viewport={"width": 1200, "height": 900})
             errors: list[str] = []
             page.on("pageerror", lambda err: errors.append(str(err)))

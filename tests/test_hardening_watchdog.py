@@ -34,6 +34,7 @@ from drivers.protocol import encode
 from sim.firmware import Firmware
 from sim.link import LinkSpec, LossyLink
 from sim.server import EmulatorServer
+from tests.browser import launch, needs_chromium
 
 BOARDS = 10
 #: The watchdog timeout when this test's own driver holds the boards (long enough that the
@@ -45,8 +46,6 @@ CONSOLE_TIMEOUT_MS = 1000
 #: The driver's holding heartbeat, as a fraction of the watchdog timeout.
 HEARTBEAT_FRACTION = ClientOptions().hold_heartbeat_fraction
 TOKEN = "hardening-token-0123456789"
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 
 @dataclass(frozen=True)
@@ -211,7 +210,7 @@ async def _tab_round(port: int, firmwares: list[Firmware]) -> list[Trip]:
     from playwright.async_api import async_playwright, expect
 
     async with async_playwright() as pw:
-        chromium = await pw.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        chromium = await launch(pw)
         try:
             page = await chromium.new_page(viewport={"width": 1500, "height": 1000})
             await page.goto(f"http://127.0.0.1:{port}/?token={TOKEN}")
@@ -231,7 +230,7 @@ async def _tab_round(port: int, firmwares: list[Firmware]) -> list[Trip]:
             await chromium.close()
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium")
+@needs_chromium
 async def test_closed_tab_disarms_every_board_in_time(benches: EmulatorServer) -> None:
     _set_timeout(benches, CONSOLE_TIMEOUT_MS)
     firmwares = [benches.firmware(name) for name, *_ in benches.endpoints]
