@@ -184,6 +184,38 @@ def motor_current_mean(i_a: float, v: float, w_rad_s: float, dt: float, p: HypoS
     return i_ss + (i_a - i_ss) * tau / dt * (1.0 - math.exp(-dt / tau))
 
 
+def zoh_apparent_inductance(l_h: float, r_ohm: float, dt: float) -> float:
+    """The inductance a sampled winding shows when its voltage is held over each step [H].
+
+    Averaging ``motor_current_step`` over the steps before and after sample k gives, exactly,
+    ``v_a = R (i[k-1] + 2 i[k] + i[k+1]) / 4 + L' (i[k+1] - i[k-1]) / (2 dt) + K_T w_k`` with
+    ``v_a`` the mean of the two held voltages, ``w_k`` the central difference of the rotor
+    angle and ``L' = (R dt / 2) coth(R dt / (2 L))``: about ``L + (R dt)^2 / (12 L)``, 2.5 %
+    above L at R dt / L = 0.55.
+    """
+    if not (l_h > 0 and r_ohm > 0 and dt > 0):
+        raise ModelError(f"inductance, resistance and step must be > 0, got {l_h}, {r_ohm}, {dt}")
+    half = 0.5 * r_ohm * dt
+    return half / math.tanh(half / l_h)
+
+
+def zoh_inductance(l_apparent_h: float, r_ohm: float, dt: float) -> float:
+    """The winding inductance behind an apparent one (inverse of ``zoh_apparent_inductance``).
+
+    ``L = R dt / (2 artanh(R dt / (2 L')))``; a held voltage makes every winding look at least
+    ``R dt / 2`` inductive, so a smaller L' has no winding behind it (ModelError).
+    """
+    if not (r_ohm > 0 and dt > 0):
+        raise ModelError(f"resistance and step must be > 0, got {r_ohm}, {dt}")
+    half = 0.5 * r_ohm * dt
+    if not l_apparent_h > half:
+        raise ModelError(
+            f"apparent inductance {l_apparent_h!r} H must exceed R dt / 2 = {half!r} H "
+            "(the least a winding shows under a held voltage)"
+        )
+    return half / math.atanh(half / l_apparent_h)
+
+
 def winding_temp_step(temp_c: float, i_a: float, dt: float, p: HypoSeaParams) -> float:
     """Advance the one-node thermal model C dT/dt = R i^2 - (T - T_amb) / R_th by dt."""
     heat_w = p.r_ohm * i_a * i_a

@@ -7,12 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from backend.observer import ObserverError, ObserverTuning
-from backend.observer.identify import (
-    t_quantile_975,
-    weighted_least_squares,
+from backend.hyposea import (
+    HypoSeaParams,
+    ModelError,
+    motor_current_step,
+    zoh_apparent_inductance,
     zoh_inductance,
 )
+from backend.observer import ObserverError, ObserverTuning
+from backend.observer.identify import t_quantile_975, weighted_least_squares
 from backend.observer.kalman import steady_gain
 
 
@@ -62,11 +65,36 @@ def test_t_quantiles_match_the_tables() -> None:
         t_quantile_975(0)
 
 
-def test_zero_order_hold_inductance_inverts_its_bias() -> None:
-    r_m, dt = 1.2, 5e-4
-    for l_m in (1e-3, 1.4e-3, 3e-3):
-        l_eff = l_m + (r_m * dt) ** 2 / (12 * l_m)
-        assert zoh_inductance(l_eff, r_m, dt) == pytest.approx(l_m, rel=1e-12)
+@pytest.mark.parametrize("l_m", [7e-4, 1.4e-3, 3e-3])
+def test_the_held_voltage_step_is_what_the_electrical_regressors_say(l_m: float) -> None:
+    """The emulator's exact winding step (``motor_current_step``) satisfies, at every sample,
+    the electrical regression of ``backend.observer.identify`` with the apparent inductance
+    (R dt / L up to 0.86 here), and ``zoh_inductance`` gives back the winding's L."""
+    r_m, k_t, dt = 1.2, 0.3, 5e-4
+    sea = HypoSeaParams(r_ohm=r_m, l_h=l_m, k_t_nm_per_a=k_t)
+    rng = np.random.default_rng(3)
+    n = 400
+    volts = rng.uniform(-20, 20, n)  # any held voltages: a step response at every sample
+    angle = np.cumsum(rng.uniform(-40, 40, n + 1)) * dt
+    current = [0.3]
+    for k in range(n):
+        current.append(
+            motor_current_step(current[-1], volts[k], (angle[k + 1] - angle[k]) / dt, dt, sea)
+        )
+    i = np.array(current)
+    v_a = 0.5 * (volts[:-1] + volts[1:])  # samples 1 .. n-1
+    i_b = 0.25 * (i[:-2] + 2 * i[1:-1] + i[2:])[: n - 1]
+    di_c = ((i[2:] - i[:-2]) / (2 * dt))[: n - 1]
+    w_c = ((angle[2:] - angle[:-2]) / (2 * dt))[: n - 1]
+    l_apparent = zoh_apparent_inductance(l_m, r_m, dt)
+    residual = v_a - (r_m * i_b + l_apparent * di_c + k_t * w_c)
+    assert np.max(np.abs(residual)) < 1e-9 * np.max(np.abs(v_a))
+    # The continuous model's L would be wrong by about (R dt)^2 / (12 L^2).
+    x = r_m * dt / l_m
+    assert l_apparent / l_m - 1 == pytest.approx(x * x / 12, rel=0.05)
+    assert zoh_inductance(l_apparent, r_m, dt) == pytest.approx(l_m, rel=1e-12)
+    with pytest.raises(ModelError, match="must exceed R dt / 2"):
+        zoh_inductance(0.4 * r_m * dt, r_m, dt)
 
 
 def test_block_intervals_stay_honest_on_correlated_residuals() -> None:

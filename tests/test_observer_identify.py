@@ -71,7 +71,8 @@ def test_identification_on_smoothed_data_recovers_the_truth(run: Run) -> None:
 def test_identification_on_real_time_estimates(run: Run) -> None:
     estimates, belief, truth, _, _ = run
     result = identify(estimates, belief)
-    assert result.samples == len(estimates)
+    # The electrical regression pairs each estimate with its neighbours: the ends have none.
+    assert result.samples == len(estimates) - 2
     # The small terms too, now that the real-time estimates pair value, rate and acceleration
     # at one instant and the emulator pairs current and angles so (l_m +0.05 %, b_r -0.4 %,
     # b_l -0.03 % here; they were -12, -15 and -38 %).

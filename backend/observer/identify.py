@@ -3,7 +3,11 @@
 Every balance of docs/power-balance.md is linear in the parameters that act in it, so a run of
 estimates gives one regression per group (seed 000, part IV), solved in this order:
 
-- Electrical: ``v_a i = r_m i^2 + l_m i di + k_t dq_r i``                   -> r_m, l_m, k_t
+- Electrical: ``v_a = r_m i_b + l' di_c + k_t w_c`` (the winding's exact step under a held
+  voltage, ``backend.hyposea.zoh_apparent_inductance``: ``i_b`` the current's 1-2-1 mean over
+  neighbouring samples, ``di_c`` and ``w_c`` central differences of current and rotor angle)
+  -> r_m, l' and k_t, then ``l_m = zoh_inductance(l', r_m, dt)``. Voltage form, unweighted:
+  see "Electrical group" below;
 - Rotor:      ``k_t dq_r i = j_r ddq_r dq_r + b_r dq_r^2 + k_e (f_e / g1) dq_r``
   -> j_r, b_r, k_e, where ``f_e = t_e / k_e`` is the spring's shape at the belief's r, p
   (``backend.hyposea.spring_torque`` is linear in k_e);
@@ -16,6 +20,16 @@ balance alone (applied voltage from PWM and supply, current, rotor speed); the r
 then weighs the motor torque k_t i against the spring, which gives k_e; the link balance in
 turn is scaled by k_e. A link balance alone could not, since scaling k_e, j_l, b_l and m_l l_l
 together leaves it unchanged.
+
+Electrical group: a continuous ``L di/dt`` at the sample finds the apparent ``l'``, which
+exceeds the winding's L by (R dt)^2 / (12 L) (2.5 % at the R dt / L = 0.55 of a bench within
++-25 % of the default), and the smoother passes the current sensor's noise at the Nyquist
+frequency (its central differences do not see that mode), which a current taken at the sample
+alone carries into the regression. The 1-2-1 mean and the central differences are zero there
+and are what the two held steps around a sample add up to, so the regression is exact for any
+R dt / L. It is solved in the voltage form: the sensor's noise enters the voltage equation
+with the same weight at every current, so uniform weights are the efficient ones; the power
+form (each row times i, weights i^2) scattered l_m about twice as much over noise draws.
 
 Confidence intervals: filtered residuals are strongly correlated in time, so the ordinary
 ``sigma^2 (U'U)^-1`` is far too narrow. The covariance here is the sandwich
@@ -35,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.hyposea import ModelError, zoh_inductance
 from backend.observer.errors import ObserverError
 from backend.observer.kalman import Estimate, TelemetryLike
 from backend.observer.params import GRAVITY_M_S2, ObserverParams
@@ -48,8 +63,8 @@ BLOCK_S = 0.5
 GROUPS = 5
 #: Relative allowance for the continuous-time model's bias on 2 kHz samples, the floor of
 #: every interval: on the bench emulator with a 1 % residual-free fit, biases of up to
-#: 0.4 % (b_r, l_m) and 0.1 % (m_l l_l) remain that neither the block covariance nor the
-#: jackknife can see (half-sample offsets of the implicit damping, the current's step).
+#: 0.4 % (b_r) and 0.1 % (m_l l_l) remain that neither the block covariance nor the
+#: jackknife can see (half-sample offsets of the implicit damping).
 MODEL_FLOOR = 0.005
 #: Names of the parameters reported, in order.
 NAMES = ("r_m", "l_m", "k_t", "j_r", "b_r", "k_e", "j_l", "b_l", "m_l*l_l")
@@ -158,18 +173,21 @@ def _scaled(half: NDArray[np.float64], phi: NDArray[np.float64], rel: float) -> 
 
 
 def _solve(
-    cols: NDArray[np.float64], params: ObserverParams, block: int | None
+    cols: NDArray[np.float64], params: ObserverParams, block: int | None, dt: float
 ) -> tuple[list[float], list[float]]:
     """The three regressions on estimate columns; (values, 95 % half widths) in NAMES order."""
-    i, di, v_a, w_r, a_r, t_e, _q_l, w_l, a_l, sin_q_l = cols.T
+    i, _di, v_a, w_r, a_r, t_e, _q_l, w_l, a_l, sin_q_l, i_b, di_c, w_c = cols.T
     # The spring's shape: the estimates' t_e were computed at the belief's k_e.
     f_e = t_e / params.k_e
-    # Electrical
-    u_el = np.column_stack([i * i, i * di, w_r * i])
-    phi_el, half_el = weighted_least_squares(u_el, v_a * i, block=block)
-    k_t = float(phi_el[2])
+    # Electrical, in the voltage form with the held voltage's exact regressors.
+    u_el = np.column_stack([i_b, di_c, w_c])
+    phi_el, half_el = weighted_least_squares(u_el, v_a, block=block)
+    r_m, l_apparent, k_t = (float(v) for v in phi_el)
     if not k_t > 0:
         raise ObserverError(f"identified k_t = {k_t!r} is not positive")
+    if not r_m > 0:
+        raise ObserverError(f"identified r_m = {r_m!r} is not positive")
+    l_m, half_l_m = _winding_inductance(l_apparent, float(half_el[1]), r_m, float(half_el[0]), dt)
     rel_k_t = float(half_el[2]) / k_t
     # Rotor, at the identified k_t
     u_rot = np.column_stack([a_r * w_r, w_r * w_r, f_e / params.g1_reduction * w_r])
@@ -184,8 +202,62 @@ def _solve(
     u_link = np.column_stack([a_l * w_l, w_l * w_l, GRAVITY_M_S2 * sin_q_l * w_l])
     phi_link, half_link = weighted_least_squares(u_link, y_link, block=block)
     halves_link = _scaled(half_link, phi_link, rel_k_e)
-    values = [float(v) for v in (*phi_el, *phi_rot, *phi_link)]
-    return values, [*map(float, half_el), *halves_rot, *halves_link]
+    values = [r_m, l_m, k_t, *map(float, phi_rot), *map(float, phi_link)]
+    return values, [float(half_el[0]), half_l_m, float(half_el[2]), *halves_rot, *halves_link]
+
+
+def _winding_inductance(
+    l_apparent: float, half_apparent: float, r_m: float, half_r_m: float, dt: float
+) -> tuple[float, float]:
+    """L and its 95 % half width from the apparent inductance l' and r_m (``zoh_inductance``).
+
+    The half width is the first-order propagation of both half widths, added (their errors
+    may be correlated; r_m's share is small, since L depends on it only through (R dt)^2).
+    """
+    try:
+        l_m = zoh_inductance(l_apparent, r_m, dt)
+        step_l = 1e-6 * l_apparent
+        step_r = 1e-6 * r_m
+        d_l = (
+            zoh_inductance(l_apparent + step_l, r_m, dt)
+            - zoh_inductance(l_apparent - step_l, r_m, dt)
+        ) / (2 * step_l)
+        d_r = (
+            zoh_inductance(l_apparent, r_m + step_r, dt)
+            - zoh_inductance(l_apparent, r_m - step_r, dt)
+        ) / (2 * step_r)
+    except ModelError as err:
+        raise ObserverError(f"no winding inductance fits the run: {err}") from err
+    return l_m, abs(d_l) * half_apparent + abs(d_r) * half_r_m
+
+
+def _sample_step(times: NDArray[np.float64]) -> float:
+    """The estimates' sample time [s]: the commonest step between consecutive ones."""
+    steps = np.diff(times)
+    steps = steps[steps > 0]
+    if not len(steps):
+        raise ObserverError("the estimates' times do not advance: no sample time")
+    return float(np.median(steps))
+
+
+def _electrical_columns(
+    estimates: Sequence[Estimate], dt: float
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Rows with a neighbour on either side (one sample apart), and their columns
+    ``i_b, di_c, w_c`` (the 1-2-1 mean of the current, central differences of current and
+    rotor angle): the regressors of the held voltage's exact step (module docstring)."""
+    cols = np.array([(e.time_s, e.i_m, e.q_r) for e in estimates], dtype=np.float64)
+    t, i, q_r = cols.T
+    inner = np.zeros(len(t), dtype=bool)
+    # A segment boundary (a recording cut where frames were lost) is a step other than dt.
+    joined = np.abs(np.diff(t) - dt) <= 0.25 * dt
+    inner[1:-1] = joined[:-1] & joined[1:]
+    i_b = 0.25 * (i[:-2] + 2.0 * i[1:-1] + i[2:])
+    di_c = (i[2:] - i[:-2]) / (2.0 * dt)
+    w_c = (q_r[2:] - q_r[:-2]) / (2.0 * dt)
+    out = np.zeros((len(t), 3))
+    out[1:-1] = np.column_stack([i_b, di_c, w_c])
+    return inner, out
 
 
 def identify(
@@ -194,6 +266,7 @@ def identify(
     *,
     block: int | None = None,
     groups: int = 0,
+    dt: float | None = None,
 ) -> Identification:
     """Identify electrical, rotor, spring and link parameters from a run of estimates.
 
@@ -202,11 +275,21 @@ def identify(
     that many contiguous parts of the run: a model error that depends on the excitation
     (which changes along a chirp) makes the parts disagree, and each interval is widened to
     cover that disagreement (``t`` quantile at groups - 1 degrees of freedom).
+
+    ``dt``: the sample time [s] (default: the estimates' commonest time step). The
+    electrical regression pairs each estimate with its neighbours, so the first and last
+    estimate of each unbroken run (consecutive times ``dt`` apart) are left out.
     """
     if len(estimates) < 10:
         raise ObserverError(f"identification needs a run of estimates, got {len(estimates)}")
-    if groups and not 3 <= groups <= len(estimates) // 10:
-        raise ObserverError(f"groups must be 0 or in 3..{len(estimates) // 10}, got {groups}")
+    if dt is None:
+        dt = _sample_step(np.array([e.time_s for e in estimates], dtype=np.float64))
+    if not (math.isfinite(dt) and dt > 0):
+        raise ObserverError(f"dt must be a finite time > 0 s, got {dt!r}")
+    inner, electrical = _electrical_columns(estimates, dt)
+    rows = int(np.count_nonzero(inner))
+    if groups and not 3 <= groups <= rows // 10:
+        raise ObserverError(f"groups must be 0 or in 3..{rows // 10}, got {groups}")
     cols = np.array(
         [(e.i_m, e.di_m, e.v_a, e.dq_r, e.ddq_r, e.t_e, e.q_l, e.dq_l, e.ddq_l) for e in estimates]
     )
@@ -214,13 +297,17 @@ def identify(
     mgl = params.m_l * params.l_l * GRAVITY_M_S2
     t_g = np.array([e.t_g for e in estimates])
     sin_q_l = t_g / mgl if mgl > 0 else np.sin(cols[:, 6])
-    cols = np.column_stack([cols, sin_q_l])
-    values, halves = _solve(cols, params, block)
+    cols = np.column_stack([cols, sin_q_l, electrical])[inner]
+    if len(cols) < 10:
+        raise ObserverError(f"only {len(cols)} estimates have both neighbours {dt} s apart")
+    values, halves = _solve(cols, params, block, dt)
     if groups:
         edges = np.linspace(0, len(cols), groups + 1).round().astype(int)
         drops = np.array(
             [
-                _solve(np.concatenate([cols[: edges[g]], cols[edges[g + 1] :]]), params, block)[0]
+                _solve(np.concatenate([cols[: edges[g]], cols[edges[g + 1] :]]), params, block, dt)[
+                    0
+                ]
                 for g in range(groups)
             ]
         )
@@ -235,32 +322,18 @@ def identify(
         if not changes[name] > 0:
             raise ObserverError(f"identified {name} = {changes[name]!r} is not positive")
     changes["l_l"] = max(values[-1], 0.0) / params.m_l if params.m_l > 0 else params.l_l
-    return Identification(found, params.with_changes(**changes), len(estimates))
-
-
-def zoh_inductance(l_eff: float, r_m: float, dt: float) -> float:
-    """The winding inductance behind the one a continuous model finds on sampled data.
-
-    The board holds each duty for a whole sample (zero-order hold) while the current responds
-    continuously; the exact step, ``R (i1 - a i0) / (1 - a)`` with ``a = exp(-R dt / L)``,
-    expands to the continuous model at the interval's middle plus ``(R dt)^2 / (12 L) di/dt``.
-    So the regression finds ``L + (R dt)^2 / (12 L)`` (1 % high at the bench's R dt / L of 0.4);
-    this solves for L (and returns ``l_eff`` where no such L exists).
-    """
-    c = (r_m * dt) ** 2 / 3.0
-    disc = l_eff * l_eff - c
-    return 0.5 * (l_eff + math.sqrt(disc)) if disc > 0 and l_eff > 0 else l_eff
+    return Identification(found, params.with_changes(**changes), len(cols))
 
 
 #: Sample offsets of the electrical channels tried by ``identify_run``.
 LEADS = (-1, 0, 1)
 
 
-def _electrical_misfit(estimates: Sequence[Estimate]) -> float:
+def _electrical_misfit(estimates: Sequence[Estimate], dt: float) -> float:
     """Relative residual of the electrical balance (voltage form) of a run of estimates."""
-    cols = np.array([(e.i_m, e.di_m, e.v_a, e.dq_r) for e in estimates])
-    i, di, v_a, w_r = cols.T
-    u = np.column_stack([i, di, w_r])
+    inner, electrical = _electrical_columns(estimates, dt)
+    v_a = np.array([e.v_a for e in estimates], dtype=np.float64)[inner]
+    u = electrical[inner]
     phi, *_ = np.linalg.lstsq(u, v_a, rcond=None)
     residual = v_a - u @ phi
     return float(np.sqrt(np.mean(residual**2) / max(np.mean(v_a**2), 1e-300)))
@@ -287,7 +360,6 @@ def identify_run(
     The sample alignment of the electrical channels to the encoders is found from the data:
     of ``leads`` (see ``smooth_run``'s ``electrical_lead``), the one whose electrical balance
     leaves the smallest residual (a wrong alignment leaves ``k_t dt ddq_r`` unexplained).
-    The winding inductance is corrected for the zero-order hold (``zoh_inductance``).
 
     The smoother's kinematic model does not depend on the belief, but the spring's shape
     (r, p), the link angle (g1, g2, offsets) and the smoothed torques do, so the loop
@@ -313,7 +385,7 @@ def identify_run(
         return out
 
     runs = {lead: estimates_of(params, lead) for lead in leads}
-    lead = min(runs, key=lambda k: _electrical_misfit(runs[k]))
+    lead = min(runs, key=lambda k: _electrical_misfit(runs[k], dt))
     estimates = runs[lead]
     belief = params
     result: Identification | None = None
@@ -322,8 +394,7 @@ def identify_run(
         passes += 1
         if passes > 1:
             estimates = estimates_of(belief, lead)
-        found = identify(estimates, belief, block=block, groups=groups)
-        result = _with_zoh(found, dt)
+        result = identify(estimates, belief, block=block, groups=groups, dt=dt)
         old = np.array(list(belief.as_dict().values()), dtype=np.float64)
         new = np.array(list(result.params.as_dict().values()), dtype=np.float64)
         belief = result.params
@@ -331,19 +402,6 @@ def identify_run(
             break
     assert result is not None  # max_iterations >= 1
     return Identification(result.parameters, result.params, result.samples, passes, lead)
-
-
-def _with_zoh(found: Identification, dt: float) -> Identification:
-    """``found`` with l_m corrected for the zero-order hold (interval scaled alike)."""
-    l_eff = found["l_m"]
-    r_m = found["r_m"].value
-    l_m = zoh_inductance(l_eff.value, r_m, dt)
-    scale = l_m / l_eff.value if l_eff.value > 0 else 1.0
-    parameters = tuple(
-        Identified(p.name, l_m, p.half_width_95 * scale) if p.name == "l_m" else p
-        for p in found.parameters
-    )
-    return Identification(parameters, found.params.with_changes(l_m=l_m), found.samples)
 
 
 def _segments(
