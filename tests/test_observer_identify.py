@@ -96,3 +96,16 @@ def test_least_squares_on_exact_data_and_degenerate_runs() -> None:
         weighted_least_squares(u[:3], np.ones(3))
     with pytest.raises(ObserverError, match="run of estimates"):
         identify([], ObserverParams())
+
+
+def test_a_cut_run_is_not_differenced_across_the_cut(run: Run) -> None:
+    """Estimates with a stretch missing (a time jump): the electrical regression pairs only
+    neighbours one sample apart, so each side loses just its two end samples."""
+    estimates, belief, truth, _, _ = run
+    half = len(estimates) // 2
+    cut = estimates[:half] + estimates[half + 1000 :]
+    result = identify(cut, belief)
+    assert result.samples == len(cut) - 4
+    assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.05)
+    with pytest.raises(ObserverError, match="dt must be a finite time"):
+        identify(cut, belief, dt=0.0)

@@ -336,7 +336,7 @@ def _electrical_misfit(estimates: Sequence[Estimate], dt: float) -> float:
     u = electrical[inner]
     phi, *_ = np.linalg.lstsq(u, v_a, rcond=None)
     residual = v_a - u @ phi
-    return float(np.sqrt(np.mean(residual**2) / max(np.mean(v_a**2), 1e-300)))
+    return math.sqrt(float(np.mean(residual**2)) / max(float(np.mean(v_a**2)), 1e-300))
 
 
 def identify_run(
