@@ -346,6 +346,12 @@ def _bench_stop(args: argparse.Namespace) -> dict[str, Any]:
     return run_stop_bench(boards=args.boards, trials=args.trials, rate_hz=args.rate, host=args.host)
 
 
+def _bench_identify(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.identify_draws import run_identify_bench
+
+    return run_identify_bench(draws=args.trials)
+
+
 # Each benchmark: name -> runner of the parsed arguments, returning the JSON report.
 BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "wire": _bench_wire,
@@ -355,6 +361,7 @@ BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "control": _bench_control,
     "stop": _bench_stop,
     "ws": _bench_ws,
+    "identify": _bench_identify,
 }
 
 
@@ -532,7 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
     bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
-    bench.add_argument("--trials", type=int, default=100, help="stop: trials to time")
+    bench.add_argument(
+        "--trials", type=int, default=100, help="stop: trials to time; identify: truths to draw"
+    )
     bench.set_defaults(run=cmd_bench)
 
     console = sub.add_parser("console", help="serve the web console (default: on the emulator)")

@@ -62,3 +62,18 @@ def test_bench_sim_and_sim_report_their_keys(capsys) -> None:  # type: ignore[no
     run = json.loads(capsys.readouterr().out)
     assert {"realtime_factor", "energy_drift", "grf", "blew_up"} <= set(run)
     assert run["blew_up"] is False
+
+
+def test_identify_bench_reports_its_keys() -> None:
+    """One draw (about 5 s of CPU): the keys, and coverage counted per parameter."""
+    from bench.identify_draws import CHECKED, run_identify_bench
+
+    result = run_identify_bench(draws=1)
+    assert result["draws"] == 1 and set(result["parameters"]) == set(CHECKED)
+    (draw,) = result["runs"]
+    assert draw["seed"] == 2919216535 and 0.5 < draw["r_dt_over_l"] < 0.6
+    for name, summary in result["parameters"].items():
+        assert set(summary) == {"worst_error_pct", "widest_half_width_pct", "covered"}
+        assert summary["covered"] == int(draw["parameters"][name]["covered"])
+        assert abs(summary["worst_error_pct"]) < 5.0  # issue 4's bound
+    json.dumps(result)
