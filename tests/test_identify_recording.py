@@ -18,44 +18,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from backend.observer import ObserverParams
+from bench.identify_draws import CHECKED, expected, start_belief, truth_toml
 from console.cli import main as jimi
 from console.recording import identify_recording, record
-from sim.bench import BenchPlant
-from sim.params import TrueParams, load_params
-
-#: (section, key, default) of every drawn truth; each is drawn within +-25 % of its default.
-DRAWN = (
-    ("hyposea", "r_ohm", 1.2),
-    ("hyposea", "l_h", 0.0014),
-    ("hyposea", "k_t_nm_per_a", 0.3),
-    ("hyposea", "b_rotor_nms", 2.0e-4),
-    ("hyposea", "spring_k_n_per_m", 30_820.0),
-    ("bench", "link_damping_nms", 0.01),
-    ("bench", "tip_mass_kg", 2.0),
-    ("bench", "rod_length_m", 0.3),
-)
-#: The issue's eight parameters, by their reported names.
-CHECKED = ("r_m", "l_m", "k_t", "b_r", "k_e", "j_l", "b_l", "m_l*l_l")
-
-
-def _truth_toml(seed: int) -> str:
-    rng = np.random.default_rng(seed)
-    sections: dict[str, list[str]] = {"hyposea": [], "bench": []}
-    for section, key, default in DRAWN:
-        sections[section].append(f"{key} = {default * rng.uniform(0.75, 1.25)!r}")
-    return "".join(f"[{name}]\n" + "\n".join(lines) + "\n" for name, lines in sections.items())
-
-
-def _expected(truth: TrueParams) -> dict[str, float]:
-    """The identified names' true values (the link inertia as MuJoCo has it)."""
-    belief = ObserverParams.from_true(
-        truth, link_inertia_kgm2=BenchPlant(truth).link_inertia_kgm2(0)
-    )
-    return {**belief.as_dict(), "m_l*l_l": belief.m_l * belief.l_l}
+from sim.params import load_params
 
 
 @pytest.mark.timeout(120)
@@ -65,7 +33,7 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     seed = int(os.environ.get("JIMI_IDENT_SEED") or secrets.randbits(32))
     where = f"(seed {seed}: rerun with JIMI_IDENT_SEED={seed})"
     params_file = tmp_path / "truth.toml"
-    params_file.write_text(_truth_toml(seed), encoding="utf-8")
+    params_file.write_text(truth_toml(seed), encoding="utf-8")
     truth = load_params(params_file)  # what `jimi emulate --params` reads
     rrd = tmp_path / "chirp.rrd"
     emulate = [
@@ -86,24 +54,24 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     assert board["lost_frames"] == 0 and board["faults_at_end"] == [], (where, board)
     # The belief knows the geometry (r, p, g1, g2, offsets) and m_l; everything else starts
     # at the panel's defaults, far from the truth.
-    belief = ObserverParams(deflection_offset=0, r=truth.hyposea.spring_r_m, p=0.01)
+    belief = start_belief(truth)
     belief_file = tmp_path / "belief.toml"
     belief.save(belief_file)
     result = identify_recording(rrd, params=belief)
-    expected = _expected(truth)
+    truths = expected(truth)
     assert result["samples"] > 20_000, (where, result)
     # A sample's current and angles are of one instant in the emulator (sim.sea_plant).
     assert result["electrical_lead_samples"] == 0, where
+    # Every interval holds the truth (l_m too: it missed by 2.2 % against 1.7 % at
+    # R dt / L = 0.55, seed 2919216535, before the electrical regression took the held
+    # voltage's exact step). They are 95 % intervals: `jimi bench identify --trials 24` had
+    # all eight hold on 21 of 24 draws (l_m and b_r, the terms the sensor noise limits, miss
+    # now and then), so a failure here names its seed for replay before it names a bug.
     for name in CHECKED:
         found = result["parameters"][name]
         value, (low, high) = found["value"], found["ci95"]
-        assert value == pytest.approx(expected[name], rel=0.05), (where, name, found)
-        if name == "l_m":
-            # Known, open: on some drawn truths l_m is 2.2 % off with a 1.7 % interval (seed
-            # 2919216535: R dt / L = 0.55, where the zero-order-hold correction is 2.6 %), a
-            # bias the interval does not carry yet. Within the issue's 5 %, checked above.
-            continue
-        assert low <= expected[name] <= high, (where, name, expected[name], found)
+        assert value == pytest.approx(truths[name], rel=0.05), (where, name, found)
+        assert low <= truths[name] <= high, (where, name, truths[name], found)
     assert result["residual_after_w"] < result["residual_before_w"], where
     capsys.readouterr()
     assert jimi(["identify", str(rrd), "--json", "--params", str(belief_file)]) == 0
