@@ -22,14 +22,14 @@ turn is scaled by k_e. A link balance alone could not, since scaling k_e, j_l, b
 together leaves it unchanged.
 
 Electrical group: a continuous ``L di/dt`` at the sample finds the apparent ``l'``, which
-exceeds the winding's L by (R dt)^2 / (12 L) (2.5 % at the R dt / L = 0.55 of a bench within
-+-25 % of the default), and the smoother passes the current sensor's noise at the Nyquist
-frequency (its central differences do not see that mode), which a current taken at the sample
-alone carries into the regression. The 1-2-1 mean and the central differences are zero there
-and are what the two held steps around a sample add up to, so the regression is exact for any
-R dt / L. It is solved in the voltage form: the sensor's noise enters the voltage equation
-with the same weight at every current, so uniform weights are the efficient ones; the power
-form (each row times i, weights i^2) scattered l_m about twice as much over noise draws.
+exceeds the winding's L by about (R dt)^2 / (12 L) (2.5 % at the R dt / L = 0.55 of a bench
+within +-25 % of the default). The 1-2-1 mean and the central differences are what the two
+held steps around a sample add up to, so the regression is exact for any R dt / L; unlike a
+mid-step difference, they are zero at the Nyquist frequency, where the smoother passes the
+current sensor's noise. It is solved in the voltage form: the sensor's noise enters the
+voltage equation with the same weight at every current, so uniform weights are the efficient
+ones; the power form (each row times i, weights i^2) scattered l_m about 2.6 times as much
+over noise draws (docs/power-balance.md).
 
 Confidence intervals: filtered residuals are strongly correlated in time, so the ordinary
 ``sigma^2 (U'U)^-1`` is far too narrow. The covariance here is the sandwich
