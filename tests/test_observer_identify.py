@@ -71,7 +71,8 @@ def test_identification_on_smoothed_data_recovers_the_truth(run: Run) -> None:
 def test_identification_on_real_time_estimates(run: Run) -> None:
     estimates, belief, truth, _, _ = run
     result = identify(estimates, belief)
-    assert result.samples == len(estimates)
+    # The electrical regression pairs each estimate with its neighbours: the ends have none.
+    assert result.samples == len(estimates) - 2
     # The small terms too, now that the real-time estimates pair value, rate and acceleration
     # at one instant and the emulator pairs current and angles so (l_m +0.05 %, b_r -0.4 %,
     # b_l -0.03 % here; they were -12, -15 and -38 %).
@@ -95,3 +96,16 @@ def test_least_squares_on_exact_data_and_degenerate_runs() -> None:
         weighted_least_squares(u[:3], np.ones(3))
     with pytest.raises(ObserverError, match="run of estimates"):
         identify([], ObserverParams())
+
+
+def test_a_cut_run_is_not_differenced_across_the_cut(run: Run) -> None:
+    """Estimates with a stretch missing (a time jump): the electrical regression pairs only
+    neighbours one sample apart, so each side loses just its two end samples."""
+    estimates, belief, truth, _, _ = run
+    half = len(estimates) // 2
+    cut = estimates[:half] + estimates[half + 1000 :]
+    result = identify(cut, belief)
+    assert result.samples == len(cut) - 4
+    assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.05)
+    with pytest.raises(ObserverError, match="dt must be a finite time"):
+        identify(cut, belief, dt=0.0)
