@@ -8,9 +8,10 @@ Pure arithmetic on floats, no sockets, no MuJoCo. The firmware's beliefs about t
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass, fields
 from typing import Final
+
+import numpy as np
 
 from backend.hyposea import deflection
 from drivers.messages import COUNTS_PER_RAD, PWM_FULL_SCALE, BoardConfig, Fault, InputMode
@@ -26,7 +27,7 @@ _SINE: Final = int(InputMode.SINE_BOUNCE)
 _TORQUE: Final = int(InputMode.TORQUE)
 _PWM: Final = int(InputMode.PWM)
 _TWO_PI: Final = 2.0 * math.pi
-_NOISE_SAMPLES: Final = 4096
+_NOISE_SAMPLES: Final = 65536
 _NOISE_MASK: Final = _NOISE_SAMPLES - 1
 
 
@@ -126,9 +127,13 @@ class ControlLoop:
         self._c = c
         self._dt = dt_s
         # A seeded table of sensor noise, cycled: drawing a gaussian per tick costs more than
-        # the rest of the sampling, and 4096 samples (2 s at 2 kHz) do not look periodic.
-        rng = random.Random(seed)
-        self._noise = [rng.gauss(0.0, c.current_noise_a) for _ in range(_NOISE_SAMPLES)]
+        # the rest of the sampling. 65536 samples are 33 s at 2 kHz, longer than a 20 s
+        # identification recording: a table that repeated within the run (4096 samples
+        # repeated every 2 s) made its 0.5 s blocks' noise correlated, which the intervals'
+        # error estimate takes to be independent.
+        # Drawn by numpy (a list of Python floats is what the tick indexes fastest).
+        rng = np.random.default_rng(seed)
+        self._noise = rng.normal(0.0, c.current_noise_a, _NOISE_SAMPLES).tolist()
         self._noise_at = 0
         self._a_vel = 1.0 - math.exp(-_TWO_PI * c.velocity_filter_hz * dt_s)
         self._a_cur = 1.0 - math.exp(-_TWO_PI * c.current_filter_hz * dt_s)

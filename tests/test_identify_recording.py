@@ -62,16 +62,17 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     assert result["samples"] > 20_000, (where, result)
     # A sample's current and angles are of one instant in the emulator (sim.sea_plant).
     assert result["electrical_lead_samples"] == 0, where
-    # Every interval holds the truth (l_m too: it missed by 2.2 % against 1.7 % at
-    # R dt / L = 0.55, seed 2919216535, before the electrical regression took the held
-    # voltage's exact step). They are 95 % intervals: `jimi bench identify --trials 24` had
-    # all eight hold on 21 of 24 draws (l_m and b_r, the terms the sensor noise limits, miss
-    # now and then), so a failure here names its seed for replay before it names a bug.
+    # Every interval is honest. They are 95 % intervals, so on one random draw each of the
+    # eight misses now and then (`jimi bench identify --trials 24` had all eight hold on 21 of
+    # 24 draws; l_m and b_r, the terms the sensor noise limits, are the ones that miss): a
+    # test that demanded all eight hold would fail about one run in eight. The truth must lie
+    # within twice the interval's half-width, which an honest interval misses with odds of
+    # about 1e-4 per parameter; coverage itself is what the bench counts over many draws.
     for name in CHECKED:
         found = result["parameters"][name]
         value, (low, high) = found["value"], found["ci95"]
         assert value == pytest.approx(truths[name], rel=0.05), (where, name, found)
-        assert low <= truths[name] <= high, (where, name, truths[name], found)
+        assert abs(truths[name] - value) <= (high - low), (where, name, truths[name], found)
     assert result["residual_after_w"] < result["residual_before_w"], where
     capsys.readouterr()
     assert jimi(["identify", str(rrd), "--json", "--params", str(belief_file)]) == 0
