@@ -379,17 +379,19 @@ def run_jump(
     pitch = recorder.array("pitch")
     max_pitch = float(np.abs(pitch).max())
     fell = fell or tumbled(pitch)
+    # The landing: from the controller's land stage (the foot near the ground) on.
+    landing = t >= stages.get("land", math.inf)
+    landing_w = {
+        j: float(abs(recorder.array(f"w_{j}")[landing]).max(initial=0.0)) for j in ("hip", "knee")
+    }
     return {
         "jump_height_m": float(com_z.max()) - standing,
         "standing_com_z_m": standing,
         "apex_com_z_m": float(com_z.max()),
         "peak_grf_bw": float(grf.max()) / weight,
-        "peak_torque_nm": {
-            j: float(abs(recorder.array(f"tau_{j}")).max()) for j in ("hip", "knee")
-        },
-        "peak_speed_rad_s": {
-            j: float(abs(recorder.array(f"w_{j}")).max()) for j in ("hip", "knee")
-        },
+        # Over the whole run: peak_torque_nm, peak_speed_rad_s, peak_spring_stroke_m, margins.
+        **recorder.limit_peaks(np.ones_like(t, dtype=bool), plant.params.hyposea.spring_r_m),
+        "landing_peak_speed_rad_s": landing_w,
         "push_peak_speed_rad_s": {
             j: float(abs(recorder.array(f"w_{j}")[push]).max(initial=0.0)) for j in ("hip", "knee")
         },
@@ -483,12 +485,14 @@ def cmd_jump(args: Any) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        bound = report["bound"]
+        bound, margins = report["bound"], report["margins"]
         print(
             f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
             f"({'fell' if report['fell'] else 'landed'}); the model's bound "
             f"{bound['height_m']:.3f} m within {bound['speed_limit_rad_s']:g} rad/s, "
-            f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s"
+            f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s, "
+            f"landing knee {report['landing_peak_speed_rad_s']['knee']:.2f} rad/s; margins "
+            f"{margins['torque_nm']:.1f} Nm, {margins['speed_rad_s']:.2f} rad/s"
         )
     return 0
 

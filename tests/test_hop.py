@@ -179,7 +179,7 @@ def test_push_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
 def test_squat_jump_on_the_boom_keeps_the_push_within_the_speed_limit() -> None:
     # Issue 8: the jump pushed the knee to 15 rad/s for 0.39 m. Within 10.6 rad/s the
     # model's bound is 0.2415 m (backend/balance/jump_bound.py); the capped push reaches
-    # 0.195 m, 81 % of it, with the knee at 9.59 rad/s while the foot is on the ground.
+    # 0.194 m, 80 % of it, with the knee at 9.56 rad/s while the foot is on the ground.
     report = run_jump("boom")
     assert not report["fell"]
     bound = report["bound"]
@@ -188,7 +188,23 @@ def test_squat_jump_on_the_boom_keeps_the_push_within_the_speed_limit() -> None:
     assert 0.75 * bound["height_m"] <= report["jump_height_m"] <= bound["height_m"]
     assert report["push_peak_speed_rad_s"]["knee"] <= 10.6
     assert report["push_peak_speed_rad_s"]["hip"] <= 10.6
-    assert report["peak_torque_nm"]["knee"] <= 65.0
+    # The whole jump, landing included, keeps every joint within 65 Nm, 10.6 rad/s and the
+    # spring's 48 mm, and the report's margins are those of its peaks.
+    margins = report["margins"]
+    assert margins["torque_nm"] > 0.0 and margins["speed_rad_s"] > 0.0
+    assert margins["spring_stroke_m"] > 0.0
+    assert margins["speed_rad_s"] == pytest.approx(10.6 - max(report["peak_speed_rad_s"].values()))
+    assert margins["torque_nm"] == pytest.approx(65.0 - max(report["peak_torque_nm"].values()))
+    assert max(report["landing_peak_speed_rad_s"].values()) < 10.6
+
+
+def test_squat_jump_landing_needs_the_swing_leg_retraction() -> None:
+    # Landing on a knee at rest, the soft spring holds the body only after the knee has flexed
+    # beyond 10.6 rad/s (10.9 at the start of this work); flexing it just before contact
+    # keeps the landing within the limit (the test above). One jump, 3 s of CPU.
+    report = run_jump("boom", params=JumpParams(retract_nm=0.0))
+    assert not report["fell"]
+    assert report["landing_peak_speed_rad_s"]["knee"] > 10.6
 
 
 def test_uncapped_jump_passes_the_seed_figure_beyond_the_speed_limit() -> None:

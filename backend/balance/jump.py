@@ -7,8 +7,8 @@ torque limit clips it, the knee rotor winds its spring at full speed), until the
 nearly straight. The quick crouch matters: stopping the fall winds the knee spring, and
 the push starts from a loaded spring instead of from a rotor that must first catch up
 (0.27 m after a slow 0.8 s crouch and a pause, 0.38 m this way, on the boom). In flight the
-foot is held under the centre of mass at the landing length; the landing is a damped stance
-back to the standing height.
+foot is held under the centre of mass at the landing length, the knee flexing just before
+contact (swing-leg retraction); the landing is a damped stance back to the standing height.
 
 By default the push keeps the joints within the HypoSEA-v2's 10.6 rad/s: it caps the
 centre of mass's rise at the speed the upright path allows (``jump_bound``) and takes off
@@ -57,8 +57,18 @@ class JumpParams:
     """Vertical force asked for in the push, in body weights (more than the knee can give)."""
     max_leg_m: float = 0.655
     """The push ends at this centre-of-mass-to-foot distance."""
-    landing_leg_m: float = 0.60
-    """Foot held this far below the centre of mass in flight."""
+    landing_leg_m: float = 0.58
+    """Foot held this far below the centre of mass in flight (0.60 m flexed the knee at
+    10.6-10.7 rad/s on landing, 0.53 m left too little stroke to stop the fall)."""
+    retract_height_m: float = 0.05
+    """Speed-capped jump, swing-leg retraction: once the falling foot is this close to the
+    ground (the estimate), the knee is asked to flex (``retract_nm``), so that it is already
+    turning towards flexion when the landing's extending torque winds its spring; see
+    ``_flight_torques`` (0.045-0.055 m with a landing leg of 0.57-0.59 m all landed within
+    10.6 rad/s)."""
+    retract_nm: float = 3.0
+    """Flexing knee torque added for the retraction [Nm] (the rotor is at its speed limit
+    either way: 3 and 8 Nm landed alike)."""
     kp: float = 150.0
     """Centre-of-mass height gain while standing, crouching and landing [1/s^2]."""
     kd: float = 25.0
@@ -97,10 +107,16 @@ class JumpParams:
             "extend_after_s",
             "extend_s",
             "speed_gain_per_s",
+            "retract_height_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise BalanceError(f"jump {name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.retract_nm) and self.retract_nm >= 0.0):
+            raise BalanceError(
+                f"jump retract_nm must be a finite number >= 0 (0: no retraction), "
+                f"got {self.retract_nm!r}"
+            )
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
         # A share of the speed cap: above 1 the push would aim beyond the joints' limit.
@@ -168,7 +184,7 @@ class JumpController:
         grf = (0.0, 0.0)
         try:
             if self.stage == "flight":
-                tau = self._flight(est)
+                tau = self._flight_torques(est, t - self._t_stage)
             else:
                 grf = self._stance_force(est, t - self._t_stage)
                 sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
@@ -241,6 +257,24 @@ class JumpController:
         dz = est.com_xz[1] - est.foot_xz[1]
         fx = (est.com_xz[0] - est.foot_xz[0]) * fz / dz + m * ax if dz > 0.05 else 0.0
         return min(max(fx, -0.5 * fz), 0.5 * fz), fz
+
+    def _flight_torques(self, est: RobotState, since: float) -> tuple[float, float]:
+        """The flight's torques, and the swing-leg retraction just before the landing.
+
+        Without the retraction the knee met the ground at rest and flexed at 10.9 rad/s 20 ms
+        later: the soft spring (30 Nm/rad at no deflection) took that long to hold the body,
+        which meanwhile fell faster. Flexing the knee just before contact and reversing its
+        rotor as the foot reaches the ground (the ``land`` stage) winds the spring against
+        the shank's own flexing momentum, so the spring already holds a load at contact.
+        """
+        tau = self._flight(est)
+        p = self.params
+        # The speed-capped jump only: from the uncapped jump's 0.39 m the retraction's flexed
+        # knee left too little stroke and the hip went below 0.3 m.
+        falling = self._path is not None and est.com_v_xz[1] < 0.0 and since > p.extend_after_s
+        if falling and est.foot_xz[1] < p.retract_height_m:
+            tau = (tau[0], tau[1] + p.retract_nm)
+        return tau
 
     def _flight(self, est: RobotState) -> tuple[float, float]:
         p = self.params

@@ -99,6 +99,30 @@ class HopRecorder:
         """One column as an array."""
         return np.asarray(self.columns[name], dtype=np.float64)
 
+    def limit_peaks(self, keep: np.ndarray, spring_r_m: float) -> dict[str, Any]:
+        """Per joint, the peak spring torque, link speed and spring stroke
+        2 r (1 - cos q_e) over the samples ``keep`` selects, and the margins of the largest
+        to the HypoSEA-v2's 65 Nm, 10.6 rad/s and 48 mm (negative: beyond the limit)."""
+        if not keep.any():
+            raise BalanceError("no samples selected for the joints' peaks")
+        joints = ("hip", "knee")
+        peak_tau = {j: float(np.abs(self.array(f"tau_{j}")[keep]).max()) for j in joints}
+        peak_w = {j: float(np.abs(self.array(f"w_{j}")[keep]).max()) for j in joints}
+        stroke = {
+            j: float((2.0 * spring_r_m * (1.0 - np.cos(self.array(f"q_e_{j}")[keep]))).max())
+            for j in joints
+        }
+        return {
+            "peak_torque_nm": peak_tau,
+            "peak_speed_rad_s": peak_w,
+            "peak_spring_stroke_m": stroke,
+            "margins": {
+                "torque_nm": JOINT_TORQUE_LIMIT_NM - max(peak_tau.values()),
+                "speed_rad_s": JOINT_SPEED_LIMIT_RAD_S - max(peak_w.values()),
+                "spring_stroke_m": STROKE_LIMIT_M - max(stroke.values()),
+            },
+        }
+
     def summary(self, *, fell: bool, spring_r_m: float) -> dict[str, Any]:
         """The report of ``jimi hop`` (see docs/balance-controller.md for each key)."""
         t = self.array("t")
@@ -149,12 +173,7 @@ class HopRecorder:
         dt = 1.0 / self.rate_hz
         e_elec = float(self.array("p_elec")[keep].sum() * dt)
         rotor_pos = float(np.clip(self.array("p_rotor")[keep], 0.0, None).sum() * dt)
-        peak_tau = {j: float(np.abs(self.array(f"tau_{j}")[keep]).max()) for j in ("hip", "knee")}
-        peak_w = {j: float(np.abs(self.array(f"w_{j}")[keep]).max()) for j in ("hip", "knee")}
-        stroke = {
-            j: float((2.0 * spring_r_m * (1.0 - np.cos(self.array(f"q_e_{j}")[keep]))).max())
-            for j in ("hip", "knee")
-        }
+        limits = self.limit_peaks(keep, spring_r_m)
         drift = float(np.abs(self.array("body_x") - self.array("body_x")[0]).max())
         log_columns = {
             name: self.array(name)[keep] for name in ("com_x", "foot_x", "pitch", "w_hip", "w_knee")
@@ -171,14 +190,7 @@ class HopRecorder:
                 "mean": float(np.mean(apex)) if apex else 0.0,
                 "std": float(np.std(apex)) if apex else 0.0,
             },
-            "peak_torque_nm": peak_tau,
-            "peak_speed_rad_s": peak_w,
-            "peak_spring_stroke_m": stroke,
-            "margins": {
-                "torque_nm": JOINT_TORQUE_LIMIT_NM - max(peak_tau.values()),
-                "speed_rad_s": JOINT_SPEED_LIMIT_RAD_S - max(peak_w.values()),
-                "spring_stroke_m": STROKE_LIMIT_M - max(stroke.values()),
-            },
+            **limits,
             "rotor_energy_j_per_hop": rotor_pos / hops if hops else 0.0,
             "spring_energy_j_per_hop": float(np.mean(spring_peaks)) if spring_peaks else 0.0,
             "electrical_energy_j_per_m": e_elec / abs(distance) if abs(distance) > 0.5 else None,
