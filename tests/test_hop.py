@@ -150,6 +150,20 @@ def test_boom_runs_at_one_metre_per_second() -> None:
     assert report["margins"]["torque_nm"] > 0.0
 
 
+def test_boom_running_at_one_metre_per_second_recovers_a_push_at_touchdown() -> None:
+    # +10 N s (1.2 m/s of the centre of mass's speed) from 30 ms before a touchdown: that
+    # stance must brake it. With the steady gait's speed correction alone it ran its full
+    # length with the foot swept 0.34 m behind and the robot fell at 10.8 s. 13 s of plant
+    # time, about 10 s of CPU.
+    report = run_local(
+        "boom", 13.0, HopCommand(speed_mps=1.0), push=Push(at_s=10.0, impulse_ns=10.0)
+    )
+    assert not report["fell"]
+    after = [h for h in report["per_hop"] if h["t_s"] > 11.0]
+    assert len(after) >= 3
+    assert all(abs(h["speed_mps"] - 1.0) <= 0.1 for h in after)
+
+
 def test_free_robot_recovers_a_push() -> None:
     # 2 N s forward on the body (0.24 m/s of the centre of mass's speed), through the plant.
     report = run_local("jimi", 8.0, push=Push(at_s=5.0, impulse_ns=2.0))

@@ -302,9 +302,11 @@ class HopController:
                 pitch_err, est.angular_momentum_nms, g.pitch_kp, g.pitch_kd
             )
         else:
-            # The boom takes any moment: use the horizontal force to correct the speed.
+            # The boom takes any moment: use the horizontal force to correct the speed, harder
+            # for the part of the error only a push makes.
             dv = self._speed_target(est) - est.com_v_xz[0]
-            extra = g.k_speed_stance * m * dv / ts
+            far = dv - min(max(dv, -g.far_speed_error_mps), g.far_speed_error_mps)
+            extra = (g.k_speed_stance * dv + g.k_speed_stance_far * far) * m / ts
             tau_c = -extra * (est.com_xz[1] - est.foot_xz[1])
         try:
             fx = horizontal_grf_n(fz, tau_c, est.com_xz, est.foot_xz)

@@ -66,6 +66,13 @@ class GaitParams:
     """Raibert's gain: foot placed this many seconds x speed error further ahead."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
+    k_speed_stance_far: float = 3.5
+    """Boom only: the same for the part of the speed error beyond ``far_speed_error_mps`` (a
+    push), added to ``k_speed_stance``. A push just before a touchdown must be braked by that
+    stance, the only one with the foot where it can: 2.5 did not brake +10 N s at 1.0 m/s
+    in time, 5 overdid -10 N s (docs/balance-controller.md); the steady gait never reaches it."""
+    far_speed_error_mps: float = 0.3
+    """Boom only: speed errors up to this are the steady gait's."""
     speed_ramp_mps2: float = 0.15
     """A new speed command is approached at this rate (a step of 1 m/s would trip it up)."""
     k_home_per_s: float = 0.5
