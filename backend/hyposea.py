@@ -120,6 +120,17 @@ def spring_stiffness(q_e: float, spring_k: float, r: float, p: float) -> float:
     return 2.0 * r * spring_k * ((s + p) * math.cos(q_e) + 2.0 * r * math.sin(q_e) ** 2)
 
 
+def spring_torque_and_stiffness(
+    q_e: float, spring_k: float, r: float, p: float
+) -> tuple[float, float]:
+    """(``spring_torque``, ``spring_stiffness``) at one deflection from one sine and cosine:
+    the same expressions, so the same floats, for a Newton step that needs both."""
+    c, s = math.cos(q_e), math.sin(q_e)
+    two_rk = 2.0 * r * spring_k
+    stretch = 2.0 * r * (1.0 - c)
+    return two_rk * (stretch + p) * s, two_rk * ((stretch + p) * c + 2.0 * r * s**2)
+
+
 def spring_peak_deflection(r: float, p: float) -> float:
     """Deflection where tau_e peaks (d tau_e / d q_e = 0), in (pi/2, 2 pi/3] [rad].
 

@@ -60,3 +60,53 @@ class RigidLeg:
         for k in range(steps):
             q, v = self.step(q, v, law(k * DT_S, q, v))
         return q, v
+
+
+def stand_ticks(
+    controller: str, task: str, ticks: int, friction: float | None = None
+) -> tuple[Any, tuple[Any, Any], list[tuple[Any, Any, int]], list[np.ndarray]]:
+    """A closed-loop run of ``controller`` on the headless stand emulator, recorded.
+
+    Returns the emulator's parameters, the (hip, knee) frames the task was planned from,
+    every tick's (hip, knee, board time [us]) frames and the torques the tick computed, so
+    that a second implementation can be replayed on the same frames (``friction``: the
+    plate's Coulomb coefficient, set on the plant and the law).
+    """
+    from dataclasses import replace
+
+    from backend.control.controllers import ControllerOptions
+    from backend.control.stand import StandLoop
+    from console.stand_run import PHYSICS_HZ, RUN_CONFIG
+    from drivers.messages import Heartbeat
+    from sim.emulator import Emulator, LocalHost
+
+    emulator = Emulator("stand", physics_hz=PHYSICS_HZ)
+    if friction is not None:
+        emulator.plant.model.geom_friction[:, 0] = friction
+    host = LocalHost(emulator)
+    for k, fw in enumerate(emulator.firmwares):
+        host.arm(k, replace(RUN_CONFIG, desired_position=fw.loop.position))
+    host.drain()
+    knee_fw, hip_fw = emulator.firmwares
+    params = emulator.params.hyposea
+    options = ControllerOptions(plate_friction=friction)
+    start = hip_fw.telemetry(), knee_fw.telemetry()
+    loop = StandLoop(controller, task, params, *start, options)
+    steps = round(RUN_CONFIG.bcast_period * 0.5e-3 * PHYSICS_HZ)
+    frames: list[tuple[Any, Any, int]] = []
+    torques: list[np.ndarray] = []
+    for k in range(ticks):
+        for _ in range(steps):
+            emulator.step()
+        host.drain()
+        hip, knee = hip_fw.telemetry(), knee_fw.telemetry()
+        stamp = emulator.steps * emulator.dt_ns // 1000
+        out = loop.step(hip, knee, stamp)
+        frames.append((hip, knee, stamp))
+        torques.append(out.torque_nm)
+        host.send(1, out.hip)
+        host.send(0, out.knee)
+        if k % 100 == 0:
+            host.send(0, Heartbeat(hold=True))
+            host.send(1, Heartbeat(hold=True))
+    return params, start, frames, torques

@@ -17,7 +17,12 @@ from backend.control.sea import (
     rotor_setpoint,
     spring_peak,
 )
-from backend.hyposea import HypoSeaParams, spring_stiffness, spring_torque
+from backend.hyposea import (
+    HypoSeaParams,
+    spring_stiffness,
+    spring_torque,
+    spring_torque_and_stiffness,
+)
 
 PARAMS = HypoSeaParams()
 #: Without the mechanical stop the inverse runs right up to the curve's peak.
@@ -84,3 +89,12 @@ def test_rotor_setpoint_in_counts() -> None:
     assert hip.deflection.torque_nm == 5.0 and knee.deflection.deflection_rad < 0.0
     with pytest.raises(ControlError, match="link angle"):
         rotor_setpoint(1.0, math.inf, PARAMS)
+
+
+def test_the_torque_and_stiffness_pair_is_the_two_functions_to_the_bit() -> None:
+    """The torque loop's Newton step reads both from one sine and cosine: the same floats."""
+    k, r = PARAMS.spring_k_n_per_m, PARAMS.spring_r_m
+    for pre in (0.0, PARAMS.pretension_m):
+        for q in [i * 0.01 for i in range(-200, 201)]:
+            pair = spring_torque_and_stiffness(q, k, r, pre)
+            assert pair == (spring_torque(q, k, r, pre), spring_stiffness(q, k, r, pre))

@@ -19,7 +19,6 @@ from typing import Final, Protocol
 
 import numpy as np
 
-from backend.control import mat2
 from backend.control.cartesian import (
     inverse_jacobian_control,
     operational_space,
@@ -35,15 +34,12 @@ from backend.control.compliance import (
     ForceState,
     HybridGains,
     Impedance,
-    contact_jacobian2,
-    explicit_force_control,
     friction_coefficient,
-    hybrid_control,
     impedance_control,
-    spring_lag_compensation,
     stiffness_control,
 )
 from backend.control.errors import ControlError
+from backend.control.force_tick import ForceTick
 from backend.control.joint import (
     PdGains,
     PdVariant,
@@ -290,35 +286,25 @@ class ForceLaw:
     def __init__(self, model: StandLeg, hybrid: bool, friction: float | None = None) -> None:
         self.model, self.hybrid = model, hybrid
         self.friction = model.dynamics.description.foot_friction if friction is None else friction
-        self.state = ForceState.start(PLATE_GUESS_N_PER_M)
         self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
         w = SERVO_RAD_S
         self.gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
         self.frame = ConstraintFrame.make(0.0, (True, False))
+        # The laws above fused on floats for the stand's fixed frame (checked against
+        # ``explicit_force_control`` and ``hybrid_control`` in the tests).
+        self._tick = ForceTick(
+            model, FORCE_GAINS, ForceState.start(PLATE_GUESS_N_PER_M), self.offset,
+            hybrid=hybrid, kp_per_s2=w * w, kv_per_s=2.0 * w, friction=self.friction,
+        )  # fmt: skip
+
+    @property
+    def state(self) -> ForceState:
+        """The force loop's memory (integral and stiffness estimates)."""
+        return self._tick.state
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """The force (or hybrid) law."""
-        m, q, v, dt = self.model, reading.q, reading.v, reading.dt_s
-        terms = m.terms(q, v)  # one pinocchio pass for the estimate and the law
-        f = contact_force_floats(m, reading, self.offset, terms)
-        wanted = (0.0, ref.normal_force_n)
-        if not self.hybrid:
-            out = explicit_force_control(
-                m, FORCE_GAINS, wanted, f, self.state, q, v, dt, terms=terms
-            )
-            self.state = out.state
-            return out.tau_nm
-        out = hybrid_control(
-            m, self.gains, self.frame, ref.foot, wanted, f, self.state, q, v, dt,
-            contact_offset_m=self.offset, terms=terms, friction=self.friction,
-        )  # fmt: skip
-        self.state = out.state
-        # The friction fed forward asks the hip for fast torque changes its spring lags: the
-        # knee keeps the normal force meanwhile (without it: 13.7 N off at mu 1, see docs).
-        jac_c = contact_jacobian2(terms.floats.jacobian, self.offset)
-        h, k = out.tau_nm.tolist()
-        e_h, e_k = reading.spring_torque_nm.tolist()
-        return mat2.vec_array(spring_lag_compensation((h, k), (e_h, e_k), jac_c))
+        return self._tick.torque(reading, ref)
 
 
 Factory = Callable[[StandLeg, ControllerOptions], LegController]

@@ -24,8 +24,8 @@ from backend.control.mat2 import as_vec2
 from backend.hyposea import (
     HypoSeaParams,
     spring_peak_deflection,
-    spring_stiffness,
     spring_torque,
+    spring_torque_and_stiffness,
 )
 from drivers.messages import Command, InputMode
 
@@ -143,14 +143,14 @@ def _invert(
         q = q_max * target / tau_max  # the curve is roughly linear-to-cubic: a fair guess
     tol = 1e-12 * max(tau_max, 1.0)
     for _ in range(100):
-        f = spring_torque(q, k, r, p) - target
+        tau, slope = spring_torque_and_stiffness(q, k, r, p)  # one sine and cosine for both
+        f = tau - target
         if abs(f) <= tol:
             break
         if f < 0.0:
             lo = q
         else:
             hi = q
-        slope = spring_stiffness(q, k, r, p)
         step = q - f / slope if slope > 0.0 else math.nan
         if lo < step < hi:
             if abs(step - q) < NEWTON_STEP_RAD:

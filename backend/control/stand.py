@@ -109,7 +109,9 @@ class StandLoop:
         reading = self.sensing.read(hip, knee, board_time_us)
         self.sensing_time_s = reading.t_s
         ref = self.task.reference(reading.t_s)
-        tau = frozen(self.controller.torque(reading, self.task, ref))
+        tau = self.controller.torque(reading, self.task, ref)
+        if tau.flags.writeable or tau.shape != (2,):
+            tau = frozen(tau)  # a law's own read-only 2-vector is kept as it is
         t0, t1 = tau.tolist()
         if not (math.isfinite(t0) and math.isfinite(t1)):
             # Never send a non-finite torque: hold the springs as they are instead.

@@ -127,7 +127,7 @@ class JimiDynamics:
         """Validate shapes and finiteness; returns float64 (q, v), v zero when omitted."""
         qa = np.asarray(q, dtype=np.float64)
         va = self._zero_v if v is None else np.asarray(v, dtype=np.float64)
-        n = self.nv
+        n = self._layout[0]  # nv: pinocchio's own attribute costs a microsecond per read
         if qa.shape != (n,) or va.shape != (n,):
             raise RobotModelError(
                 f"state vectors (q, v, qdd) must have shape ({n},) for "

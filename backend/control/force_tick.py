@@ -1,0 +1,150 @@
+"""The stand's force and hybrid laws fused into one tick on Python floats.
+
+``compliance.explicit_force_control`` and ``compliance.hybrid_control`` are the laws as the
+notes state them: any constraint frame, any selection, inputs checked on every call. On the
+stand both run in a world-aligned frame with fixed axes (``force``: both force axes;
+``hybrid``: x position, z force), and their inputs come from the tick itself (a reading
+built from integer counts, the task's own reference), so everything that can be checked is
+checked once, here at construction, and the tick is straight-line float arithmetic: no
+rotations, no numpy, no records per call. ``tests/test_control_force_tick.py`` replays a
+tick sequence through both and holds them equal to 1e-9.
+"""
+
+from __future__ import annotations
+
+import math
+
+from backend.control import mat2
+from backend.control.cartesian import operational_terms
+from backend.control.compliance import (
+    SPRING_LEAD_GAIN,
+    ForceGains,
+    ForceState,
+    StiffnessEstimate,
+    contact_jacobian2,
+    coulomb_force,
+    friction_coefficient,
+)
+from backend.control.errors import ControlError
+from backend.control.leg import FloatArray, StandLeg, frozen
+from backend.control.mat2 import Vec2
+from backend.control.sensing import LegReading
+from backend.control.tasks import Reference
+
+
+class ForceTick:
+    """Explicit force control of the whole foot force, or hybrid x position / z force with
+    the plate's friction fed forward and the knee's share of the hip spring's lag, on floats.
+
+    ``hybrid`` False: S = 0 (both axes force-controlled, ``explicit_force_control``).
+    ``hybrid`` True: S = diag(1, 0) in world (x, z), position gains ``kp_per_s2``,
+    ``kv_per_s`` along x, the Coulomb coefficient ``friction`` fed forward, and
+    ``spring_lag_compensation`` on the result (what ``controllers.ForceLaw`` does with the
+    library's functions).
+    """
+
+    __slots__ = (
+        "_estimates",
+        "_friction",
+        "_gains",
+        "_hybrid",
+        "_integral",
+        "_kp",
+        "_kv",
+        "_lim",
+        "_offset",
+        "model",
+    )
+
+    def __init__(
+        self,
+        model: StandLeg,
+        gains: ForceGains,
+        state: ForceState,
+        contact_offset_m: Vec2,
+        *,
+        hybrid: bool,
+        kp_per_s2: float = 0.0,
+        kv_per_s: float = 0.0,
+        friction: float = 0.0,
+    ) -> None:
+        x, z = contact_offset_m
+        if not all(map(math.isfinite, (x, z, kp_per_s2, kv_per_s))):
+            raise ControlError(
+                f"contact offset and position gains must be finite, got {contact_offset_m!r}, "
+                f"{kp_per_s2!r}, {kv_per_s!r}"
+            )
+        self.model = model
+        self._hybrid = hybrid
+        self._gains = (gains.kp_per_s2, gains.ki_per_s3, gains.kv_per_s)
+        self._lim = gains.integral_limit_ns
+        self._kp, self._kv = float(kp_per_s2), float(kv_per_s)
+        self._friction = friction_coefficient(friction)
+        self._offset: Vec2 = (float(x), float(z))
+        i0, i1 = state.integral_ns.tolist()
+        self._integral = (i0, i1)
+        e0, e1 = state.estimates
+        self._estimates: tuple[StiffnessEstimate, StiffnessEstimate] = (e0, e1)
+
+    @property
+    def state(self) -> ForceState:
+        """The force loop's memory, as ``compliance.ForceState`` (made on access)."""
+        return ForceState(frozen(self._integral), self._estimates)
+
+    def torque(self, reading: LegReading, ref: Reference) -> FloatArray:
+        """(hip, knee) torques of this tick; the loop's memory moves on."""
+        m = self.model
+        terms = m.terms(reading.q, reading.v)  # one pinocchio pass for everything below
+        tf = terms.floats
+        (g0, g1), (c0, c1), (b0, b1) = tf.gravity, tf.coriolis_v, tf.friction
+        s0, s1 = reading.spring_torque_nm.tolist()
+        jac = tf.jacobian
+        jac_c = contact_jacobian2(jac, self._offset)
+        a_c = mat2.inverse(mat2.transpose(jac_c))  # J_c^-T
+        # The plate's force on the foot from the springs (``sensing.contact_force_floats``).
+        fx, fz = mat2.apply(a_c, (g0 + c0 + b0 - s0, g1 + c1 + b1 - s1))
+        m_x, v_x, g_x, _ = operational_terms(m, reading.q, terms)
+        (x0, x1), (u0, u1) = tf.foot, tf.foot_velocity
+        kp_f, ki_f, kv_f = self._gains
+        lim, dt = self._lim, reading.dt_s
+        i0, i1 = (min(max(i, -lim), lim) for i in self._integral)
+        e0, e1 = self._estimates
+        normal_n = ref.normal_force_n
+        # The z axis is force-controlled in both laws (the hybrid's S' = diag(0, 1)).
+        err1 = normal_n - fz
+        i1 = min(max(i1 + err1 * dt, -lim), lim)
+        e1 = e1.update(fz, x1)
+        m11 = m_x[1][1]
+        push1 = normal_n + (m11 / e1.stiffness_n_per_m) * (kp_f * err1 + ki_f * i1)
+        f_axis1 = -push1 - m11 * kv_f * u1
+        if self._hybrid:
+            foot = ref.foot
+            p_ref, v_ref = foot.position.tolist(), foot.velocity.tolist()
+            a_ref = foot.acceleration.tolist()
+            acc0 = a_ref[0] + self._kv * (v_ref[0] - u0) + self._kp * (p_ref[0] - x0)
+            # The friction model fed forward where it acts (from the desired normal force).
+            cancel0 = -coulomb_force(self._friction, max(normal_n, 0.0), v_ref[0])
+            (ma0, ma1), f_axis0 = mat2.apply(m_x, (acc0, 0.0)), 0.0
+        else:
+            err0 = -fx  # no tangential force wanted
+            i0 = min(max(i0 + err0 * dt, -lim), lim)
+            e0 = e0.update(fx, x0)
+            m00 = m_x[0][0]
+            push0 = (m00 / e0.stiffness_n_per_m) * (kp_f * err0 + ki_f * i0)
+            f_axis0 = -push0 - m00 * kv_f * u0
+            ma0 = ma1 = cancel0 = 0.0
+        self._integral, self._estimates = (i0, i1), (e0, e1)
+        force = (ma0 + f_axis0 + v_x[0] + g_x[0], ma1 + f_axis1 + v_x[1] + g_x[1])
+        h, k = mat2.apply_t(jac, force)
+        if not self._hybrid:
+            return frozen((h, k))
+        if cancel0:
+            tc0, tc1 = mat2.apply_t(jac_c, (cancel0, 0.0))
+            h, k = h + tc0, k + tc1
+        # The knee keeps the normal force while the hip's spring lags the friction's torque
+        # (``compliance.spring_lag_compensation``, on the same contact Jacobian).
+        (_, _), (a_zh, a_zk) = a_c
+        if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
+            return frozen((h, k))
+        knee = k + (a_zh / a_zk) * (h - s0)
+        return frozen((h, knee + SPRING_LEAD_GAIN * (knee - s1)))

@@ -1,0 +1,97 @@
+"""The fused force and hybrid tick (``backend.control.force_tick``) against the library's
+laws: both replayed on the same recorded frames of a closed-loop stand run, torques equal to
+1e-9 on every tick (pressing, and sliding at mu 1, where the friction fed forward and the
+knee's share of the hip spring's lag act). About 3 s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.control.compliance import (
+    ConstraintFrame,
+    ForceState,
+    HybridGains,
+    contact_jacobian2,
+    explicit_force_control,
+    hybrid_control,
+    spring_lag_compensation,
+)
+from backend.control.controllers import FORCE_GAINS, PLATE_GUESS_N_PER_M, SERVO_RAD_S
+from backend.control.errors import ControlError
+from backend.control.force_tick import ForceTick
+from backend.control.leg import frozen
+from backend.control.sensing import LegSensing, contact_force_floats
+from backend.control.stand import sea_leg
+from backend.control.tasks import StandTask
+from backend.hyposea import HypoSeaParams
+from drivers.messages import Telemetry
+from sim.params import TrueParams
+from tests.control_rig import stand_ticks
+
+
+def library_torques(
+    controller: str,
+    task_name: str,
+    params: HypoSeaParams,
+    start: tuple[Telemetry, Telemetry],
+    frames: list[tuple[Telemetry, Telemetry, int]],
+    friction: float,
+) -> list[np.ndarray]:
+    """The law as ``compliance`` states it, tick by tick on the recorded frames."""
+    leg = sea_leg(params)
+    hip0, knee0 = start
+    task = StandTask(task_name, leg, np.array([hip0.twin_pos, knee0.twin_pos]) * 1e-5)
+    sensing = LegSensing(params)
+    offset = (0.0, -float(leg.dynamics.description.foot_radius_m))
+    w = SERVO_RAD_S
+    gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
+    frame = ConstraintFrame.make(0.0, (True, False))
+    state = ForceState.start(PLATE_GUESS_N_PER_M)
+    out_tau = []
+    for hip, knee, stamp in frames:
+        r = sensing.read(hip, knee, stamp)
+        ref = task.reference(r.t_s)
+        terms = leg.terms(r.q, r.v)
+        f = contact_force_floats(leg, r, offset, terms)
+        wanted = (0.0, ref.normal_force_n)
+        if controller == "force":
+            out = explicit_force_control(
+                leg, FORCE_GAINS, wanted, f, state, r.q, r.v, r.dt_s, terms=terms
+            )
+            tau = out.tau_nm
+        else:
+            out = hybrid_control(
+                leg, gains, frame, ref.foot, wanted, f, state, r.q, r.v, r.dt_s,
+                contact_offset_m=offset, terms=terms, friction=friction,
+            )  # fmt: skip
+            jac_c = contact_jacobian2(terms.floats.jacobian, offset)
+            h, k = out.tau_nm.tolist()
+            e_h, e_k = r.spring_torque_nm.tolist()
+            tau = np.array(spring_lag_compensation((h, k), (e_h, e_k), jac_c))
+        state = out.state
+        out_tau.append(np.asarray(tau))
+    return out_tau
+
+
+@pytest.mark.parametrize(
+    ("controller", "task", "ticks"), [("force", "press", 800), ("hybrid", "scrape", 1800)]
+)
+def test_the_fused_tick_gives_the_library_laws_torques(
+    controller: str, task: str, ticks: int
+) -> None:
+    params, start, frames, fused = stand_ticks(controller, task, ticks, friction=1.0)
+    reference = library_torques(controller, task, params, start, frames, friction=1.0)
+    fused_a, reference_a = np.array(fused), np.array(reference)
+    assert np.abs(fused_a).max() > 1.0  # the leg really pushed
+    np.testing.assert_allclose(fused_a, reference_a, rtol=0.0, atol=1e-9)
+
+
+def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
+    leg = sea_leg(TrueParams().hyposea)
+    state = ForceState.start(PLATE_GUESS_N_PER_M)
+    with pytest.raises(ControlError, match="friction"):
+        ForceTick(leg, FORCE_GAINS, state, (0.0, -0.02), hybrid=True, friction=-1.0)
+    with pytest.raises(ControlError, match="finite"):
+        ForceTick(leg, FORCE_GAINS, state, (0.0, float("nan")), hybrid=True)
