@@ -20,6 +20,7 @@ from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, LegTerms, StandLeg, frozen
 from backend.control.mat2 import Mat2, Vec2
 from backend.control.trajectory import TrajectorySample
+from drivers.frozen import quick_constructor
 
 
 def contact_jacobian(
@@ -207,9 +208,13 @@ class StiffnessEstimate:
 
     def _next(self, k: float, p: float, force_n: float, position_m: float) -> StiffnessEstimate:
         # The constructor, not dataclasses.replace: this runs every tick on each force axis.
-        return StiffnessEstimate(
+        return _stiffness_estimate(
             k, p, force_n, position_m, self.forgetting, self.min_step_m, self.bounds_n_per_m
         )
+
+
+#: Made on every tick per force axis (plain stores, not object.__setattr__ per field).
+_stiffness_estimate = quick_constructor(StiffnessEstimate)
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,6 +25,7 @@ from backend.control.mat2 import Mat2, Vec2
 from backend.robot.description import JimiDescription, Link, jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
+from drivers.frozen import quick_constructor
 
 FloatArray = npt.NDArray[np.float64]
 #: Rows of the world foot position/Jacobian that span the leg plane: x and z.
@@ -131,6 +132,11 @@ class LegTerms:
         return frozen(self.floats.foot_velocity)
 
 
+# The tick builds both every call: plain stores, not object.__setattr__ per field.
+_term_floats = quick_constructor(TermFloats)
+_leg_terms = quick_constructor(LegTerms)
+
+
 class StandLeg:
     """A pinocchio model of the leg on the stand, with scratch data of its own (one thread)."""
 
@@ -226,7 +232,7 @@ class StandLeg:
         jac = pin.getFrameJacobian(model, data, foot, _LWA).tolist()
         (j00, j01), (j10, j11) = jac[x], jac[z]
         a = pin.getFrameClassicalAcceleration(model, data, foot, _LWA).linear.tolist()
-        floats = TermFloats(
+        floats = _term_floats(
             ((m00, m01), (m10, m11)),
             (n0 - g0, n1 - g1),
             (g0, g1),
@@ -236,7 +242,7 @@ class StandLeg:
             (a[x], a[z]),
             (j00 * v0 + j01 * v1, j10 * v0 + j11 * v1),
         )
-        return LegTerms(floats)
+        return _leg_terms(floats)
 
     def manipulability(self, q: npt.ArrayLike, jacobian: FloatArray | None = None) -> float:
         """|det J| / (l1 l2) = |sin(knee)|: 1 with the knee at a right angle, 0 leg straight.

@@ -21,6 +21,7 @@ from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, LegTerms, StandLeg
 from backend.control.mat2 import Vec2
 from backend.hyposea import HypoSeaParams, spring_torque
+from drivers.frozen import quick_constructor
 from drivers.messages import Telemetry
 
 #: Cut-off of the link velocity filter [Hz]: well above the leg's motions, below the noise.
@@ -43,6 +44,10 @@ class LegReading:
     """Link velocities, filtered [rad/s]."""
     spring_torque_nm: FloatArray
     """tau_e of each spring: the torque the actuator puts on its joint [Nm]."""
+
+
+#: Built on every tick (plain stores, not object.__setattr__ per field).
+_leg_reading = quick_constructor(LegReading)
 
 
 class LegSensing:
@@ -92,7 +97,9 @@ class LegSensing:
                 spring_torque(knee.deflection * 1e-5, k, r, pre),
             )
         )
-        return LegReading((board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6])
+        return _leg_reading(
+            (board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6]
+        )
 
 
 def contact_force_estimate(

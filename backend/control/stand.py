@@ -23,6 +23,7 @@ from backend.hyposea import HypoSeaParams
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
+from drivers.frozen import quick_constructor
 from drivers.messages import Command, Telemetry
 
 #: Board names as the stand's emulator and the real leg call them.
@@ -54,6 +55,10 @@ class StandTick:
     """COMMAND for the Hip board."""
     knee: Command
     """COMMAND for the Knee board."""
+
+
+#: Built on every tick (plain stores, not object.__setattr__ per field).
+_stand_tick = quick_constructor(StandTick)
 
 
 class StandLoop:
@@ -119,4 +124,4 @@ class StandLoop:
             t0, t1 = tau.tolist()
         q0, q1 = reading.q.tolist()
         cmd_hip, cmd_knee = self.torque_loop.commands((t0, t1), (q0, q1))
-        return StandTick(reading, ref, tau, cmd_hip, cmd_knee)
+        return _stand_tick(reading, ref, tau, cmd_hip, cmd_knee)

@@ -23,6 +23,7 @@ from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.names import CONTACT_TASKS, TaskName
 from backend.control.sensing import LegReading
 from backend.control.trajectory import Polynomial, TrajectorySample, quintic
+from drivers.frozen import quick_constructor
 
 #: How far the motion tasks lift the foot off the plate first [m].
 LIFT_M: Final = 0.04
@@ -63,6 +64,10 @@ class Reference:
     """The plate's push on the foot wanted (+z) [N]; 0 in the air."""
     push_n: FloatArray
     """External force the plant applies to the foot, world (x, z) [N]."""
+
+
+#: Built on every tick (plain stores, not object.__setattr__ per field).
+_reference = quick_constructor(Reference)
 
 
 class StandTask:
@@ -149,7 +154,7 @@ class StandTask:
         push = _NO_PUSH
         if self.name is TaskName.PUSH:
             push = frozen(np.array(PUSH_N) * _ramp(t_s, START_S, PUSH_RAMP_S))
-        ref = Reference(foot, force, push)
+        ref = _reference(foot, force, push)
         self._memo = (t_s, ref)
         return ref
 

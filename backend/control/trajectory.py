@@ -17,6 +17,7 @@ import numpy.typing as npt
 
 from backend.arrays import frozen as _frozen
 from backend.control.errors import ControlError
+from drivers.frozen import quick_constructor
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,6 +52,10 @@ class TrajectorySample:
     """Its time derivative."""
     acceleration: FloatArray
     """Its second time derivative."""
+
+
+#: Sampled on every tick (plain stores, not object.__setattr__ per field).
+_sample = quick_constructor(TrajectorySample)
 
 
 class Trajectory(Protocol):
@@ -118,9 +123,9 @@ class Polynomial:
         tau = t_s - self.t0_s
         if tau <= 0.0 or tau >= self.duration_s:
             p, v, a = self._ends[0 if tau <= 0.0 else 1]
-            return TrajectorySample(t_s, p, v, a)
+            return _sample(t_s, p, v, a)
         buf = self._evaluate(tau)
-        return TrajectorySample(t_s, buf[0], buf[1], buf[2])
+        return _sample(t_s, buf[0], buf[1], buf[2])
 
     def _evaluate(self, tau: float) -> FloatArray:
         """(position, velocity, acceleration) rows at local time ``tau``, read-only."""
