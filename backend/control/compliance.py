@@ -100,6 +100,10 @@ class Impedance:
     """K_d, 2 x 2 [N/m]."""
     mass_inverse: Mat2
     """M_d^-1 (computed once: the law divides by M_d every tick)."""
+    damping2: Mat2
+    """B_d as floats (the law's arithmetic, converted once)."""
+    stiffness2: Mat2
+    """K_d as floats."""
 
     @classmethod
     def make(
@@ -109,12 +113,8 @@ class Impedance:
         m = task_gain("mass", mass)
         if abs(float(np.linalg.det(m))) < 1e-12:
             raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
-        return cls(
-            m,
-            task_gain("damping", damping),
-            task_gain("stiffness", stiffness),
-            mat2.inverse(mat2.m2(m)),
-        )
+        b, k = task_gain("damping", damping), task_gain("stiffness", stiffness)
+        return cls(m, b, k, mat2.inverse(mat2.m2(m)), mat2.m2(b), mat2.m2(k))
 
 
 def impedance_control(
@@ -137,8 +137,8 @@ def impedance_control(
     m_x, v_x, g_x, _ = operational_terms(leg, q, t)
     (x0, x1), (r0, r1) = t.floats.foot, foot_ref.position.tolist()
     (u0, u1), (w0, w1) = t.floats.foot_velocity, foot_ref.velocity.tolist()
-    b = mat2.apply(mat2.m2(impedance.damping), (u0 - w0, u1 - w1))
-    k = mat2.apply(mat2.m2(impedance.stiffness), (x0 - r0, x1 - r1))
+    b = mat2.apply(impedance.damping2, (u0 - w0, u1 - w1))
+    k = mat2.apply(impedance.stiffness2, (x0 - r0, x1 - r1))
     acc = mat2.apply(impedance.mass_inverse, (f0 - b[0] - k[0], f1 - b[1] - k[1]))
     a0, a1 = foot_ref.acceleration.tolist()
     mf = mat2.apply(m_x, (a0 + acc[0], a1 + acc[1]))

@@ -53,7 +53,7 @@ _leg_reading = quick_constructor(LegReading)
 class LegSensing:
     """Turns (hip, knee) telemetry frames into ``LegReading``s (keeps the velocity filter)."""
 
-    __slots__ = ("_first_us", "_last_q", "_last_us", "_nominal_dt", "_params", "_v")
+    __slots__ = ("_alpha", "_first_us", "_last_q", "_last_us", "_nominal_dt", "_params", "_v")
 
     def __init__(self, params: HypoSeaParams, nominal_dt_s: float = 1e-3) -> None:
         if not (math.isfinite(nominal_dt_s) and nominal_dt_s > 0.0):
@@ -64,6 +64,8 @@ class LegSensing:
         self._last_us = 0
         self._last_q: tuple[float, float] = (0.0, 0.0)
         self._v: tuple[float, float] = (0.0, 0.0)
+        # The filter's gain for the last frame interval: the boards' period rarely changes.
+        self._alpha: tuple[float, float] = (math.nan, 0.0)
 
     def read(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> LegReading:
         """One reading from the latest frame of each board, stamped with the board time."""
@@ -80,7 +82,10 @@ class LegSensing:
             elif dt > MAX_GAP_S:
                 v = (0.0, 0.0)
             else:
-                alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
+                last_dt, alpha = self._alpha
+                if dt != last_dt:
+                    alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
+                    self._alpha = (dt, alpha)
                 (l0, l1), (v0, v1) = self._last_q, v
                 v = (v0 + alpha * ((q[0] - l0) / dt - v0), v1 + alpha * ((q[1] - l1) / dt - v1))
         self._v = v
