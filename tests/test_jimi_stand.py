@@ -135,3 +135,23 @@ def test_without_position_feedback_the_leg_lets_go_of_the_plate() -> None:
     home = loose.joint_angles()
     open_bridges.run_for(1.0)
     assert max(abs(a - b) for a, b in zip(loose.joint_angles(), home, strict=True)) > 0.1
+
+
+def test_the_foot_touches_the_plate_with_the_contact_time_constant_the_model_states() -> None:
+    """MuJoCo mixes the foot's and the plate's solref: the contact's is their mean, 12.5 ms,
+    which ``mjcf.FOOT_CONTACT_TIMECONST_S`` names (not the foot geom's own 5 ms)."""
+    from backend.robot.mjcf import FOOT_CONTACT_TIMECONST_S, FOOT_SOLREF_TIMECONST_S
+
+    emulator, plant = _stand()
+    arm_boards(emulator)
+    emulator.run_for(0.2)
+    m, d = plant.model, plant.data
+    foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot")
+    plate = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "force_plate")
+    contacts = [d.contact[i] for i in range(d.ncon)]
+    touching = [c for c in contacts if {int(c.geom1), int(c.geom2)} == {foot, plate}]
+    assert touching, "the foot rests on the plate"
+    assert m.geom_solref[foot][0] == FOOT_SOLREF_TIMECONST_S
+    assert abs(FOOT_CONTACT_TIMECONST_S - 0.0125) < 1e-15
+    for contact in touching:
+        assert contact.solref[0] == pytest.approx(FOOT_CONTACT_TIMECONST_S, rel=1e-12)

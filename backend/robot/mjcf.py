@@ -33,8 +33,14 @@ from backend.robot.xml_text import num, sub, to_text, vec
 
 #: Simulation step (1 kHz): resolves the rigid joints and the foot impacts.
 TIMESTEP_S = 0.001
-#: Time constant of the foot contact (critically damped), see ``_defaults``.
+#: The foot geom's own solref time constant [s], see ``_defaults``.
 FOOT_SOLREF_TIMECONST_S = 0.005
+#: MuJoCo's default solref time constant, which the world's geoms (plate, floor) keep [s].
+WORLD_SOLREF_TIMECONST_S = 0.02
+#: Time constant of the foot's contact with the plate or the floor (critically damped) [s]:
+#: MuJoCo mixes the two geoms' solref weighted by their solmix (1 each), so the contact gets
+#: the mean of the foot's and the world's, not the foot's own.
+FOOT_CONTACT_TIMECONST_S = 0.5 * (FOOT_SOLREF_TIMECONST_S + WORLD_SOLREF_TIMECONST_S)
 #: Force plate half extents (x, y, z).
 FORCE_PLATE_HALF_M = (0.15, 0.08, FORCE_PLATE_TOP_M / 2.0)
 _ZAXIS = {Axis.X: "1 0 0", Axis.Y: "0 1 0"}
@@ -54,8 +60,12 @@ def _defaults(root: ET.Element, desc: JimiDescription) -> None:
     base = sub(jimi, "default", class_="base")
     sub(base, "joint", armature="0", damping="0", limited="false")
     foot = sub(jimi, "default", class_="foot")
-    # Stiffer than MuJoCo's 20 ms default: under 120 N the foot sinks about a millimetre
-    # (5 ms is still above twice the timestep, below which MuJoCo would clamp it).
+    # The foot's 5 ms is averaged with the world geom's 20 ms: its contacts are 12.5 ms
+    # (FOOT_CONTACT_TIMECONST_S), 0.63 mm of sink at 40 N and 1.4 mm at 120 N on the plate.
+    # Kept so on purpose: a contact of 5 ms itself (0.17 and 0.41 mm) lets a foot sliding at
+    # mu 1 leave the plate twice as often (25 single steps in the 1 s scrape, against 12),
+    # since its damping's lift grows as the time constant shrinks (docs/control.md), and the
+    # hopping figures were all measured on 12.5 ms.
     sub(
         foot,
         "geom",
