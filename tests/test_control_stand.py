@@ -142,10 +142,11 @@ def test_hybrid_scraping_slides_10_cm_within_5_mm_on_average_40_n(
             1.0,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="MuJoCo's soft contact carries a foot sliding at mu 1 only near zero "
-                "penetration: on the plant's plate it leaves it for single steps and the plate "
-                "reads 0 (noslip, solreffriction, margin, condim 6 do not change it); it holds "
-                "on a rubber mat, tested below (see docs/control.md)",
+                reason="a limit of the plant's contact: its damping lifts a foot sliding at mu 1 "
+                "faster than r_0 / (2 mu d_max tc) = 2.7 cm/s off the plate for single steps "
+                "(the 1 s scrape reaches 19 cm/s; slides of 1.5-6 s, 4 kHz physics, a capsule, "
+                "box or cylinder foot, noslip, solreffriction, margin, condim 6 all lose "
+                "contact); it holds on a rubber mat, tested below (see docs/control.md)",
             ),
         ),
     ],
