@@ -206,16 +206,23 @@ def pd_torque(
 ) -> FloatArray:
     """One of the five PD laws (see ``PdVariant``)."""
     qa, va = _state(q, v)
-    e = ref.position - qa
-    if variant in (PdVariant.POSITION, PdVariant.POSITION_GRAVITY):
-        servo = gains.kp * e - gains.kv * va
+    # On floats, joint by joint (the same operations numpy would do on the 2-vectors, each
+    # of which costs more in call overhead than in arithmetic).
+    (q0, q1), (w0, w1), (r0, r1) = qa.tolist(), va.tolist(), ref.position.tolist()
+    (kp0, kp1), (kv0, kv1) = gains.kp.tolist(), gains.kv.tolist()
+    e0, e1 = r0 - q0, r1 - q1
+    if variant is PdVariant.POSITION or variant is PdVariant.POSITION_GRAVITY:
+        s0, s1 = kp0 * e0 - kv0 * w0, kp1 * e1 - kv1 * w1
     else:
-        servo = gains.kp * e + gains.kv * (ref.velocity - va)
+        d0, d1 = ref.velocity.tolist()
+        s0, s1 = kp0 * e0 + kv0 * (d0 - w0), kp1 * e1 + kv1 * (d1 - w1)
     if variant is PdVariant.FULL_DYNAMICS:
-        return frozen(feedforward_torque(model, ref) + servo)
-    if variant in (PdVariant.POSITION_GRAVITY, PdVariant.VELOCITY_GRAVITY):
-        return frozen(model.gravity(ref.position) + servo)
-    return frozen(servo)
+        f0, f1 = feedforward_torque(model, ref).tolist()
+        return frozen((f0 + s0, f1 + s1))
+    if variant is PdVariant.POSITION_GRAVITY or variant is PdVariant.VELOCITY_GRAVITY:
+        g0, g1 = model.gravity(ref.position).tolist()
+        return frozen((g0 + s0, g1 + s1))
+    return frozen((s0, s1))
 
 
 def feedforward_control(

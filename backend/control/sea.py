@@ -27,6 +27,7 @@ from backend.hyposea import (
     spring_torque,
     spring_torque_and_stiffness,
 )
+from drivers.frozen import quick_constructor
 from drivers.messages import Command, InputMode
 
 #: Rotor position resolution of the motor board's setpoint.
@@ -215,12 +216,20 @@ class TorqueLoop:
     (a control loop must not stop on one large torque) and counted.
     """
 
-    __slots__ = ("_last", "_limit", "params", "saturations")
+    __slots__ = ("_constants", "_last", "_limit", "params", "saturations")
 
     def __init__(self, params: HypoSeaParams) -> None:
         self.params = params
         self._limit = SpringLimit.of(params)
         self._last: list[float | None] = [None, None]  # each joint's last deflection
+        # What every tick reads: the spring (K_e, r, p), the gear ratio, the reachable torque.
+        self._constants = (
+            params.spring_k_n_per_m,
+            params.spring_r_m,
+            params.pretension_m,
+            params.gear_ratio,
+            self._limit.torque_nm,
+        )
         self.saturations = 0
         """Requests clamped to the reachable torque so far."""
 
@@ -253,22 +262,26 @@ class TorqueLoop:
             raise ControlError(
                 f"torques and link angles must be finite, got {(t0, t1)}, {(q0, q1)}"
             )
-        lim, last, p = self._limit, self._last, self.params
-        k, r, pre, n, tau_max = (
-            p.spring_k_n_per_m,
-            p.spring_r_m,
-            p.pretension_m,
-            p.gear_ratio,
-            lim.torque_nm,
+        lim, last = self._limit, self._last
+        k, r, pre, n, tau_max = self._constants
+        # Unrolled over the two joints: this runs on every tick of every controller.
+        target = abs(t0)
+        if target > tau_max:
+            target = SATURATION_FRACTION * tau_max
+            self.saturations += 1
+        e0 = math.copysign(_invert(target, k, r, pre, lim, last[0]), t0)
+        target = abs(t1)
+        if target > tau_max:
+            target = SATURATION_FRACTION * tau_max
+            self.saturations += 1
+        e1 = math.copysign(_invert(target, k, r, pre, lim, last[1]), t1)
+        last[0], last[1] = e0, e1
+        return (
+            _command(_POSITION, round(n * (q0 + e0) / RAD_PER_COUNT), 0.0, 0),
+            _command(_POSITION, round(n * (q1 + e1) / RAD_PER_COUNT), 0.0, 0),
         )
-        counts = [0, 0]
-        for j, (tau, link) in enumerate(((t0, q0), (t1, q1))):
-            target = abs(tau)
-            if target > tau_max:
-                target = SATURATION_FRACTION * tau_max
-                self.saturations += 1
-            q_e = math.copysign(_invert(target, k, r, pre, lim, last[j]), tau)
-            last[j] = q_e
-            counts[j] = round(n * (link + q_e) / RAD_PER_COUNT)
-        mode = int(InputMode.POSITION)
-        return Command(mode, counts[0], 0.0, 0), Command(mode, counts[1], 0.0, 0)
+
+
+#: Two per tick (plain stores, not object.__setattr__ per field).
+_command = quick_constructor(Command)
+_POSITION = int(InputMode.POSITION)
