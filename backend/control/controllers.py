@@ -230,7 +230,9 @@ class ResolvedRate:
         tau, rate = resolved_rate_control(
             self.model, self.gain, self.joint, ref.foot, reading.q, reading.v, q_cmd
         )
-        self.q_command = frozen(q_cmd + rate.joint_velocity * min(reading.dt_s, MAX_GAP_S))
+        (c0, c1), (r0, r1) = q_cmd.tolist(), rate.joint_velocity.tolist()
+        dt = min(reading.dt_s, MAX_GAP_S)
+        self.q_command = frozen((c0 + r0 * dt, c1 + r1 * dt))  # on floats, as numpy would
         self.near_singular_ticks += int(rate.near_singular)
         return tau
 

@@ -249,6 +249,11 @@ def computed_torque(
     every mass and inertia scaled, and the closed loop becomes the notes' eq. 10.25.
     """
     qa, va = _state(q, v)
-    servo = ref.acceleration + gains.kv * (ref.velocity - va) + gains.kp * (ref.position - qa)
+    (q0, q1), (w0, w1) = qa.tolist(), va.tolist()
+    (a0, a1), (d0, d1) = ref.acceleration.tolist(), ref.velocity.tolist()
+    (r0, r1), (kp0, kp1), (kv0, kv1) = ref.position.tolist(), gains.kp.tolist(), gains.kv.tolist()
+    servo = np.array(
+        (a0 + kv0 * (d0 - w0) + kp0 * (r0 - q0), a1 + kv1 * (d1 - w1) + kp1 * (r1 - q1))
+    )
     # RNEA with qdd = servo is exactly M servo + C v + g, in one pass (plus the friction).
     return model.inverse_dynamics(qa, va, servo)

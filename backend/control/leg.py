@@ -196,7 +196,10 @@ class StandLeg:
     ) -> FloatArray:
         """M(q) qdd + C(q, v) v + g(q) + F(v): the joint torque that gives qdd."""
         rnea = self.dynamics.inverse_dynamics(self._data, q, v, qdd)
-        return frozen(rnea + self.friction(v))
+        # On floats: the same sums numpy would do, without its per-call cost on 2-vectors.
+        (r0, r1), (v0, v1) = rnea.tolist(), np.asarray(v, dtype=np.float64).tolist()
+        b0, b1 = self._damping
+        return frozen((r0 + b0 * v0, r1 + b1 * v1))
 
     def foot(self, q: npt.ArrayLike) -> FloatArray:
         """Foot centre (x, z) in world."""
