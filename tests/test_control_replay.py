@@ -1,0 +1,73 @@
+"""The tick's float paths against the laws written out with numpy and separate model queries,
+replayed on the recorded frames of closed-loop stand runs (torques to 1e-9), and the torque
+loop's COMMANDs against its per-joint records (``setpoints``). About 4 s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.control.controllers import SERVO_RAD_S, STUDY_KP, STUDY_KV
+from backend.control.leg import StandLeg
+from backend.control.sea import TorqueLoop
+from backend.control.sensing import LegReading, LegSensing
+from backend.control.stand import sea_leg
+from backend.control.tasks import StandTask
+from backend.hyposea import HypoSeaParams
+from tests.control_rig import stand_ticks
+
+
+def _replayed(
+    controller: str, task_name: str, ticks: int
+) -> tuple[HypoSeaParams, StandLeg, StandTask, list[LegReading], np.ndarray]:
+    """(leg, task, readings, torques of the tick) of a recorded closed-loop run."""
+    params, (hip0, knee0), frames, torques = stand_ticks(controller, task_name, ticks)
+    leg = sea_leg(params)
+    task = StandTask(task_name, leg, np.array([hip0.twin_pos, knee0.twin_pos]) * 1e-5)
+    task.plan_joints()
+    sensing = LegSensing(params)
+    readings = [sensing.read(hip, knee, stamp) for hip, knee, stamp in frames]
+    return params, leg, task, readings, np.array(torques)
+
+
+@pytest.mark.parametrize(
+    "variant", ["pd", "pd_gravity", "pd_velocity", "pd_velocity_gravity", "pd_full_dynamics"]
+)
+def test_the_pd_variants_give_the_study_laws_torques(variant: str) -> None:
+    _, leg, task, readings, torques = _replayed(variant, "swing", 400)
+    kp, kv = np.array(STUDY_KP), np.array(STUDY_KV)
+    for r, tau in zip(readings, torques, strict=True):
+        ref = task.joint_reference(r.t_s, task.reference(r.t_s).foot)
+        e = ref.position - r.q
+        velocity_ref = "velocity" in variant or variant == "pd_full_dynamics"
+        want = kp * e + kv * ((ref.velocity if velocity_ref else 0.0) - r.v)
+        if variant.endswith("gravity"):
+            want = want + leg.gravity(ref.position)
+        if variant == "pd_full_dynamics":
+            p, v, a = ref.position, ref.velocity, ref.acceleration
+            want = want + leg.mass_matrix(p) @ a + leg.coriolis_v(p, v) + leg.gravity(p)
+            want = want + leg.friction(v)
+        np.testing.assert_allclose(tau, want, rtol=0.0, atol=1e-9)
+
+
+def test_computed_torque_gives_the_partitioned_laws_torques() -> None:
+    _, leg, task, readings, torques = _replayed("computed_torque", "line", 400)
+    w = SERVO_RAD_S
+    for r, tau in zip(readings, torques, strict=True):
+        ref = task.joint_reference(r.t_s, task.reference(r.t_s).foot)
+        servo = ref.acceleration + 2.0 * w * (ref.velocity - r.v) + w * w * (ref.position - r.q)
+        want = leg.mass_matrix(r.q) @ servo + leg.coriolis_v(r.q, r.v) + leg.gravity(r.q)
+        np.testing.assert_allclose(tau, want + leg.friction(r.v), rtol=0.0, atol=1e-9)
+
+
+def test_the_torque_loops_commands_are_its_setpoints_counts() -> None:
+    params, _, _, readings, torques = _replayed("hybrid", "scrape", 1600)
+    fast, records = TorqueLoop(params), TorqueLoop(params)
+    scale = np.array([20.0, 40.0])  # beyond the spring's reach on some ticks: saturated too
+    for r, tau in zip(readings, torques, strict=True):
+        for t in (tau, tau * scale):
+            hip, knee = fast.commands(tuple(t.tolist()), tuple(r.q.tolist()))
+            rec_hip, rec_knee = records.setpoints(t, r.q)
+            assert (hip.position, knee.position) == (rec_hip.counts, rec_knee.counts)
+    assert fast.saturations == records.saturations > 0
