@@ -21,6 +21,7 @@ from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, LegTerms, StandLeg
 from backend.control.mat2 import Vec2
 from backend.hyposea import HypoSeaParams, spring_torque
+from drivers.frozen import quick_constructor
 from drivers.messages import Telemetry
 
 #: Cut-off of the link velocity filter [Hz]: well above the leg's motions, below the noise.
@@ -45,10 +46,14 @@ class LegReading:
     """tau_e of each spring: the torque the actuator puts on its joint [Nm]."""
 
 
+#: Built on every tick (plain stores, not object.__setattr__ per field).
+_leg_reading = quick_constructor(LegReading)
+
+
 class LegSensing:
     """Turns (hip, knee) telemetry frames into ``LegReading``s (keeps the velocity filter)."""
 
-    __slots__ = ("_first_us", "_last_q", "_last_us", "_nominal_dt", "_params", "_v")
+    __slots__ = ("_alpha", "_first_us", "_last_q", "_last_us", "_nominal_dt", "_params", "_v")
 
     def __init__(self, params: HypoSeaParams, nominal_dt_s: float = 1e-3) -> None:
         if not (math.isfinite(nominal_dt_s) and nominal_dt_s > 0.0):
@@ -59,6 +64,8 @@ class LegSensing:
         self._last_us = 0
         self._last_q: tuple[float, float] = (0.0, 0.0)
         self._v: tuple[float, float] = (0.0, 0.0)
+        # The filter's gain for the last frame interval: the boards' period rarely changes.
+        self._alpha: tuple[float, float] = (math.nan, 0.0)
 
     def read(self, hip: Telemetry, knee: Telemetry, board_time_us: int) -> LegReading:
         """One reading from the latest frame of each board, stamped with the board time."""
@@ -75,7 +82,10 @@ class LegSensing:
             elif dt > MAX_GAP_S:
                 v = (0.0, 0.0)
             else:
-                alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
+                last_dt, alpha = self._alpha
+                if dt != last_dt:
+                    alpha = 1.0 - math.exp(-2.0 * math.pi * VELOCITY_FILTER_HZ * dt)
+                    self._alpha = (dt, alpha)
                 (l0, l1), (v0, v1) = self._last_q, v
                 v = (v0 + alpha * ((q[0] - l0) / dt - v0), v1 + alpha * ((q[1] - l1) / dt - v1))
         self._v = v
@@ -92,7 +102,9 @@ class LegSensing:
                 spring_torque(knee.deflection * 1e-5, k, r, pre),
             )
         )
-        return LegReading((board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6])
+        return _leg_reading(
+            (board_time_us - self._first_us) * 1e-6, dt, buf[0:2], buf[2:4], buf[4:6]
+        )
 
 
 def contact_force_estimate(

@@ -23,6 +23,7 @@ from backend.hyposea import HypoSeaParams
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
+from drivers.frozen import quick_constructor
 from drivers.messages import Command, Telemetry
 
 #: Board names as the stand's emulator and the real leg call them.
@@ -54,6 +55,10 @@ class StandTick:
     """COMMAND for the Hip board."""
     knee: Command
     """COMMAND for the Knee board."""
+
+
+#: Built on every tick (plain stores, not object.__setattr__ per field).
+_stand_tick = quick_constructor(StandTick)
 
 
 class StandLoop:
@@ -109,7 +114,9 @@ class StandLoop:
         reading = self.sensing.read(hip, knee, board_time_us)
         self.sensing_time_s = reading.t_s
         ref = self.task.reference(reading.t_s)
-        tau = frozen(self.controller.torque(reading, self.task, ref))
+        tau = self.controller.torque(reading, self.task, ref)
+        if tau.flags.writeable or tau.shape != (2,):
+            tau = frozen(tau)  # a law's own read-only 2-vector is kept as it is
         t0, t1 = tau.tolist()
         if not (math.isfinite(t0) and math.isfinite(t1)):
             # Never send a non-finite torque: hold the springs as they are instead.
@@ -117,4 +124,4 @@ class StandLoop:
             t0, t1 = tau.tolist()
         q0, q1 = reading.q.tolist()
         cmd_hip, cmd_knee = self.torque_loop.commands((t0, t1), (q0, q1))
-        return StandTick(reading, ref, tau, cmd_hip, cmd_knee)
+        return _stand_tick(reading, ref, tau, cmd_hip, cmd_knee)
