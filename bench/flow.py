@@ -19,12 +19,22 @@ the loop was busy is in ``sample_to_power_us`` (from the board's sample stamp) i
 ``cpu_per_frame_us`` is the loop thread's CPU time (``time.thread_time``) for one frame's chain
 (flows, observer, power terms, recorder rows), apart from the decode before it;
 ``loop_cpu_per_frame_us`` is all of the loop thread's CPU over the run divided by the frames.
+``long_turns`` says what filled the turns over 2 ms: the loop thread's CPU, its wait in the
+OS's run queue (preempted) and the frames it handled, as means, with how many were mostly one
+or the other.
+
+Where the machine has 2 cores or more, the host's loop runs on one core and the emulator (the
+boards' stand-in) with the recorder's writer on the others (``bench.affinity`` says why);
+``cpu_affinity`` reports the cores each was left on, read back from the OS, and
+``cpu_pinned`` whether they were pinned (``affinity=False``: wherever the OS puts them).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
+import os
 import tempfile
 import time
 from dataclasses import fields, replace
@@ -34,6 +44,14 @@ from typing import Any
 
 from backend.dataflow import Graph
 from backend.observer import HypoSeaObserver, ObserverParams, PowerTerms, power_terms
+from bench.affinity import (
+    CpuPlan,
+    available_cpus,
+    pin_process,
+    plan_cpus,
+    process_cpus,
+    this_thread_on,
+)
 from bench.loop_watch import LoopWatch
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
@@ -50,7 +68,10 @@ TICK_S = 0.001
 
 
 async def _measure(
-    endpoints: list[tuple[str, str, int]], seconds: float, record_to: Path | None
+    endpoints: list[tuple[str, str, int]],
+    seconds: float,
+    record_to: Path | None,
+    plan: CpuPlan | None,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     latencies: list[float] = []
@@ -73,7 +94,13 @@ async def _measure(
             collections.append((t, time.perf_counter() - t, int(info["generation"])))
 
     recorder = Recorder(record_to) if record_to else None
+    writer_cpus: list[int] | None = None
     try:
+        if recorder is not None:
+            if plan is not None:
+                pin_process(recorder.writer_pid, plan.writer)
+            writer_cpus = process_cpus(recorder.writer_pid)
+        host_cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         async with Graph() as graph:
             clients = []
             for name, host, port in endpoints:
@@ -132,7 +159,7 @@ async def _measure(
             latencies.clear()
             from_sample.clear()
             frame_cpu.clear()
-            watch = LoopWatch(asyncio.get_running_loop())
+            watch = LoopWatch(asyncio.get_running_loop(), items=frame_cpu.__len__)
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
@@ -206,6 +233,7 @@ async def _measure(
         }
         if watch.available
         else None,
+        "long_turns": turns.long_turns() if watch.available else None,
         "cpu_per_frame_us": {k: v * 1e3 for k, v in _spread(frame_cpu[:frames]).items()},
         "loop_cpu_per_frame_us": loop_cpu / frames * 1e6 if frames else None,
         # What overlapped the longest pause: a collection, a recorder write (its ms), neither.
@@ -234,6 +262,7 @@ async def _measure(
         }
         if recorder is not None
         else None,
+        "cpu_affinity": {"host": host_cpus, "writer": writer_cpus},
     }
 
 
@@ -255,24 +284,39 @@ def _gc_totals() -> dict[str, int]:
 
 
 def run_flow_bench(
-    boards: int = 2, seconds: float = 5.0, record: bool = True, host: str = "127.0.0.1"
+    boards: int = 2,
+    seconds: float = 5.0,
+    record: bool = True,
+    host: str = "127.0.0.1",
+    affinity: bool = True,
 ) -> dict[str, Any]:
-    """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path."""
+    """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
+
+    ``affinity``: keep the host's loop on a core of its own, apart from the emulator and the
+    writer, where there are 2 cores or more (``bench.affinity``).
+    """
     if not 1 <= boards <= 16:
         raise DriverError(f"--boards must be in 1..16, got {boards}")
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
-    return _run(boards, seconds, record, host)
+    plan = plan_cpus(available_cpus()) if affinity else None
+    return _run(boards, seconds, record, host, plan)
 
 
-def _run(boards: int, seconds: float, record: bool, host: str) -> dict[str, Any]:
+def _run(
+    boards: int, seconds: float, record: bool, host: str, plan: CpuPlan | None
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
         try:
+            if plan is not None:
+                pin_process(proc.pid, plan.boards)
+            boards_cpus = process_cpus(proc.pid)
             cpu_before = cpu_seconds(proc.pid)
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
-            result = asyncio.run(_measure(endpoints, seconds, rrd))
+            with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
+                result = asyncio.run(_measure(endpoints, seconds, rrd, plan))
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
@@ -288,5 +332,11 @@ def _run(boards: int, seconds: float, record: bool, host: str) -> dict[str, Any]
         "seconds": seconds,
         "recording": record,
         **result,
+        "cpu_affinity": {
+            "host": result["cpu_affinity"]["host"],
+            "boards": boards_cpus,
+            "writer": result["cpu_affinity"]["writer"],
+        },
+        "cpu_pinned": plan is not None,
         "emulator_cpu_percent": emulator_cpu,
     }

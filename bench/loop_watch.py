@@ -7,14 +7,21 @@ ready; nothing new (a datagram, a timer, a task) is taken in until the next poll
 from one poll's return to the next poll is therefore a stretch in which the loop could not
 respond, whatever filled it (callbacks, a garbage collection, the OS taking the CPU away).
 ``LoopWatch`` wraps the loop's selector and records those stretches.
+
+For each turn over the threshold it also keeps what filled it: the loop thread's CPU time,
+its wait in the OS's run queue (ready to run, another process on the core; Linux's
+``/proc/thread-self/schedstat``) and how many items (frames) the turn handled. A turn whose
+wall time is mostly run-queue wait was preempted; one mostly CPU was work (a backlog).
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
+import os
 import selectors
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,6 +50,18 @@ class TurnTimes:
     """``time.perf_counter()`` when the longest turn began."""
     bins: list[int] = field(default_factory=lambda: [0] * _BINS)
     """Counts per log-spaced bin (bin 0 holds everything below 1 us)."""
+    long_wall_s: float = 0.0
+    """Sum of the turns over ``over_s``."""
+    long_cpu_s: float = 0.0
+    """The loop thread's CPU time within them."""
+    long_wait_s: float = 0.0
+    """Its wait in the run queue within them (0 where the OS does not say)."""
+    long_items: int = 0
+    """Items (frames) they handled."""
+    preempted: int = 0
+    """Turns over ``over_s`` spent more than half in the run queue."""
+    busy: int = 0
+    """Turns over ``over_s`` spent more than half on the CPU."""
 
     def add(self, began: float, turn_s: float) -> None:
         """Record one turn that began at ``began`` and lasted ``turn_s``."""
@@ -54,6 +73,29 @@ class TurnTimes:
             self.max_began = began
         at = int(math.log(turn_s / _LOW_S) * _PER_LOG) + 1 if turn_s > _LOW_S else 0
         self.bins[min(at, _BINS - 1)] += 1
+
+    def add_long(self, turn_s: float, cpu_s: float, wait_s: float, items: int) -> None:
+        """What filled a turn over ``over_s`` (after ``add`` recorded its length)."""
+        self.long_wall_s += turn_s
+        self.long_cpu_s += cpu_s
+        self.long_wait_s += wait_s
+        self.long_items += items
+        self.preempted += wait_s > 0.5 * turn_s
+        self.busy += cpu_s > 0.5 * turn_s
+
+    def long_turns(self) -> dict[str, float | int]:
+        """The turns over ``over_s``: their count, mean wall, CPU and run-queue times [ms],
+        mean items handled, and how many were mostly preempted or mostly busy."""
+        n = self.over
+        return {
+            "turns": n,
+            "wall_ms_mean": self.long_wall_s / n * 1e3 if n else 0.0,
+            "cpu_ms_mean": self.long_cpu_s / n * 1e3 if n else 0.0,
+            "run_queue_ms_mean": self.long_wait_s / n * 1e3 if n else 0.0,
+            "frames_mean": self.long_items / n if n else 0.0,
+            "preempted": self.preempted,
+            "busy": self.busy,
+        }
 
     def quantile(self, q: float) -> float:
         """The turn [s] at rank ``int(q * (count - 1))`` of the ordered turns (bin's upper edge)."""
@@ -72,24 +114,71 @@ class TurnTimes:
         self.count = self.over = 0
         self.max_s = self.max_began = 0.0
         self.bins = [0] * _BINS
+        self.long_wall_s = self.long_cpu_s = self.long_wait_s = 0.0
+        self.long_items = self.preempted = self.busy = 0
+
+
+class _RunQueueClock:
+    """The calling thread's total wait in the run queue [s], from /proc/thread-self/schedstat
+    (its second field, in ns); 0.0 always where there is no such file."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    def __call__(self) -> float:
+        if self._fd is None:
+            return 0.0
+        try:
+            return int(os.pread(self._fd, 128, 0).split()[1]) * 1e-9
+        except (OSError, IndexError, ValueError):
+            return 0.0
+
+    def close(self) -> None:
+        """Close the file."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
 
 
 class _TimedSelector:
     """A selector that records the time between its polls (everything else passes through)."""
 
-    def __init__(self, inner: selectors.BaseSelector, turns: TurnTimes) -> None:
+    def __init__(
+        self,
+        inner: selectors.BaseSelector,
+        turns: TurnTimes,
+        items: Callable[[], int],
+        waited: _RunQueueClock,
+    ) -> None:
         self._inner = inner
         self._turns = turns
-        self._back = 0.0
+        self._items = items
+        self._waited = waited
+        self._back = self._cpu = self._wait = 0.0
+        self._count = 0
 
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
         """Poll the inner selector; the stretch since the last poll returned is recorded."""
         if self._back:
-            self._turns.add(self._back, time.perf_counter() - self._back)
+            turn = time.perf_counter() - self._back
+            self._turns.add(self._back, turn)
+            if turn > self._turns.over_s:
+                self._turns.add_long(
+                    turn,
+                    time.thread_time() - self._cpu,
+                    self._waited() - self._wait,
+                    self._items() - self._count,
+                )
         try:
             return self._inner.select(timeout)
         finally:
             self._back = time.perf_counter()
+            self._cpu = time.thread_time()
+            self._wait = self._waited()
+            self._count = self._items()
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
@@ -100,11 +189,19 @@ class LoopWatch:
 
     ``turns`` holds the stretches [s] from a poll's return to the next poll, binned (bounded
     memory however long the run). On a loop without a selector of its own (e.g. a proactor)
-    ``available`` is False and nothing is recorded.
+    ``available`` is False and nothing is recorded. ``items`` counts what the loop has
+    handled so far (e.g. frames), for the long turns' share of it.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, over_s: float = 0.002) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        over_s: float = 0.002,
+        items: Callable[[], int] = lambda: 0,
+    ) -> None:
         self._loop = loop
+        self._items = items
+        self._waited: _RunQueueClock | None = None
         self.turns = TurnTimes(over_s=over_s)
         """The turns from each poll's return to the next poll."""
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
@@ -115,13 +212,19 @@ class LoopWatch:
         """Begin timing turns (from the next poll on)."""
         if self.available and self._inner is not None:
             self.turns.clear()
+            # Opened here, in the loop's thread: the file is that thread's own.
+            self._waited = _RunQueueClock()
+            timed = _TimedSelector(self._inner, self.turns, self._items, self._waited)
             # The event loop's own selector attribute: the only seam between its polls.
-            self._loop._selector = _TimedSelector(self._inner, self.turns)  # type: ignore[attr-defined]
+            self._loop._selector = timed  # type: ignore[attr-defined]
 
     def stop(self) -> None:
         """Stop timing; the loop gets its own selector back."""
         if self.available and self._inner is not None:
             self._loop._selector = self._inner  # type: ignore[attr-defined]
+        if self._waited is not None:
+            self._waited.close()
+            self._waited = None
 
     def __enter__(self) -> LoopWatch:
         self.start()

@@ -318,7 +318,11 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
     from bench.flow import run_flow_bench
 
     return run_flow_bench(
-        boards=args.boards, seconds=args.seconds, record=not args.no_record, host=args.host
+        boards=args.boards,
+        seconds=args.seconds,
+        record=not args.no_record,
+        host=args.host,
+        affinity=not args.no_affinity,
     )
 
 
@@ -532,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
     bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
+    bench.add_argument(
+        "--no-affinity", action="store_true", help="flow: no core kept for the host's loop"
+    )
     bench.add_argument("--trials", type=int, default=100, help="stop: trials to time")
     bench.set_defaults(run=cmd_bench)
 

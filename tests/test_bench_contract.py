@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from bench.affinity import available_cpus
 from bench.flow import run_flow_bench
 from bench.wire import run_wire_bench
 from console.cli import main as jimi
@@ -21,6 +22,7 @@ def test_wire_bench_reports_its_keys() -> None:
 
 
 def test_flow_bench_reports_its_keys() -> None:
+    own_cores = available_cpus()
     result = run_flow_bench(boards=1, seconds=0.5)
     assert {"latency_us", "longest_pause_ms"} <= set(result)
     assert set(result["latency_us"]) == {"p50", "p99", "max"}
@@ -35,7 +37,25 @@ def test_flow_bench_reports_its_keys() -> None:
     assert result["longest_pause_ms"] == max(result["pause_ms"]["max"], turns["max"])
     assert set(result["cpu_per_frame_us"]) == {"p50", "p99", "max"}
     assert set(result["sample_to_power_us"]) == {"p50", "p99", "max"}
+    long = result["long_turns"]
+    assert long["turns"] == turns["over_2ms"] and long["preempted"] + long["busy"] <= long["turns"]
+    # The cores each part was left on, read back: the loop's own apart from the boards' and
+    # the writer's where there are two or more; the caller gets its cores back.
+    cores = result["cpu_affinity"]
+    assert result["cpu_pinned"] is (len(own_cores) >= 2)
+    if result["cpu_pinned"]:
+        assert cores["host"] == list(own_cores[:1])
+        assert cores["boards"] == cores["writer"] == list(own_cores[1:])
+    assert available_cpus() == own_cores
     json.dumps(result)
+
+
+def test_flow_bench_without_affinity_leaves_every_part_on_every_core() -> None:
+    result = run_flow_bench(boards=1, seconds=0.3, record=True, affinity=False)
+    cores = result["cpu_affinity"]
+    assert result["cpu_pinned"] is False
+    assert cores["host"] == cores["boards"] == cores["writer"] == list(available_cpus())
+    assert result["power_terms_hz"] > 0
 
 
 @pytest.mark.parametrize(

@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import random
+import subprocess
+import sys
 import time
 
+import pytest
+
+from bench.affinity import this_thread_on
 from bench.loop_watch import LoopWatch, TurnTimes
 
 
@@ -51,3 +57,70 @@ def test_turn_quantiles_match_the_sorted_turns_within_a_bin_and_memory_is_bounde
     assert turns.max_s == max(values) and turns.max_began == float(values.index(max(values)))
     assert turns.over == sum(1 for v in values if v > 0.002)
     assert turns.count == 40_000
+
+
+def _spin(seconds_of_cpu: float) -> None:
+    """Burn the calling thread's CPU for ``seconds_of_cpu`` (however long that takes)."""
+    end = time.thread_time() + seconds_of_cpu
+    while time.thread_time() < end:
+        pass
+
+
+def test_a_long_turn_is_split_into_cpu_and_the_rest_and_its_frames_counted() -> None:
+    handled = [0]
+
+    def work() -> None:
+        handled[0] += 3
+        _spin(0.02)
+
+    def nap() -> None:
+        handled[0] += 1
+        time.sleep(0.03)
+
+    async def run() -> TurnTimes:
+        loop = asyncio.get_running_loop()
+        with LoopWatch(loop, items=lambda: handled[0]) as watch:
+            loop.call_soon(work)
+            await asyncio.sleep(0.01)
+            loop.call_soon(nap)
+            await asyncio.sleep(0.01)
+        return watch.turns
+
+    turns = asyncio.run(run())
+    long = turns.long_turns()
+    assert long["turns"] == turns.over == 2
+    assert long["frames_mean"] == 2.0  # 3 frames in one, 1 in the other
+    # The spin's 20 ms are CPU; the nap's 30 ms are neither CPU nor a wait to run.
+    assert 9.5 <= long["cpu_ms_mean"] <= 11.0
+    assert long["wall_ms_mean"] >= 25.0
+    # Only the spin can be mostly CPU (or, on a busy machine, mostly waiting to run).
+    assert turns.busy + turns.preempted <= 1
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs sched_setaffinity")
+def test_a_turn_that_shares_its_core_with_two_spinners_is_seen_preempted() -> None:
+    core = min(os.sched_getaffinity(0))
+    spin = "import time\nwhile True: pass"
+    spinners = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
+    try:
+        for child in spinners:
+            os.sched_setaffinity(child.pid, {core})
+
+        async def run() -> TurnTimes:
+            loop = asyncio.get_running_loop()
+            with LoopWatch(loop) as watch:
+                loop.call_soon(_spin, 0.02)
+                await asyncio.sleep(0.01)
+            return watch.turns
+
+        with this_thread_on((core,)):
+            turns = asyncio.run(run())
+    finally:
+        for child in spinners:
+            child.kill()
+            child.wait()
+    long = turns.long_turns()
+    assert long["turns"] == 1 and turns.preempted == 1 and turns.busy == 0
+    # Three on one core: the loop ran about a third of the turn and waited the rest.
+    assert long["run_queue_ms_mean"] > 0.5 * long["wall_ms_mean"] >= 0.5 * 3 * 20 * 0.8
+    assert long["cpu_ms_mean"] == pytest.approx(20.0, abs=2.0)
