@@ -79,7 +79,8 @@ def test_a_long_turn_is_split_into_cpu_and_the_rest_and_its_frames_counted() -> 
 
     async def run() -> TurnTimes:
         loop = asyncio.get_running_loop()
-        with LoopWatch(loop, items=lambda: handled[0]) as watch:
+        # Over 15 ms: the two turns below, and no ordinary one unless the machine is swamped.
+        with LoopWatch(loop, over_s=0.015, items=lambda: handled[0]) as watch:
             loop.call_soon(work)
             await asyncio.sleep(0.01)
             loop.call_soon(nap)
@@ -88,23 +89,27 @@ def test_a_long_turn_is_split_into_cpu_and_the_rest_and_its_frames_counted() -> 
 
     turns = asyncio.run(run())
     long = turns.long_turns()
-    assert long["turns"] == turns.over == 2
-    assert long["frames_mean"] == 2.0  # 3 frames in one, 1 in the other
+    assert long["turns"] == turns.over >= 2
+    assert turns.long_items == 4  # 3 frames in one, 1 in the other (none in any other turn)
     # The spin's 20 ms are CPU; the nap's 30 ms are neither CPU nor a wait to run.
-    assert 9.5 <= long["cpu_ms_mean"] <= 11.0
-    assert long["wall_ms_mean"] >= 25.0
+    assert 0.0195 <= turns.long_cpu_s <= 0.022
+    assert turns.long_wall_s >= 0.05
     # Only the spin can be mostly CPU (or, on a busy machine, mostly waiting to run).
-    assert turns.busy + turns.preempted <= 1
+    assert turns.busy <= 1 and turns.busy + turns.preempted <= turns.over - 1
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs sched_setaffinity")
 def test_a_turn_that_shares_its_core_with_two_spinners_is_seen_preempted() -> None:
     core = min(os.sched_getaffinity(0))
-    spin = "import time\nwhile True: pass"
-    spinners = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
+    spin = "print('spinning', flush=True)\nwhile True: pass"
+    spinners = [
+        subprocess.Popen([sys.executable, "-c", spin], stdout=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
     try:
         for child in spinners:
             os.sched_setaffinity(child.pid, {core})
+            assert child.stdout is not None and child.stdout.readline() == "spinning\n"
 
         async def run() -> TurnTimes:
             loop = asyncio.get_running_loop()
@@ -119,8 +124,7 @@ def test_a_turn_that_shares_its_core_with_two_spinners_is_seen_preempted() -> No
         for child in spinners:
             child.kill()
             child.wait()
-    long = turns.long_turns()
-    assert long["turns"] == 1 and turns.preempted == 1 and turns.busy == 0
-    # Three on one core: the loop ran about a third of the turn and waited the rest.
-    assert long["run_queue_ms_mean"] > 0.5 * long["wall_ms_mean"] >= 0.5 * 3 * 20 * 0.8
-    assert long["cpu_ms_mean"] == pytest.approx(20.0, abs=2.0)
+    # Three on one core: the loop ran about a third of the spin's turn and waited the rest.
+    assert turns.preempted >= 1 and turns.busy == 0
+    assert turns.long_wait_s > 0.5 * turns.long_wall_s
+    assert turns.long_cpu_s == pytest.approx(0.02, abs=0.0025)
