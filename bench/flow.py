@@ -27,6 +27,8 @@ Where the machine has 2 cores or more, the host's loop runs on one core and the 
 boards' stand-in) with the recorder's writer on the others (``bench.affinity`` says why);
 ``cpu_affinity`` reports the cores each was left on, read back from the OS, and
 ``cpu_pinned`` whether they were pinned (``affinity=False``: wherever the OS puts them).
+``machine`` says how busy the whole machine was over the window (cores busy, the bench's own
+share of them, the rest, the hypervisor's steal, the load average): read the pauses beside it.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from bench.affinity import (
     this_thread_on,
 )
 from bench.loop_watch import LoopWatch
+from bench.machine_load import machine_load, read_cpu_times
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
@@ -72,6 +75,7 @@ async def _measure(
     seconds: float,
     record_to: Path | None,
     plan: CpuPlan | None,
+    emulator_pid: int,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     latencies: list[float] = []
@@ -164,6 +168,8 @@ async def _measure(
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
             writer0 = cpu_seconds(writer_pid) if writer_pid is not None else None
+            emulator0 = cpu_seconds(emulator_pid)
+            machine0 = read_cpu_times()
             cpu0, wall0 = time.process_time(), time.perf_counter()
             loop_cpu0 = thread_time()
             end = wall0 + seconds
@@ -190,6 +196,8 @@ async def _measure(
             frames = len(frame_cpu)
             powered = len(latencies)
             cpu1, wall1 = time.process_time(), time.perf_counter()
+            machine1 = read_cpu_times()
+            emulator1 = cpu_seconds(emulator_pid)
             writer1 = cpu_seconds(writer_pid) if writer_pid is not None else None
             gc_after = _gc_totals()
             after = [c.counters() for c in clients]
@@ -207,6 +215,9 @@ async def _measure(
         if recorder is not None:
             recorder.close()
     lat = LatencyStats.of(latencies[:powered])
+    # The bench's own CPU over the window: this process, the emulator and the writer.
+    others = ((emulator0, emulator1), (writer0, writer1))
+    own_cpu = cpu1 - cpu0 + sum(b - a for a, b in others if a is not None and b is not None)
     sampled = LatencyStats.of(from_sample[:powered])
     elapsed = wall1 - wall0
     flushes = recorder.flush_times if recorder is not None else []
@@ -263,6 +274,7 @@ async def _measure(
         if recorder is not None
         else None,
         "cpu_affinity": {"host": host_cpus, "writer": writer_cpus},
+        "machine": machine_load(machine0, machine1, own_cpu, wall1 - wall0),
     }
 
 
@@ -316,7 +328,7 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan))
+                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid))
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:

@@ -47,6 +47,11 @@ def test_flow_bench_reports_its_keys() -> None:
         assert cores["host"] == list(own_cores[:1])
         assert cores["boards"] == cores["writer"] == list(own_cores[1:])
     assert available_cpus() == own_cores
+    machine = result["machine"]
+    assert set(machine) == {
+        "loadavg_1m", "busy_cores", "bench_cores", "other_cores", "steal_percent"
+    }  # fmt: skip
+    assert machine["bench_cores"] > 0 and machine["other_cores"] >= 0
     json.dumps(result)
 
 
