@@ -37,18 +37,12 @@ from pathlib import Path
 from typing import Any, Final
 
 from backend.child_process import ChildProcess
+from bench.chromium import CHROMIUM, CHROMIUM_ARGS
 from bench.wire import START_TIMEOUT_S, cpu_seconds, start_emulator
 from console.serve import start_console_process
 from drivers.counters import LatencyStats
 from drivers.errors import DriverError
 
-CHROMIUM: Final = Path("/usr/bin/chromium")
-CHROMIUM_ARGS: Final = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-]
 CHANNELS_PER_BOARD: Final = 16
 #: The scope's 1000 ms/div time base: a 10 s window.
 TIMEBASE_MS: Final = "1000"
@@ -240,7 +234,9 @@ def run_console_bench(
             _wait_http(url)
             channels, frame_hz = _channels(base, token)
             with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+                browser = pw.chromium.launch(
+                    executable_path=str(CHROMIUM), args=list(CHROMIUM_ARGS)
+                )
                 try:
                     first = _open_scope(browser, base, token, channels)
                     time.sleep(fill_s)

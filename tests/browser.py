@@ -11,14 +11,14 @@ from typing import TYPE_CHECKING
 
 import pytest
 
-from bench.console import CHROMIUM, CHROMIUM_ARGS
+from bench.chromium import CHROMIUM, CHROMIUM_ARGS
 
 if TYPE_CHECKING:
     from playwright.async_api import Browser, Playwright
 
 __all__ = ["ARGS", "CHROMIUM", "launch", "needs_chromium"]
 
-ARGS = CHROMIUM_ARGS
+ARGS = list(CHROMIUM_ARGS)
 needs_chromium = pytest.mark.skipif(
     not CHROMIUM.exists(), reason=f"needs Chromium at {CHROMIUM} (apt-get install chromium)"
 )

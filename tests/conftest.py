@@ -9,8 +9,6 @@ from typing import TYPE_CHECKING
 
 import pytest
 
-from tests.browser import launch
-
 if TYPE_CHECKING:
     from playwright.async_api import Browser
 
@@ -28,6 +26,8 @@ def artifacts() -> Path:
 async def browser() -> AsyncIterator[Browser]:
     """One headless Chromium for the test, closed when it ends."""
     from playwright.async_api import async_playwright
+
+    from tests.browser import launch
 
     async with async_playwright() as pw:
         chromium = await launch(pw)
