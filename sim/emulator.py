@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from drivers.messages import BoardConfig, ConfigWrite, Message, MsgType, Packet, Request
 from drivers.protocol import encode
 from sim.actuator import Plant
@@ -30,6 +32,10 @@ class Emulator:
     (default: ``clock``); see ``Firmware``. ``senders`` None collects each board's
     outgoing datagrams in ``outbox(name)``. ``options`` are the scenario's settings (checked
     against what the scenario takes).
+
+    ``noise_seed`` None seeds board k's current-sensor noise with k, so every run of a
+    scenario reads the same noise; an integer draws each board's noise anew from
+    (noise_seed, k), for runs that must see independent noise (``jimi bench identify``).
     """
 
     def __init__(
@@ -45,6 +51,7 @@ class Emulator:
         senders: Sequence[Send] | None = None,
         constants: FirmwareConstants | None = None,
         options: ScenarioOptions | None = None,
+        noise_seed: int | None = None,
     ) -> None:
         spec = get_scenario(scenario)
         self.scenario = spec.name
@@ -82,7 +89,7 @@ class Emulator:
                 send=senders[k] if senders is not None else self._collector(name),
                 flash=FlashStore(flash_dir, name) if flash_dir is not None else None,
                 constants=constants,
-                seed=k,
+                seed=k if noise_seed is None else _board_seed(noise_seed, k),
             )
             for k, name in enumerate(self.names)
         )
@@ -146,6 +153,13 @@ class Emulator:
         """Step as fast as possible through ``seconds`` of simulated time."""
         for _ in range(round(seconds * 1e9 / self.dt_ns)):
             self.step()
+
+
+def _board_seed(noise_seed: int, board: int) -> int:
+    """Board ``board``'s noise seed from the run's ``noise_seed``: distinct per board and run."""
+    if noise_seed < 0:
+        raise SimError(f"noise_seed must be an integer >= 0, got {noise_seed}")
+    return int(np.random.SeedSequence([noise_seed, board]).generate_state(1)[0])
 
 
 #: The address a ``LocalHost`` speaks from (never bound: no socket is involved).

@@ -21,7 +21,7 @@ from drivers.protocol import encode
 from sim.actuator import DEFLECTION_STOP_NM_PER_RAD, HypoSeaDrive
 from sim.bench import BenchPlant, bench_xml
 from sim.emulator import Emulator, LocalHost
-from sim.errors import ScenarioError
+from sim.errors import ScenarioError, SimError
 from sim.params import BenchParams, TrueParams
 from sim.scenarios import SCENARIOS, get_scenario
 
@@ -255,3 +255,29 @@ def test_scenario_registry() -> None:
     assert get_scenario("bench").board_names(3) == ("Bench1", "Bench2", "Bench3")
     with pytest.raises(ScenarioError, match="known"):
         get_scenario("moonbase")
+
+
+def _sensed_currents(emulator: Emulator, board: int = 0, steps: int = 200) -> list[int]:
+    """The raw current board ``board`` reads with its bridge open: the sensor's noise alone."""
+    out = []
+    for _ in range(steps):
+        emulator.step()
+        out.append(emulator.firmwares[board].telemetry().real_current_ma)
+    return out
+
+
+def test_a_noise_seed_draws_new_sensor_noise_and_the_default_stays() -> None:
+    default = _sensed_currents(Emulator())
+    assert any(default)  # the idle board reads its sensor's noise
+    assert _sensed_currents(Emulator(noise_seed=None)) == default
+    # Board 0 is seeded 0 by default, whatever else runs beside it.
+    assert _sensed_currents(Emulator(count=2)) == default
+    seeded = _sensed_currents(Emulator(noise_seed=7))
+    assert _sensed_currents(Emulator(noise_seed=7)) == seeded  # reproducible
+    assert seeded != default
+    assert _sensed_currents(Emulator(noise_seed=8)) != seeded
+    two = Emulator(count=2, noise_seed=7)
+    assert _sensed_currents(two, 0) == seeded
+    assert _sensed_currents(Emulator(count=2, noise_seed=7), 1) != seeded
+    with pytest.raises(SimError, match="noise_seed"):
+        Emulator(noise_seed=-1)
