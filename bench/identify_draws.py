@@ -3,10 +3,10 @@
 Each draw makes new truths (every one within +-25 % of its default, as
 ``tests/test_identify_recording.py`` draws them), runs the bench emulator in this process
 through the chirp of ``jimi record --excite chirp`` (position commands at 1 kHz, every frame
-kept, the first 0.5 s armed dropped as ``identify_recording`` drops it) and identifies with
-``identify_run`` from the belief the test starts from. Before arming, each draw idles a random
-number of samples, so that the current sensor's noise table (4096 samples, cycled) meets the
-chirp at a random phase, as it does in a recording started by hand.
+kept, the first ``ARMED_SKIP_S`` armed dropped as ``identify_recording`` drops it) and
+identifies with ``identify_run`` from the belief the test starts from. Each draw seeds the
+emulator's current-sensor noise with its own seed (``Emulator(noise_seed=...)``), so the
+draws' coverage counts are over independent noise, not over one noise table shifted.
 
 Per parameter: the worst relative error, the widest relative half width, and how many draws'
 95 % intervals held the truth. Headless and faster than real time: about 5 s of CPU per draw
@@ -15,7 +15,6 @@ Per parameter: the worst relative error, the widest relative half width, and how
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import replace
 from typing import Any
@@ -24,7 +23,7 @@ import numpy as np
 
 from backend.observer import ObserverParams
 from backend.observer.identify import identify_run
-from console.recording import CHIRP_AMPLITUDE, CHIRP_HZ, COMMAND_HZ, EXCITE_WATCHDOG_MS
+from console.recording import ARMED_SKIP_S, COMMAND_HZ, EXCITE_WATCHDOG_MS, chirp_target
 from drivers.messages import Command, InputMode, Telemetry
 from sim.bench import BenchPlant
 from sim.emulator import Emulator, LocalHost
@@ -48,9 +47,6 @@ CHECKED = ("r_m", "l_m", "k_t", "b_r", "k_e", "j_l", "b_l", "m_l*l_l")
 FIRST_SEED = 2919216535
 #: Length of each draw's chirp [s], as the recording test's.
 CHIRP_S = 20.0
-#: Samples of the current sensor's noise table (``sim.control``): the idle before arming is
-#: drawn below it.
-NOISE_TABLE = 4096
 
 
 def truth_toml(seed: int) -> str:
@@ -75,38 +71,33 @@ def start_belief(truth: TrueParams) -> ObserverParams:
     return ObserverParams(deflection_offset=0, r=truth.hyposea.spring_r_m, p=0.01)
 
 
-def chirp_frames(truth: TrueParams, idle_samples: int) -> tuple[list[Telemetry], float]:
-    """Every frame of a 20 s chirp on a headless bench emulator, and the sample time [s]."""
-    emulator = Emulator(params=truth)
+def chirp_frames(truth: TrueParams, noise_seed: int) -> tuple[list[Telemetry], float]:
+    """Every frame of a 20 s chirp on a headless bench emulator whose current-sensor noise is
+    drawn from ``noise_seed``, and the sample time [s]."""
+    emulator = Emulator(params=truth, noise_seed=noise_seed)
     host = LocalHost(emulator)
     firmware = emulator.firmwares[0]
     dt = emulator.plant.dt
-    for _ in range(idle_samples):
-        emulator.step()
     host.arm(0, replace(firmware.config, bcast_period=1, watchdog_ms=EXCITE_WATCHDOG_MS))
     centre = firmware.telemetry().position
     every = max(1, round(1.0 / (COMMAND_HZ * dt)))
-    f0, f1 = CHIRP_HZ
     frames = []
     for k in range(round(CHIRP_S / dt)):
         if k % every == 0:
-            t = k * dt
-            phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * CHIRP_S))
-            target = centre + round(CHIRP_AMPLITUDE * math.sin(phase))
+            target = chirp_target(centre, k * dt, CHIRP_S)
             host.send(0, Command(int(InputMode.POSITION), target, 0.0, 0))
         emulator.step()
         frames.append(firmware.telemetry())
     if firmware.faults or not firmware.armed:
         raise SimError(f"the chirp faulted the bench (faults 0x{firmware.faults:02x})")
-    return frames[round(0.5 / dt) :], dt
+    return frames[round(ARMED_SKIP_S / dt) :], dt
 
 
 def run_draw(seed: int) -> dict[str, Any]:
     """One draw: R dt / L, and per parameter the relative error, half width and coverage."""
     truth = parse_params(truth_toml(seed))
-    idle = int(np.random.default_rng([seed, 1]).integers(NOISE_TABLE))
     t0 = time.process_time()
-    frames, dt = chirp_frames(truth, idle)
+    frames, dt = chirp_frames(truth, noise_seed=seed)
     t1 = time.process_time()
     result = identify_run(frames, dt, start_belief(truth), skip_s=0.0)
     t2 = time.process_time()

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from backend.observer import ObserverParams, power_terms, smooth_run
-from backend.observer.identify import identify_run
+from backend.observer.identify import LEADS, identify_run
 from backend.observer.smoother import min_samples
 from console.recorder import Recorder, RecordingError, read_recording
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
@@ -31,6 +31,20 @@ CHIRP_HZ = (0.3, 3.0)
 #: Position commands per second during the chirp: fine steps, so the PID's reaction to each
 #: step stays small (200 Hz steps drive current spikes of several amperes).
 COMMAND_HZ = 1000.0
+#: The board's first seconds armed that identification leaves out (arming, the first
+#: commands).
+ARMED_SKIP_S = 0.5
+
+
+def chirp_target(centre: int, t: float, seconds: float) -> int:
+    """The chirp's rotor target [counts] at ``t`` s into a chirp of ``seconds`` about ``centre``.
+
+    A linear chirp: the phase is the integral of a frequency rising from CHIRP_HZ[0] at the
+    start to CHIRP_HZ[1] at ``seconds``.
+    """
+    f0, f1 = CHIRP_HZ
+    phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * seconds))
+    return centre + round(CHIRP_AMPLITUDE * math.sin(phase))
 
 
 #: Watchdog while exciting: a recording host is no real-time program (on a busy machine its
@@ -64,17 +78,14 @@ async def _excite_chirp(clients: Sequence[BoardClient], seconds: float) -> None:
         await client.move()
         frame = client.latest or await client.next_frame()
         centres[client.name] = frame.telemetry.position
-    f0, f1 = CHIRP_HZ
     loop = asyncio.get_running_loop()
     start = loop.time()
     tick = 0
     # Times come from the loop's clock, not from counting ticks: a late tick sends the
     # target of its true time, so the chirp's frequency stays what the run says it is.
     while (t := loop.time() - start) < seconds:
-        # Linear chirp: the phase is the integral of a frequency rising from f0 to f1.
-        phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * seconds))
         for client in clients:
-            target = centres[client.name] + round(CHIRP_AMPLITUDE * math.sin(phase))
+            target = chirp_target(centres[client.name], t, seconds)
             client.command(InputMode.POSITION, position=target)
         tick += 1
         await asyncio.sleep(max(0.0, start + tick / COMMAND_HZ - loop.time()))
@@ -165,6 +176,38 @@ def _sample_time(frames: Sequence[TelemetryFrame]) -> float:
     return float(np.median(moved[fast] / quick[fast]))
 
 
+#: Share of moving frames whose encoder step may differ from quick_speed x the frame time
+#: (beyond rounding, short of a lost frame) before a recording counts as sampled more
+#: sparsely than every firmware tick. Every-tick frames show none; BCast Per 2 shows 70-90 %.
+SPARSE_SHARE = 0.05
+
+
+def _check_every_tick(frames: Sequence[TelemetryFrame], dt: float, board: str) -> None:
+    """Refuse a recording whose frames are not one firmware tick apart (BCast Per > 1).
+
+    Identification's held-voltage step (``backend.observer.identify``) pairs each frame with
+    its neighbours as consecutive ticks of one held voltage; frames every other tick give a
+    wrong L (about 6 % at 1 ms). quick_speed is the speed over the firmware's last tick, so
+    when frames come every tick the position step between frames is exactly quick_speed x dt;
+    when they skip ticks it is the sum of several ticks' steps, which differ.
+    """
+    pos = np.array([f.telemetry.position for f in frames], dtype=np.float64)
+    quick = np.array([f.telemetry.quick_speed for f in frames[1:]], dtype=np.float64)
+    moved = np.diff(pos)
+    off = np.abs(moved - quick * dt)
+    fast = np.abs(moved) >= 50  # as in _sample_time: rounding is far below a count here
+    lost = off > np.maximum(2.0, 0.05 * np.abs(moved))  # a lost frame, cut as a gap later
+    uneven = fast & ~lost & (off > 0.5)
+    share = np.count_nonzero(uneven) / max(1, np.count_nonzero(fast & ~lost))
+    if share > SPARSE_SHARE:
+        raise RecordingError(
+            f"{board}: on {100 * share:.0f} % of moving frames the encoder's step between "
+            f"frames is not quick_speed x {1e3 * dt:.3g} ms: the frames skip firmware ticks "
+            "(recorded with BCast Per > 1). Identification needs a frame every firmware tick: "
+            "record with BCast Per 1 (as `jimi record --excite chirp` sets it)"
+        )
+
+
 def identify_recording(
     path: Path, *, board: str | None = None, params: ObserverParams | None = None
 ) -> dict[str, Any]:
@@ -194,6 +237,7 @@ def identify_recording(
     if len(received) < 1000:
         raise RecordingError(f"{board}: {len(received)} frames are too few to identify from")
     dt = _sample_time(received)
+    _check_every_tick(received, dt, board)
     # A missing frame breaks the uniform sampling the smoother needs: cut the run there, and
     # keep only the frames of an armed board (a fault or STOP ends the excitation). Neither
     # sequence numbers (they count ACKs too) nor board stamps (an emulator that fell behind
@@ -217,11 +261,13 @@ def identify_recording(
             if not now.armed:
                 continue
         segments[-1].append(now)
-    # The board's first half second armed (arming, the first commands) is left out; a
+    # The board's first ARMED_SKIP_S armed (arming, the first commands) is left out; a
     # segment shorter than the smoother's window and its edges carries nothing (and the
-    # smoother refuses it).
-    segments[0] = segments[0][round(0.5 / dt) :]
-    usable = [s for s in segments if len(s) >= min_samples()]
+    # smoother refuses it). A lead of k samples pairs the channels over k fewer frames, so a
+    # segment must hold the window at every lead identify_run tries.
+    segments[0] = segments[0][round(ARMED_SKIP_S / dt) :]
+    shortest = min_samples() + max(abs(lead) for lead in LEADS)
+    usable = [s for s in segments if len(s) >= shortest]
     if sum(len(s) for s in usable) * dt < 2.0:
         raise RecordingError(f"{board}: less than 2 s of armed, unbroken frames to identify from")
     belief = params or ObserverParams()

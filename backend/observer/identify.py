@@ -279,6 +279,12 @@ def identify(
     ``dt``: the sample time [s] (default: the estimates' commonest time step). The
     electrical regression pairs each estimate with its neighbours, so the first and last
     estimate of each unbroken run (consecutive times ``dt`` apart) are left out.
+
+    Assumes one estimate per firmware tick: the held-voltage step of the electrical
+    regression is exact only when consecutive samples are consecutive ticks of the board's
+    control loop, each holding its own voltage (BCast Per 1). Frames every N > 1 ticks
+    average N held voltages into one sample and give a wrong l_m (about 6 % at 1 ms frames
+    of a 2 kHz board); ``console.recording.identify_recording`` refuses such recordings.
     """
     if len(estimates) < 10:
         raise ObserverError(f"identification needs a run of estimates, got {len(estimates)}")
@@ -299,7 +305,10 @@ def identify(
     sin_q_l = t_g / mgl if mgl > 0 else np.sin(cols[:, 6])
     cols = np.column_stack([cols, sin_q_l, electrical])[inner]
     if len(cols) < 10:
-        raise ObserverError(f"only {len(cols)} estimates have both neighbours {dt} s apart")
+        raise ObserverError(
+            f"only {len(cols)} estimates have both neighbours {dt} s apart; identification "
+            "needs at least 10: give a run of consecutive samples every dt"
+        )
     values, halves = _solve(cols, params, block, dt)
     if groups:
         edges = np.linspace(0, len(cols), groups + 1).round().astype(int)
