@@ -74,8 +74,8 @@ def test_identification_on_real_time_estimates(run: Run) -> None:
     # The electrical regression pairs each estimate with its neighbours: the ends have none.
     assert result.samples == len(estimates) - 2
     # The small terms too, now that the real-time estimates pair value, rate and acceleration
-    # at one instant and the emulator pairs current and angles so (l_m +0.05 %, b_r -0.4 %,
-    # b_l -0.03 % here; they were -12, -15 and -38 %).
+    # at one instant and the emulator pairs current and angles so (l_m -0.1 %, b_r -1.4 %,
+    # b_l 0.0 % here, docs/power-balance.md; they were -12, -15 and -38 %).
     for name in ("r_m", "l_m", "k_t", "j_r", "b_r", "j_l", "b_l"):
         assert result[name].value == pytest.approx(getattr(truth, name), rel=0.05), name
         assert result.params.as_dict()[name] == result[name].value
@@ -109,3 +109,7 @@ def test_a_cut_run_is_not_differenced_across_the_cut(run: Run) -> None:
     assert result["l_m"].value == pytest.approx(truth.l_m, rel=0.05)
     with pytest.raises(ObserverError, match="dt must be a finite time"):
         identify(cut, belief, dt=0.0)
+    # Every other estimate: none has a neighbour one sample apart.
+    dt = estimates[1].time_s - estimates[0].time_s
+    with pytest.raises(ObserverError, match="needs at least 10: give a run of consecutive"):
+        identify(estimates[:400:2], belief, dt=dt)
