@@ -187,9 +187,9 @@ def _check_every_tick(frames: Sequence[TelemetryFrame], dt: float, board: str) -
 
     Identification's held-voltage step (``backend.observer.identify``) pairs each frame with
     its neighbours as consecutive ticks of one held voltage; frames every other tick give a
-    wrong L (about 6 % at 1 ms). quick_speed is the speed over the firmware's last tick, so
-    when frames come every tick the position step between frames is exactly quick_speed x dt;
-    when they skip ticks it is the sum of several ticks' steps, which differ.
+    wrong L (+5 % at 1 ms on the bench) and a worse b_r. quick_speed is the speed over the
+    firmware's last tick, so when frames come every tick the position step between frames is
+    exactly quick_speed x dt; when they skip ticks it is the sum of several ticks' steps.
     """
     pos = np.array([f.telemetry.position for f in frames], dtype=np.float64)
     quick = np.array([f.telemetry.quick_speed for f in frames[1:]], dtype=np.float64)

@@ -283,8 +283,9 @@ def identify(
     Assumes one estimate per firmware tick: the held-voltage step of the electrical
     regression is exact only when consecutive samples are consecutive ticks of the board's
     control loop, each holding its own voltage (BCast Per 1). Frames every N > 1 ticks
-    average N held voltages into one sample and give a wrong l_m (about 6 % at 1 ms frames
-    of a 2 kHz board); ``console.recording.identify_recording`` refuses such recordings.
+    average N held voltages into one sample and give a wrong l_m (about 5 % at 1 ms frames
+    of a 2 kHz board, docs/power-balance.md); ``console.recording.identify_recording``
+    refuses such recordings.
     """
     if len(estimates) < 10:
         raise ObserverError(f"identification needs a run of estimates, got {len(estimates)}")
