@@ -6,6 +6,8 @@ knee's share of the hip spring's lag act). About 1-3 s.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,16 +15,17 @@ from backend.control.compliance import (
     ConstraintFrame,
     ForceState,
     HybridGains,
+    StiffnessEstimate,
     contact_jacobian2,
     explicit_force_control,
     hybrid_control,
     spring_lag_compensation,
 )
-from backend.control.controllers import FORCE_GAINS, PLATE_GUESS_N_PER_M, SERVO_RAD_S
+from backend.control.controllers import FORCE_GAINS, PLATE_GUESS_N_PER_M, SERVO_RAD_S, ForceLaw
 from backend.control.errors import ControlError
 from backend.control.force_tick import ForceTick
 from backend.control.leg import frozen
-from backend.control.sensing import LegSensing, contact_force_floats
+from backend.control.sensing import LegReading, LegSensing, contact_force_floats
 from backend.control.stand import sea_leg
 from backend.control.tasks import StandTask
 from backend.hyposea import HypoSeaParams
@@ -95,3 +98,40 @@ def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
         ForceTick(leg, FORCE_GAINS, state, (0.0, -0.02), hybrid=True, friction=-1.0)
     with pytest.raises(ControlError, match="finite"):
         ForceTick(leg, FORCE_GAINS, state, (0.0, float("nan")), hybrid=True)
+
+
+def _recorded_readings(
+    controller: str, task_name: str, ticks: int
+) -> tuple[ForceLaw, ForceLaw, StandTask, list[LegReading]]:
+    """Two fresh force laws of ``controller`` and the readings of a recorded stand run."""
+    params, (hip0, knee0), frames, _ = stand_ticks(controller, task_name, ticks, friction=1.0)
+    leg = sea_leg(params)
+    task = StandTask(task_name, leg, np.array([hip0.twin_pos, knee0.twin_pos]) * 1e-5)
+    sensing = LegSensing(params)
+    readings = [sensing.read(hip, knee, stamp) for hip, knee, stamp in frames]
+    hybrid = controller == "hybrid"
+    laws = (ForceLaw(leg, hybrid=hybrid, friction=1.0), ForceLaw(leg, hybrid=hybrid, friction=1.0))
+    return laws[0], laws[1], task, readings
+
+
+def _memory(law: ForceLaw) -> tuple[list[float], tuple[StiffnessEstimate, ...]]:
+    state = law.state
+    return state.integral_ns.tolist(), state.estimates
+
+
+@pytest.mark.parametrize(("controller", "task_name"), [("force", "press"), ("hybrid", "scrape")])
+def test_a_bad_dt_is_refused_before_the_loops_memory_moves(controller: str, task_name: str) -> None:
+    clean, hit, task, readings = _recorded_readings(controller, task_name, 120)
+    bad_at = 60  # pressing by then: the integral and the estimates have moved
+    for k, r in enumerate(readings):
+        ref = task.reference(r.t_s)
+        if k == bad_at:
+            before = _memory(hit)
+            assert before[0] != [0.0, 0.0]
+            for dt in (float("nan"), 0.0, -1e-3, float("inf"), -float("inf")):
+                with pytest.raises(ControlError, match="dt_s must be a finite number > 0"):
+                    hit.torque(replace(r, dt_s=dt), task, ref)
+                assert _memory(hit) == before
+        # The ticks after the refused ones are those of a run that never saw them.
+        assert clean.torque(r, task, ref).tolist() == hit.torque(r, task, ref).tolist()
+    assert _memory(clean) == _memory(hit)

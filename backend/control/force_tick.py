@@ -4,9 +4,10 @@
 notes state them: any constraint frame, any selection, inputs checked on every call. On the
 stand both run in a world-aligned frame with fixed axes (``force``: both force axes;
 ``hybrid``: x position, z force), and their inputs come from the tick itself (a reading
-built from integer counts, the task's own reference), so everything that can be checked is
-checked once, here at construction, and the tick is straight-line float arithmetic: no
-rotations, no numpy, no records per call. ``tests/test_control_force_tick.py`` replays a
+built from integer counts, the task's own reference), so what can be checked once is checked
+here at construction; the tick checks only its reading's ``dt_s`` (a frame interval, which
+the integral multiplies) and is otherwise straight-line float arithmetic: no rotations, no
+numpy, no records per call. ``tests/test_control_force_tick.py`` replays a
 tick sequence through both and holds them equal to 1e-9.
 """
 
@@ -92,7 +93,15 @@ class ForceTick:
         return ForceState(frozen(self._integral), self._estimates)
 
     def torque(self, reading: LegReading, ref: Reference) -> FloatArray:
-        """(hip, knee) torques of this tick; the loop's memory moves on."""
+        """(hip, knee) torques of this tick; the loop's memory moves on.
+
+        ControlError, before any state changes, unless ``reading.dt_s`` is a finite number
+        > 0: the integral multiplies by it (a NaN would poison it for good, a negative one
+        would wind it backwards).
+        """
+        dt = reading.dt_s
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ControlError(f"dt_s must be a finite number > 0, got {dt!r}")
         m = self.model
         terms = m.terms(reading.q, reading.v)  # one pinocchio pass for everything below
         tf = terms.floats
@@ -106,7 +115,7 @@ class ForceTick:
         m_x, v_x, g_x, _ = operational_terms(m, reading.q, terms)
         (x0, x1), (u0, u1) = tf.foot, tf.foot_velocity
         kp_f, ki_f, kv_f = self._gains
-        lim, dt = self._lim, reading.dt_s
+        lim = self._lim
         i0, i1 = (min(max(i, -lim), lim) for i in self._integral)
         e0, e1 = self._estimates
         normal_n = ref.normal_force_n
