@@ -7,6 +7,7 @@ knee's share of the hip spring's lag act). About 1-3 s.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -96,8 +97,17 @@ def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
     state = ForceState.start(PLATE_GUESS_N_PER_M)
     with pytest.raises(ControlError, match="friction"):
         ForceTick(leg, FORCE_GAINS, state, (0.0, -0.02), hybrid=True, friction=-1.0)
-    with pytest.raises(ControlError, match="finite"):
-        ForceTick(leg, FORCE_GAINS, state, (0.0, float("nan")), hybrid=True)
+    bad_offsets: list[Any] = [
+        (0.0, float("nan")),
+        (0.0, -0.02, 0.0),
+        ("0.0", "-0.02"),
+        "ab",
+        None,
+        [[0.0], [-0.02, 0.0]],
+    ]
+    for offset in bad_offsets:
+        with pytest.raises(ControlError, match=r"contact offset must be 2 finite numbers \(x, z\)"):
+            ForceTick(leg, FORCE_GAINS, state, offset, hybrid=True)
 
 
 def _recorded_readings(

@@ -48,10 +48,15 @@ def contact_offset(offset_m: npt.ArrayLike) -> Vec2:
         # The laws pass their offset as a tuple of floats every tick: check it without numpy.
         if type(x) is float and type(z) is float and math.isfinite(x) and math.isfinite(z):
             return x, z
-    d = np.asarray(offset_m, dtype=np.float64)
-    if d.shape != (2,) or not np.isfinite(d).all():
-        raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")
-    x, z = d.tolist()
+    wrong = f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}"
+    try:
+        d = np.asarray(offset_m)
+    except (TypeError, ValueError) as err:  # ragged or unconvertible sequences
+        raise ControlError(wrong) from err
+    # Numbers only: a dtype=float64 conversion would read "0.1" as 0.1.
+    if d.shape != (2,) or d.dtype.kind not in "iuf" or not np.isfinite(d).all():
+        raise ControlError(wrong)
+    x, z = d.astype(np.float64).tolist()
     return x, z
 
 

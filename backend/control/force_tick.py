@@ -23,6 +23,7 @@ from backend.control.compliance import (
     ForceState,
     StiffnessEstimate,
     contact_jacobian2,
+    contact_offset,
     coulomb_force,
     friction_coefficient,
 )
@@ -69,19 +70,16 @@ class ForceTick:
         kv_per_s: float = 0.0,
         friction: float = 0.0,
     ) -> None:
-        x, z = contact_offset_m
-        if not all(map(math.isfinite, (x, z, kp_per_s2, kv_per_s))):
-            raise ControlError(
-                f"contact offset and position gains must be finite, got {contact_offset_m!r}, "
-                f"{kp_per_s2!r}, {kv_per_s!r}"
-            )
+        offset = contact_offset(contact_offset_m)  # ControlError: what an offset must be
+        if not all(map(math.isfinite, (kp_per_s2, kv_per_s))):
+            raise ControlError(f"position gains must be finite, got {kp_per_s2!r}, {kv_per_s!r}")
         self.model = model
         self._hybrid = hybrid
         self._gains = (gains.kp_per_s2, gains.ki_per_s3, gains.kv_per_s)
         self._lim = gains.integral_limit_ns
         self._kp, self._kv = float(kp_per_s2), float(kv_per_s)
         self._friction = friction_coefficient(friction)
-        self._offset: Vec2 = (float(x), float(z))
+        self._offset: Vec2 = offset
         i0, i1 = state.integral_ns.tolist()
         self._integral = (i0, i1)
         e0, e1 = state.estimates
