@@ -97,6 +97,15 @@ def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
     state = ForceState.start(PLATE_GUESS_N_PER_M)
     with pytest.raises(ControlError, match="friction"):
         ForceTick(leg, FORCE_GAINS, state, (0.0, -0.02), hybrid=True, friction=-1.0)
+    one = ForceState(frozen([0.0]), state.estimates[:1])
+    with pytest.raises(ControlError, match=r"ForceState needs 2 estimates \(x, z\), got 1"):
+        ForceTick(leg, FORCE_GAINS, one, (0.0, -0.02), hybrid=True)
+    four = ForceState(state.integral_ns, state.estimates * 2)
+    with pytest.raises(ControlError, match=r"ForceState needs 2 estimates \(x, z\), got 4"):
+        ForceTick(leg, FORCE_GAINS, four, (0.0, -0.02), hybrid=False)
+    short = ForceState(frozen([0.0]), state.estimates)
+    with pytest.raises(ControlError, match=r"ForceState needs 2 integrals \(x, z\), got 1"):
+        ForceTick(leg, FORCE_GAINS, short, (0.0, -0.02), hybrid=False)
     bad_offsets: list[Any] = [
         (0.0, float("nan")),
         (0.0, -0.02, 0.0),

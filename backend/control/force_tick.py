@@ -80,7 +80,12 @@ class ForceTick:
         self._kp, self._kv = float(kp_per_s2), float(kv_per_s)
         self._friction = friction_coefficient(friction)
         self._offset: Vec2 = offset
-        i0, i1 = state.integral_ns.tolist()
+        if len(state.estimates) != 2:
+            raise ControlError(f"ForceState needs 2 estimates (x, z), got {len(state.estimates)}")
+        integral = state.integral_ns.tolist()
+        if len(integral) != 2:
+            raise ControlError(f"ForceState needs 2 integrals (x, z), got {len(integral)}")
+        i0, i1 = integral
         self._integral = (i0, i1)
         e0, e1 = state.estimates
         self._estimates: tuple[StiffnessEstimate, StiffnessEstimate] = (e0, e1)
