@@ -48,10 +48,10 @@ def library_torques(
     hip0, knee0 = start
     task = StandTask(task_name, leg, np.array([hip0.twin_pos, knee0.twin_pos]) * 1e-5)
     sensing = LegSensing(params)
-    offset = (0.0, -float(leg.dynamics.description.foot_radius_m))
-    w = SERVO_RAD_S
-    gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
-    frame = ConstraintFrame.make(0.0, (True, False))
+    # The law's own gains, frame and offset: what the fused tick was given.
+    law = ForceLaw(leg, hybrid=controller == "hybrid", friction=friction)
+    gains, frame, offset = law.gains, law.frame, law.offset
+    assert frame.aligned and frame.position_axes == (controller == "hybrid", False)
     state = ForceState.start(PLATE_GUESS_N_PER_M)
     out_tau = []
     for hip, knee, stamp in frames:
@@ -62,7 +62,7 @@ def library_torques(
         wanted = (0.0, ref.normal_force_n)
         if controller == "force":
             out = explicit_force_control(
-                leg, FORCE_GAINS, wanted, f, state, r.q, r.v, r.dt_s, terms=terms
+                leg, gains.force, wanted, f, state, r.q, r.v, r.dt_s, terms=terms
             )
             tau = out.tau_nm
         else:
@@ -95,17 +95,40 @@ def test_the_fused_tick_gives_the_library_laws_torques(
 def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
     leg = sea_leg(TrueParams().hyposea)
     state = ForceState.start(PLATE_GUESS_N_PER_M)
+    w = SERVO_RAD_S
+    gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
+    hybrid, force = (
+        ConstraintFrame.make(0.0, (True, False)),
+        ConstraintFrame.make(0.0, (False, False)),
+    )
+    offset = (0.0, -0.02)
+    for tick_frame in (hybrid, force):  # what it runs
+        ForceTick(leg, gains, tick_frame, state, offset)
+    frames = [
+        ConstraintFrame.make(0.3, (True, False)),  # tilted: the rotations it leaves out
+        ConstraintFrame.make(0.0, (False, True)),
+        ConstraintFrame.make(0.0, (True, True)),
+    ]
+    for frame in frames:
+        with pytest.raises(ControlError, match=r"fixed world frame only.*\(True, False\) or"):
+            ForceTick(leg, gains, frame, state, offset)
+    nan_x = HybridGains(frozen([float("nan"), 0.0]), gains.kv_per_s, FORCE_GAINS)
+    with pytest.raises(ControlError, match="position gains along x must be finite"):
+        ForceTick(leg, nan_x, hybrid, state, offset)
+    three = HybridGains(frozen([w * w, 0.0, 0.0]), gains.kv_per_s, FORCE_GAINS)
+    with pytest.raises(ControlError, match=r"position gains must be 2 per axis"):
+        ForceTick(leg, three, hybrid, state, offset)
     with pytest.raises(ControlError, match="friction"):
-        ForceTick(leg, FORCE_GAINS, state, (0.0, -0.02), hybrid=True, friction=-1.0)
+        ForceTick(leg, gains, hybrid, state, offset, friction=-1.0)
     one = ForceState(frozen([0.0]), state.estimates[:1])
     with pytest.raises(ControlError, match=r"ForceState needs 2 estimates \(x, z\), got 1"):
-        ForceTick(leg, FORCE_GAINS, one, (0.0, -0.02), hybrid=True)
+        ForceTick(leg, gains, hybrid, one, offset)
     four = ForceState(state.integral_ns, state.estimates * 2)
     with pytest.raises(ControlError, match=r"ForceState needs 2 estimates \(x, z\), got 4"):
-        ForceTick(leg, FORCE_GAINS, four, (0.0, -0.02), hybrid=False)
+        ForceTick(leg, gains, force, four, offset)
     short = ForceState(frozen([0.0]), state.estimates)
     with pytest.raises(ControlError, match=r"ForceState needs 2 integrals \(x, z\), got 1"):
-        ForceTick(leg, FORCE_GAINS, short, (0.0, -0.02), hybrid=False)
+        ForceTick(leg, gains, force, short, offset)
     bad_offsets: list[Any] = [
         (0.0, float("nan")),
         (0.0, -0.02, 0.0),
@@ -114,9 +137,9 @@ def test_the_fused_tick_refuses_what_it_cannot_run_at_construction() -> None:
         None,
         [[0.0], [-0.02, 0.0]],
     ]
-    for offset in bad_offsets:
+    for bad in bad_offsets:
         with pytest.raises(ControlError, match=r"contact offset must be 2 finite numbers \(x, z\)"):
-            ForceTick(leg, FORCE_GAINS, state, offset, hybrid=True)
+            ForceTick(leg, gains, hybrid, state, bad)
 
 
 def _recorded_readings(

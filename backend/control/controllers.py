@@ -291,12 +291,14 @@ class ForceLaw:
         self.offset = (0.0, -float(model.dynamics.description.foot_radius_m))
         w = SERVO_RAD_S
         self.gains = HybridGains(frozen([w * w, 0.0]), frozen([2.0 * w, 0.0]), FORCE_GAINS)
-        self.frame = ConstraintFrame.make(0.0, (True, False))
+        """x position servo at ``SERVO_RAD_S`` (used by ``hybrid``) and the force loop."""
+        self.frame = ConstraintFrame.make(0.0, (hybrid, False))
+        """World-aligned: x position-controlled for ``hybrid``, both axes force for ``force``."""
         # The laws above fused on floats for the stand's fixed frame (checked against
         # ``explicit_force_control`` and ``hybrid_control`` in the tests).
         self._tick = ForceTick(
-            model, FORCE_GAINS, ForceState.start(PLATE_GUESS_N_PER_M), self.offset,
-            hybrid=hybrid, kp_per_s2=w * w, kv_per_s=2.0 * w, friction=self.friction,
+            model, self.gains, self.frame, ForceState.start(PLATE_GUESS_N_PER_M), self.offset,
+            friction=self.friction,
         )  # fmt: skip
 
     @property

@@ -14,13 +14,15 @@ tick sequence through both and holds them equal to 1e-9.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from backend.control import mat2
 from backend.control.cartesian import operational_terms
 from backend.control.compliance import (
     SPRING_LEAD_GAIN,
-    ForceGains,
+    ConstraintFrame,
     ForceState,
+    HybridGains,
     StiffnessEstimate,
     contact_jacobian2,
     contact_offset,
@@ -33,16 +35,21 @@ from backend.control.mat2 import Vec2
 from backend.control.sensing import LegReading
 from backend.control.tasks import Reference
 
+#: The frames the fused tick runs, world-aligned: position axes (x, z) -> whether it is the
+#: hybrid law (x position, z force) or explicit force control (both force).
+_SUPPORTED_AXES: Final = {(True, False): True, (False, False): False}
+
 
 class ForceTick:
     """Explicit force control of the whole foot force, or hybrid x position / z force with
     the plate's friction fed forward and the knee's share of the hip spring's lag, on floats.
 
-    ``hybrid`` False: S = 0 (both axes force-controlled, ``explicit_force_control``).
-    ``hybrid`` True: S = diag(1, 0) in world (x, z), position gains ``kp_per_s2``,
-    ``kv_per_s`` along x, the Coulomb coefficient ``friction`` fed forward, and
+    ``frame`` is the stand's fixed world frame (``aligned``) with position axes
+    (False, False): S = 0, both axes force-controlled (``explicit_force_control``); or
+    (True, False): S = diag(1, 0), the x position gains of ``gains`` (its ``kp_per_s2[0]``,
+    ``kv_per_s[0]``), the Coulomb coefficient ``friction`` fed forward and
     ``spring_lag_compensation`` on the result (what ``controllers.ForceLaw`` does with the
-    library's functions).
+    library's functions). The force loop's gains are ``gains.force`` in both.
     """
 
     __slots__ = (
@@ -61,23 +68,33 @@ class ForceTick:
     def __init__(
         self,
         model: StandLeg,
-        gains: ForceGains,
+        gains: HybridGains,
+        frame: ConstraintFrame,
         state: ForceState,
         contact_offset_m: Vec2,
         *,
-        hybrid: bool,
-        kp_per_s2: float = 0.0,
-        kv_per_s: float = 0.0,
         friction: float = 0.0,
     ) -> None:
+        if not frame.aligned or frame.position_axes not in _SUPPORTED_AXES:
+            raise ControlError(
+                "the fused force tick runs the stand's fixed world frame only: angle 0 with "
+                f"position axes (x, z) {' or '.join(map(str, _SUPPORTED_AXES))}; got "
+                f"aligned={frame.aligned}, position axes {frame.position_axes}"
+            )
+        hybrid = _SUPPORTED_AXES[frame.position_axes]
+        kp, kv = gains.kp_per_s2.tolist(), gains.kv_per_s.tolist()
+        if len(kp) != 2 or len(kv) != 2:
+            raise ControlError(f"position gains must be 2 per axis (x, z), got {kp!r}, {kv!r}")
+        kp_x, kv_x = float(kp[0]), float(kv[0])
+        if hybrid and not all(map(math.isfinite, (kp_x, kv_x))):
+            raise ControlError(f"position gains along x must be finite, got {kp_x!r}, {kv_x!r}")
         offset = contact_offset(contact_offset_m)  # ControlError: what an offset must be
-        if not all(map(math.isfinite, (kp_per_s2, kv_per_s))):
-            raise ControlError(f"position gains must be finite, got {kp_per_s2!r}, {kv_per_s!r}")
+        force = gains.force
         self.model = model
         self._hybrid = hybrid
-        self._gains = (gains.kp_per_s2, gains.ki_per_s3, gains.kv_per_s)
-        self._lim = gains.integral_limit_ns
-        self._kp, self._kv = float(kp_per_s2), float(kv_per_s)
+        self._gains = (force.kp_per_s2, force.ki_per_s3, force.kv_per_s)
+        self._lim = force.integral_limit_ns
+        self._kp, self._kv = (kp_x, kv_x) if hybrid else (0.0, 0.0)
         self._friction = friction_coefficient(friction)
         self._offset: Vec2 = offset
         if len(state.estimates) != 2:
