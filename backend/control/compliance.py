@@ -67,6 +67,11 @@ def contact_jacobian2(jacobian: Mat2, offset: Vec2) -> Mat2:
     return (a + dz, b + dz), (c - dx, d - dx)
 
 
+def contact_force_map(contact_jacobian: Mat2) -> Mat2:
+    """A = J_c^-T: joint torques not balanced by the leg (b - tau_e) to the contact force."""
+    return mat2.inverse(mat2.transpose(contact_jacobian))
+
+
 def stiffness_control(
     leg: StandLeg,
     stiffness: npt.ArrayLike,
@@ -461,9 +466,20 @@ def spring_lag_compensation(
     own lag is led by ``lead_gain`` times its torque error. Where the knee has no hold on the
     normal force (A_z,knee near 0) the torques are left as they are.
     """
+    a = contact_force_map(contact_jacobian)
+    return spring_lag_compensation_a(tau_nm, spring_torque_nm, a, lead_gain)
+
+
+def spring_lag_compensation_a(
+    tau_nm: Vec2,
+    spring_torque_nm: Vec2,
+    contact_force_map_a: Mat2,
+    lead_gain: float = SPRING_LEAD_GAIN,
+) -> Vec2:
+    """``spring_lag_compensation`` from A = J_c^-T (``contact_force_map``), for a caller that
+    has A already (the fused tick shares it with the contact force estimate)."""
     (h, k), (e_h, e_k) = tau_nm, spring_torque_nm
-    a = mat2.inverse(mat2.transpose(contact_jacobian))
-    (_, _), (a_zh, a_zk) = a
+    (_, _), (a_zh, a_zk) = contact_force_map_a
     if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
         return tau_nm
     knee = k + (a_zh / a_zk) * (h - e_h)

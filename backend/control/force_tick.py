@@ -19,20 +19,21 @@ from typing import Final
 from backend.control import mat2
 from backend.control.cartesian import operational_terms
 from backend.control.compliance import (
-    SPRING_LEAD_GAIN,
     ConstraintFrame,
     ForceState,
     HybridGains,
     StiffnessEstimate,
+    contact_force_map,
     contact_jacobian2,
     contact_offset,
     coulomb_force,
     friction_coefficient,
+    spring_lag_compensation_a,
 )
 from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.mat2 import Vec2
-from backend.control.sensing import LegReading
+from backend.control.sensing import LegReading, contact_force_from
 from backend.control.tasks import Reference
 
 #: The frames the fused tick runs, world-aligned: position axes (x, z) -> whether it is the
@@ -125,13 +126,12 @@ class ForceTick:
         m = self.model
         terms = m.terms(reading.q, reading.v)  # one pinocchio pass for everything below
         tf = terms.floats
-        (g0, g1), (c0, c1), (b0, b1) = tf.gravity, tf.coriolis_v, tf.friction
         s0, s1 = reading.spring_torque_nm.tolist()
         jac = tf.jacobian
         jac_c = contact_jacobian2(jac, self._offset)
-        a_c = mat2.inverse(mat2.transpose(jac_c))  # J_c^-T
-        # The plate's force on the foot from the springs (``sensing.contact_force_floats``).
-        fx, fz = mat2.apply(a_c, (g0 + c0 + b0 - s0, g1 + c1 + b1 - s1))
+        a_c = contact_force_map(jac_c)  # J_c^-T, shared by the estimate and the lag's share
+        # The plate's force on the foot from the springs (as ``sensing.contact_force_floats``).
+        fx, fz = contact_force_from(a_c, tf, (s0, s1))
         m_x, v_x, g_x, _ = operational_terms(m, reading.q, terms)
         (x0, x1), (u0, u1) = tf.foot, tf.foot_velocity
         kp_f, ki_f, kv_f = self._gains
@@ -172,8 +172,4 @@ class ForceTick:
             h, k = h + tc0, k + tc1
         # The knee keeps the normal force while the hip's spring lags the friction's torque
         # (``compliance.spring_lag_compensation``, on the same contact Jacobian).
-        (_, _), (a_zh, a_zk) = a_c
-        if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
-            return frozen((h, k))
-        knee = k + (a_zh / a_zk) * (h - s0)
-        return frozen((h, knee + SPRING_LEAD_GAIN * (knee - s1)))
+        return frozen(spring_lag_compensation_a((h, k), (s0, s1), a_c))

@@ -16,10 +16,10 @@ import numpy.typing as npt
 
 from backend.arrays import frozen
 from backend.control import mat2
-from backend.control.compliance import contact_jacobian2, contact_offset
+from backend.control.compliance import contact_force_map, contact_jacobian2, contact_offset
 from backend.control.errors import ControlError
-from backend.control.leg import FloatArray, LegTerms, StandLeg
-from backend.control.mat2 import Vec2
+from backend.control.leg import FloatArray, LegTerms, StandLeg, TermFloats
+from backend.control.mat2 import Mat2, Vec2
 from backend.hyposea import HypoSeaParams, spring_torque
 from drivers.frozen import quick_constructor
 from drivers.messages import Telemetry
@@ -131,8 +131,17 @@ def contact_force_floats(
 ) -> Vec2:
     """``contact_force_estimate`` as floats, for the laws that go on computing with it."""
     t = leg.terms(reading.q, reading.v) if terms is None else terms
-    (g0, g1), (c0, c1) = t.floats.gravity, t.floats.coriolis_v
-    (f0, f1), (s0, s1) = t.floats.friction, reading.spring_torque_nm.tolist()
     jac = contact_jacobian2(t.floats.jacobian, contact_offset(contact_offset_m))
-    rhs = (g0 + c0 + f0 - s0, g1 + c1 + f1 - s1)
-    return mat2.apply(mat2.inverse(mat2.transpose(jac)), rhs)
+    s0, s1 = reading.spring_torque_nm.tolist()
+    return contact_force_from(contact_force_map(jac), t.floats, (s0, s1))
+
+
+def contact_force_from(
+    contact_force_map_a: Mat2, floats: TermFloats, spring_torque_nm: Vec2
+) -> Vec2:
+    """f = A (g + C qd + F - tau_e) on floats, A = J_c^-T (``compliance.contact_force_map``),
+    for a caller that has A and the terms already (the quasi-static estimate of
+    ``contact_force_estimate``)."""
+    (g0, g1), (c0, c1), (f0, f1) = floats.gravity, floats.coriolis_v, floats.friction
+    s0, s1 = spring_torque_nm
+    return mat2.apply(contact_force_map_a, (g0 + c0 + f0 - s0, g1 + c1 + f1 - s1))
