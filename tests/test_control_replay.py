@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from backend.control.controllers import SERVO_RAD_S, STUDY_KP, STUDY_KV
+from backend.control.joint import PdGains, computed_torque
 from backend.control.leg import StandLeg
 from backend.control.sea import TorqueLoop
 from backend.control.sensing import LegReading, LegSensing
 from backend.control.stand import sea_leg
 from backend.control.tasks import StandTask
+from backend.control.trajectory import TrajectorySample
 from backend.hyposea import HypoSeaParams
 from tests.control_rig import stand_ticks
 
@@ -51,14 +53,34 @@ def test_the_pd_variants_give_the_study_laws_torques(variant: str) -> None:
         np.testing.assert_allclose(tau, want, rtol=0.0, atol=1e-9)
 
 
+def _partitioned(
+    leg: StandLeg, kp: np.ndarray, kv: np.ndarray, r: LegReading, ref: TrajectorySample
+) -> np.ndarray:
+    """tau = M (qdd_d + Kv e' + Kp e) + C qd + g + F, with numpy and separate model queries."""
+    servo = ref.acceleration + kv * (ref.velocity - r.v) + kp * (ref.position - r.q)
+    want = leg.mass_matrix(r.q) @ servo + leg.coriolis_v(r.q, r.v) + leg.gravity(r.q)
+    return np.asarray(want + leg.friction(r.v))
+
+
 def test_computed_torque_gives_the_partitioned_laws_torques() -> None:
     _, leg, task, readings, torques = _replayed("computed_torque", "line", 400)
     w = SERVO_RAD_S
+    equal_kp, equal_kv = np.full(2, w * w), np.full(2, 2.0 * w)
+    # Gains unequal per joint (and kp apart from kv), so that a joint index mixed up in the
+    # unrolled servo shows; the swapped gains must give other torques for that to hold.
+    kp, kv = np.array([900.0, 250.0]), np.array([60.0, 18.0])
+    unequal = PdGains.make((900.0, 250.0), (60.0, 18.0))
+    swap_gap = 0.0
     for r, tau in zip(readings, torques, strict=True):
         ref = task.joint_reference(r.t_s, task.reference(r.t_s).foot)
-        servo = ref.acceleration + 2.0 * w * (ref.velocity - r.v) + w * w * (ref.position - r.q)
-        want = leg.mass_matrix(r.q) @ servo + leg.coriolis_v(r.q, r.v) + leg.gravity(r.q)
-        np.testing.assert_allclose(tau, want + leg.friction(r.v), rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(
+            tau, _partitioned(leg, equal_kp, equal_kv, r, ref), rtol=0.0, atol=1e-9
+        )
+        got = computed_torque(unequal, leg, ref, r.q, r.v)
+        np.testing.assert_allclose(got, _partitioned(leg, kp, kv, r, ref), rtol=0.0, atol=1e-9)
+        swapped = _partitioned(leg, kp[::-1], kv[::-1], r, ref)
+        swap_gap = max(swap_gap, float(np.abs(got - swapped).max()))
+    assert swap_gap > 1e-6
 
 
 def test_the_torque_loops_commands_are_its_setpoints_counts() -> None:
