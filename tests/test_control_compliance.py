@@ -3,6 +3,8 @@ against a spring environment, and hybrid position/force control on MuJoCo's stan
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -63,6 +65,24 @@ def test_impedance_control_imposes_the_desired_dynamics(leg: StandLeg) -> None:
     )
     with pytest.raises(ControlError, match="invertible"):
         Impedance.make(0.0, 1.0, 1.0)
+
+
+def test_an_impedance_changed_by_replace_is_the_one_made_so(leg: StandLeg) -> None:
+    imp = Impedance.make(2.0, [80.0, 60.0], [3000.0, 1500.0])
+    changed = replace(imp, mass=[[3.0, 0.5], [0.5, 1.5]], damping=40.0, stiffness=[800.0, 200.0])
+    made = Impedance.make([[3.0, 0.5], [0.5, 1.5]], 40.0, [800.0, 200.0])
+    for name in ("mass_inverse", "damping2", "stiffness2"):
+        assert getattr(changed, name) == getattr(made, name) != getattr(imp, name)
+    q, v = np.array([-0.4, 1.3]), np.array([0.5, -0.8])
+    ref, push = hold(leg.foot(q) + np.array([0.01, -0.02])), np.array([5.0, 12.0])
+    np.testing.assert_array_equal(
+        impedance_control(leg, changed, ref, push, q, v),
+        impedance_control(leg, made, ref, push, q, v),
+    )
+    with pytest.raises(ControlError, match="invertible"):
+        replace(imp, mass=0.0)
+    with pytest.raises(ControlError, match="stiffness must be"):
+        replace(imp, stiffness=[1.0, 2.0, 3.0])
 
 
 def test_stiffness_estimate_converges_online() -> None:

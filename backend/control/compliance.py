@@ -9,7 +9,7 @@ dynamics are M qdd + C qd + g = tau + J^T f_contact; every law returns tau = J^T
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -100,31 +100,52 @@ def stiffness_control(
 
 @dataclass(frozen=True, slots=True)
 class Impedance:
-    """Desired foot impedance M_d e'' + B_d e' + K_d e = f_contact, e = x - x_d."""
+    """Desired foot impedance M_d e'' + B_d e' + K_d e = f_contact, e = x - x_d.
+
+    ``mass``, ``damping`` and ``stiffness`` take scalars, diagonals or full matrices (made
+    2 x 2 read-only arrays); the float copies follow from them in ``__post_init__``, so a
+    ``dataclasses.replace`` recomputes them too.
+    """
 
     mass: FloatArray
-    """M_d, 2 x 2 [kg]."""
+    """M_d, 2 x 2 [kg]; must be invertible."""
     damping: FloatArray
     """B_d, 2 x 2 [N s/m]."""
     stiffness: FloatArray
     """K_d, 2 x 2 [N/m]."""
-    mass_inverse: Mat2
+    mass_inverse: Mat2 = field(init=False)
     """M_d^-1 (computed once: the law divides by M_d every tick)."""
-    damping2: Mat2
+    damping2: Mat2 = field(init=False)
     """B_d as floats (the law's arithmetic, converted once)."""
-    stiffness2: Mat2
+    stiffness2: Mat2 = field(init=False)
     """K_d as floats."""
+
+    def __post_init__(self) -> None:
+        m = task_gain("mass", self.mass)
+        if abs(float(np.linalg.det(m))) < 1e-12:
+            raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
+        b, k = task_gain("damping", self.damping), task_gain("stiffness", self.stiffness)
+        # Frozen: the fields derived here are set the way dataclasses' own __init__ does.
+        for name, value in (
+            ("mass", m),
+            ("damping", b),
+            ("stiffness", k),
+            ("mass_inverse", mat2.inverse(mat2.m2(m))),
+            ("damping2", mat2.m2(b)),
+            ("stiffness2", mat2.m2(k)),
+        ):
+            object.__setattr__(self, name, value)
 
     @classmethod
     def make(
         cls, mass: npt.ArrayLike, damping: npt.ArrayLike, stiffness: npt.ArrayLike
     ) -> Impedance:
         """Scalars, diagonals or full matrices; M_d must be invertible."""
-        m = task_gain("mass", mass)
-        if abs(float(np.linalg.det(m))) < 1e-12:
-            raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
-        b, k = task_gain("damping", damping), task_gain("stiffness", stiffness)
-        return cls(m, b, k, mat2.inverse(mat2.m2(m)), mat2.m2(b), mat2.m2(k))
+        return cls(
+            task_gain("mass", mass),
+            task_gain("damping", damping),
+            task_gain("stiffness", stiffness),
+        )
 
 
 def impedance_control(
