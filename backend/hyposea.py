@@ -101,7 +101,12 @@ class HypoSeaParams:
 
 def spring_torque(q_e: float, spring_k: float, r: float, p: float) -> float:
     """Hypocycloid spring torque tau_e(q_e) = 2 r K_e (2 r (1 - cos q_e) + p) sin q_e [Nm]."""
-    return 2.0 * r * spring_k * (2.0 * r * (1.0 - math.cos(q_e)) + p) * math.sin(q_e)
+    return _torque_cs(math.cos(q_e), math.sin(q_e), spring_k, r, p)
+
+
+def _torque_cs(cos_q: float, sin_q: float, spring_k: float, r: float, p: float) -> float:
+    # The torque formula, written once, from the deflection's cosine and sine.
+    return 2.0 * r * spring_k * (2.0 * r * (1.0 - cos_q) + p) * sin_q
 
 
 def spring_energy(q_e: float, spring_k: float, r: float, p: float) -> float:
@@ -116,19 +121,22 @@ def spring_energy(q_e: float, spring_k: float, r: float, p: float) -> float:
 
 def spring_stiffness(q_e: float, spring_k: float, r: float, p: float) -> float:
     """d tau_e / d q_e [Nm/rad]; zero at q_e = 0 when p = 0."""
-    s = 2.0 * r * (1.0 - math.cos(q_e))
-    return 2.0 * r * spring_k * ((s + p) * math.cos(q_e) + 2.0 * r * math.sin(q_e) ** 2)
+    return _stiffness_cs(math.cos(q_e), math.sin(q_e), spring_k, r, p)
+
+
+def _stiffness_cs(cos_q: float, sin_q: float, spring_k: float, r: float, p: float) -> float:
+    # d/dq of 2 r K_e (s + p) sin q with s = 2 r (1 - cos q), written once.
+    stretch = 2.0 * r * (1.0 - cos_q)
+    return 2.0 * r * spring_k * ((stretch + p) * cos_q + 2.0 * r * sin_q**2)
 
 
 def spring_torque_and_stiffness(
     q_e: float, spring_k: float, r: float, p: float
 ) -> tuple[float, float]:
-    """(``spring_torque``, ``spring_stiffness``) at one deflection from one sine and cosine:
-    the same expressions, so the same floats, for a Newton step that needs both."""
+    """(``spring_torque``, ``spring_stiffness``) at one deflection from one sine and cosine,
+    for a Newton step that needs both: the same private formulas, so the same floats."""
     c, s = math.cos(q_e), math.sin(q_e)
-    two_rk = 2.0 * r * spring_k
-    stretch = 2.0 * r * (1.0 - c)
-    return two_rk * (stretch + p) * s, two_rk * ((stretch + p) * c + 2.0 * r * s**2)
+    return _torque_cs(c, s, spring_k, r, p), _stiffness_cs(c, s, spring_k, r, p)
 
 
 def spring_peak_deflection(r: float, p: float) -> float:
