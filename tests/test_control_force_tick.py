@@ -1,7 +1,8 @@
 """The fused force and hybrid tick (``backend.control.force_tick``) against the library's
 laws: both replayed on the same recorded frames of a closed-loop stand run, torques equal to
 1e-9 on every tick (pressing, and sliding at mu 1, where the friction fed forward and the
-knee's share of the hip spring's lag act). About 1-3 s.
+knee's share of the hip spring's lag act); what the tick refuses at construction, and a bad
+frame interval refused mid-run without moving the loop's memory. About 1-3 s.
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ stand both run in a world-aligned frame with fixed axes (``force``: both force a
 built from integer counts, the task's own reference), so what can be checked once is checked
 here at construction; the tick checks only its reading's ``dt_s`` (a frame interval, which
 the integral multiplies) and is otherwise straight-line float arithmetic: no rotations, no
-numpy, no records per call. ``tests/test_control_force_tick.py`` replays a
-tick sequence through both and holds them equal to 1e-9.
+numpy, no records per call. ``tests/test_control_force_tick.py`` replays a tick sequence
+through both and holds them equal to 1e-9.
 """
 
 from __future__ import annotations
@@ -90,19 +90,20 @@ class ForceTick:
         if hybrid and not all(map(math.isfinite, (kp_x, kv_x))):
             raise ControlError(f"position gains along x must be finite, got {kp_x!r}, {kv_x!r}")
         offset = contact_offset(contact_offset_m)  # ControlError: what an offset must be
+        mu = friction_coefficient(friction)
+        if len(state.estimates) != 2:
+            raise ControlError(f"ForceState needs 2 estimates (x, z), got {len(state.estimates)}")
+        integral = state.integral_ns.tolist()
+        if len(integral) != 2:
+            raise ControlError(f"ForceState needs 2 integrals (x, z), got {len(integral)}")
         force = gains.force
         self.model = model
         self._hybrid = hybrid
         self._gains = (force.kp_per_s2, force.ki_per_s3, force.kv_per_s)
         self._lim = force.integral_limit_ns
         self._kp, self._kv = (kp_x, kv_x) if hybrid else (0.0, 0.0)
-        self._friction = friction_coefficient(friction)
+        self._friction = mu
         self._offset: Vec2 = offset
-        if len(state.estimates) != 2:
-            raise ControlError(f"ForceState needs 2 estimates (x, z), got {len(state.estimates)}")
-        integral = state.integral_ns.tolist()
-        if len(integral) != 2:
-            raise ControlError(f"ForceState needs 2 integrals (x, z), got {len(integral)}")
         i0, i1 = integral
         self._integral = (i0, i1)
         e0, e1 = state.estimates
