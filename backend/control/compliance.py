@@ -9,7 +9,7 @@ dynamics are M qdd + C qd + g = tau + J^T f_contact; every law returns tau = J^T
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -48,10 +48,15 @@ def contact_offset(offset_m: npt.ArrayLike) -> Vec2:
         # The laws pass their offset as a tuple of floats every tick: check it without numpy.
         if type(x) is float and type(z) is float and math.isfinite(x) and math.isfinite(z):
             return x, z
-    d = np.asarray(offset_m, dtype=np.float64)
-    if d.shape != (2,) or not np.isfinite(d).all():
-        raise ControlError(f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}")
-    x, z = d.tolist()
+    wrong = f"contact offset must be 2 finite numbers (x, z), got {offset_m!r}"
+    try:
+        d = np.asarray(offset_m)
+    except (TypeError, ValueError) as err:  # ragged or unconvertible sequences
+        raise ControlError(wrong) from err
+    # Numbers only: a dtype=float64 conversion would read "0.1" as 0.1.
+    if d.shape != (2,) or d.dtype.kind not in "iuf" or not np.isfinite(d).all():
+        raise ControlError(wrong)
+    x, z = d.astype(np.float64).tolist()
     return x, z
 
 
@@ -60,6 +65,11 @@ def contact_jacobian2(jacobian: Mat2, offset: Vec2) -> Mat2:
     (a, b), (c, d) = jacobian
     dx, dz = offset
     return (a + dz, b + dz), (c - dx, d - dx)
+
+
+def contact_force_map(contact_jacobian: Mat2) -> Mat2:
+    """A = J_c^-T: joint torques not balanced by the leg (b - tau_e) to the contact force."""
+    return mat2.inverse(mat2.transpose(contact_jacobian))
 
 
 def stiffness_control(
@@ -90,31 +100,52 @@ def stiffness_control(
 
 @dataclass(frozen=True, slots=True)
 class Impedance:
-    """Desired foot impedance M_d e'' + B_d e' + K_d e = f_contact, e = x - x_d."""
+    """Desired foot impedance M_d e'' + B_d e' + K_d e = f_contact, e = x - x_d.
+
+    ``mass``, ``damping`` and ``stiffness`` take scalars, diagonals or full matrices (made
+    2 x 2 read-only arrays); the float copies follow from them in ``__post_init__``, so a
+    ``dataclasses.replace`` recomputes them too.
+    """
 
     mass: FloatArray
-    """M_d, 2 x 2 [kg]."""
+    """M_d, 2 x 2 [kg]; must be invertible."""
     damping: FloatArray
     """B_d, 2 x 2 [N s/m]."""
     stiffness: FloatArray
     """K_d, 2 x 2 [N/m]."""
-    mass_inverse: Mat2
+    mass_inverse: Mat2 = field(init=False)
     """M_d^-1 (computed once: the law divides by M_d every tick)."""
-    damping2: Mat2
+    damping2: Mat2 = field(init=False)
     """B_d as floats (the law's arithmetic, converted once)."""
-    stiffness2: Mat2
+    stiffness2: Mat2 = field(init=False)
     """K_d as floats."""
+
+    def __post_init__(self) -> None:
+        m = task_gain("mass", self.mass)
+        if abs(float(np.linalg.det(m))) < 1e-12:
+            raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
+        b, k = task_gain("damping", self.damping), task_gain("stiffness", self.stiffness)
+        # Frozen: the fields derived here are set the way dataclasses' own __init__ does.
+        for name, value in (
+            ("mass", m),
+            ("damping", b),
+            ("stiffness", k),
+            ("mass_inverse", mat2.inverse(mat2.m2(m))),
+            ("damping2", mat2.m2(b)),
+            ("stiffness2", mat2.m2(k)),
+        ):
+            object.__setattr__(self, name, value)
 
     @classmethod
     def make(
         cls, mass: npt.ArrayLike, damping: npt.ArrayLike, stiffness: npt.ArrayLike
     ) -> Impedance:
         """Scalars, diagonals or full matrices; M_d must be invertible."""
-        m = task_gain("mass", mass)
-        if abs(float(np.linalg.det(m))) < 1e-12:
-            raise ControlError(f"desired mass M_d must be invertible, got {m.tolist()}")
-        b, k = task_gain("damping", damping), task_gain("stiffness", stiffness)
-        return cls(m, b, k, mat2.inverse(mat2.m2(m)), mat2.m2(b), mat2.m2(k))
+        return cls(
+            task_gain("mass", mass),
+            task_gain("damping", damping),
+            task_gain("stiffness", stiffness),
+        )
 
 
 def impedance_control(
@@ -456,9 +487,20 @@ def spring_lag_compensation(
     own lag is led by ``lead_gain`` times its torque error. Where the knee has no hold on the
     normal force (A_z,knee near 0) the torques are left as they are.
     """
+    a = contact_force_map(contact_jacobian)
+    return spring_lag_compensation_a(tau_nm, spring_torque_nm, a, lead_gain)
+
+
+def spring_lag_compensation_a(
+    tau_nm: Vec2,
+    spring_torque_nm: Vec2,
+    contact_force_map_a: Mat2,
+    lead_gain: float = SPRING_LEAD_GAIN,
+) -> Vec2:
+    """``spring_lag_compensation`` from A = J_c^-T (``contact_force_map``), for a caller that
+    has A already (the fused tick shares it with the contact force estimate)."""
     (h, k), (e_h, e_k) = tau_nm, spring_torque_nm
-    a = mat2.inverse(mat2.transpose(contact_jacobian))
-    (_, _), (a_zh, a_zk) = a
+    (_, _), (a_zh, a_zk) = contact_force_map_a
     if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
         return tau_nm
     knee = k + (a_zh / a_zk) * (h - e_h)

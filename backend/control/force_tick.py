@@ -4,43 +4,53 @@
 notes state them: any constraint frame, any selection, inputs checked on every call. On the
 stand both run in a world-aligned frame with fixed axes (``force``: both force axes;
 ``hybrid``: x position, z force), and their inputs come from the tick itself (a reading
-built from integer counts, the task's own reference), so everything that can be checked is
-checked once, here at construction, and the tick is straight-line float arithmetic: no
-rotations, no numpy, no records per call. ``tests/test_control_force_tick.py`` replays a
-tick sequence through both and holds them equal to 1e-9.
+built from integer counts, the task's own reference), so what can be checked once is checked
+here at construction; the tick checks only its reading's ``dt_s`` (a frame interval, which
+the integral multiplies) and is otherwise straight-line float arithmetic: no rotations, no
+numpy, no records per call. ``tests/test_control_force_tick.py`` replays a tick sequence
+through both and holds them equal to 1e-9.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from backend.control import mat2
 from backend.control.cartesian import operational_terms
 from backend.control.compliance import (
-    SPRING_LEAD_GAIN,
-    ForceGains,
+    ConstraintFrame,
     ForceState,
+    HybridGains,
     StiffnessEstimate,
+    contact_force_map,
     contact_jacobian2,
+    contact_offset,
     coulomb_force,
     friction_coefficient,
+    spring_lag_compensation_a,
 )
 from backend.control.errors import ControlError
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.mat2 import Vec2
-from backend.control.sensing import LegReading
+from backend.control.sensing import LegReading, contact_force_from
 from backend.control.tasks import Reference
+
+#: The frames the fused tick runs, world-aligned: position axes (x, z) -> whether it is the
+#: hybrid law (x position, z force) or explicit force control (both force).
+_SUPPORTED_AXES: Final = {(True, False): True, (False, False): False}
 
 
 class ForceTick:
     """Explicit force control of the whole foot force, or hybrid x position / z force with
     the plate's friction fed forward and the knee's share of the hip spring's lag, on floats.
 
-    ``hybrid`` False: S = 0 (both axes force-controlled, ``explicit_force_control``).
-    ``hybrid`` True: S = diag(1, 0) in world (x, z), position gains ``kp_per_s2``,
-    ``kv_per_s`` along x, the Coulomb coefficient ``friction`` fed forward, and
+    ``frame`` is the stand's fixed world frame (``aligned``) with position axes
+    (False, False): S = 0, both axes force-controlled (``explicit_force_control``); or
+    (True, False): S = diag(1, 0), the x position gains of ``gains`` (its ``kp_per_s2[0]``,
+    ``kv_per_s[0]``), the Coulomb coefficient ``friction`` fed forward and
     ``spring_lag_compensation`` on the result (what ``controllers.ForceLaw`` does with the
-    library's functions).
+    library's functions). The force loop's gains are ``gains.force`` in both.
     """
 
     __slots__ = (
@@ -59,29 +69,42 @@ class ForceTick:
     def __init__(
         self,
         model: StandLeg,
-        gains: ForceGains,
+        gains: HybridGains,
+        frame: ConstraintFrame,
         state: ForceState,
         contact_offset_m: Vec2,
         *,
-        hybrid: bool,
-        kp_per_s2: float = 0.0,
-        kv_per_s: float = 0.0,
         friction: float = 0.0,
     ) -> None:
-        x, z = contact_offset_m
-        if not all(map(math.isfinite, (x, z, kp_per_s2, kv_per_s))):
+        if not frame.aligned or frame.position_axes not in _SUPPORTED_AXES:
             raise ControlError(
-                f"contact offset and position gains must be finite, got {contact_offset_m!r}, "
-                f"{kp_per_s2!r}, {kv_per_s!r}"
+                "the fused force tick runs the stand's fixed world frame only: angle 0 with "
+                f"position axes (x, z) {' or '.join(map(str, _SUPPORTED_AXES))}; got "
+                f"aligned={frame.aligned}, position axes {frame.position_axes}"
             )
+        hybrid = _SUPPORTED_AXES[frame.position_axes]
+        kp, kv = gains.kp_per_s2.tolist(), gains.kv_per_s.tolist()
+        if len(kp) != 2 or len(kv) != 2:
+            raise ControlError(f"position gains must be 2 per axis (x, z), got {kp!r}, {kv!r}")
+        kp_x, kv_x = float(kp[0]), float(kv[0])
+        if hybrid and not all(map(math.isfinite, (kp_x, kv_x))):
+            raise ControlError(f"position gains along x must be finite, got {kp_x!r}, {kv_x!r}")
+        offset = contact_offset(contact_offset_m)  # ControlError: what an offset must be
+        mu = friction_coefficient(friction)
+        if len(state.estimates) != 2:
+            raise ControlError(f"ForceState needs 2 estimates (x, z), got {len(state.estimates)}")
+        integral = state.integral_ns.tolist()
+        if len(integral) != 2:
+            raise ControlError(f"ForceState needs 2 integrals (x, z), got {len(integral)}")
+        force = gains.force
         self.model = model
         self._hybrid = hybrid
-        self._gains = (gains.kp_per_s2, gains.ki_per_s3, gains.kv_per_s)
-        self._lim = gains.integral_limit_ns
-        self._kp, self._kv = float(kp_per_s2), float(kv_per_s)
-        self._friction = friction_coefficient(friction)
-        self._offset: Vec2 = (float(x), float(z))
-        i0, i1 = state.integral_ns.tolist()
+        self._gains = (force.kp_per_s2, force.ki_per_s3, force.kv_per_s)
+        self._lim = force.integral_limit_ns
+        self._kp, self._kv = (kp_x, kv_x) if hybrid else (0.0, 0.0)
+        self._friction = mu
+        self._offset: Vec2 = offset
+        i0, i1 = integral
         self._integral = (i0, i1)
         e0, e1 = state.estimates
         self._estimates: tuple[StiffnessEstimate, StiffnessEstimate] = (e0, e1)
@@ -92,21 +115,28 @@ class ForceTick:
         return ForceState(frozen(self._integral), self._estimates)
 
     def torque(self, reading: LegReading, ref: Reference) -> FloatArray:
-        """(hip, knee) torques of this tick; the loop's memory moves on."""
+        """(hip, knee) torques of this tick; the loop's memory moves on.
+
+        ControlError, before any state changes, unless ``reading.dt_s`` is a finite number
+        > 0: the integral multiplies by it (a NaN would poison it for good, a negative one
+        would wind it backwards).
+        """
+        dt = reading.dt_s
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ControlError(f"dt_s must be a finite number > 0, got {dt!r}")
         m = self.model
         terms = m.terms(reading.q, reading.v)  # one pinocchio pass for everything below
         tf = terms.floats
-        (g0, g1), (c0, c1), (b0, b1) = tf.gravity, tf.coriolis_v, tf.friction
         s0, s1 = reading.spring_torque_nm.tolist()
         jac = tf.jacobian
         jac_c = contact_jacobian2(jac, self._offset)
-        a_c = mat2.inverse(mat2.transpose(jac_c))  # J_c^-T
-        # The plate's force on the foot from the springs (``sensing.contact_force_floats``).
-        fx, fz = mat2.apply(a_c, (g0 + c0 + b0 - s0, g1 + c1 + b1 - s1))
+        a_c = contact_force_map(jac_c)  # J_c^-T, shared by the estimate and the lag's share
+        # The plate's force on the foot from the springs (as ``sensing.contact_force_floats``).
+        fx, fz = contact_force_from(a_c, tf, (s0, s1))
         m_x, v_x, g_x, _ = operational_terms(m, reading.q, terms)
         (x0, x1), (u0, u1) = tf.foot, tf.foot_velocity
         kp_f, ki_f, kv_f = self._gains
-        lim, dt = self._lim, reading.dt_s
+        lim = self._lim
         i0, i1 = (min(max(i, -lim), lim) for i in self._integral)
         e0, e1 = self._estimates
         normal_n = ref.normal_force_n
@@ -143,8 +173,4 @@ class ForceTick:
             h, k = h + tc0, k + tc1
         # The knee keeps the normal force while the hip's spring lags the friction's torque
         # (``compliance.spring_lag_compensation``, on the same contact Jacobian).
-        (_, _), (a_zh, a_zk) = a_c
-        if abs(a_zk) < 1e-6 * (abs(a_zh) + 1.0):
-            return frozen((h, k))
-        knee = k + (a_zh / a_zk) * (h - s0)
-        return frozen((h, knee + SPRING_LEAD_GAIN * (knee - s1)))
+        return frozen(spring_lag_compensation_a((h, k), (s0, s1), a_c))
