@@ -79,6 +79,9 @@ class ControlOutput:
     state: RobotState | None
     foot_target_xz: tuple[float, float] | None = None
     """Flight: where the swing wants the foot now (world x, z)."""
+    speed_error_far_mps: float = 0.0
+    """Boom stance: the part of the speed error the push gain ``k_speed_stance_far`` acted on
+    this tick (zero while the error is the steady gait's)."""
 
 
 class HopController:
@@ -119,6 +122,8 @@ class HopController:
         self._t_speed = 0.0
         self._momentum_aim: float | None = None
         self._momentum_bias = 0.0
+        self._speed_far = 0.0
+        self._vx_touchdown = 0.0
         self.pitch_acc_pred = 0.0
         """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
@@ -207,7 +212,8 @@ class HopController:
         else:
             self._ratchet = None
         target, self._foot_target = self._foot_target, None
-        return ControlOutput(self.phase, tau, (hip, knee), grf, force, est, target)
+        far, self._speed_far = self._speed_far, 0.0
+        return ControlOutput(self.phase, tau, (hip, knee), grf, force, est, target, far)
 
     # --------------------------------------------------------------------- phase logic
     def _check_fallen(self, est: RobotState) -> None:
@@ -247,6 +253,7 @@ class HopController:
         self.phase = Phase.STANCE
         self._t_phase = t
         self._peak_n = self.formula_peak_n
+        self._vx_touchdown = est.com_v_xz[0]
         self.touchdowns.append(t)
 
     def _enter_flight(self, est: RobotState, t: float) -> None:
@@ -304,8 +311,13 @@ class HopController:
         else:
             # The boom takes any moment: use the horizontal force to correct the speed, harder
             # for the part of the error only a push makes.
-            dv = self._speed_target(est) - est.com_v_xz[0]
-            far = dv - min(max(dv, -g.far_speed_error_mps), g.far_speed_error_mps)
+            target = self._speed_target(est)
+            dv = target - est.com_v_xz[0]
+            # In the touchdown transient the estimate dips (see far_after_touchdown_s): the
+            # push part there is judged on the speed estimated just before touchdown.
+            dv_far = target - self._vx_touchdown if t_s < g.far_after_touchdown_s else dv
+            far = dv_far - min(max(dv_far, -g.far_speed_error_mps), g.far_speed_error_mps)
+            self._speed_far = far
             extra = (g.k_speed_stance * dv + g.k_speed_stance_far * far) * m / ts
             tau_c = -extra * (est.com_xz[1] - est.foot_xz[1])
         try:

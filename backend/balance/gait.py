@@ -69,10 +69,17 @@ class GaitParams:
     k_speed_stance_far: float = 3.5
     """Boom only: the same for the part of the speed error beyond ``far_speed_error_mps`` (a
     push), added to ``k_speed_stance``. A push just before a touchdown must be braked by that
-    stance, the only one with the foot where it can: 2.5 did not brake +10 N s at 1.0 m/s
-    in time, 5 overdid -10 N s (docs/balance-controller.md); the steady gait never reaches it."""
+    stance, the only one with the foot where it can: at 1.0 m/s +10 N s from 8 ms before a
+    touchdown is recovered, from 31 ms before it is not (nor with 5 or 7); 2.5 and 5 were
+    tried before (docs/balance-controller.md). The unpushed gait never reaches it once the
+    touchdown transient is left out (``far_after_touchdown_s``)."""
     far_speed_error_mps: float = 0.3
     """Boom only: speed errors up to this are the steady gait's."""
+    far_after_touchdown_s: float = 0.03
+    """Boom only: for this long after touchdown the push part is judged on the speed
+    estimated just before it. The foot lands moving with the body and the rolling-foot
+    estimate dips (at 1.0 m/s from 0.95 to as little as 0.09 m/s in the first 17 ms of every
+    stance, the plant's speed unchanged), which gave the push gain 362 ticks of 15 s unpushed."""
     speed_ramp_mps2: float = 0.15
     """A new speed command is approached at this rate (a step of 1 m/s would trip it up)."""
     k_home_per_s: float = 0.5
