@@ -379,11 +379,14 @@ def run_jump(
     pitch = recorder.array("pitch")
     max_pitch = float(np.abs(pitch).max())
     fell = fell or tumbled(pitch)
-    # The landing: from the controller's land stage (the foot near the ground) on.
+    # The landing: from the controller's land stage (the foot near the ground) on; None if
+    # the jump never got there (a zero would read as a soft landing).
     landing = t >= stages.get("land", math.inf)
-    landing_w = {
-        j: float(abs(recorder.array(f"w_{j}")[landing]).max(initial=0.0)) for j in ("hip", "knee")
-    }
+    landing_w = (
+        {j: float(abs(recorder.array(f"w_{j}")[landing]).max()) for j in ("hip", "knee")}
+        if landing.any()
+        else None
+    )
     return {
         "jump_height_m": float(com_z.max()) - standing,
         "standing_com_z_m": standing,
@@ -486,12 +489,14 @@ def cmd_jump(args: Any) -> int:
         print(json.dumps(report, indent=2))
     else:
         bound, margins = report["bound"], report["margins"]
+        landing = report["landing_peak_speed_rad_s"]
+        landed = f"landing knee {landing['knee']:.2f} rad/s" if landing else "no landing"
         print(
             f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
             f"({'fell' if report['fell'] else 'landed'}); the model's bound "
             f"{bound['height_m']:.3f} m within {bound['speed_limit_rad_s']:g} rad/s, "
             f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s, "
-            f"landing knee {report['landing_peak_speed_rad_s']['knee']:.2f} rad/s; margins "
+            f"{landed}; margins "
             f"{margins['torque_nm']:.1f} Nm, {margins['speed_rad_s']:.2f} rad/s"
         )
     return 0
