@@ -3,8 +3,8 @@
 The runs are in-process (``--transport local``): the same boards, datagrams, motion capture
 and controller as over UDP, on the emulator's simulated clock, so the result does not depend
 on how busy the machine is. Cost: about 1 s of CPU per simulated second of hopping (two
-10 s hops, one 8 s pushed hop, a 6 s and a 10 s run), about 2 s for each of the two boom
-jumps.
+10 s hops, a 13 s and an 8 s pushed run, a 6 s run and a 10 s run that two tests share),
+about 2 s for each of the three boom jumps.
 """
 
 from __future__ import annotations
