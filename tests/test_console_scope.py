@@ -451,7 +451,10 @@ class Recorder:
     while the page under test runs (``async with``)."""
 
     def __init__(self, server: ConsoleServer, channels: list[str]) -> None:
-        self.values: list[dict[float, float]] = [{} for _ in channels]
+        self._values: list[dict[float, float]] = [{} for _ in channels]
+        # The test reads while the thread writes: a read iterating a dict that grows under
+        # it raises, so both go through the lock.
+        self._lock = threading.Lock()
         self._ws = scope_socket(server)
         text_reply(self._ws)
         self._ws.send(json.dumps({"type": "subscribe", "channels": channels}))
@@ -466,8 +469,14 @@ class Recorder:
             except TimeoutError:
                 continue
             if isinstance(data, bytes):
-                for index, times, values, _dropped in decode(data)[2]:
-                    self.values[index].update(zip(times, values, strict=True))
+                with self._lock:
+                    for index, times, values, _dropped in decode(data)[2]:
+                        self._values[index].update(zip(times, values, strict=True))
+
+    def values(self, index: int) -> dict[float, float]:
+        """A copy of channel ``index``'s samples so far (board time -> value)."""
+        with self._lock:
+            return dict(self._values[index])
 
     async def __aenter__(self) -> Recorder:
         self._thread.start()
@@ -572,7 +581,7 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 # it, and every recorded frame of the visible window is a row.
                 t0, t1 = await scope_value(page, "[s.lastView.t0, s.lastView.t1]")
                 rows = [[float(x) for x in line.split(",")] for line in csv[1:]]
-                position, deflection = recorder.values[0], recorder.values[1]
+                position, deflection = recorder.values(0), recorder.values(1)
                 assert all(position[t] == p and deflection[t] == d for t, p, d in rows)
                 assert [r[0] for r in rows] == sorted(t for t in position if t0 <= t < t1)
                 await page.screenshot(path=str(artifacts / "scope.png"))

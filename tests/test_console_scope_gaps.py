@@ -169,7 +169,7 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             await wait_scope(page, f"{ring}.n > {n + 500}")
             await page.click("#pause")
             await page.evaluate(TWO_FRAMES)
-            real = [t for t, v in recorder.values[0].items() if not math.isnan(v)]
+            real = [t for t, v in recorder.values(0).items() if not math.isnan(v)]
             gap = _largest_step(real)
             assert 0.3 < gap[1] - gap[0] < 1.0, gap  # the blackout, as the board's times show
             segments, col_s, t0, t1 = await page.evaluate(SEGMENTS, "Bench.position")
@@ -203,7 +203,7 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             await page.evaluate(TWO_FRAMES)
             held = set(await scope_value(page, HELD_TIMES.replace("RING", ring)))
             first, last = min(held), max(held)
-            got = [t for t, v in recorder.values[0].items() if not math.isnan(v)]
+            got = [t for t, v in recorder.values(0).items() if not math.isnan(v)]
             missed = [t for t in got if first < t < last and t not in held]
             assert missed, "the page missed nothing while its link was down"
             drop = (
