@@ -55,11 +55,14 @@ EXCITE_WATCHDOG_MS = 1000
 
 async def _excite_sine(client: BoardClient) -> None:
     config = await client.request_config()
+    # Every frame, as the chirp: so the recording can be identified (jimi identify needs one
+    # frame per firmware tick).
     await client.write_config(
         replace(
             config,
             input_mode=InputMode.SINE_BOUNCE,
             sine_amplitude=EXCITE_AMPLITUDE,
+            bcast_period=1,
             watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS),
         )
     )

@@ -96,6 +96,19 @@ async def test_record_command_excites_and_stops(tmp_path: Path, capsys) -> None:
     json.dumps(summary)
 
 
+async def test_a_sine_recording_has_every_frame_and_can_be_identified(tmp_path: Path) -> None:
+    # `--excite sine` sets BCast Per 1 as the chirp does: identification needs one frame per
+    # firmware tick and refuses a recording of every other one.
+    with EmulatorServer("bench", port=0, flash_dir=tmp_path) as server:
+        _, host, port = server.endpoints[0]
+        summary = await record([(host, port)], 3.0, "sine", tmp_path / "sine.rrd")
+        assert server.firmware("Bench").config.bcast_period == 1
+    board = summary["boards"]["Bench"]
+    assert board["frames"] > 4800 and board["lost_frames"] == 0  # 2 kHz: 6000 in 3 s
+    result = identify_recording(tmp_path / "sine.rrd")
+    assert result["parameters"]["k_t"]["value"] == pytest.approx(0.3, rel=0.05)
+
+
 def test_the_writer_runs_below_the_receiving_loop(tmp_path: Path) -> None:
     # Every thread of the writer (rerun's own included) yields the CPU to this process.
     from console.rrd_writer import NICENESS
