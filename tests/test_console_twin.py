@@ -99,8 +99,15 @@ class PlantSampler:
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            # The pose and its stamp are two reads with the emulator stepping in between: a
+            # thread switch there (the interpreter's switch interval is 5 ms) would pair a
+            # pose with a later time. A row is kept only when the clock moved at most a
+            # millisecond across the read, stamped at its middle.
+            before = self._clock()
             knee, hip = self.plant.joint_angles()
-            self.rows.append((self._clock(), knee, hip))
+            after = self._clock()
+            if after - before <= 1000.0:
+                self.rows.append((0.5 * (before + after), knee, hip))
             self._stop.wait(0.002)
 
     def __enter__(self) -> PlantSampler:
@@ -239,10 +246,16 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
         with PlantSampler(plant, clock) as still:
             time.sleep(0.1)
             state = twin_state(server)
-            still.wait_past(state["board_time_us"])
-        hip, knee = still.at(state["board_time_us"])
+            still.wait_past(state["board_time_us"] + 1000)
+        stamp = state["board_time_us"]
+        hip, knee = still.at(stamp)
         drawn = viser_world_points(state["links"], "jimi", foot_m)
-        assert drawn == pytest.approx(truth(hip, knee), abs=1e-3)
+        # To a millimetre plus what the creeping leg moves in a millisecond either side of the
+        # stamp (a step's sampling instant against its deadline, the sampler's own reads).
+        creep = float(
+            np.max(np.abs(truth(*still.at(stamp + 1000)) - truth(*still.at(stamp - 1000))))
+        )
+        assert drawn == pytest.approx(truth(hip, knee), abs=1e-3 + creep / 2)
         ghost = viser_world_points(state["links"], "ghost", foot_m)
         assert ghost == pytest.approx(drawn, abs=2e-3)  # not armed: the target is where it is
 
