@@ -19,8 +19,20 @@ def test_control_bench_reports_every_controller(capsys: pytest.CaptureFixture[st
         assert set(stats) == {"p50", "p99"}
         assert 0.0 < stats["p50"] <= stats["p99"], name
         assert result["cpu_tick_mean_us"][name] > 0.0
+        cpu = result["cpu_tick_us"][name]
+        assert set(cpu) == {"p50", "p99"} and 0.0 < cpu["p50"] <= cpu["p99"], name
     assert result["target_us"] == 100.0
     assert result["worst_p50_us"] == max(s["p50"] for s in result["tick_us"].values())
+    assert result["worst_p99_us"] == max(s["p99"] for s in result["tick_us"].values())
+    assert result["all_under_target_p99"] == (result["worst_p99_us"] < 100.0)
+    # 0.1 s is below the floor of 0.2 s a controller: 200 ticks each, in rounds of 50.
+    assert result["ticks_per_controller"] == 200 and result["slice_ticks"] == 50
+    assert result["rounds"] == 4 and result["gc_collections"] >= 0
+    machine = result["machine"]
+    assert set(machine) == {
+        "loadavg_1m", "busy_cores", "bench_cores", "other_cores", "steal_percent"
+    }  # fmt: skip
+    assert machine["bench_cores"] > 0.0
 
 
 @pytest.mark.parametrize("seconds", [0.0, -1.0, float("nan"), 1e4])
