@@ -17,6 +17,7 @@ from backend.control.joint import (
     PdVariant,
     PidGains,
     PidState,
+    PidTick,
     computed_torque,
     feedforward_control,
     feedforward_torque,
@@ -94,6 +95,42 @@ def test_pid_limits_and_validation() -> None:
         PidGains.make(1.0, 0.0, 0.0, 0.0)
     with pytest.raises(ControlError, match="dt_s"):
         pid_step(gains, PidState.zero(), [0.0, 0.0], [0.0, 0.0], 0.0)
+
+
+@pytest.mark.parametrize("mode", list(AntiWindup))
+def test_the_float_pid_is_pid_step_bit_for_bit(mode: AntiWindup) -> None:
+    # Errors wide enough to saturate either way, zeros (np.sign 0) and a knee without
+    # integral gain (the back-calculation's ki = 0 branch); NaN errors too: they stay NaN.
+    gains = PidGains.make([15.0, 5.0], [120.0, 0.0], [1.0, 0.3], [30.0, 4.0], anti_windup=mode)
+    rng = np.random.default_rng(3)
+    tick, state = PidTick(gains), PidState.zero()
+    saturated = 0
+    for k in range(2000):
+        e, de = rng.normal(0.0, 1.5, 2), rng.normal(0.0, 10.0, 2)
+        if k % 97 == 0:
+            e[k % 2] = 0.0
+        if k == 1999:
+            e[1] = np.nan
+        dt = float(rng.uniform(5e-4, 3e-3))
+        want = pid_step(gains, state, e, de, dt)
+        got = tick.step(*e.tolist(), *de.tolist(), dt)
+        np.testing.assert_array_equal(np.array(got), want.output)
+        state = want.state
+        np.testing.assert_array_equal(tick.state.integral, state.integral)
+        saturated += int(want.saturated.any())
+    assert 100 < saturated < 1900
+
+
+def test_the_float_pid_refuses_a_bad_dt_and_keeps_its_integral() -> None:
+    tick = PidTick(PidGains.make(1.0, 1.0, 0.0, 10.0))
+    tick.step(1.0, 1.0, 0.0, 0.0, 1e-3)
+    before = tick.state.integral.copy()
+    for dt in (0.0, -1e-3, float("nan"), float("inf")):
+        with pytest.raises(ControlError, match="dt_s"):
+            tick.step(1.0, 1.0, 0.0, 0.0, dt)
+    np.testing.assert_array_equal(tick.state.integral, before)
+    with pytest.raises(ControlError, match="two joints"):
+        PidTick(PidGains.make(1.0, 1.0, 0.0, 10.0, dim=3))
 
 
 def test_computed_torque_tracks_exactly_and_degrades_boundedly_with_model_error(

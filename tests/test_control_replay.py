@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.control.controllers import SERVO_RAD_S, STUDY_KP, STUDY_KV
-from backend.control.joint import PdGains, computed_torque
+from backend.control.controllers import SERVO_RAD_S, STUDY_KP, STUDY_KV, Pid
+from backend.control.joint import PdGains, PidState, computed_torque, pid_step
 from backend.control.leg import StandLeg
 from backend.control.sea import TorqueLoop
 from backend.control.sensing import LegReading, LegSensing
@@ -81,6 +81,21 @@ def test_computed_torque_gives_the_partitioned_laws_torques() -> None:
         swapped = _partitioned(leg, kp[::-1], kv[::-1], r, ref)
         swap_gap = max(swap_gap, float(np.abs(got - swapped).max()))
     assert swap_gap > 1e-6
+
+
+def test_the_pid_gives_pid_steps_torques_bit_for_bit() -> None:
+    # The controller's float law against the numpy reference on the same readings; a task
+    # that moves, so that the integrator and the error rates change on every tick.
+    _, _, task, readings, torques = _replayed("pid", "swing", 400)
+    gains, state = Pid().gains, PidState.zero()
+    moved = 0.0
+    for r, tau in zip(readings, torques, strict=True):
+        ref = task.joint_reference(r.t_s, task.reference(r.t_s).foot)
+        out = pid_step(gains, state, ref.position - r.q, ref.velocity - r.v, r.dt_s)
+        state = out.state
+        np.testing.assert_array_equal(tau, out.output)
+        moved = max(moved, float(np.abs(state.integral).max()))
+    assert moved > 0.0
 
 
 def test_the_torque_loops_commands_are_its_setpoints_counts() -> None:

@@ -45,9 +45,9 @@ from backend.control.joint import (
     PdVariant,
     PidGains,
     PidState,
+    PidTick,
     computed_torque,
     pd_torque,
-    pid_step,
 )
 from backend.control.leg import FloatArray, StandLeg, frozen
 from backend.control.names import CONTROLLER_INFO, PD_VARIANTS, TaskName, controller_tasks
@@ -138,20 +138,20 @@ class Pid:
 
     def __init__(self) -> None:
         self.gains = PidGains.make(STUDY_KP, (120.0, 36.0), STUDY_KV, 30.0)
-        self.state = PidState.zero()
+        self._tick = PidTick(self.gains)
+        """``pid_step`` on floats (tested against it bit for bit)."""
+
+    @property
+    def state(self) -> PidState:
+        """The integrator's memory."""
+        return self._tick.state
 
     def torque(self, reading: LegReading, task: StandTask, ref: Reference) -> FloatArray:
         """u = Kp e + Ki int e + Kd e_dot."""
         joint = task.joint_reference(reading.t_s, ref.foot)
-        out = pid_step(
-            self.gains,
-            self.state,
-            joint.position - reading.q,
-            joint.velocity - reading.v,
-            reading.dt_s,
-        )
-        self.state = out.state
-        return out.output
+        (p0, p1), (w0, w1) = joint.position.tolist(), joint.velocity.tolist()
+        (q0, q1), (v0, v1) = reading.q.tolist(), reading.v.tolist()
+        return frozen(self._tick.step(p0 - q0, p1 - q1, w0 - v0, w1 - v1, reading.dt_s))
 
 
 class ComputedTorque:

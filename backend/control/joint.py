@@ -141,6 +141,73 @@ def pid_step(
     return PidOutput(frozen(out), saturated, PidState(frozen(integral)))
 
 
+def _sign(x: float) -> float:
+    """``np.sign`` of one float (NaN stays NaN, so it equals nothing)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x if x != x else 0.0
+
+
+class PidTick:
+    """``pid_step`` of two joints on floats, with the integrator kept inside.
+
+    The same operations in the same order as ``pid_step`` on 2-vectors, so the same floats
+    (each numpy call on a 2-vector costs more in call overhead than in arithmetic); the gains
+    are read once. ``pid_step`` stays the reference law and tests hold this one to it bit
+    for bit.
+    """
+
+    __slots__ = ("_i0", "_i1", "_kd", "_ki", "_kp", "_lim", "_mode", "_track", "gains")
+
+    def __init__(self, gains: PidGains, state: PidState | None = None) -> None:
+        if gains.kp.shape != (2,):
+            raise ControlError(f"PidTick runs two joints, got gains for {gains.kp.shape[0]}")
+        self.gains = gains
+        self._kp, self._ki, self._kd = gains.kp.tolist(), gains.ki.tolist(), gains.kd.tolist()
+        self._lim = gains.output_limit.tolist()
+        self._mode = gains.anti_windup
+        self._track = gains.tracking_time_s
+        start = PidState.zero() if state is None else state
+        if start.integral.shape != (2,):
+            raise ControlError(f"PidTick needs a 2-joint state, got {start.integral.shape}")
+        self._i0, self._i1 = start.integral.tolist()
+
+    @property
+    def state(self) -> PidState:
+        """The integrator now."""
+        return PidState(frozen((self._i0, self._i1)))
+
+    def step(
+        self, e0: float, e1: float, de0: float, de1: float, dt_s: float
+    ) -> tuple[float, float]:
+        """Limited outputs (hip, knee) for errors ``e`` and error rates ``de``; moves the
+        integrator (a bad ``dt_s`` is refused before it does)."""
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ControlError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        (kp0, kp1), (ki0, ki1), (kd0, kd1) = self._kp, self._ki, self._kd
+        (lim0, lim1), old0, old1 = self._lim, self._i0, self._i1
+        i0, i1 = old0 + e0 * dt_s, old1 + e1 * dt_s
+        # 0.0 + as pid_step adds its default feedforward first (-0.0 becomes 0.0 there too).
+        raw0 = 0.0 + kp0 * e0 + ki0 * i0 + kd0 * de0
+        raw1 = 0.0 + kp1 * e1 + ki1 * i1 + kd1 * de1
+        # max(raw, ...) first keeps a NaN, as np.clip does.
+        out0, out1 = min(max(raw0, -lim0), lim0), min(max(raw1, -lim1), lim1)
+        mode = self._mode
+        if mode is AntiWindup.CLAMP:
+            if out0 != raw0 and _sign(e0) == _sign(raw0):
+                i0 = old0
+            if out1 != raw1 and _sign(e1) == _sign(raw1):
+                i1 = old1
+        elif mode is AntiWindup.BACK_CALCULATION:
+            bleed = dt_s / self._track
+            i0 = i0 + (out0 - raw0) / (ki0 if ki0 > 0.0 else 1.0) * bleed
+            i1 = i1 + (out1 - raw1) / (ki1 if ki1 > 0.0 else 1.0) * bleed
+        self._i0, self._i1 = i0, i1
+        return out0, out1
+
+
 @dataclass(frozen=True, slots=True)
 class PdGains:
     """Diagonal PD gains of a servo loop (Kp on position error, Kv on velocity error)."""
