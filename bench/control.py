@@ -8,9 +8,10 @@ its ticks; only the tick is timed, by the wall clock (``perf_counter_ns``) and b
 thread's CPU time (``thread_time_ns``), each per tick.
 
 The controllers are timed interleaved: every round runs each of them for a slice of
-``SLICE_TICKS`` ticks, in a shuffled order, so a change in the machine's load (other work,
-the hypervisor's steal) lands on all of them alike instead of on whichever ran at that
-moment. The machine's load over the run is reported beside the figures (``machine``).
+``SLICE_TICKS`` timed ticks (after ``WARM_TICKS`` untimed ones), in a shuffled order, so a
+change in the machine's load (other work, the hypervisor's steal) lands on all of them alike
+instead of on whichever ran at that moment. The machine's load over the run is reported
+beside the figures (``machine``).
 The target is 100 us, so that every controller runs at 1 kHz beside the observers.
 """
 
@@ -38,6 +39,11 @@ TARGET_US: Final = 100.0
 MIN_SECONDS: Final = 0.2
 #: Ticks a controller runs in one round before the next one's turn (50 ms of its task).
 SLICE_TICKS: Final = 50
+#: Ticks run untimed at the start of each slice. The first ticks after another
+#: controller's slice find the caches full of its data (1.3-1.6x the CPU of the ticks after,
+#: measured), a cost of the bench's switching that a robot running one controller never pays;
+#: one tick in 50 would land in the p99.
+WARM_TICKS: Final = 2
 #: Seed of the rounds' shuffled orders (the same orders on every run).
 ORDER_SEED: Final = 7
 
@@ -66,11 +72,12 @@ class _Rig:
         self.wall_ns: list[int] = []
         self.cpu_ns: list[int] = []
 
-    def run(self, ticks: int) -> None:
-        """``ticks`` more ticks, the plant stepped between them (untimed)."""
+    def run(self, ticks: int, warm: int = 0) -> None:
+        """``warm`` untimed ticks, then ``ticks`` timed ones; the plant steps between them
+        (untimed)."""
         emulator, host, hip_fw, knee_fw = self.emulator, self.host, self.hip_fw, self.knee_fw
         step, wall, cpu = self.loop.step, self.wall_ns, self.cpu_ns
-        for _ in range(ticks):
+        for k in range(warm + ticks):
             for _ in range(self.steps):
                 emulator.step()
             host.drain()
@@ -79,8 +86,9 @@ class _Rig:
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             out = step(hip, knee, stamp)
             t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
-            wall.append(t1 - t0)
-            cpu.append(c1 - c0)
+            if k >= warm:
+                wall.append(t1 - t0)
+                cpu.append(c1 - c0)
             host.send(1, out.hip)
             host.send(0, out.knee)
             if self.ticks % 100 == 0:
@@ -100,7 +108,8 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
     the machine's load over the run.
 
     ``seconds`` of simulated time (1 kHz ticks) are shared out among the controllers (at
-    least ``MIN_SECONDS`` each), run in rounds of ``SLICE_TICKS`` ticks.
+    least ``MIN_SECONDS`` each), run in rounds of ``SLICE_TICKS`` timed ticks, each slice
+    after ``WARM_TICKS`` untimed ones.
     """
     if not (math.isfinite(seconds) and 0.0 < seconds <= 600.0):
         raise ControlError(f"seconds must lie in (0, 600], got {seconds!r}")
@@ -122,7 +131,7 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         for start in range(0, ticks, SLICE_TICKS):
             shuffle(order)
             for name in order:
-                rigs[name].run(min(SLICE_TICKS, ticks - start))
+                rigs[name].run(min(SLICE_TICKS, ticks - start), WARM_TICKS)
     finally:
         gc.callbacks.remove(count)
     cpu1, wall1 = time.process_time(), time.perf_counter()
@@ -141,6 +150,7 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         "seconds_per_controller": per,
         "ticks_per_controller": ticks,
         "slice_ticks": SLICE_TICKS,
+        "warm_ticks_per_slice": WARM_TICKS,
         "rounds": math.ceil(ticks / SLICE_TICKS),
         "target_us": TARGET_US,
         "worst_p50_us": worst,

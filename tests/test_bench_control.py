@@ -27,6 +27,7 @@ def test_control_bench_reports_every_controller(capsys: pytest.CaptureFixture[st
     assert result["all_under_target_p99"] == (result["worst_p99_us"] < 100.0)
     # 0.1 s is below the floor of 0.2 s a controller: 200 ticks each, in rounds of 50.
     assert result["ticks_per_controller"] == 200 and result["slice_ticks"] == 50
+    assert result["warm_ticks_per_slice"] == 2
     assert result["rounds"] == 4 and result["gc_collections"] >= 0
     machine = result["machine"]
     assert set(machine) == {
