@@ -20,6 +20,7 @@ from __future__ import annotations
 import gc
 import math
 import random
+import resource
 import time
 from dataclasses import replace
 from typing import Any, Final
@@ -46,6 +47,8 @@ SLICE_TICKS: Final = 50
 WARM_TICKS: Final = 2
 #: Seed of the rounds' shuffled orders (the same orders on every run).
 ORDER_SEED: Final = 7
+#: Whose context switches are counted around each tick: this thread's where Linux tells.
+_RUSAGE_WHO: Final = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
 
 
 def _first_task(name: str) -> str:
@@ -55,8 +58,8 @@ def _first_task(name: str) -> str:
 class _Rig:
     """One controller on its own headless stand: ticks it and keeps each tick's cost."""
 
-    __slots__ = ("cpu_ns", "emulator", "hip_fw", "host", "knee_fw", "loop", "steps", "ticks",
-                 "wall_ns")  # fmt: skip
+    __slots__ = ("cpu_ns", "emulator", "hip_fw", "host", "knee_fw", "loop", "steps",
+                 "switched", "ticks", "wall_ns")  # fmt: skip
 
     def __init__(self, name: str) -> None:
         self.emulator = Emulator("stand", physics_hz=PHYSICS_HZ)
@@ -71,24 +74,31 @@ class _Rig:
         self.ticks = 0
         self.wall_ns: list[int] = []
         self.cpu_ns: list[int] = []
+        self.switched: list[bool] = []
+        """Per timed tick: the kernel switched the thread out during it (another process
+        took the core, which also shows in the CPU time: the caches are cold after)."""
 
     def run(self, ticks: int, warm: int = 0) -> None:
         """``warm`` untimed ticks, then ``ticks`` timed ones; the plant steps between them
         (untimed)."""
         emulator, host, hip_fw, knee_fw = self.emulator, self.host, self.hip_fw, self.knee_fw
-        step, wall, cpu = self.loop.step, self.wall_ns, self.cpu_ns
+        step, wall, cpu, switched = self.loop.step, self.wall_ns, self.cpu_ns, self.switched
+        rusage = resource.getrusage
         for k in range(warm + ticks):
             for _ in range(self.steps):
                 emulator.step()
             host.drain()
             hip, knee = hip_fw.telemetry(), knee_fw.telemetry()
             stamp = emulator.steps * emulator.dt_ns // 1000
+            r0 = rusage(_RUSAGE_WHO)
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             out = step(hip, knee, stamp)
             t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+            r1 = rusage(_RUSAGE_WHO)
             if k >= warm:
                 wall.append(t1 - t0)
                 cpu.append(c1 - c0)
+                switched.append(r1.ru_nivcsw + r1.ru_nvcsw != r0.ru_nivcsw + r0.ru_nvcsw)
             host.send(1, out.hip)
             host.send(0, out.knee)
             if self.ticks % 100 == 0:
@@ -104,8 +114,9 @@ def _quantiles_us(ns: list[int]) -> dict[str, float]:
 
 def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
     """Tick cost of every controller: ``tick_us: {name: {p50, p99}}`` (wall clock),
-    ``cpu_tick_us`` (the same of the thread's CPU time), the CPU per tick on average, and
-    the machine's load over the run.
+    ``cpu_tick_us`` (the same of the thread's CPU time), the CPU per tick on average, the
+    ticks during which the thread was switched out (``switched_ticks``) and the wall clock
+    of the others (``unswitched_tick_us``), and the machine's load over the run.
 
     ``seconds`` of simulated time (1 kHz ticks) are shared out among the controllers (at
     least ``MIN_SECONDS`` each), run in rounds of ``SLICE_TICKS`` timed ticks, each slice
@@ -138,6 +149,12 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
     machine1 = read_cpu_times()
 
     tick_us = {name: _quantiles_us(rig.wall_ns) for name, rig in rigs.items()}
+    # The ticks no other process interrupted: what the tick costs on a quiet core.
+    kept = {
+        name: [w for w, s in zip(rig.wall_ns, rig.switched, strict=True) if not s] or rig.wall_ns
+        for name, rig in rigs.items()
+    }
+    unswitched_us = {name: _quantiles_us(wall) for name, wall in kept.items()}
     cpu_us = {name: _quantiles_us(rig.cpu_ns) for name, rig in rigs.items()}
     cpu_mean = {name: sum(rig.cpu_ns) / len(rig.cpu_ns) / 1000.0 for name, rig in rigs.items()}
     worst = max(v["p50"] for v in tick_us.values())
@@ -146,6 +163,9 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         "tick_us": tick_us,
         "cpu_tick_us": cpu_us,
         "cpu_tick_mean_us": cpu_mean,
+        "switched_ticks": {name: sum(rig.switched) for name, rig in rigs.items()},
+        "unswitched_tick_us": unswitched_us,
+        "worst_unswitched_p99_us": max(v["p99"] for v in unswitched_us.values()),
         "task": {name: _first_task(name) for name in rigs},
         "seconds_per_controller": per,
         "ticks_per_controller": ticks,

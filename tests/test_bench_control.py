@@ -21,6 +21,9 @@ def test_control_bench_reports_every_controller(capsys: pytest.CaptureFixture[st
         assert result["cpu_tick_mean_us"][name] > 0.0
         cpu = result["cpu_tick_us"][name]
         assert set(cpu) == {"p50", "p99"} and 0.0 < cpu["p50"] <= cpu["p99"], name
+        quiet = result["unswitched_tick_us"][name]
+        assert set(quiet) == {"p50", "p99"} and 0.0 < quiet["p50"] <= quiet["p99"], name
+        assert 0 <= result["switched_ticks"][name] <= result["ticks_per_controller"]
     assert result["target_us"] == 100.0
     assert result["worst_p50_us"] == max(s["p50"] for s in result["tick_us"].values())
     assert result["worst_p99_us"] == max(s["p99"] for s in result["tick_us"].values())
