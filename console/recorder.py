@@ -10,6 +10,7 @@ the very ``Telemetry`` values that were received, for replay through the same fl
 
 from __future__ import annotations
 
+import asyncio
 import subprocess
 import time
 from collections import deque
@@ -84,9 +85,10 @@ class Recorder:
     block) happens in a process of its own (``console.rrd_writer``), fed raw arrays through a
     non-blocking pipe from the caller's own thread (``console.rrd_pipe``): no thread shares
     the interpreter lock with the loop that receives the datagrams. The loop spends an array
-    row per frame and a copy into the pipe per block. A writer that falls ``QUEUE_BLOCKS``
-    behind makes ``flush`` wait (nothing is dropped); one that fails or dies has its error
-    raised by the next ``flush`` or ``close``.
+    row per frame and a copy into the pipe per block, one series' block per loop turn when
+    an event loop runs in its thread (``flush`` sends them all at once). A writer that falls
+    ``QUEUE_BLOCKS`` behind makes the sending wait (nothing is dropped); one that fails or
+    dies has its error raised by the next ``add``, ``flush`` or ``close``.
     """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S) -> None:
@@ -107,6 +109,10 @@ class Recorder:
         """Telemetry frames recorded."""
         self.flushes = 0
         """Blocks written."""
+        self.blocks_sent = 0
+        """Blocks handed to the writer's pipe."""
+        self._due: deque[tuple[str, str]] | None = None
+        """Series whose blocks a spread flush has still to send (None: none under way)."""
         self.flush_s_total = 0.0
         """Seconds the writer spent writing columns."""
         self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
@@ -169,26 +175,79 @@ class Recorder:
         except (ValueError, TypeError, OverflowError) as err:
             raise RecordingError(f"{board}/{kind}: a row must hold numbers: {err}") from err
         series.rows = row + 1
-        if row + 1 >= FLUSH_ROWS or time.monotonic() - self._last_flush >= self._flush_s:
+        if row + 1 >= FLUSH_ROWS:
             self.flush()
+        elif time.monotonic() - self._last_flush >= self._flush_s:
+            self._flush_due()
+
+    def _flush_due(self) -> None:
+        """Time to hand the buffered rows over: at once without a loop in this thread, else
+        one series' block per loop turn (``_send_next``).
+
+        Taking, encoding and piping the blocks of every series in one go cost 0.4-1 ms of
+        the loop's CPU in a single turn (two boards, telemetry and power terms); one block
+        per turn keeps each turn's share to a block's worth. The rows a series gets while it
+        waits for its turn go into its block: every row is kept, in order.
+        """
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            self.flush()
+            return
+        self._check()
+        self._last_flush = time.monotonic()
+        if self._due is not None:
+            return  # the previous spread is still going: its blocks take these rows too
+        self._due = deque(key for key, series in self._series.items() if series.rows)
+        loop.call_soon(self._send_next, loop)
+
+    def _send_next(self, loop: asyncio.AbstractEventLoop) -> None:
+        """A loop callback: the next due series' block into the pipe, then (a turn later,
+        once all are sent) the writer's reports. A failure is kept for the next ``add`` or
+        ``close`` to raise, never raised into the loop."""
+        due = self._due
+        if due is None or self._closed or self._failure is not None:
+            self._due = None
+            return
+        try:
+            if due:
+                self._send_block(due.popleft())
+                self._pipe.pump()
+                loop.call_soon(self._send_next, loop)
+                return
+            self._due = None
+            self._after_sending()
+        except PipeBroken as err:
+            self._failure = self._failure or f"the writer's pipe broke: {err}"
+            self._due = None
+
+    def _send_block(self, key: tuple[str, str]) -> None:
+        """One series' buffered rows (if any) as a block into the pipe (PipeBroken)."""
+        series = self._series[key]
+        if series.rows:
+            (board, kind), names, index, values = series.take(key)
+            self._pipe.send(b"".join(encode_block(board, kind, names, index, values)))
+            self.blocks_sent += 1
+
+    def _after_sending(self) -> None:
+        """Read the writer's reports; wait for it if it is far behind (PipeBroken)."""
+        pipe = self._pipe
+        pipe.read_reports()
+        self._take_reports()
+        if pipe.behind > QUEUE_BLOCKS and not pipe.wait_for_room(QUEUE_BLOCKS, STUCK_S):
+            self._failure = f"the writer is stuck ({pipe.behind} blocks behind)"
 
     def flush(self) -> None:
-        """Hand what is buffered to the writer (waits only if it is far behind)."""
+        """Hand everything buffered to the writer now (waits only if it is far behind)."""
         self._check()
         if self._closed:
             raise RecordingError(f"{self.path.name} is closed")
         self._last_flush = time.monotonic()
-        pipe = self._pipe
         try:
-            for key, series in self._series.items():
-                if series.rows:
-                    (board, kind), names, index, values = series.take(key)
-                    pipe.send(b"".join(encode_block(board, kind, names, index, values)))
-            pipe.pump()
-            pipe.read_reports()
-            self._take_reports()
-            if pipe.behind > QUEUE_BLOCKS and not pipe.wait_for_room(QUEUE_BLOCKS, STUCK_S):
-                self._failure = f"the writer is stuck ({pipe.behind} blocks behind)"
+            for key in self._series:
+                self._send_block(key)
+            self._pipe.pump()
+            self._after_sending()
         except PipeBroken as err:
             self._failure = self._failure or f"the writer's pipe broke: {err}"
         self._check()
