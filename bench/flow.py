@@ -54,12 +54,12 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
-from bench.loop_watch import LoopWatch
+from bench.busy_poll import BusyPoll
+from bench.loop_watch import LoopWatch, TurnTimes
 from bench.machine_load import machine_load, read_cpu_times
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
-from drivers.counters import LatencyStats
 from drivers.errors import DriverError
 from drivers.messages import InputMode
 
@@ -76,15 +76,17 @@ async def _measure(
     record_to: Path | None,
     plan: CpuPlan | None,
     emulator_pid: int,
+    busy_poll: bool = False,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
-    latencies: list[float] = []
-    from_sample: list[float] = []
-    worst_pause = 0.0
-    worst_at = 0.0
-    pauses: list[float] = []
-    tick_cpu: list[float] = []
-    frame_cpu: list[float] = []
+    # Every figure below is kept in a bounded histogram (1 % bins, the max exact): a list of
+    # one float per frame or tick would grow with --seconds, and its growth (reallocations,
+    # fresh pages) would land in the very turns measured.
+    latencies = TurnTimes()  # [s]
+    from_sample = TurnTimes()
+    pauses = TurnTimes()
+    tick_cpu = TurnTimes()
+    frame_cpu = TurnTimes()
     thread_time = time.thread_time
     # Garbage collections during the measurement: (start, duration, generation).
     collections: list[tuple[float, float, int]] = []
@@ -132,8 +134,8 @@ async def _measure(
                 def done(terms: PowerTerms, source: Any = source, name: str = name) -> None:
                     frame: TelemetryFrame = source.value
                     now_us = monotonic_us()
-                    latencies.append(float(now_us - frame.host_time_us))
-                    from_sample.append(float(now_us - frame.board_time_us))
+                    latencies.add(0.0, (now_us - frame.host_time_us) * 1e-6)
+                    from_sample.add(0.0, (now_us - frame.board_time_us) * 1e-6)
                     if recorder is not None:
                         values = _power_values(terms)
                         recorder.add(
@@ -152,7 +154,7 @@ async def _measure(
                     push(frame)
                     if add_frame is not None:
                         add_frame(frame)
-                    frame_cpu.append(thread_time() - started)
+                    frame_cpu.add(0.0, thread_time() - started)
 
                 client.subscribe(feed)
             await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
@@ -160,10 +162,13 @@ async def _measure(
             # way, so a collection walks only what the steady flow allocates.
             gc.collect()
             gc.freeze()
-            latencies.clear()
-            from_sample.clear()
-            frame_cpu.clear()
-            watch = LoopWatch(asyncio.get_running_loop(), items=frame_cpu.__len__)
+            for figures in (latencies, from_sample, frame_cpu):
+                figures.clear()
+            loop = asyncio.get_running_loop()
+            spinning = BusyPoll(loop) if busy_poll else None
+            if spinning is not None:
+                spinning.start()  # before the watch: it times the polls of what it finds
+            watch = LoopWatch(loop, items=lambda: frame_cpu.count)
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
@@ -179,22 +184,22 @@ async def _measure(
                 while (now := time.perf_counter()) < end:
                     busy = time.thread_time()
                     await asyncio.sleep(TICK_S)
-                    pause = time.perf_counter() - now - TICK_S
-                    pauses.append(pause)
+                    pauses.add(now, time.perf_counter() - now - TICK_S)
                     # CPU the loop's thread spent within the tick: a stall of our own making
                     # (a long write, a collection) shows here; a busy machine does not.
-                    tick_cpu.append(time.thread_time() - busy)
-                    if pause > worst_pause:
-                        worst_pause = pause
-                        worst_at = now
+                    tick_cpu.add(now, time.thread_time() - busy)
             finally:
                 watch.stop()
+                if spinning is not None:
+                    spinning.stop()
                 gc.callbacks.remove(gc_watch)
                 gc.unfreeze()
             loop_cpu = thread_time() - loop_cpu0
             # Frames keep arriving until the clients stop: only those inside the window count.
-            frames = len(frame_cpu)
-            powered = len(latencies)
+            frames = frame_cpu.count
+            powered = latencies.count
+            lat, sampled = _spread(latencies, 1e6), _spread(from_sample, 1e6)
+            per_frame = _spread(frame_cpu, 1e6)
             cpu1, wall1 = time.process_time(), time.perf_counter()
             machine1 = read_cpu_times()
             emulator1 = cpu_seconds(emulator_pid)
@@ -214,27 +219,26 @@ async def _measure(
         await network.close()
         if recorder is not None:
             recorder.close()
-    lat = LatencyStats.of(latencies[:powered])
     # The bench's own CPU over the window: this process, the emulator and the writer.
     others = ((emulator0, emulator1), (writer0, writer1))
     own_cpu = cpu1 - cpu0 + sum(b - a for a, b in others if a is not None and b is not None)
-    sampled = LatencyStats.of(from_sample[:powered])
     elapsed = wall1 - wall0
     flushes = recorder.flush_times if recorder is not None else []
     turns = watch.turns
     # What overlapped the longest pause is looked for in the window of whichever view saw it.
+    worst_pause, worst_at = pauses.max_s, pauses.max_began
     if turns.max_s > worst_pause:
         worst_at, worst_end = turns.max_began, turns.max_began + turns.max_s
     else:
         worst_end = worst_at + TICK_S + worst_pause
     return {
-        "latency_us": {"p50": lat.p50, "p99": lat.p99, "max": lat.max},
+        "latency_us": lat,
         # From the board's sample stamp (the emulator's clock is this host's monotonic one):
         # adds the emulator's own lateness and the time a datagram waited in the socket
         # before the loop read it, which latency_us (from the read) leaves out.
-        "sample_to_power_us": {"p50": sampled.p50, "p99": sampled.p99, "max": sampled.max},
+        "sample_to_power_us": sampled,
         "longest_pause_ms": max(worst_pause, turns.max_s) * 1e3,
-        "pause_ms": {**_spread(pauses), "over_2ms": sum(1 for p in pauses if p > 0.002)},
+        "pause_ms": {**_spread(pauses, 1e3), "over_2ms": pauses.over},
         "loop_turn_ms": {
             "p50": turns.quantile(0.5) * 1e3,
             "p99": turns.quantile(0.99) * 1e3,
@@ -245,7 +249,11 @@ async def _measure(
         if watch.available
         else None,
         "long_turns": turns.long_turns() if watch.available else None,
-        "cpu_per_frame_us": {k: v * 1e3 for k, v in _spread(frame_cpu[:frames]).items()},
+        # The loop thread's CPU time per turn: the work in it, apart from any wait to run.
+        "loop_turn_cpu_ms": {**_spread(watch.cpu, 1e3), "over_1ms": watch.cpu.over}
+        if watch.available
+        else None,
+        "cpu_per_frame_us": per_frame,
         "loop_cpu_per_frame_us": loop_cpu / frames * 1e6 if frames else None,
         # What overlapped the longest pause: a collection, a recorder write (its ms), neither.
         "longest_pause_with": {
@@ -255,7 +263,7 @@ async def _measure(
             ],
         },
         "gc_ms_max": max((d for _, d, _ in collections), default=0.0) * 1e3,
-        "loop_cpu_per_tick_ms": _spread(tick_cpu),
+        "loop_cpu_per_tick_ms": _spread(tick_cpu, 1e3),
         "cpu_s": cpu1 - cpu0,
         "stopped_cleanly": stopped,
         "power_terms_hz": powered / elapsed,
@@ -278,16 +286,12 @@ async def _measure(
     }
 
 
-def _spread(values: list[float]) -> dict[str, float]:
-    """p50, p99 and max of durations [s], in ms."""
-    ordered = sorted(values)
-    if not ordered:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    at = len(ordered) - 1
+def _spread(durations: TurnTimes, unit: float) -> dict[str, float]:
+    """p50, p99 (within a 1 % bin) and max (exact) of durations [s], times ``unit``."""
     return {
-        "p50": ordered[at // 2] * 1e3,
-        "p99": ordered[int(0.99 * at)] * 1e3,
-        "max": ordered[-1] * 1e3,
+        "p50": durations.quantile(0.5) * unit,
+        "p99": durations.quantile(0.99) * unit,
+        "max": durations.max_s * unit,
     }
 
 
@@ -301,22 +305,30 @@ def run_flow_bench(
     record: bool = True,
     host: str = "127.0.0.1",
     affinity: bool = True,
+    busy_poll: bool = False,
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
     ``affinity``: keep the host's loop on a core of its own, apart from the emulator and the
-    writer, where there are 2 cores or more (``bench.affinity``).
+    writer, where there are 2 cores or more (``bench.affinity``). ``busy_poll``: the host's
+    loop never sleeps over the window, it polls its sockets without blocking and keeps its
+    core busy all the time (``bench.busy_poll``).
     """
     if not 1 <= boards <= 16:
         raise DriverError(f"--boards must be in 1..16, got {boards}")
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    return _run(boards, seconds, record, host, plan)
+    return _run(boards, seconds, record, host, plan, busy_poll)
 
 
 def _run(
-    boards: int, seconds: float, record: bool, host: str, plan: CpuPlan | None
+    boards: int,
+    seconds: float,
+    record: bool,
+    host: str,
+    plan: CpuPlan | None,
+    busy_poll: bool = False,
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
@@ -328,7 +340,7 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid))
+                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid, busy_poll))
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
@@ -350,5 +362,6 @@ def _run(
             "writer": result["cpu_affinity"]["writer"],
         },
         "cpu_pinned": plan is not None,
+        "busy_poll": busy_poll,
         "emulator_cpu_percent": emulator_cpu,
     }

@@ -152,9 +152,11 @@ class _TimedSelector:
         turns: TurnTimes,
         items: Callable[[], int],
         waited: _RunQueueClock,
+        cpu_turns: TurnTimes,
     ) -> None:
         self._inner = inner
         self._turns = turns
+        self._cpu_turns = cpu_turns
         self._items = items
         self._waited = waited
         self._back = self._cpu = self._wait = 0.0
@@ -164,11 +166,13 @@ class _TimedSelector:
         """Poll the inner selector; the stretch since the last poll returned is recorded."""
         if self._back:
             turn = time.perf_counter() - self._back
+            cpu = time.thread_time() - self._cpu
             self._turns.add(self._back, turn)
+            self._cpu_turns.add(self._back, cpu)
             if turn > self._turns.over_s:
                 self._turns.add_long(
                     turn,
-                    time.thread_time() - self._cpu,
+                    cpu,
                     self._waited() - self._wait,
                     self._items() - self._count,
                 )
@@ -188,7 +192,8 @@ class LoopWatch:
     """Times every turn of ``loop`` between ``start`` and ``stop`` (a selector event loop).
 
     ``turns`` holds the stretches [s] from a poll's return to the next poll, binned (bounded
-    memory however long the run). On a loop without a selector of its own (e.g. a proactor)
+    memory however long the run), and ``cpu`` the loop thread's CPU time in each (turns over
+    ``cpu_over_s`` counted). On a loop without a selector of its own (e.g. a proactor)
     ``available`` is False and nothing is recorded. ``items`` counts what the loop has
     handled so far (e.g. frames), for the long turns' share of it.
     """
@@ -198,23 +203,29 @@ class LoopWatch:
         loop: asyncio.AbstractEventLoop,
         over_s: float = 0.002,
         items: Callable[[], int] = lambda: 0,
+        cpu_over_s: float = 0.001,
     ) -> None:
         self._loop = loop
         self._items = items
         self._waited: _RunQueueClock | None = None
         self.turns = TurnTimes(over_s=over_s)
         """The turns from each poll's return to the next poll."""
+        self.cpu = TurnTimes(over_s=cpu_over_s)
+        """The loop thread's CPU time in each of those turns: the work the loop did in it,
+        apart from any wait to run (what the loop itself can shorten)."""
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
-        self.available = isinstance(self._inner, selectors.BaseSelector)
+        # A selector, or a wrapper of one that polls as it does (``bench.busy_poll``).
+        self.available = callable(getattr(self._inner, "select", None))
         """True when the loop's turns can be timed."""
 
     def start(self) -> None:
         """Begin timing turns (from the next poll on)."""
         if self.available and self._inner is not None:
             self.turns.clear()
+            self.cpu.clear()
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
-            timed = _TimedSelector(self._inner, self.turns, self._items, self._waited)
+            timed = _TimedSelector(self._inner, self.turns, self._items, self._waited, self.cpu)
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
 

@@ -323,6 +323,7 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
         record=not args.no_record,
         host=args.host,
         affinity=not args.no_affinity,
+        busy_poll=args.busy_poll,
     )
 
 
@@ -548,6 +549,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--no-affinity", action="store_true", help="flow: no core kept for the host's loop"
+    )
+    bench.add_argument(
+        "--busy-poll", action="store_true", help="flow: the host's loop never sleeps (a core)"
     )
     bench.set_defaults(run=cmd_bench)
 

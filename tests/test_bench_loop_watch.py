@@ -128,3 +128,20 @@ def test_a_turn_that_shares_its_core_with_two_spinners_is_seen_preempted() -> No
     assert turns.preempted >= 1 and turns.busy == 0
     assert turns.long_wait_s > 0.5 * turns.long_wall_s
     assert turns.long_cpu_s == pytest.approx(0.02, abs=0.0025)
+
+
+def test_every_turn_s_cpu_is_kept_apart_from_its_wall_time() -> None:
+    async def run() -> LoopWatch:
+        loop = asyncio.get_running_loop()
+        with LoopWatch(loop, over_s=0.015, cpu_over_s=0.01) as watch:
+            loop.call_soon(_spin, 0.02)  # a turn of 20 ms of CPU
+            await asyncio.sleep(0.01)
+            loop.call_soon(time.sleep, 0.03)  # a turn of 30 ms of wall and no CPU to speak of
+            await asyncio.sleep(0.01)
+        return watch
+
+    watch = asyncio.run(run())
+    assert watch.cpu.count == watch.turns.count >= 3
+    assert watch.cpu.over == 1  # the spin only: the nap's turn was long but idle
+    assert 0.0195 <= watch.cpu.max_s <= 0.022
+    assert watch.turns.max_s >= 0.03
