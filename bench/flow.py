@@ -57,6 +57,7 @@ from bench.affinity import (
 from bench.busy_poll import BusyPoll
 from bench.loop_watch import LoopWatch, TurnTimes
 from bench.machine_load import machine_load, read_cpu_times
+from bench.spread import Spread
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
@@ -79,14 +80,14 @@ async def _measure(
     busy_poll: bool = False,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
-    # Every figure below is kept in a bounded histogram (1 % bins, the max exact): a list of
-    # one float per frame or tick would grow with --seconds, and its growth (reallocations,
-    # fresh pages) would land in the very turns measured.
-    latencies = TurnTimes()  # [s]
-    from_sample = TurnTimes()
-    pauses = TurnTimes()
-    tick_cpu = TurnTimes()
-    frame_cpu = TurnTimes()
+    # Every figure below is counted in bounded bins (1 us wide, the max exact): a list of one
+    # float per frame or tick would grow with --seconds, and its growth (reallocations, fresh
+    # pages) would land in the very turns measured.
+    latencies = Spread()  # [s]
+    from_sample = Spread()
+    pauses = Spread()
+    tick_cpu = Spread()
+    frame_cpu = Spread()
     thread_time = time.thread_time
     # Garbage collections during the measurement: (start, duration, generation).
     collections: list[tuple[float, float, int]] = []
@@ -134,8 +135,8 @@ async def _measure(
                 def done(terms: PowerTerms, source: Any = source, name: str = name) -> None:
                     frame: TelemetryFrame = source.value
                     now_us = monotonic_us()
-                    latencies.add(0.0, (now_us - frame.host_time_us) * 1e-6)
-                    from_sample.add(0.0, (now_us - frame.board_time_us) * 1e-6)
+                    latencies.add((now_us - frame.host_time_us) * 1e-6)
+                    from_sample.add((now_us - frame.board_time_us) * 1e-6)
                     if recorder is not None:
                         values = _power_values(terms)
                         recorder.add(
@@ -154,7 +155,7 @@ async def _measure(
                     push(frame)
                     if add_frame is not None:
                         add_frame(frame)
-                    frame_cpu.add(0.0, thread_time() - started)
+                    frame_cpu.add(thread_time() - started)
 
                 client.subscribe(feed)
             await asyncio.sleep(0.5)  # warm up: the filters settle, the caches fill
@@ -184,10 +185,10 @@ async def _measure(
                 while (now := time.perf_counter()) < end:
                     busy = time.thread_time()
                     await asyncio.sleep(TICK_S)
-                    pauses.add(now, time.perf_counter() - now - TICK_S)
+                    pauses.add(time.perf_counter() - now - TICK_S, now)
                     # CPU the loop's thread spent within the tick: a stall of our own making
                     # (a long write, a collection) shows here; a busy machine does not.
-                    tick_cpu.add(now, time.thread_time() - busy)
+                    tick_cpu.add(time.thread_time() - busy, now)
             finally:
                 watch.stop()
                 if spinning is not None:
@@ -286,8 +287,8 @@ async def _measure(
     }
 
 
-def _spread(durations: TurnTimes, unit: float) -> dict[str, float]:
-    """p50, p99 (within a 1 % bin) and max (exact) of durations [s], times ``unit``."""
+def _spread(durations: Spread | TurnTimes, unit: float) -> dict[str, float]:
+    """p50, p99 (within a bin) and max (exact) of durations [s], times ``unit``."""
     return {
         "p50": durations.quantile(0.5) * unit,
         "p99": durations.quantile(0.99) * unit,

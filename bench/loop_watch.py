@@ -106,8 +106,13 @@ class TurnTimes:
         for at, n in enumerate(self.bins):
             seen += n
             if seen > rank:
-                return min(_LOW_S * _RATIO**at, self.max_s)
+                return min(self.bin_top_s(at), self.max_s)
         return self.max_s
+
+    @staticmethod
+    def bin_top_s(at: int) -> float:
+        """The upper edge [s] of bin ``at``."""
+        return float(_LOW_S * _RATIO**at)
 
     def clear(self) -> None:
         """Forget every turn."""
