@@ -54,7 +54,6 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
-from bench.busy_poll import BusyPoll
 from bench.loop_watch import LoopWatch, TurnTimes
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -77,7 +76,6 @@ async def _measure(
     record_to: Path | None,
     plan: CpuPlan | None,
     emulator_pid: int,
-    busy_poll: bool = False,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     # Every figure below is counted in bounded bins (1 us wide, the max exact): a list of one
@@ -165,11 +163,7 @@ async def _measure(
             gc.freeze()
             for figures in (latencies, from_sample, frame_cpu):
                 figures.clear()
-            loop = asyncio.get_running_loop()
-            spinning = BusyPoll(loop) if busy_poll else None
-            if spinning is not None:
-                spinning.start()  # before the watch: it times the polls of what it finds
-            watch = LoopWatch(loop, items=lambda: frame_cpu.count)
+            watch = LoopWatch(asyncio.get_running_loop(), items=lambda: frame_cpu.count)
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
@@ -191,8 +185,6 @@ async def _measure(
                     tick_cpu.add(time.thread_time() - busy, now)
             finally:
                 watch.stop()
-                if spinning is not None:
-                    spinning.stop()
                 gc.callbacks.remove(gc_watch)
                 gc.unfreeze()
             loop_cpu = thread_time() - loop_cpu0
@@ -306,21 +298,18 @@ def run_flow_bench(
     record: bool = True,
     host: str = "127.0.0.1",
     affinity: bool = True,
-    busy_poll: bool = False,
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
     ``affinity``: keep the host's loop on a core of its own, apart from the emulator and the
-    writer, where there are 2 cores or more (``bench.affinity``). ``busy_poll``: the host's
-    loop never sleeps over the window, it polls its sockets without blocking and keeps its
-    core busy all the time (``bench.busy_poll``).
+    writer, where there are 2 cores or more (``bench.affinity``).
     """
     if not 1 <= boards <= 16:
         raise DriverError(f"--boards must be in 1..16, got {boards}")
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    return _run(boards, seconds, record, host, plan, busy_poll)
+    return _run(boards, seconds, record, host, plan)
 
 
 def _run(
@@ -329,7 +318,6 @@ def _run(
     record: bool,
     host: str,
     plan: CpuPlan | None,
-    busy_poll: bool = False,
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
@@ -341,7 +329,7 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid, busy_poll))
+                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid))
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
@@ -363,6 +351,5 @@ def _run(
             "writer": result["cpu_affinity"]["writer"],
         },
         "cpu_pinned": plan is not None,
-        "busy_poll": busy_poll,
         "emulator_cpu_percent": emulator_cpu,
     }

@@ -219,8 +219,7 @@ class LoopWatch:
         """The loop thread's CPU time in each of those turns: the work the loop did in it,
         apart from any wait to run (what the loop itself can shorten)."""
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
-        # A selector, or a wrapper of one that polls as it does (``bench.busy_poll``).
-        self.available = callable(getattr(self._inner, "select", None))
+        self.available = isinstance(self._inner, selectors.BaseSelector)
         """True when the loop's turns can be timed."""
 
     def start(self) -> None:

@@ -323,7 +323,6 @@ def _bench_flow(args: argparse.Namespace) -> dict[str, Any]:
         record=not args.no_record,
         host=args.host,
         affinity=not args.no_affinity,
-        busy_poll=args.busy_poll,
     )
 
 
@@ -549,9 +548,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--no-affinity", action="store_true", help="flow: no core kept for the host's loop"
-    )
-    bench.add_argument(
-        "--busy-poll", action="store_true", help="flow: the host's loop never sleeps (a core)"
     )
     bench.set_defaults(run=cmd_bench)
 

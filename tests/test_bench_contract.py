@@ -43,7 +43,6 @@ def test_flow_bench_reports_its_keys() -> None:
     cpu = result["loop_turn_cpu_ms"]
     assert set(cpu) == {"p50", "p99", "max", "over_1ms"}
     assert 0 < cpu["p50"] <= cpu["p99"] <= cpu["max"] <= turns["max"] * 1.01
-    assert result["busy_poll"] is False
     # The cores each part was left on, read back: the loop's own apart from the boards' and
     # the writer's where there are two or more; the caller gets its cores back.
     cores = result["cpu_affinity"]
@@ -58,14 +57,6 @@ def test_flow_bench_reports_its_keys() -> None:
     }  # fmt: skip
     assert machine["bench_cores"] > 0 and machine["other_cores"] >= 0
     json.dumps(result)
-
-
-def test_flow_bench_busy_polled_runs_and_says_so() -> None:
-    # How much the spinning loop runs depends on what else wants its core: not asserted
-    # here (tests/test_bench_busy_poll.py shows it spins); that the run works and says so is.
-    result = run_flow_bench(boards=1, seconds=0.3, busy_poll=True)
-    assert result["busy_poll"] is True and result["power_terms_hz"] > 0
-    assert result["faulted_flows"] == [] and result["loop_turn_ms"]["turns"] > 0
 
 
 def test_flow_bench_without_affinity_leaves_every_part_on_every_core() -> None:
