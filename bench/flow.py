@@ -22,6 +22,8 @@ the loop was busy is in ``sample_to_power_us`` (from the board's sample stamp) i
 ``long_turns`` says what filled the turns over 2 ms: the loop thread's CPU, its wait in the
 OS's run queue (preempted) and the frames it handled, as means, with how many were mostly one
 or the other.
+``loop_turn_cpu_ms`` is the loop thread's CPU in each turn, the work in it apart from any
+wait to run. Every figure is counted in bounded bins (``bench.spread``), whatever --seconds.
 
 Where the machine has 2 cores or more, the host's loop runs on one core and the emulator (the
 boards' stand-in) with the recorder's writer on the others (``bench.affinity`` says why);
