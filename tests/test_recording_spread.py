@@ -17,7 +17,7 @@ from console.recorder import Recorder, RecordingError, read_recording
 
 NAMES = ("a", "b", "c")
 SERIES = (("Hip", "telemetry"), ("Hip", "power"), ("Knee", "telemetry"), ("Knee", "power"))
-FLUSH_S = 0.2
+FLUSH_S = 0.5
 
 
 def _add(recorder: Recorder, key: tuple[str, str], n: int) -> None:
@@ -30,6 +30,7 @@ async def _record_spread(path: Path) -> tuple[int, list[int]]:
     """Rows in all four series, a flush falling due, then more rows between the turns.
     Returns the blocks sent by the call that found the flush due, and after each turn."""
     recorder = Recorder(path, flush_s=FLUSH_S)
+    recorder.flush()  # nothing to send; the next flush is due FLUSH_S from now, not sooner
     n = 0
     for key in SERIES:
         _add(recorder, key, n)
@@ -84,6 +85,7 @@ def test_a_writer_dying_during_a_spread_is_raised_by_the_next_row(tmp_path: Path
         escaped: list[dict[str, Any]] = []
         loop.set_exception_handler(lambda _loop, context: escaped.append(context))
         recorder = Recorder(tmp_path / "dead.rrd", flush_s=FLUSH_S)
+        recorder.flush()
         for key in SERIES:
             _add(recorder, key, 0)
         time.sleep(FLUSH_S * 1.5)
