@@ -29,7 +29,13 @@ from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump import JumpController, JumpParams
 from backend.balance.metrics import CONTACT_N, HopRecorder
 from backend.balance.state import JointSample, MocapSample, Phase
-from backend.hyposea import HypoSeaParams, motor_current_mean, spring_energy, spring_torque
+from backend.hyposea import (
+    HypoSeaParams,
+    motor_current_mean,
+    rotor_joint_speed_rad_s,
+    spring_energy,
+    spring_torque,
+)
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
@@ -40,6 +46,7 @@ from drivers.protocol import decode
 from sim.emulator import Emulator, LocalHost
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapSettings, MocapStream, decode_mocap
+from sim.motors import MOTORS, PANEL, Motor
 from sim.params import TrueParams
 
 SCENARIOS: Final = ("jimi", "boom")
@@ -58,13 +65,13 @@ class HopRunError(ConsoleError):
         super().__init__("HOP_RUN", message)
 
 
-def hop_board_config(position: int) -> BoardConfig:
+def hop_board_config(position: int, motor: Motor = PANEL) -> BoardConfig:
     """POSITION mode with a stiff rotor loop (the spring is the compliance) at 1 kHz telemetry.
 
-    P = 1e6: 0.01 rad of rotor error asks for the full bus; the current limiter then holds
-    12 A (61 Nm at the joint). The 500 ms watchdog stops the robot if the host goes quiet
-    (a loaded machine can starve the host for a hundred milliseconds; the client heartbeats
-    every 50 ms besides).
+    The panel motor's P = 1e6: 0.01 rad of rotor error asks for the full bus; the current
+    limiter then holds 12 A (61 Nm at the joint); ``motor`` gives both. The 500 ms watchdog
+    stops the robot if the host goes quiet (a loaded machine can starve the host for a
+    hundred milliseconds; the client heartbeats every 50 ms besides).
     """
     return replace(
         BoardConfig(),
@@ -72,9 +79,10 @@ def hop_board_config(position: int) -> BoardConfig:
         bcast_period=2,
         min_position=-50_000_000,
         max_position=50_000_000,
-        pos_p_gain=1_000_000,
+        pos_p_gain=motor.hop_pos_p_gain,
         pos_d_gain=0,
         desired_position=position,
+        current_limit_ma=motor.hop_current_limit_ma,
         watchdog_ms=500,
         stall_ms=2_000,
     )
@@ -207,14 +215,15 @@ class Push:
         return self.impulse_ns / self.duration_s if inside else 0.0
 
 
-def hop_params() -> TrueParams:
-    """The plant for hopping: both HypoSEAs with their springs at the full 20 mm pretension.
+def hop_params(motor: Motor = PANEL) -> TrueParams:
+    """The plant for hopping: both HypoSEAs with their springs at the full 20 mm pretension,
+    and ``motor``'s winding.
 
     The hypocycloid is soft near zero deflection (2 r K_e p: 15 Nm/rad at the default 10 mm,
     30 at 20 mm); a touchdown loads the knee from zero in a few milliseconds, faster than a
     rotor limited to about 5 rad/s at the joint can wind it, so the stiffer start matters.
     """
-    return TrueParams(hyposea=HypoSeaParams(pretension_m=HOP_PRETENSION_M))
+    return TrueParams(hyposea=motor.truth(HypoSeaParams(pretension_m=HOP_PRETENSION_M)))
 
 
 def hop_controller(
@@ -244,6 +253,7 @@ def _local_loop(
     control_every: int,
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None,
     push: Push | None = None,
+    motor: Motor = PANEL,
 ) -> bool:
     """Step boards, plant, motion capture and controller together; True if it fell."""
     if not 1 <= control_every <= 10:
@@ -252,7 +262,7 @@ def _local_loop(
     assert isinstance(plant, JimiSeaPlant)
     host = LocalHost(emulator)
     for k, fw in enumerate(emulator.firmwares):
-        host.arm(k, hop_board_config(fw.loop.position))
+        host.arm(k, hop_board_config(fw.loop.position, motor))
     host.drain()
     truth = PlantTruth(emulator, plant, recorder)
     clock = emulator.clock
@@ -308,25 +318,39 @@ def run_local(
     control_every: int = 1,
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None = None,
     push: Push | None = None,
+    motor: Motor = PANEL,
 ) -> dict[str, Any]:
     """Hop in-process on the emulator's simulated clock; returns the report (JSON-ready).
 
     ``control_every`` runs the controller on every n-th telemetry frame (1: at 1 kHz);
     ``on_tick(output, plant)`` is called after every controller tick (tests and plots);
-    ``push`` pushes the body once (the environment, through the plant).
+    ``push`` pushes the body once (the environment, through the plant); ``motor`` is the
+    boards' motor build: its winding in the plant (unless ``params`` gives the plant), its
+    firmware on the boards and its hop current limit.
     """
     check_run(scenario, seconds)
     command = command or HopCommand()
-    emulator = Emulator(scenario, params=params or hop_params())
+    emulator = Emulator(scenario, params=params or hop_params(motor), constants=motor.firmware())
     plant = emulator.plant
     if not isinstance(plant, JimiSeaPlant):
         raise HopRunError(f"scenario {scenario!r} did not build the robot")
     ctrl = hop_controller(scenario, plant.params.hyposea, command, gait)
     stream = MocapStream(plant.body_pose, mocap or MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
-    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, control_every, on_tick, push)
+    fell = _local_loop(
+        emulator,
+        ctrl,
+        seconds,
+        stream,
+        recorder,
+        control_every,
+        on_tick,
+        push,
+        motor,
+    )
     report = recorder.summary(fell=fell, spring_r_m=plant.params.hyposea.spring_r_m)
     report.update(_context(scenario, "local", command, ctrl, emulator, stream))
+    report["motor"] = motor_report(motor, plant.params.hyposea)
     if push is not None:
         report["push"] = {
             "at_s": push.at_s,
@@ -342,12 +366,14 @@ def run_jump(
     params: JumpParams | None = None,
     seed: int = 0,
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None = None,
+    motor: Motor = PANEL,
 ) -> dict[str, Any]:
     """``jimi jump``: one squat jump in-process; ``jump_height_m`` is the rise of the centre of
-    mass from standing (before the crouch) to the apex, measured on the plant."""
+    mass from standing (before the crouch) to the apex, measured on the plant. ``motor`` as
+    in ``run_local``."""
     if scenario not in SCENARIOS:
         raise HopRunError(f"--scenario must be one of {SCENARIOS}, got {scenario!r}")
-    emulator = Emulator(scenario, params=hop_params())
+    emulator = Emulator(scenario, params=hop_params(motor), constants=motor.firmware())
     plant = emulator.plant
     if not isinstance(plant, JimiSeaPlant):
         raise HopRunError(f"scenario {scenario!r} did not build the robot")
@@ -365,7 +391,7 @@ def run_jump(
         if on_tick is not None:
             on_tick(out, plant)
 
-    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, tick)
+    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, tick, None, motor)
     com_z = recorder.array("com_z")
     t = recorder.array("t")
     # The push on the plant: from the controller's push until the foot leaves the ground
@@ -404,6 +430,21 @@ def run_jump(
         "fell": fell,
         "scenario": scenario,
         "faults": {fw.name: fw.faults for fw in emulator.firmwares},
+        "motor": motor_report(motor, plant.params.hyposea),
+    }
+
+
+def motor_report(motor: Motor, sea: HypoSeaParams) -> dict[str, Any]:
+    """The motor build a run used, as the plant has it: winding, limit and what they give."""
+    return {
+        "name": motor.name,
+        "k_t_nm_per_a": sea.k_t_nm_per_a,
+        "r_ohm": sea.r_ohm,
+        "l_h": sea.l_h,
+        "current_limit_a": motor.hop_current_limit_ma * 1e-3,
+        "pos_p_gain": motor.hop_pos_p_gain,
+        "limit_torque_nm": sea.k_t_nm_per_a * sea.gear_ratio * motor.hop_current_limit_ma * 1e-3,
+        "no_load_joint_speed_rad_s": rotor_joint_speed_rad_s(sea),
     }
 
 
@@ -464,15 +505,24 @@ def cmd_hop(args: Any) -> int:
     if every is None:
         raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
     push = None if args.push == 0.0 else Push(args.push_at, args.push)
+    motor = _motor(args.motor)
     if args.transport == "udp":
         if push is not None:
             raise HopRunError("--push needs --transport local (the push acts on the plant)")
+        if motor is not PANEL:
+            raise HopRunError(f"--motor {motor.name} needs --transport local")
         from console.hop_udp import run_udp  # the child process only when asked for
 
         report = run_udp(args.scenario, args.seconds, command, seed=args.seed, control_every=every)
     else:
         report = run_local(
-            args.scenario, args.seconds, command, seed=args.seed, control_every=every, push=push
+            args.scenario,
+            args.seconds,
+            command,
+            seed=args.seed,
+            control_every=every,
+            push=push,
+            motor=motor,
         )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -484,7 +534,7 @@ def cmd_hop(args: Any) -> int:
 def cmd_jump(args: Any) -> int:
     """``jimi jump``: one squat jump and its height."""
     params = JumpParams(speed_limit_rad_s=0.0) if args.no_speed_limit else None
-    report = run_jump(args.scenario, params=params, seed=args.seed)
+    report = run_jump(args.scenario, params=params, seed=args.seed, motor=_motor(args.motor))
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -500,6 +550,15 @@ def cmd_jump(args: Any) -> int:
             f"{margins['torque_nm']:.1f} Nm, {margins['speed_rad_s']:.2f} rad/s"
         )
     return 0
+
+
+def _motor(name: str) -> Motor:
+    if name not in MOTORS:
+        raise HopRunError(f"--motor must be one of {sorted(MOTORS)}, got {name!r}")
+    return MOTORS[name]
+
+
+_MOTOR_HELP = "the boards' motor build: panel (default, K_T 0.3) or table (K_T 0.14, 10.6 rad/s)"
 
 
 def register(subparsers: Any) -> None:
@@ -518,11 +577,13 @@ def register(subparsers: Any) -> None:
     hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
     hop.add_argument("--push", type=float, default=0.0, help="push the body by this [N s]")
     hop.add_argument("--push-at", type=float, default=10.0, help="when to push [s]")
+    hop.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     hop.add_argument("--json", action="store_true", help="print the report as JSON")
     hop.set_defaults(run=cmd_hop)
     jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
     jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
     jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     jump.add_argument(
         "--no-speed-limit",
         action="store_true",

@@ -288,7 +288,7 @@ CONFIG_LIMITS: tuple[FieldLimit, ...] = (
     FieldLimit("enable_bcast", 0, 1, "", "broadcast telemetry"),
     FieldLimit("input_mode", 0, max(InputMode), "", "input mode after MOVE"),
     FieldLimit("bcast_period", 1, 2000, "half-ms", "telemetry period"),
-    FieldLimit("current_limit_ma", 100, 20_000, "mA", "current limit"),
+    FieldLimit("current_limit_ma", 100, 43_000, "mA", "current limit"),
     FieldLimit("absolute_zero", -_I32, _I32, "counts", "zero of relative_pos"),
     FieldLimit("min_position", -50_000_000, 50_000_000, "counts", "lowest target"),
     FieldLimit("max_position", -50_000_000, 50_000_000, "counts", "highest target"),

@@ -45,6 +45,9 @@ class FirmwareConstants:
     """TORQUE mode current loop P gain: L * 1000 rad/s for a ~160 Hz loop."""
     current_ki_v_per_as: float = 1200.0
     """TORQUE mode current loop I gain: R * 1000 rad/s (the zero cancels the L/R pole)."""
+    current_limit_max_ma: int = 20_000
+    """Highest Current Limit this build accepts [mA]: its motor's rating (the wire allows
+    more, for boards built for a lower-K_T motor; see ``sim.motors``)."""
     velocity_filter_hz: float = 100.0
     """Cut-off of the first-order filter from quick_speed to velocity."""
     current_filter_hz: float = 300.0

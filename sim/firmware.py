@@ -323,10 +323,25 @@ class Firmware:
             )
             return
         code, field, _detail = message.config.validate()
+        if code == ErrorCode.OK and self._over_rating(message.config):
+            code, field = ErrorCode.OUT_OF_RANGE, "current_limit_ma"
         if code == ErrorCode.OK:
             self._apply_config(message.config)
         index = _FIELD_INDEX.get(field, _NO_FIELD) if field else _NO_FIELD
         self._reply(addr, Ack(message.request_id, MsgType.CONFIG_WRITE, code, index), now)
+
+    def _over_rating(self, config: BoardConfig) -> str:
+        """Why ``config`` asks more current than this build's motor is rated for ("" if not).
+
+        The wire's range spans every motor build (``sim.motors``); a build refuses a limit
+        above its own motor's, as it refuses any value out of range."""
+        top = self.constants.current_limit_max_ma
+        if config.current_limit_ma <= top:
+            return ""
+        return (
+            f"current_limit_ma={config.current_limit_ma} is above this build's motor rating "
+            f"of {top} mA"
+        )
 
     def _apply_config(self, new: BoardConfig) -> None:
         old = self.config
@@ -351,7 +366,10 @@ class Firmware:
             self.faults |= int(Fault.FLASH_CORRUPT)
             self.flash_error = str(err)
             return
-        if saved is not None:
+        if saved is not None and self._over_rating(saved):
+            self.faults |= int(Fault.FLASH_CORRUPT)
+            self.flash_error = self._over_rating(saved)
+        elif saved is not None:
             self.config = saved
 
     def _save_flash(self) -> ErrorCode:
@@ -376,6 +394,9 @@ class Firmware:
             return ErrorCode.FLASH_ERROR
         if saved is None:
             return ErrorCode.FLASH_EMPTY
+        if self._over_rating(saved):
+            self.flash_error = self._over_rating(saved)
+            return ErrorCode.OUT_OF_RANGE
         self._apply_config(saved)
         return ErrorCode.OK
 
