@@ -130,6 +130,12 @@ class PlantTruth:
         self._emulator_step = emulator.step
         # The motors' work since the last record, over this long.
         self._rotor_j = self._elec_j = self._since_s = 0.0
+        # Over the whole run, per drive (knee, hip): the sum of i^2 dt, and the steps whose
+        # drive voltage was the full bus (the rotor at its back-EMF limit or the current
+        # limiter's edge): what the motor build's trade-off is judged on.
+        self._i2_dt = [0.0, 0.0]
+        self._full_bus = [0, 0]
+        self._steps = 0
 
     def step(self) -> None:
         """One emulator step, adding the motors' work over it to what ``record`` reports.
@@ -147,7 +153,10 @@ class PlantTruth:
         i_knee, i_hip = drives[0].current_a, drives[1].current_a
         self._emulator_step()
         dt = plant.dt
-        for board, drive, i_k in ((KNEE, drives[0], i_knee), (HIP, drives[1], i_hip)):
+        self._steps += 1
+        for j, (board, drive, i_k) in enumerate(
+            ((KNEE, drives[0], i_knee), (HIP, drives[1], i_hip))
+        ):
             v = drive.voltage_v
             if v is None:
                 continue  # the bridge opened at this step's start: no current over it
@@ -155,7 +164,25 @@ class PlantTruth:
             sea = drive.params
             self._rotor_j += sea.k_t_nm_per_a * i_k * w * dt
             self._elec_j += v * motor_current_mean(i_k, v, w, dt, sea) * dt
+            self._i2_dt[j] += i_k * i_k * dt
+            if abs(v) >= 0.999 * drive.v_bus_v:
+                self._full_bus[j] += 1
         self._since_s += dt
+
+    def drive_summary(self) -> dict[str, dict[str, float]]:
+        """Per joint over the run so far: r.m.s. current, mean copper loss, the winding's
+        temperature now and the fraction of steps at the full bus."""
+        span = self._steps * self.plant.dt or 1.0
+        rms = {j: math.sqrt(self._i2_dt[k] / span) for k, j in enumerate(("knee", "hip"))}
+        drives = dict(zip(("knee", "hip"), self._drives, strict=True))
+        return {
+            "current_rms_a": rms,
+            "copper_loss_w": {j: d.params.r_ohm * rms[j] ** 2 for j, d in drives.items()},
+            "winding_end_c": {j: d.temp_c for j, d in drives.items()},
+            "full_bus_fraction": {
+                j: self._full_bus[k] / (self._steps or 1) for k, j in enumerate(("knee", "hip"))
+            },
+        }
 
     def record(self) -> float:
         """One sample (its powers the means since the last sample); returns the hip axis height."""
@@ -254,8 +281,9 @@ def _local_loop(
     on_tick: Callable[[ControlOutput, JimiSeaPlant], None] | None,
     push: Push | None = None,
     motor: Motor = PANEL,
-) -> bool:
-    """Step boards, plant, motion capture and controller together; True if it fell."""
+) -> tuple[bool, PlantTruth]:
+    """Step boards, plant, motion capture and controller together: (whether it fell, the
+    plant's truth that measured the run)."""
     if not 1 <= control_every <= 10:
         raise HopRunError(f"control_every must lie in [1, 10], got {control_every!r}")
     plant = emulator.plant
@@ -298,12 +326,12 @@ def _local_loop(
             host.send(KNEE, Command(_POSITION, knee_counts, 0.0, 0))
             host.send(HIP, Command(_POSITION, hip_counts, 0.0, 0))
             if out.phase is Phase.FALLEN:
-                return True
+                return True, truth
         if n % 2 == 1 and truth.record() < FALLEN_HIP_Z_M:
-            return True
+            return True, truth
         if any(fw.faults for fw in emulator.firmwares):
-            return True
-    return False
+            return True, truth
+    return False, truth
 
 
 def run_local(
@@ -337,7 +365,7 @@ def run_local(
     ctrl = hop_controller(scenario, plant.params.hyposea, command, gait)
     stream = MocapStream(plant.body_pose, mocap or MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
-    fell = _local_loop(
+    fell, truth = _local_loop(
         emulator,
         ctrl,
         seconds,
@@ -350,7 +378,7 @@ def run_local(
     )
     report = recorder.summary(fell=fell, spring_r_m=plant.params.hyposea.spring_r_m)
     report.update(_context(scenario, "local", command, ctrl, emulator, stream))
-    report["motor"] = motor_report(motor, plant.params.hyposea)
+    report["motor"] = motor_report(motor, plant.params.hyposea) | truth.drive_summary()
     if push is not None:
         report["push"] = {
             "at_s": push.at_s,
@@ -391,7 +419,7 @@ def run_jump(
         if on_tick is not None:
             on_tick(out, plant)
 
-    fell = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, tick, None, motor)
+    fell, truth = _local_loop(emulator, ctrl, seconds, stream, recorder, 1, tick, None, motor)
     com_z = recorder.array("com_z")
     t = recorder.array("t")
     # The push on the plant: from the controller's push until the foot leaves the ground
@@ -430,7 +458,7 @@ def run_jump(
         "fell": fell,
         "scenario": scenario,
         "faults": {fw.name: fw.faults for fw in emulator.firmwares},
-        "motor": motor_report(motor, plant.params.hyposea),
+        "motor": motor_report(motor, plant.params.hyposea) | truth.drive_summary(),
     }
 
 

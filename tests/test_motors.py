@@ -144,6 +144,13 @@ def test_a_table_motor_hop_drives_currents_beyond_the_panel_limit() -> None:
     # The knee's stance torque (tens of Nm) takes more than the panel's 12 A at K_T 0.14, and
     # the board's limiter holds it within the build's 27.3 A (Overcurrent at 1.25 x).
     assert 13.0 < peak["a"] <= 1.25 * 27.3
+    # The drives over the run: r.m.s. below the peak, its copper loss, a winding warmed.
+    drives = report["motor"]
+    rms = drives["current_rms_a"]["knee"]
+    assert 1.0 < rms < peak["a"]
+    assert drives["copper_loss_w"]["knee"] == pytest.approx(TABLE.r_ohm * rms**2)
+    assert drives["winding_end_c"]["knee"] > HypoSeaParams().ambient_c
+    assert 0.0 <= drives["full_bus_fraction"]["hip"] <= drives["full_bus_fraction"]["knee"] < 1.0
 
 
 @pytest.mark.parametrize(
