@@ -1,6 +1,7 @@
 """Motor builds (``sim.motors``): the winding and the firmware built for it, chosen together.
 
-Costs about 10 s: a 3 s table-motor hop on the boom, and a few hundred bench steps."""
+Costs about 15 s: a 3 s table-motor hop and a squat jump on the boom, and a few hundred
+bench steps."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from backend.balance.gait import HopCommand
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams, rotor_joint_speed_rad_s
 from console.cli import main as jimi
-from console.hop_run import hop_board_config, hop_params, run_local
+from console.hop_run import hop_board_config, hop_params, run_jump, run_local
 from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator, LocalHost
@@ -151,6 +152,16 @@ def test_a_table_motor_hop_drives_currents_beyond_the_panel_limit() -> None:
     assert drives["copper_loss_w"]["knee"] == pytest.approx(TABLE.r_ohm * rms**2)
     assert drives["winding_end_c"]["knee"] > HypoSeaParams().ambient_c
     assert 0.0 <= drives["full_bus_fraction"]["hip"] <= drives["full_bus_fraction"]["knee"] < 1.0
+
+
+def test_the_boom_jump_with_the_table_motor_keeps_the_cap_and_the_bound() -> None:
+    # The faster rotor does not lift the jump's 10.6 rad/s cap on the push, and the rise stays
+    # within the model's bound for that cap (the panel motor's boom jump rises 0.194 m).
+    report = run_jump("boom", motor=TABLE)
+    assert not report["fell"] and report["motor"]["name"] == "table"
+    assert max(report["push_peak_speed_rad_s"].values()) <= JOINT_SPEED_LIMIT_RAD_S
+    assert 0.2 < report["jump_height_m"] <= report["bound"]["height_m"]
+    assert report["motor"]["current_rms_a"]["knee"] > 0.0
 
 
 @pytest.mark.parametrize(
