@@ -21,6 +21,7 @@ from drivers.errors import DriverError, JimiError
 if TYPE_CHECKING:
     from backend.observer import ObserverParams
     from console.boards import BoardEndpoint
+    from sim.server import EmulatorServer
 
 
 class UsageError(JimiError):
@@ -72,25 +73,32 @@ def default_flash_dir() -> Path:
 # -- jimi emulate ---------------------------------------------------------------------------
 
 
-def cmd_emulate(args: argparse.Namespace) -> int:
-    """Serve emulated boards until interrupted; one JSON line per board at start."""
-    from sim.link import LinkSpec, LossyLink
+def emulator_server(args: argparse.Namespace) -> EmulatorServer:
+    """The (not yet started) emulator server that ``jimi emulate`` serves."""
     from sim.params import load_params
     from sim.server import EmulatorServer
 
     params = load_params(Path(args.params)) if args.params else None
-    link_spec = LinkSpec.parse(args.link) if args.link else None
-    server = EmulatorServer(
+    return EmulatorServer(
         scenario=args.scenario,
         host=args.host,
         # Behind a link the boards sit on ephemeral ports and the link takes the given ones.
-        port=0 if link_spec else args.port,
+        port=0 if args.link else args.port,
         count=args.count,
         params=params,
         flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
         physics_hz=args.physics_hz,
         stand_height_m=args.stand_height,
+        noise_seed=args.noise_seed,
     )
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    """Serve emulated boards until interrupted; one JSON line per board at start."""
+    from sim.link import LinkSpec, LossyLink
+
+    link_spec = LinkSpec.parse(args.link) if args.link else None
+    server = emulator_server(args)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
@@ -481,6 +489,12 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--params", help="TOML file overriding the plant's true parameters")
     emulate.add_argument("--flash-dir", help="where boards keep their flash (default .jimi/flash)")
     emulate.add_argument("--physics-hz", type=int, default=2000)
+    emulate.add_argument(
+        "--noise-seed",
+        type=int,
+        metavar="N",
+        help="draw the current sensors' noise from seed N >= 0 (default: the same every run)",
+    )
     emulate.add_argument("--stand-height", type=float, metavar="M", help=_STAND_HEIGHT_HELP)
     emulate.add_argument(
         "--link",

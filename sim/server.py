@@ -128,7 +128,8 @@ class EmulatorServer:
     ``realtime=False`` steps as fast as the CPU allows on a simulated clock: watchdogs and
     timestamps then follow simulated time, for throughput runs rather than live hosts.
     ``stand_height_m`` clamps the ``stand`` scenario's body at that hip height (other
-    scenarios refuse it).
+    scenarios refuse it). ``noise_seed`` draws the boards' current-sensor noise anew (see
+    ``Emulator``); None keeps every run's noise the same.
     """
 
     def __init__(
@@ -143,6 +144,7 @@ class EmulatorServer:
         realtime: bool = True,
         constants: FirmwareConstants | None = None,
         stand_height_m: float | None = None,
+        noise_seed: int | None = None,
     ) -> None:
         # One socket per board: a robot scenario has several boards for count=1.
         boards = len(get_scenario(scenario).board_names(count))
@@ -189,6 +191,7 @@ class EmulatorServer:
                 senders=self._senders,
                 constants=constants,
                 options=ScenarioOptions(stand_height_m=stand_height_m),
+                noise_seed=noise_seed,
             )
         except BaseException:
             self._close_sockets()
