@@ -202,7 +202,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     from console.recording import record
 
     endpoints = [parse_endpoint(text) for text in args.endpoints]
-    summary = asyncio.run(record(endpoints, args.seconds, args.excite, Path(args.output)))
+    summary = asyncio.run(
+        record(endpoints, args.seconds, args.excite, Path(args.output), bcast_per=args.bcast_per)
+    )
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -514,6 +516,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seconds", type=float, default=10.0)
     rec.add_argument("--excite", choices=["none", "sine", "chirp"], default="none")
     rec.add_argument("-o", "--output", required=True, metavar="FILE.rrd")
+    rec.add_argument(
+        "--bcast-per",
+        type=int,
+        metavar="N",
+        help="set the boards' BCast Per [half-ms] first (sine and chirp set 1; identify needs 1)",
+    )
     rec.set_defaults(run=cmd_record)
 
     ident = sub.add_parser("identify", help="identify observer parameters from a recording")

@@ -17,9 +17,11 @@ from backend.observer.smoother import min_samples
 from console.recorder import Recorder, RecordingError, read_recording
 from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
 from drivers.discovery import discover
-from drivers.messages import InputMode, Telemetry
+from drivers.messages import CONFIG_LIMITS, InputMode, Telemetry
 
 EXCITATIONS = ("none", "sine", "chirp")
+#: The BCast Per range a board takes [half-ms].
+BCAST_PER = next(limit for limit in CONFIG_LIMITS if limit.name == "bcast_period")
 #: Sine excitation: amplitude on the rotor [counts].
 EXCITE_AMPLITUDE = 200_000
 #: Chirp excitation for identification: rotor amplitude [counts] and frequency span [Hz].
@@ -53,7 +55,7 @@ def chirp_target(centre: int, t: float, seconds: float) -> int:
 EXCITE_WATCHDOG_MS = 1000
 
 
-async def _excite_sine(client: BoardClient) -> None:
+async def _excite_sine(client: BoardClient, bcast_per: int) -> None:
     config = await client.request_config()
     # Every frame, as the chirp: so the recording can be identified (jimi identify needs one
     # frame per firmware tick).
@@ -62,21 +64,25 @@ async def _excite_sine(client: BoardClient) -> None:
             config,
             input_mode=InputMode.SINE_BOUNCE,
             sine_amplitude=EXCITE_AMPLITUDE,
-            bcast_period=1,
+            bcast_period=bcast_per,
             watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS),
         )
     )
     await client.move()
 
 
-async def _excite_chirp(clients: Sequence[BoardClient], seconds: float) -> None:
+async def _excite_chirp(clients: Sequence[BoardClient], seconds: float, bcast_per: int) -> None:
     centres = {}
     for client in clients:
         config = await client.request_config()
         # Every frame (2 kHz on the bench): identification differentiates twice, and its
         # sample alignment of current and encoders is in whole frames.
         await client.write_config(
-            replace(config, bcast_period=1, watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS))
+            replace(
+                config,
+                bcast_period=bcast_per,
+                watchdog_ms=max(config.watchdog_ms, EXCITE_WATCHDOG_MS),
+            )
         )
         await client.move()
         frame = client.latest or await client.next_frame()
@@ -94,17 +100,36 @@ async def _excite_chirp(clients: Sequence[BoardClient], seconds: float) -> None:
         await asyncio.sleep(max(0.0, start + tick / COMMAND_HZ - loop.time()))
 
 
+async def _set_bcast_period(client: BoardClient, period: int) -> None:
+    config = await client.request_config()
+    if config.bcast_period != period:
+        await client.write_config(replace(config, bcast_period=period))
+
+
 async def record(
-    endpoints: Sequence[tuple[str, int]], seconds: float, excite: str, out: Path
+    endpoints: Sequence[tuple[str, int]],
+    seconds: float,
+    excite: str,
+    out: Path,
+    *,
+    bcast_per: int | None = None,
 ) -> dict[str, Any]:
     """Record every telemetry frame of the boards for ``seconds``; excite them if asked.
 
-    An excited run ends with STOP (the boards latch Emerg. Stop: clear it to run again).
+    ``bcast_per`` sets the boards' BCast Per [half-ms] before recording (it stays set
+    afterwards); None leaves it as the board has it with ``excite`` "none" (2 by default,
+    which ``jimi identify`` refuses) and sets 1 with "sine" and "chirp". An excited run ends
+    with STOP (the boards latch Emerg. Stop: clear it to run again).
     """
     if excite not in EXCITATIONS:
         raise RecordingError(f"--excite must be one of {EXCITATIONS}, got {excite!r}")
     if not 0 < seconds <= 3600:
         raise RecordingError(f"--seconds must be in (0, 3600], got {seconds}")
+    if bcast_per is not None and not BCAST_PER.low <= bcast_per <= BCAST_PER.high:
+        raise RecordingError(
+            f"--bcast-per must be a whole number of half-ms in {BCAST_PER.low}..{BCAST_PER.high}"
+            f", got {bcast_per}"
+        )
     network = await BoardNetwork.open("127.0.0.1" if _loopback(endpoints) else "0.0.0.0")
     try:
         found = await discover(network, list(endpoints))
@@ -116,14 +141,17 @@ async def record(
             for client in clients:
                 client.start()
                 client.subscribe(recorder.add_frame)
+            if bcast_per is not None:
+                for client in clients:
+                    await _set_bcast_period(client, bcast_per)
             before = {c.name: c.counters() for c in clients}
             try:
                 if excite == "sine":
                     for client in clients:
-                        await _excite_sine(client)
+                        await _excite_sine(client, bcast_per or 1)
                     await asyncio.sleep(seconds)
                 elif excite == "chirp":
-                    await _excite_chirp(clients, seconds)
+                    await _excite_chirp(clients, seconds, bcast_per or 1)
                 else:
                     await asyncio.sleep(seconds)
                 # What the boards were doing at the end: an excitation cut short shows here.
@@ -206,8 +234,12 @@ def _check_every_tick(frames: Sequence[TelemetryFrame], dt: float, board: str) -
         raise RecordingError(
             f"{board}: on {100 * share:.0f} % of moving frames the encoder's step between "
             f"frames is not quick_speed x {1e3 * dt:.3g} ms: the frames skip firmware ticks "
-            "(recorded with BCast Per > 1). Identification needs a frame every firmware tick: "
-            "record with BCast Per 1 (as `jimi record --excite chirp` sets it)"
+            "(recorded with BCast Per > 1, as `jimi record --excite none` leaves the boards' "
+            "default 2). Identification needs a frame every firmware tick: record with "
+            "`jimi record HOST:PORT --excite chirp -o FILE.rrd` (chirp and sine set BCast Per 1) "
+            "or, for a board that another host moves, start "
+            "`jimi record HOST:PORT --bcast-per 1 -o FILE.rrd` before that host arms it (a held "
+            "board refuses config from others)"
         )
 
 

@@ -10,6 +10,7 @@ import os
 import signal
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ import console.recorder as recorder_module
 from console.cli import main as jimi
 from console.recorder import Recorder, RecordingError, read_recording
 from console.recording import CHIRP_AMPLITUDE, identify_recording, record
-from drivers.client import TelemetryFrame
+from drivers.client import TelemetryFrame, connect
 from drivers.messages import BoardConfig, Heartbeat, InputMode, Telemetry
 from sim.emulator import Emulator
 from sim.server import EmulatorServer
@@ -296,3 +297,47 @@ def test_the_pipe_waits_on_descriptors_above_1024(tmp_path: Path) -> None:
         if soft < 1200:
             resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
     assert read_recording(tmp_path / "high.rrd")[("Hip", "x")].seq.size == 10
+
+
+async def test_a_recording_without_excitation_is_refused_with_the_way_to_record_one(
+    tmp_path: Path,
+) -> None:
+    # An operator moves the board (sine bounce, at the board's default BCast Per 2) while
+    # `jimi record --excite none` records it: identify refuses the frames every other tick
+    # and says how to record what it accepts.
+    with EmulatorServer("bench", port=0, flash_dir=tmp_path) as server:
+        _, host, port = server.endpoints[0]
+        async with connect(host, port) as operator:
+            config = await operator.request_config()
+            assert config.bcast_period == 2
+            bounce = replace(config, input_mode=InputMode.SINE_BOUNCE, sine_amplitude=200_000)
+            await operator.write_config(bounce)
+            await operator.move()
+            await record([(host, port)], 2.0, "none", tmp_path / "every2.rrd")
+            assert server.firmware("Bench").config.bcast_period == 2  # left as it was
+            await operator.stop()
+    with pytest.raises(RecordingError, match="frames skip firmware ticks") as refused:
+        identify_recording(tmp_path / "every2.rrd")
+    assert "`jimi record HOST:PORT --excite chirp -o FILE.rrd`" in str(refused.value)
+    assert "`jimi record HOST:PORT --bcast-per 1 -o FILE.rrd`" in str(refused.value)
+    # What the message says: --bcast-per 1 before the operator arms the board.
+    with EmulatorServer("bench", port=0, flash_dir=tmp_path) as server:
+        _, host, port = server.endpoints[0]
+        with pytest.raises(RecordingError, match="--bcast-per must be a whole number"):
+            await record([(host, port)], 1.0, "none", tmp_path / "x.rrd", bcast_per=0)
+        recording = asyncio.create_task(
+            record([(host, port)], 4.0, "none", tmp_path / "every1.rrd", bcast_per=1)
+        )
+        while server.firmware("Bench").config.bcast_period != 1:
+            assert not recording.done(), recording.result()
+            await asyncio.sleep(0.01)
+        async with connect(host, port) as operator:
+            config = await operator.request_config()
+            bounce = replace(config, input_mode=InputMode.SINE_BOUNCE, sine_amplitude=200_000)
+            await operator.write_config(bounce)
+            await operator.move()
+            summary = await recording
+            await operator.stop()
+    assert summary["boards"]["Bench"]["lost_frames"] == 0
+    result = identify_recording(tmp_path / "every1.rrd")
+    assert result["parameters"]["k_t"]["value"] == pytest.approx(0.3, rel=0.05)
