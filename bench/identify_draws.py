@@ -8,6 +8,7 @@ identifies with ``identify_run`` from the belief the test starts from. Each draw
 emulator's current-sensor noise with its own seed (``Emulator(noise_seed=...)``), so the
 draws' coverage counts are over independent noise, not over one noise table shifted.
 
+Each run also gives the rotor's rms speed and the peak sensed current of its chirp.
 Per parameter: the worst relative error, the widest relative half width, and how many draws'
 95 % intervals held the truth. Headless and faster than real time: about 5 s of CPU per draw
 (half emulation, half identification).
@@ -24,7 +25,7 @@ import numpy as np
 from backend.observer import ObserverParams
 from backend.observer.identify import identify_run
 from console.recording import ARMED_SKIP_S, COMMAND_HZ, EXCITE_WATCHDOG_MS, chirp_target
-from drivers.messages import Command, InputMode, Telemetry
+from drivers.messages import COUNTS_PER_RAD, Command, InputMode, Telemetry
 from sim.bench import BenchPlant
 from sim.emulator import Emulator, LocalHost
 from sim.errors import SimError
@@ -110,9 +111,12 @@ def run_draw(seed: int) -> dict[str, Any]:
             "half_width_pct": 100 * found.half_width_95 / truths[name],
             "covered": abs(found.value - truths[name]) <= found.half_width_95,
         }
+    speed = np.array([f.quick_speed for f in frames], dtype=np.float64) / COUNTS_PER_RAD
     return {
         "seed": seed,
         "r_dt_over_l": truth.hyposea.r_ohm * dt / truth.hyposea.l_h,
+        "rotor_speed_rms_rad_s": float(np.sqrt(np.mean(speed**2))),
+        "peak_current_a": max(abs(f.real_current_ma) for f in frames) * 1e-3,
         "parameters": parameters,
         "cpu_emulate_s": t1 - t0,
         "cpu_identify_s": t2 - t1,

@@ -24,12 +24,26 @@ EXCITATIONS = ("none", "sine", "chirp")
 BCAST_PER = next(limit for limit in CONFIG_LIMITS if limit.name == "bcast_period")
 #: Sine excitation: amplitude on the rotor [counts].
 EXCITE_AMPLITUDE = 200_000
-#: Chirp excitation for identification: rotor amplitude [counts] and frequency span [Hz].
-#: The pendulum's spring resonance (about 1 Hz) is barely damped, so a chirp through it
-#: swings the link far: 0.6 rad of rotor gives about 0.4 rad of swing and under 2 A, far
-#: from the current limit for any bench within +-25 % of the default.
+#: Chirp excitation for identification: rotor amplitude [counts] and the frequency [Hz] at
+#: its start and at its end. The pendulum's spring resonance (about 1 Hz) is barely damped
+#: and hardens with the swing, so a chirp through it swings the link far: 0.6 rad of rotor
+#: gives about 0.4 rad of swing. It sweeps down: sweeping up, the hardening resonance rises
+#: with the swing and the chirp drags it along (on one bench of the +-25 % draws the swing
+#: grew to 1.3 rad of deflection and 15 A, the Overcurrent trip, by the end of 20 s);
+#: sweeping down, the swing drops off the resonance's far side (2.2 A on that bench).
 CHIRP_AMPLITUDE = 60_000
-CHIRP_HZ = (0.3, 3.0)
+CHIRP_HZ = (3.0, 0.3)
+#: A sine on the rotor added to the chirp: rotor amplitude [counts], frequency [Hz] and the
+#: time it is faded in over [s]. The chirp alone turns the rotor at about 5 rad/s rms, where
+#: the friction b_r dq_r is a few mN m against the current sensor's noise (b_r scattered by
+#: 2 % rms over draws). Well above the spring's resonance the spring isolates the link, so
+#: the rotor can turn at 38 rad/s peak for little current (the spring's torque at 0.07 rad
+#: of deflection, the rotor's inertia), and the friction's share grows with the speed
+#: squared. 5 Hz keeps the back-EMF (K_T 0.375 x 38 rad/s = 14 V at the widest draw) and the
+#: chirp's voltage under the 25.6 V supply; the fade keeps the start from kicking the link.
+ROTOR_SINE_AMPLITUDE = 120_000
+ROTOR_SINE_HZ = 5.0
+ROTOR_SINE_FADE_S = 1.0
 #: Position commands per second during the chirp: fine steps, so the PID's reaction to each
 #: step stays small (200 Hz steps drive current spikes of several amperes).
 COMMAND_HZ = 1000.0
@@ -41,12 +55,16 @@ ARMED_SKIP_S = 0.5
 def chirp_target(centre: int, t: float, seconds: float) -> int:
     """The chirp's rotor target [counts] at ``t`` s into a chirp of ``seconds`` about ``centre``.
 
-    A linear chirp: the phase is the integral of a frequency rising from CHIRP_HZ[0] at the
-    start to CHIRP_HZ[1] at ``seconds``.
+    A linear chirp (the phase is the integral of a frequency going from CHIRP_HZ[0] at the
+    start to CHIRP_HZ[1] at ``seconds``) plus the rotor sine of ROTOR_SINE_HZ, faded in and
+    out over ROTOR_SINE_FADE_S with a raised cosine.
     """
     f0, f1 = CHIRP_HZ
     phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * seconds))
-    return centre + round(CHIRP_AMPLITUDE * math.sin(phase))
+    edge = min(1.0, max(0.0, min(t, seconds - t) / ROTOR_SINE_FADE_S))
+    fade = 0.5 - 0.5 * math.cos(math.pi * edge)
+    sine = fade * math.sin(2 * math.pi * ROTOR_SINE_HZ * t)
+    return centre + round(CHIRP_AMPLITUDE * math.sin(phase) + ROTOR_SINE_AMPLITUDE * sine)
 
 
 #: Watchdog while exciting: a recording host is no real-time program (on a busy machine its
