@@ -63,9 +63,9 @@ def test_identification_recovers_random_truths_from_a_recorded_chirp(
     # A sample's current and angles are of one instant in the emulator (sim.sea_plant).
     assert result["electrical_lead_samples"] == 0, where
     # Every interval is honest. They are 95 % intervals, so on one random draw each of the
-    # eight misses now and then (`jimi bench identify --trials 24` had all eight hold on 22 of
+    # eight misses now and then (`jimi bench identify --trials 24` had all eight hold on 21 of
     # 24 draws of independent noise; l_m and b_r, the terms the sensor noise limits, are the
-    # ones that miss): a test that demanded all eight hold would fail about one run in twelve.
+    # ones that miss): a test that demanded all eight hold would fail about one run in eight.
     # The truth must lie within twice the interval's half-width, which an honest interval
     # misses with odds of about 1e-4 per parameter; coverage itself is what the bench counts
     # over many draws.
