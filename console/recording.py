@@ -34,13 +34,14 @@ EXCITE_AMPLITUDE = 200_000
 CHIRP_AMPLITUDE = 60_000
 CHIRP_HZ = (3.0, 0.3)
 #: A sine on the rotor added to the chirp: rotor amplitude [counts], frequency [Hz] and the
-#: time it is faded in over [s]. The chirp alone turns the rotor at about 5 rad/s rms, where
-#: the friction b_r dq_r is a few mN m against the current sensor's noise (b_r scattered by
-#: 2 % rms over draws). Well above the spring's resonance the spring isolates the link, so
-#: the rotor can turn at 38 rad/s peak for little current (the spring's torque at 0.07 rad
-#: of deflection, the rotor's inertia), and the friction's share grows with the speed
-#: squared. 5 Hz keeps the back-EMF (K_T 0.375 x 38 rad/s = 14 V at the widest draw) and the
-#: chirp's voltage under the 25.6 V supply; the fade keeps the start from kicking the link.
+#: time it is faded in and out over [s]. The chirp alone turns the rotor at about 5 rad/s
+#: rms, where the friction b_r dq_r is under 1 mN m rms against the current sensor's 3 mN m
+#: of noise per sample (b_r scattered by 2 % rms over draws). Well above the spring's
+#: resonance the spring isolates the link, so the rotor can turn at 38 rad/s peak for little
+#: current (the spring's torque at 0.07 rad of deflection, the rotor's inertia), and the
+#: friction's share grows with the speed squared. 5 Hz keeps the back-EMF (K_T 0.375 x
+#: 38 rad/s = 14 V at the widest draw) and the chirp's voltage under the 25.6 V supply; the
+#: fade starts and ends the sine without a step of speed.
 ROTOR_SINE_AMPLITUDE = 120_000
 ROTOR_SINE_HZ = 5.0
 ROTOR_SINE_FADE_S = 1.0
