@@ -42,10 +42,10 @@ class RecordingError(ConsoleError):
         super().__init__("RECORDING", message)
 
 
-#: Blocks (one per series per ~100 ms flush) the pipe may fall behind before ``flush``
-#: waits for it.
+#: Blocks (one per series per ~100 ms flush) the pipe may fall behind before the sending
+#: (``flush``, or the last turn of a flush spread over the loop's turns) waits for it.
 QUEUE_BLOCKS = 256
-#: How long ``flush`` waits for the writer to take anything before it calls it stuck [s].
+#: How long the sending waits for the writer to take anything before it calls it stuck [s].
 STUCK_S = 10.0
 #: How long ``close`` waits for the writer to write the rest and close the file [s].
 CLOSE_S = 60.0
@@ -113,6 +113,8 @@ class Recorder:
         """Blocks handed to the writer's pipe."""
         self._due: deque[tuple[str, str]] | None = None
         """Series whose blocks a spread flush has still to send (None: none under way)."""
+        self._due_loop: asyncio.AbstractEventLoop | None = None
+        """The loop whose turns that spread runs on."""
         self.flush_s_total = 0.0
         """Seconds the writer spent writing columns."""
         self.flush_times: deque[tuple[float, float]] = deque(maxlen=1000)
@@ -196,15 +198,20 @@ class Recorder:
             return
         self._check()
         self._last_flush = time.monotonic()
-        if self._due is not None:
+        if self._due is not None and self._due_loop is loop and not loop.is_closed():
             return  # the previous spread is still going: its blocks take these rows too
+        # None under way, or one left on a loop that stopped for good (closed, or another
+        # loop runs now): its callbacks will not run, so a new spread starts here.
         self._due = deque(key for key, series in self._series.items() if series.rows)
+        self._due_loop = loop
         loop.call_soon(self._send_next, loop)
 
     def _send_next(self, loop: asyncio.AbstractEventLoop) -> None:
         """A loop callback: the next due series' block into the pipe, then (a turn later,
         once all are sent) the writer's reports. A failure is kept for the next ``add`` or
         ``close`` to raise, never raised into the loop."""
+        if loop is not self._due_loop:
+            return  # a spread left on an earlier loop: the one under way is not its own
         due = self._due
         if due is None or self._closed or self._failure is not None:
             self._due = None
@@ -243,6 +250,7 @@ class Recorder:
         if self._closed:
             raise RecordingError(f"{self.path.name} is closed")
         self._last_flush = time.monotonic()
+        self._due = None  # everything goes now: a spread under way has nothing left to do
         try:
             for key in self._series:
                 self._send_block(key)
@@ -269,7 +277,14 @@ class Recorder:
         while reports:
             report = reports.popleft()
             if "wrote" in report:
-                started, spent = report["wrote"]
+                try:
+                    started, spent = (float(v) for v in report["wrote"])
+                except (TypeError, ValueError):
+                    # Kept as the failure (raised by the next call), never into a loop.
+                    self._failure = (
+                        self._failure or f"the writer sent a malformed report {report!r}"
+                    )
+                    continue
                 self.flushes += 1
                 self.flush_s_total += spent
                 self.flush_times.append((started, spent))

@@ -97,12 +97,72 @@ def test_a_writer_dying_during_a_spread_is_raised_by_the_next_row(tmp_path: Path
             await asyncio.sleep(0)  # the rest of the spread meets a dead pipe, quietly
         time.sleep(FLUSH_S * 1.5)
         with pytest.raises(RecordingError, match="writer"):
-            for n in range(2, 10):
-                for key in SERIES:
-                    _add(recorder, key, n)
-                await asyncio.sleep(0)
+            _add(recorder, SERIES[0], 2)  # the first row after the writer died
         with pytest.raises(RecordingError, match="writer"):
             recorder.close()
         return escaped
 
     assert asyncio.run(record()) == []  # nothing was raised into the loop
+
+
+def test_a_spread_left_on_a_closed_loop_does_not_stop_flushing_by_time(tmp_path: Path) -> None:
+    recorder = Recorder(tmp_path / "two_loops.rrd", flush_s=FLUSH_S)
+
+    async def first() -> None:
+        recorder.flush()
+        for key in SERIES:
+            _add(recorder, key, 0)
+        time.sleep(FLUSH_S * 1.5)
+        _add(recorder, SERIES[0], 1)  # a spread starts; this loop stops before it ends
+
+    async def second() -> list[int]:
+        time.sleep(FLUSH_S * 1.5)
+        for key in SERIES:
+            _add(recorder, key, 2)  # due by time: a new spread on this loop
+        sent = []
+        for _ in range(6):
+            await asyncio.sleep(0)
+            sent.append(recorder.blocks_sent)
+        return sent
+
+    loop = asyncio.new_event_loop()
+    try:
+        loop.run_until_complete(first())
+    finally:
+        loop.close()
+    left = recorder.blocks_sent
+    assert left < len(SERIES)  # the first loop's spread was cut short
+    sent = asyncio.run(second())
+    # Every series has rows, so the second loop's spread sends all four, a block a turn.
+    assert sent[-1] - left == len(SERIES)
+    assert sent[0] < sent[-1]
+    recorder.close()
+    got = read_recording(tmp_path / "two_loops.rrd")
+    assert got[SERIES[0]].seq.tolist() == [0, 1, 2]
+    assert got[SERIES[3]].seq.tolist() == [0, 2]
+
+
+def test_a_malformed_writer_report_is_the_failure_not_an_error_in_the_loop(
+    tmp_path: Path,
+) -> None:
+    async def record() -> list[dict[str, Any]]:
+        loop = asyncio.get_running_loop()
+        escaped: list[dict[str, Any]] = []
+        loop.set_exception_handler(lambda _loop, context: escaped.append(context))
+        recorder = Recorder(tmp_path / "bad_report.rrd", flush_s=FLUSH_S)
+        recorder.flush()
+        # As if the writer had printed a report line whose figures are not two numbers.
+        recorder._pipe._lines(b'{"wrote": 3}\n')
+        for key in SERIES:
+            _add(recorder, key, 0)
+        time.sleep(FLUSH_S * 1.5)
+        _add(recorder, SERIES[0], 1)  # the spread starts; its last turn reads the reports
+        for _ in range(6):
+            await asyncio.sleep(0)
+        with pytest.raises(RecordingError, match="malformed report"):
+            _add(recorder, SERIES[0], 2)
+        with pytest.raises(RecordingError, match="malformed report"):
+            recorder.close()
+        return escaped
+
+    assert asyncio.run(record()) == []
