@@ -56,9 +56,10 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
-from bench.loop_watch import LoopWatch, TurnTimes
+from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
+from bench.turn_times import TurnTimes
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
 from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us

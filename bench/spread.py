@@ -1,20 +1,24 @@
 """Durations counted in fixed 1 us bins: quantiles of any number of them in bounded memory,
 cheap enough to add one per frame inside the chain a benchmark measures.
 
-``bench.loop_watch.TurnTimes`` bins on a log scale (1 % wide) from 1 us to 100 s; its
+``bench.turn_times.TurnTimes`` bins on a log scale (1 % wide) from 1 us to 100 s; its
 ``add`` takes a logarithm and costs about 3 us a call on a slow virtual machine, which at
 three figures per frame is a tenth of the chain's own CPU. Here a duration below ``top_s``
 is one multiplication and one list increment away from its bin; the few beyond (or below
-zero) go to a ``TurnTimes``. Quantiles come back within a bin (1 us, or 1 % beyond ``top_s``);
-the count, the count over a threshold and the max (with when it began) are exact.
+zero) go to a ``TurnTimes``. A duration counts in the nearest bin, and a quantile is that
+bin's value: within half a bin (0.5 us; 1 % beyond ``top_s``), and exact for whole
+microseconds (latencies from integer-microsecond stamps: truncating ``k * 1e-6 * 1e6``
+lands 28 % of integers ``k`` in bin ``k - 1``). The count, the count over a threshold and
+the max (with when it began) are exact.
 """
 
 from __future__ import annotations
 
-from bench.loop_watch import TurnTimes
+from bench.turn_times import TurnTimes
 
 #: Width of a bin [s].
 BIN_S = 1e-6
+_PER_BIN = 1e6  # 1 / BIN_S, exactly
 
 
 class Spread:
@@ -37,7 +41,7 @@ class Spread:
         """The threshold ``over`` counts durations above."""
         self._n = round(top_s / BIN_S)
         self._top_s = self._n * BIN_S
-        self._bins = [0] * self._n
+        self._bins = [0] * (self._n + 1)  # bin n: just under top_s, rounded up
         self._beyond = TurnTimes(over_s=over_s)
         self.count = 0
         """How many durations were added."""
@@ -52,7 +56,7 @@ class Spread:
         """Count one duration (``began``: when it began, kept for the longest)."""
         self.count += 1
         if 0.0 <= duration_s < self._top_s:
-            self._bins[int(duration_s * 1e6)] += 1
+            self._bins[int(duration_s * _PER_BIN + 0.5)] += 1  # the nearest bin
         else:
             self._beyond.add(began, duration_s)  # rare: a long one, or below zero
         if duration_s > self.over_s:
@@ -62,8 +66,8 @@ class Spread:
             self.max_began = began
 
     def quantile(self, q: float) -> float:
-        """The duration [s] at rank ``int(q * (count - 1))`` in order (its bin's upper edge,
-        never above the max; 0.0 for the negative ones)."""
+        """The duration [s] at rank ``int(q * (count - 1))`` in order (its bin's value, never
+        above the max; 0.0 for the negative ones)."""
         if not self.count:
             return 0.0
         rank = int(q * (self.count - 1))
@@ -74,7 +78,7 @@ class Spread:
         for at, n in enumerate(self._bins):
             seen += n
             if seen > rank:
-                return min((at + 1) * BIN_S, self.max_s)
+                return min(at * BIN_S, self.max_s)
         for at in range(1, len(beyond)):
             seen += beyond[at]
             if seen > rank:
@@ -83,7 +87,7 @@ class Spread:
 
     def clear(self) -> None:
         """Forget every duration."""
-        self._bins = [0] * self._n
+        self._bins = [0] * (self._n + 1)
         self._beyond.clear()
         self.count = self.over = 0
         self.max_s = self.max_began = 0.0

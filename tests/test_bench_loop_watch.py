@@ -12,7 +12,8 @@ import time
 import pytest
 
 from bench.affinity import this_thread_on
-from bench.loop_watch import LoopWatch, TurnTimes
+from bench.loop_watch import LoopWatch
+from bench.turn_times import TurnTimes
 
 
 def test_a_stall_is_seen_whole_and_the_selector_is_given_back() -> None:

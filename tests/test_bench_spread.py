@@ -1,9 +1,11 @@
 """bench.spread: quantiles of durations in 1 us bins match the sorted durations, in bounded
-memory, with the long ones and those below zero counted too."""
+memory, with the long ones and those below zero counted too; whole microseconds exactly."""
 
 from __future__ import annotations
 
 import random
+
+import pytest
 
 from bench.spread import BIN_S, Spread
 
@@ -30,7 +32,7 @@ def test_quantiles_match_the_sorted_durations_within_a_bin_and_memory_is_bounded
         if exact < 0:
             assert got == 0.0
         elif exact < 0.02:
-            assert exact <= got <= exact + BIN_S
+            assert abs(got - exact) <= BIN_S / 2 * 1.0001  # the nearest bin's value
         else:
             assert exact <= got <= exact * 1.011
     assert spread.count == len(values)
@@ -39,3 +41,22 @@ def test_quantiles_match_the_sorted_durations_within_a_bin_and_memory_is_bounded
     assert spread.quantile(1.0) == max(values)
     spread.clear()
     assert spread.count == spread.over == 0 and spread.quantile(0.5) == 0.0
+
+
+def test_whole_microseconds_read_back_exactly() -> None:
+    # Latencies from integer-microsecond stamps, fed as the bench feeds them (k * 1e-6).
+    rng = random.Random(5)
+    whole_us = [rng.randrange(0, 20_000) for _ in range(5_000)] + list(range(0, 400))
+    spread = Spread(over_s=0.002, top_s=0.02)
+    for k in whole_us:
+        spread.add(k * 1e-6)
+    ordered = sorted(whole_us)
+    at = len(ordered) - 1
+    for q in (0.0, 0.001, 0.01, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99, 0.999, 1.0):
+        assert spread.quantile(q) * 1e6 == pytest.approx(ordered[int(q * at)], abs=1e-6)
+    # Every integer alone too: each one is its own bin, none read 1 us high or low.
+    for k in range(0, 20_000, 7):
+        one = Spread()
+        one.add(k * 1e-6)
+        one.add(k * 1e-6)
+        assert round(one.quantile(0.0) * 1e6, 6) == k
