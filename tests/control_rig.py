@@ -63,14 +63,15 @@ class RigidLeg:
 
 
 def stand_ticks(
-    controller: str, task: str, ticks: int, friction: float | None = None
+    controller: str, task: str, ticks: int, friction: float | None = None, gains: Any = None
 ) -> tuple[Any, tuple[Any, Any], list[tuple[Any, Any, int]], list[np.ndarray]]:
     """A closed-loop run of ``controller`` on the headless stand emulator, recorded.
 
     Returns the emulator's parameters, the (hip, knee) frames the task was planned from,
     every tick's (hip, knee, board time [us]) frames and the torques the tick computed, so
     that a second implementation can be replayed on the same frames (``friction``: the
-    plate's Coulomb coefficient, set on the plant and the law).
+    plate's Coulomb coefficient, set on the plant and the law; ``gains``: assigned to the
+    controller's ``gains`` before the first tick).
     """
     from dataclasses import replace
 
@@ -92,6 +93,8 @@ def stand_ticks(
     options = ControllerOptions(plate_friction=friction)
     start = hip_fw.telemetry(), knee_fw.telemetry()
     loop = StandLoop(controller, task, params, *start, options)
+    if gains is not None:
+        loop.controller.gains = gains
     steps = round(RUN_CONFIG.bcast_period * 0.5e-3 * PHYSICS_HZ)
     frames: list[tuple[Any, Any, int]] = []
     torques: list[np.ndarray] = []

@@ -11,6 +11,7 @@ import pinocchio as pin
 import pytest
 
 from backend.control import ControlError, StandLeg, quintic, scaled_description
+from backend.control.controllers import Pid
 from backend.control.joint import (
     AntiWindup,
     PdGains,
@@ -131,6 +132,26 @@ def test_the_float_pid_refuses_a_bad_dt_and_keeps_its_integral() -> None:
     np.testing.assert_array_equal(tick.state.integral, before)
     with pytest.raises(ControlError, match="two joints"):
         PidTick(PidGains.make(1.0, 1.0, 0.0, 10.0, dim=3))
+
+
+def test_the_pid_s_gains_are_those_it_runs_with() -> None:
+    # The tick reads its gains once: assigning them there would change nothing, so it is
+    # refused; the controller's assignment builds a new tick and keeps the integral.
+    tick = PidTick(PidGains.make(1.0, 1.0, 0.0, 10.0))
+    with pytest.raises(AttributeError):
+        tick.gains = PidGains.make(2.0, 1.0, 0.0, 10.0)  # type: ignore[misc]
+    pid = Pid()
+    pid._tick.step(0.5, -0.25, 0.0, 0.0, 0.01)  # some integral to keep
+    before = pid.state.integral.copy()
+    stiffer = PidGains.make(3.0, 2.0, 0.1, 5.0)
+    pid.gains = stiffer
+    assert pid.gains is stiffer
+    np.testing.assert_array_equal(pid.state.integral, before)
+    want = pid_step(stiffer, PidState(before), [1.0, 4.0], [0.0, 0.0], 0.01)
+    np.testing.assert_array_equal(np.array(pid._tick.step(1.0, 4.0, 0.0, 0.0, 0.01)), want.output)
+    with pytest.raises(ControlError, match="PidGains"):
+        pid.gains = (3.0, 2.0)  # type: ignore[assignment]
+    assert pid.gains is stiffer
 
 
 def test_computed_torque_tracks_exactly_and_degrades_boundedly_with_model_error(

@@ -5,11 +5,13 @@ loop's COMMANDs against its per-joint records (``setpoints``). About 4 s.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from backend.control.controllers import SERVO_RAD_S, STUDY_KP, STUDY_KV, Pid
-from backend.control.joint import PdGains, PidState, computed_torque, pid_step
+from backend.control.joint import PdGains, PidGains, PidState, computed_torque, pid_step
 from backend.control.leg import StandLeg
 from backend.control.sea import TorqueLoop
 from backend.control.sensing import LegReading, LegSensing
@@ -21,10 +23,11 @@ from tests.control_rig import stand_ticks
 
 
 def _replayed(
-    controller: str, task_name: str, ticks: int
+    controller: str, task_name: str, ticks: int, gains: Any = None
 ) -> tuple[HypoSeaParams, StandLeg, StandTask, list[LegReading], np.ndarray]:
-    """(leg, task, readings, torques of the tick) of a recorded closed-loop run."""
-    params, (hip0, knee0), frames, torques = stand_ticks(controller, task_name, ticks)
+    """(leg, task, readings, torques of the tick) of a recorded closed-loop run (``gains``:
+    the controller's, assigned before the first tick)."""
+    params, (hip0, knee0), frames, torques = stand_ticks(controller, task_name, ticks, gains=gains)
     leg = sea_leg(params)
     task = StandTask(task_name, leg, np.array([hip0.twin_pos, knee0.twin_pos]) * 1e-5)
     task.plan_joints()
@@ -85,17 +88,24 @@ def test_computed_torque_gives_the_partitioned_laws_torques() -> None:
 
 def test_the_pid_gives_pid_steps_torques_bit_for_bit() -> None:
     # The controller's float law against the numpy reference on the same readings; a task
-    # that moves, so that the integrator and the error rates change on every tick.
-    _, _, task, readings, torques = _replayed("pid", "swing", 400)
-    gains, state = Pid().gains, PidState.zero()
+    # that moves, so that the integrator and the error rates change on every tick. The
+    # swing asks at most about 1 Nm, so the limit is lowered for some ticks to saturate
+    # (the anti-windup's branch runs too); the gains are assigned to the controller.
+    study = Pid().gains
+    gains = PidGains.make(STUDY_KP, study.ki, STUDY_KV, 0.4, anti_windup=study.anti_windup)
+    _, _, task, readings, torques = _replayed("pid", "swing", 400, gains)
+    state = PidState.zero()
     moved = 0.0
+    saturated = 0
     for r, tau in zip(readings, torques, strict=True):
         ref = task.joint_reference(r.t_s, task.reference(r.t_s).foot)
         out = pid_step(gains, state, ref.position - r.q, ref.velocity - r.v, r.dt_s)
         state = out.state
         np.testing.assert_array_equal(tau, out.output)
         moved = max(moved, float(np.abs(state.integral).max()))
+        saturated += int(out.saturated.any())
     assert moved > 0.0
+    assert 10 < saturated < len(readings) - 10
 
 
 def test_the_torque_loops_commands_are_its_setpoints_counts() -> None:

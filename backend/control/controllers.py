@@ -137,9 +137,20 @@ class Pid:
     joint_space = True
 
     def __init__(self) -> None:
-        self.gains = PidGains.make(STUDY_KP, (120.0, 36.0), STUDY_KV, 30.0)
-        self._tick = PidTick(self.gains)
+        self._tick = PidTick(PidGains.make(STUDY_KP, (120.0, 36.0), STUDY_KV, 30.0))
         """``pid_step`` on floats (tested against it bit for bit)."""
+
+    @property
+    def gains(self) -> PidGains:
+        """The gains the law runs with."""
+        return self._tick.gains
+
+    @gains.setter
+    def gains(self, gains: PidGains) -> None:
+        # The tick reads its gains once, so new gains need a new tick; the integral stays.
+        if not isinstance(gains, PidGains):
+            raise ControlError(f"pid gains must be PidGains, got {type(gains).__name__}")
+        self._tick = PidTick(gains, self._tick.state)
 
     @property
     def state(self) -> PidState:

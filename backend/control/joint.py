@@ -159,12 +159,12 @@ class PidTick:
     for bit.
     """
 
-    __slots__ = ("_i0", "_i1", "_kd", "_ki", "_kp", "_lim", "_mode", "_track", "gains")
+    __slots__ = ("_gains", "_i0", "_i1", "_kd", "_ki", "_kp", "_lim", "_mode", "_track")
 
     def __init__(self, gains: PidGains, state: PidState | None = None) -> None:
         if gains.kp.shape != (2,):
             raise ControlError(f"PidTick runs two joints, got gains for {gains.kp.shape[0]}")
-        self.gains = gains
+        self._gains = gains
         self._kp, self._ki, self._kd = gains.kp.tolist(), gains.ki.tolist(), gains.kd.tolist()
         self._lim = gains.output_limit.tolist()
         self._mode = gains.anti_windup
@@ -173,6 +173,11 @@ class PidTick:
         if start.integral.shape != (2,):
             raise ControlError(f"PidTick needs a 2-joint state, got {start.integral.shape}")
         self._i0, self._i1 = start.integral.tolist()
+
+    @property
+    def gains(self) -> PidGains:
+        """The gains, read once at construction (read-only: a new tick takes new gains)."""
+        return self._gains
 
     @property
     def state(self) -> PidState:
