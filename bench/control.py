@@ -58,8 +58,8 @@ def _first_task(name: str) -> str:
 class _Rig:
     """One controller on its own headless stand: ticks it and keeps each tick's cost."""
 
-    __slots__ = ("cpu_ns", "emulator", "hip_fw", "host", "knee_fw", "loop", "steps",
-                 "switched", "ticks", "wall_ns")  # fmt: skip
+    __slots__ = ("collected", "cpu_ns", "emulator", "hip_fw", "host", "knee_fw", "loop",
+                 "steps", "switched", "ticks", "wall_ns")  # fmt: skip
 
     def __init__(self, name: str) -> None:
         self.emulator = Emulator("stand", physics_hz=PHYSICS_HZ)
@@ -77,10 +77,14 @@ class _Rig:
         self.switched: list[bool] = []
         """Per timed tick: the kernel switched the thread out during it (another process
         took the core, which also shows in the CPU time: the caches are cold after)."""
+        self.collected = 0
+        """The collector's runs that began inside a timed tick."""
 
-    def run(self, ticks: int, warm: int = 0) -> None:
+    def run(self, ticks: int, warm: int = 0, collections: list[int] | None = None) -> None:
         """``warm`` untimed ticks, then ``ticks`` timed ones; the plant steps between them
-        (untimed)."""
+        (untimed). ``collections[0]``: the collector's runs so far (a ``gc.callbacks``
+        counter), for those that began inside the timed ticks (``collected``)."""
+        runs = [0] if collections is None else collections
         emulator, host, hip_fw, knee_fw = self.emulator, self.host, self.hip_fw, self.knee_fw
         step, wall, cpu, switched = self.loop.step, self.wall_ns, self.cpu_ns, self.switched
         rusage = resource.getrusage
@@ -90,12 +94,14 @@ class _Rig:
             host.drain()
             hip, knee = hip_fw.telemetry(), knee_fw.telemetry()
             stamp = emulator.steps * emulator.dt_ns // 1000
-            r0 = rusage(_RUSAGE_WHO)
+            r0, g0 = rusage(_RUSAGE_WHO), runs[0]
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             out = step(hip, knee, stamp)
             t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+            g1 = runs[0]
             r1 = rusage(_RUSAGE_WHO)
             if k >= warm:
+                self.collected += g1 - g0
                 wall.append(t1 - t0)
                 cpu.append(c1 - c0)
                 switched.append(r1.ru_nivcsw + r1.ru_nvcsw != r0.ru_nivcsw + r0.ru_nvcsw)
@@ -116,7 +122,9 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
     """Tick cost of every controller: ``tick_us: {name: {p50, p99}}`` (wall clock),
     ``cpu_tick_us`` (the same of the thread's CPU time), the CPU per tick on average, the
     ticks during which the thread was switched out (``switched_ticks``) and the wall clock
-    of the others (``unswitched_tick_us``), and the machine's load over the run.
+    of the others (``unswitched_tick_us``, None for a controller whose every tick was
+    switched; ``unswitched_ticks`` how many), the collector's runs that began inside timed
+    ticks (``gc_collections``), and the machine's load over the run.
 
     ``seconds`` of simulated time (1 kHz ticks) are shared out among the controllers (at
     least ``MIN_SECONDS`` each), run in rounds of ``SLICE_TICKS`` timed ticks, each slice
@@ -142,19 +150,21 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         for start in range(0, ticks, SLICE_TICKS):
             shuffle(order)
             for name in order:
-                rigs[name].run(min(SLICE_TICKS, ticks - start), WARM_TICKS)
+                rigs[name].run(min(SLICE_TICKS, ticks - start), WARM_TICKS, collections)
     finally:
         gc.callbacks.remove(count)
     cpu1, wall1 = time.process_time(), time.perf_counter()
     machine1 = read_cpu_times()
 
     tick_us = {name: _quantiles_us(rig.wall_ns) for name, rig in rigs.items()}
-    # The ticks no other process interrupted: what the tick costs on a quiet core.
+    # The ticks no other process interrupted: what the tick costs on a quiet core (None
+    # where every tick was switched out: there is no such figure then).
     kept = {
-        name: [w for w, s in zip(rig.wall_ns, rig.switched, strict=True) if not s] or rig.wall_ns
+        name: [w for w, s in zip(rig.wall_ns, rig.switched, strict=True) if not s]
         for name, rig in rigs.items()
     }
-    unswitched_us = {name: _quantiles_us(wall) for name, wall in kept.items()}
+    unswitched_us = {name: _quantiles_us(wall) if wall else None for name, wall in kept.items()}
+    unswitched_p99 = [v["p99"] for v in unswitched_us.values() if v is not None]
     cpu_us = {name: _quantiles_us(rig.cpu_ns) for name, rig in rigs.items()}
     cpu_mean = {name: sum(rig.cpu_ns) / len(rig.cpu_ns) / 1000.0 for name, rig in rigs.items()}
     worst = max(v["p50"] for v in tick_us.values())
@@ -165,10 +175,13 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         "cpu_tick_mean_us": cpu_mean,
         "switched_ticks": {name: sum(rig.switched) for name, rig in rigs.items()},
         "unswitched_tick_us": unswitched_us,
-        "worst_unswitched_p99_us": max(v["p99"] for v in unswitched_us.values()),
+        "unswitched_ticks": {name: len(wall) for name, wall in kept.items()},
+        "worst_unswitched_p99_us": max(unswitched_p99) if unswitched_p99 else None,
         "task": {name: _first_task(name) for name in rigs},
         "seconds_per_controller": per,
         "ticks_per_controller": ticks,
+        # Timed and warm ticks: what each controller ran (the warm ones are not timed).
+        "ticks_run_per_controller": ticks + WARM_TICKS * math.ceil(ticks / SLICE_TICKS),
         "slice_ticks": SLICE_TICKS,
         "warm_ticks_per_slice": WARM_TICKS,
         "rounds": math.ceil(ticks / SLICE_TICKS),
@@ -179,6 +192,6 @@ def run_control_bench(seconds: float = 5.0) -> dict[str, Any]:
         "worst_cpu_p99_us": max(v["p99"] for v in cpu_us.values()),
         "all_under_target_p50": worst < TARGET_US,
         "all_under_target_p99": worst99 < TARGET_US,
-        "gc_collections": collections[0],
+        "gc_collections": sum(rig.collected for rig in rigs.values()),
         "machine": machine_load(machine0, machine1, cpu1 - cpu0, wall1 - wall0),
     }
