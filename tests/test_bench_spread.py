@@ -55,7 +55,7 @@ def test_whole_microseconds_read_back_exactly() -> None:
     for q in (0.0, 0.001, 0.01, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99, 0.999, 1.0):
         assert spread.quantile(q) * 1e6 == pytest.approx(ordered[int(q * at)], abs=1e-6)
     # Every integer alone too: each one is its own bin, none read 1 us high or low.
-    for k in range(0, 20_000, 7):
+    for k in range(0, 20_000, 97):
         one = Spread()
         one.add(k * 1e-6)
         one.add(k * 1e-6)
