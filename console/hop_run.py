@@ -131,8 +131,8 @@ class PlantTruth:
         # The motors' work since the last record, over this long.
         self._rotor_j = self._elec_j = self._since_s = 0.0
         # Over the whole run, per drive (knee, hip): the sum of i^2 dt, and the steps whose
-        # drive voltage was the full bus (the rotor at its back-EMF limit or the current
-        # limiter's edge): what the motor build's trade-off is judged on.
+        # bridge applied the full bus (the voltage loop saturated: the rotor at its back-EMF
+        # limit, not held by the current limiter): what the motor build's trade-off is judged on.
         self._i2_dt = [0.0, 0.0]
         self._full_bus = [0, 0]
         self._steps = 0
@@ -165,7 +165,8 @@ class PlantTruth:
             self._rotor_j += sea.k_t_nm_per_a * i_k * w * dt
             self._elec_j += v * motor_current_mean(i_k, v, w, dt, sea) * dt
             self._i2_dt[j] += i_k * i_k * dt
-            if abs(v) >= 0.999 * drive.v_bus_v:
+            # The duty set at the step's start: the bus has moved since (by R_supply x di).
+            if abs(drive.duty) >= 0.999:
                 self._full_bus[j] += 1
         self._since_s += dt
 

@@ -129,6 +129,12 @@ class HypoSeaDrive:
         """The true parameters of this actuator."""
         return self._p
 
+    @property
+    def duty(self) -> float:
+        """The duty the bridge applies, voltage over the bus it was set against [-1, 1]
+        (0 with the bridge off)."""
+        return self._duty
+
     def set_voltage(self, voltage_v: float | None) -> None:
         """Apply a motor voltage (limited to the bus) or open the bridge (None)."""
         if voltage_v is None or not math.isfinite(voltage_v):
