@@ -465,7 +465,7 @@ class BoardClient:
         if answer.status != ErrorCode.OK:
             self._refused += 1
             try:
-                detail = ErrorCode(answer.status).describe()
+                detail = ErrorCode(answer.status).describe(answer.field_name)
             except ValueError:
                 detail = f"unknown error code {answer.status}"
             raise BoardRefused(what, answer.status, answer.field_name, detail)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from enum import IntEnum, IntFlag
+from typing import Final
 
 #: Protocol counts per radian: 1 count = 1e-5 rad (rotor, link and deflection alike).
 COUNTS_PER_RAD = 100_000
@@ -94,10 +95,27 @@ class ErrorCode(IntEnum):
     INCONSISTENT = 6
     """Fields are each in range but contradict each other (e.g. min_position >= max_position)."""
 
-    def describe(self) -> str:
-        """A sentence for operators."""
-        return _ERROR_TEXT[self]
+    def describe(self, field: str | None = None) -> str:
+        """A sentence for operators; OUT_OF_RANGE of a known config ``field`` says what the
+        field allows."""
+        text = _ERROR_TEXT[self]
+        limit = _LIMIT_BY_NAME.get(field or "") if self is ErrorCode.OUT_OF_RANGE else None
+        if limit is None:
+            return text
+        text = f"{text}: {limit.name} allows {limit.low}..{limit.high} {limit.unit}".rstrip()
+        if limit.name == "current_limit_ma":
+            # The wire's range spans every motor build; a board stops at its own motor's
+            # rating, which it does not report.
+            text += (
+                ", and no more than the board's own motor is rated for "
+                f"({DEFAULT_MOTOR_RATING_MA} mA on the default K_T 0.3 Nm/A build)"
+            )
+        return text
 
+
+#: The Current Limit rating of the default board's motor (K_T 0.3 Nm/A) [mA]; the wire's
+#: range of ``current_limit_ma`` also covers boards built for a lower-K_T motor.
+DEFAULT_MOTOR_RATING_MA: Final = 20_000
 
 _ERROR_TEXT = {
     ErrorCode.OK: "ok",
@@ -305,6 +323,7 @@ CONFIG_LIMITS: tuple[FieldLimit, ...] = (
     FieldLimit("stall_ms", 20, 10_000, "ms", "stall trip time"),
 )
 assert [f.name for f in fields(BoardConfig)] == [lim.name for lim in CONFIG_LIMITS]
+_LIMIT_BY_NAME: Final = {lim.name: lim for lim in CONFIG_LIMITS}
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,14 @@ from typing import Final
 import numpy as np
 
 from backend.hyposea import deflection
-from drivers.messages import COUNTS_PER_RAD, PWM_FULL_SCALE, BoardConfig, Fault, InputMode
+from drivers.messages import (
+    COUNTS_PER_RAD,
+    DEFAULT_MOTOR_RATING_MA,
+    PWM_FULL_SCALE,
+    BoardConfig,
+    Fault,
+    InputMode,
+)
 from sim.actuator import ActuatorState
 from sim.errors import SimError
 
@@ -45,7 +52,7 @@ class FirmwareConstants:
     """TORQUE mode current loop P gain: L * 1000 rad/s for a ~160 Hz loop."""
     current_ki_v_per_as: float = 1200.0
     """TORQUE mode current loop I gain: R * 1000 rad/s (the zero cancels the L/R pole)."""
-    current_limit_max_ma: int = 20_000
+    current_limit_max_ma: int = DEFAULT_MOTOR_RATING_MA
     """Highest Current Limit this build accepts [mA]: its motor's rating (the wire allows
     more, for boards built for a lower-K_T motor; see ``sim.motors``)."""
     velocity_filter_hz: float = 100.0

@@ -51,6 +51,7 @@ Send = Callable[[bytes, Address], None]
 
 _NO_FIELD: Final = 255
 _FIELD_INDEX: Final = {limit.name: i for i, limit in enumerate(CONFIG_LIMITS)}
+_CURRENT_LIMIT_FIELD: Final = _FIELD_INDEX["current_limit_ma"]
 _IDLE: Final = int(InputMode.IDLE)
 _ARMED: Final = int(MotorState.ARMED)
 _BRIDGE_ON: Final = int(MotorState.BRIDGE_ON)
@@ -279,7 +280,10 @@ class Firmware:
         elif kind == MsgType.SAVE_FLASH:
             self._ack(addr, req, self._save_flash(), now)
         elif kind == MsgType.LOAD_FLASH:
-            self._ack(addr, req, self._load_flash(addr), now)
+            code = self._load_flash(addr)
+            # The only field LOAD_FLASH refuses is a Current Limit above this motor's rating.
+            field = _CURRENT_LIMIT_FIELD if code == ErrorCode.OUT_OF_RANGE else _NO_FIELD
+            self._reply(addr, Ack(req.request_id, req.kind, code, field), now)
         elif kind == MsgType.INFO_REQUEST:
             info = BoardInfo(
                 req.request_id, self.name, self.constants.firmware_version, COUNTS_PER_RAD
@@ -366,9 +370,10 @@ class Firmware:
             self.faults |= int(Fault.FLASH_CORRUPT)
             self.flash_error = str(err)
             return
-        if saved is not None and self._over_rating(saved):
+        over = self._over_rating(saved) if saved is not None else ""
+        if over:
             self.faults |= int(Fault.FLASH_CORRUPT)
-            self.flash_error = self._over_rating(saved)
+            self.flash_error = over
         elif saved is not None:
             self.config = saved
 
@@ -394,8 +399,9 @@ class Firmware:
             return ErrorCode.FLASH_ERROR
         if saved is None:
             return ErrorCode.FLASH_EMPTY
-        if self._over_rating(saved):
-            self.flash_error = self._over_rating(saved)
+        over = self._over_rating(saved)
+        if over:
+            self.flash_error = over
             return ErrorCode.OUT_OF_RANGE
         self._apply_config(saved)
         return ErrorCode.OK

@@ -15,7 +15,7 @@ from backend.balance.gait import HopCommand
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams, rotor_joint_speed_rad_s
 from console.cli import main as jimi
 from console.hop_run import hop_board_config, hop_params, run_jump, run_local
-from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode
+from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode, MsgType, Request
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator, LocalHost
 from sim.errors import SimError
@@ -99,6 +99,33 @@ def test_a_flash_saved_for_a_stronger_motor_is_refused(tmp_path: Path) -> None:
         flash=FlashStore(tmp_path, "Test"), constants=TABLE.firmware(),
     )  # fmt: skip
     assert table.faults == 0 and table.config.current_limit_ma == 27_300
+
+
+def test_load_flash_of_a_stronger_motors_config_names_the_current_limit(tmp_path: Path) -> None:
+    board = Board(FlashStore(tmp_path, "Test"))  # a panel build, booted on an empty flash
+    FlashStore(tmp_path, "Test").save(replace(BoardConfig(), current_limit_ma=27_300))
+    before = board.fw.config
+    ack = board.ack(Request(MsgType.LOAD_FLASH, 1))
+    assert (ack.status, ack.field_name) == (ErrorCode.OUT_OF_RANGE, "current_limit_ma")
+    assert "current_limit_ma=27300 is above this build's motor rating of 20000 mA" in (
+        board.fw.flash_error
+    )
+    assert board.fw.config == before and board.fw.faults == 0
+
+
+def test_a_refused_current_limit_says_what_the_board_allows() -> None:
+    board = Board()  # a panel build: the wire allows 25 A, its motor does not
+    ack = board.configure(current_limit_ma=25_000)
+    text = ErrorCode(ack.status).describe(ack.field_name)
+    assert text == (
+        "value out of range: current_limit_ma allows 100..43000 mA, and no more than the "
+        "board's own motor is rated for (20000 mA on the default K_T 0.3 Nm/A build)"
+    )
+    assert ErrorCode.OUT_OF_RANGE.describe("bcast_period") == (
+        "value out of range: bcast_period allows 1..2000 half-ms"
+    )
+    assert ErrorCode.OUT_OF_RANGE.describe(None) == "value out of range"
+    assert ErrorCode.FLASH_EMPTY.describe("current_limit_ma") == "no valid config saved in flash"
 
 
 def _torque_mode_currents_a(build: Motor, winding: Motor, torque_nm: float) -> np.ndarray:
