@@ -8,7 +8,8 @@ identifies with ``identify_run`` from the belief the test starts from. Each draw
 emulator's current-sensor noise with its own seed (``Emulator(noise_seed=...)``), so the
 draws' coverage counts are over independent noise, not over one noise table shifted.
 
-Each run also gives the rotor's rms speed and the peak sensed current of its chirp.
+Each run also gives the rotor's rms speed (over the identified frames) and the peak sensed
+current of its whole chirp.
 Per parameter: the worst relative error, the widest relative half width, and how many draws'
 95 % intervals held the truth. Headless and faster than real time: about 5 s of CPU per draw
 (half emulation, half identification).
@@ -74,7 +75,7 @@ def start_belief(truth: TrueParams) -> ObserverParams:
 
 def chirp_frames(truth: TrueParams, noise_seed: int) -> tuple[list[Telemetry], float]:
     """Every frame of a 20 s chirp on a headless bench emulator whose current-sensor noise is
-    drawn from ``noise_seed``, and the sample time [s]."""
+    drawn from ``noise_seed`` (the first ``ARMED_SKIP_S`` included), and the sample time [s]."""
     emulator = Emulator(params=truth, noise_seed=noise_seed)
     host = LocalHost(emulator)
     firmware = emulator.firmwares[0]
@@ -91,14 +92,15 @@ def chirp_frames(truth: TrueParams, noise_seed: int) -> tuple[list[Telemetry], f
         frames.append(firmware.telemetry())
     if firmware.faults or not firmware.armed:
         raise SimError(f"the chirp faulted the bench (faults 0x{firmware.faults:02x})")
-    return frames[round(ARMED_SKIP_S / dt) :], dt
+    return frames, dt
 
 
 def run_draw(seed: int) -> dict[str, Any]:
     """One draw: R dt / L, and per parameter the relative error, half width and coverage."""
     truth = parse_params(truth_toml(seed))
     t0 = time.process_time()
-    frames, dt = chirp_frames(truth, noise_seed=seed)
+    every_frame, dt = chirp_frames(truth, noise_seed=seed)
+    frames = every_frame[round(ARMED_SKIP_S / dt) :]  # as identify_recording drops them
     t1 = time.process_time()
     result = identify_run(frames, dt, start_belief(truth), skip_s=0.0)
     t2 = time.process_time()
@@ -116,7 +118,7 @@ def run_draw(seed: int) -> dict[str, Any]:
         "seed": seed,
         "r_dt_over_l": truth.hyposea.r_ohm * dt / truth.hyposea.l_h,
         "rotor_speed_rms_rad_s": float(np.sqrt(np.mean(speed**2))),
-        "peak_current_a": max(abs(f.real_current_ma) for f in frames) * 1e-3,
+        "peak_current_a": max(abs(f.real_current_ma) for f in every_frame) * 1e-3,
         "parameters": parameters,
         "cpu_emulate_s": t1 - t0,
         "cpu_identify_s": t2 - t1,

@@ -34,14 +34,15 @@ EXCITE_AMPLITUDE = 200_000
 CHIRP_AMPLITUDE = 60_000
 CHIRP_HZ = (3.0, 0.3)
 #: A sine on the rotor added to the chirp: rotor amplitude [counts], frequency [Hz] and the
-#: time it is faded in and out over [s]. The chirp alone turns the rotor at about 5 rad/s
+#: time both are faded in and out over [s]. The chirp alone turns the rotor at about 5 rad/s
 #: rms, where the friction b_r dq_r is under 1 mN m rms against the current sensor's 3 mN m
 #: of noise per sample (b_r scattered by 2 % rms over draws). Well above the spring's
 #: resonance the spring isolates the link, so the rotor can turn at 38 rad/s peak for little
 #: current (the spring's torque at 0.07 rad of deflection, the rotor's inertia), and the
-#: friction's share grows with the speed squared. 5 Hz keeps the back-EMF (K_T 0.375 x
-#: 38 rad/s = 14 V at the widest draw) and the chirp's voltage under the 25.6 V supply; the
-#: fade starts and ends the sine without a step of speed.
+#: friction's share grows with the speed squared. 5 Hz keeps the back-EMF under the 25.6 V
+#: supply: the sine's 38 rad/s and the chirp's 11 rad/s at 3 Hz peak together near 48 rad/s,
+#: 18 V at the widest draw's K_T 0.375. The fade starts and ends the target, chirp and sine,
+#: at the centre without a step of speed.
 ROTOR_SINE_AMPLITUDE = 120_000
 ROTOR_SINE_HZ = 5.0
 ROTOR_SINE_FADE_S = 1.0
@@ -57,15 +58,16 @@ def chirp_target(centre: int, t: float, seconds: float) -> int:
     """The chirp's rotor target [counts] at ``t`` s into a chirp of ``seconds`` about ``centre``.
 
     A linear chirp (the phase is the integral of a frequency going from CHIRP_HZ[0] at the
-    start to CHIRP_HZ[1] at ``seconds``) plus the rotor sine of ROTOR_SINE_HZ, faded in and
-    out over ROTOR_SINE_FADE_S with a raised cosine.
+    start to CHIRP_HZ[1] at ``seconds``) plus the rotor sine of ROTOR_SINE_HZ, both faded in
+    and out over ROTOR_SINE_FADE_S with a raised cosine (the chirp starts at 3 Hz: unfaded,
+    its speed would step by 11 rad/s at the start).
     """
     f0, f1 = CHIRP_HZ
     phase = 2 * math.pi * (f0 * t + (f1 - f0) * t * t / (2 * seconds))
     edge = min(1.0, max(0.0, min(t, seconds - t) / ROTOR_SINE_FADE_S))
     fade = 0.5 - 0.5 * math.cos(math.pi * edge)
-    sine = fade * math.sin(2 * math.pi * ROTOR_SINE_HZ * t)
-    return centre + round(CHIRP_AMPLITUDE * math.sin(phase) + ROTOR_SINE_AMPLITUDE * sine)
+    sine = math.sin(2 * math.pi * ROTOR_SINE_HZ * t)
+    return centre + round(fade * (CHIRP_AMPLITUDE * math.sin(phase) + ROTOR_SINE_AMPLITUDE * sine))
 
 
 #: Watchdog while exciting: a recording host is no real-time program (on a busy machine its
@@ -144,7 +146,9 @@ async def record(
         raise RecordingError(f"--excite must be one of {EXCITATIONS}, got {excite!r}")
     if not 0 < seconds <= 3600:
         raise RecordingError(f"--seconds must be in (0, 3600], got {seconds}")
-    if bcast_per is not None and not BCAST_PER.low <= bcast_per <= BCAST_PER.high:
+    if bcast_per is not None and (
+        type(bcast_per) is not int or not BCAST_PER.low <= bcast_per <= BCAST_PER.high
+    ):
         raise RecordingError(
             f"--bcast-per must be a whole number of half-ms in {BCAST_PER.low}..{BCAST_PER.high}"
             f", got {bcast_per}"
