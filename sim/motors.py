@@ -18,12 +18,15 @@ from dataclasses import dataclass, replace
 from typing import Final
 
 from backend.hyposea import HypoSeaParams
+from drivers.messages import CONFIG_LIMITS, BoardConfig
 from sim.control import FirmwareConstants
 from sim.errors import SimError
 
 #: The current loop's bandwidth: P = L w and I = R w put its zero on the winding's L/R pole
 #: (``FirmwareConstants.current_kp_v_per_a`` and ``current_ki_v_per_as``).
 CURRENT_LOOP_RAD_S: Final = 1000.0
+#: The wire's range of Current Limit, which every build's rating lies within.
+_WIRE_LIMIT: Final = next(lim for lim in CONFIG_LIMITS if lim.name == "current_limit_ma")
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,9 +61,16 @@ class Motor:
             raise SimError(
                 f"motor hop_pos_p_gain must lie in [1, 100000000], got {self.hop_pos_p_gain!r}"
             )
-        if not 100 <= self.hop_current_limit_ma <= self.current_limit_max_ma:
+        default_ma = BoardConfig().current_limit_ma
+        if not default_ma <= self.current_limit_max_ma <= _WIRE_LIMIT.high:
+            # A board boots on the default config, and the wire cannot carry more.
             raise SimError(
-                f"motor hop_current_limit_ma must lie in [100, current_limit_max_ma "
+                f"motor current_limit_max_ma must lie in [{default_ma} (the default config's "
+                f"limit), {_WIRE_LIMIT.high} (the wire's)], got {self.current_limit_max_ma!r}"
+            )
+        if not _WIRE_LIMIT.low <= self.hop_current_limit_ma <= self.current_limit_max_ma:
+            raise SimError(
+                f"motor hop_current_limit_ma must lie in [{_WIRE_LIMIT.low}, current_limit_max_ma "
                 f"{self.current_limit_max_ma}], got {self.hop_current_limit_ma!r}"
             )
 
@@ -85,8 +95,9 @@ class Motor:
 
 def rewound(base: Motor, name: str, k_t_nm_per_a: float, hop_current_limit_ma: int) -> Motor:
     """``base`` rewound to ``k_t_nm_per_a``: R and L scale with the square of K_T's ratio a,
-    the current rating with 1 / a (the same copper, the same heat per torque), and the hop's
-    P gain with a, so that K_T P / R, the rotor loop's torque per count, stays."""
+    the current rating with 1 / a (the same copper, the same heat per torque; rounded down to
+    whole amperes, never above the copper's), and the hop's P gain with a, so that K_T P / R,
+    the rotor loop's torque per count, stays."""
     a = k_t_nm_per_a / base.k_t_nm_per_a
     return Motor(
         name=name,
@@ -95,7 +106,7 @@ def rewound(base: Motor, name: str, k_t_nm_per_a: float, hop_current_limit_ma: i
         l_h=base.l_h * a * a,
         hop_current_limit_ma=hop_current_limit_ma,
         hop_pos_p_gain=round(base.hop_pos_p_gain * a),
-        current_limit_max_ma=int(round(base.current_limit_max_ma / a, -3)),
+        current_limit_max_ma=math.floor(base.current_limit_max_ma / a / 1000) * 1000,
     )
 
 
@@ -110,7 +121,8 @@ PANEL: Final = Motor(
     current_limit_max_ma=20_000,
 )
 #: Meets both table figures: 25.6 V / (0.14 x 17) = 10.8 rad/s no-load at the joint, and
-#: 27.3 A x 0.14 x 17 = 65 Nm. R 0.261 ohm, L 0.305 mH, P 466 667; the range tops at 43 A.
+#: 27.3 A x 0.14 x 17 = 65 Nm. R 0.261 ohm, L 0.305 mH, P 466 667; the range tops at 42 A
+#: (the panel's 20 A x 0.3 / 0.14 = 42.9 A, rounded down).
 TABLE: Final = rewound(PANEL, "table", 0.14, 27_300)
 MOTORS: Final = {m.name: m for m in (PANEL, TABLE)}
 

@@ -45,7 +45,9 @@ def test_the_table_build_meets_both_table_figures_with_the_panels_copper() -> No
     # The same rotor stiffness in the hop (K_T P / R): P 466 667 for the panel's 1e6.
     stiffness = TABLE.k_t_nm_per_a * TABLE.hop_pos_p_gain / TABLE.r_ohm
     assert stiffness == pytest.approx(PANEL.k_t_nm_per_a * PANEL.hop_pos_p_gain / PANEL.r_ohm)
-    assert TABLE.current_limit_max_ma == 43_000  # the panel's 20 A range top x 0.3 / 0.14
+    # The panel's 20 A range top x 0.3 / 0.14 = 42.86 A, rounded down: no more current, so no
+    # more heat, than the panel's rating allows.
+    assert TABLE.current_limit_max_ma == 42_000
     fw = TABLE.firmware()
     assert (fw.k_t_nm_per_a, fw.r_ohm) == (TABLE.k_t_nm_per_a, TABLE.r_ohm)
     assert fw.current_kp_v_per_a == pytest.approx(TABLE.l_h * 1000.0)
@@ -60,6 +62,14 @@ def test_motor_names_and_values_are_checked() -> None:
         replace(PANEL, r_ohm=0.0)
     with pytest.raises(SimError, match="hop_current_limit_ma must lie in"):
         rewound(PANEL, "thin", 0.14, 50_000)
+    with pytest.raises(SimError, match=r"current_limit_max_ma must lie in \[12000 \(the"):
+        replace(PANEL, current_limit_max_ma=10_000, hop_current_limit_ma=10_000)
+    with pytest.raises(SimError, match=r"43000 \(the wire's\)\], got 50000"):
+        replace(PANEL, current_limit_max_ma=50_000)
+    with pytest.raises(SimError, match="current_limit_max_ma must lie in"):
+        rewound(PANEL, "thinner", 0.1, 27_300)  # 60 A of rating: more than the wire carries
+    # Rounded down, never up: 20 A x 0.3 / 0.29 = 20.69 A gives 20 A, not 21.
+    assert rewound(PANEL, "near", 0.29, 12_000).current_limit_max_ma == 20_000
     with pytest.raises(SimError, match="plain word"):
         Motor("a b", 0.3, 1.2, 0.0014, 12_000, 1_000_000, 20_000)
 
@@ -70,7 +80,8 @@ def test_motor_names_and_values_are_checked() -> None:
         (PANEL, 20_000, ErrorCode.OK),
         (PANEL, 20_001, ErrorCode.OUT_OF_RANGE),  # the wire allows it; this motor does not
         (TABLE, 27_300, ErrorCode.OK),
-        (TABLE, 43_000, ErrorCode.OK),
+        (TABLE, 42_000, ErrorCode.OK),
+        (TABLE, 42_001, ErrorCode.OUT_OF_RANGE),
         (TABLE, 43_001, ErrorCode.OUT_OF_RANGE),  # beyond the wire's range too
     ],
 )
