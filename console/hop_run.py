@@ -43,7 +43,9 @@ from console.errors import ConsoleError
 from drivers.errors import JimiError
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, Command, InputMode, Telemetry
 from drivers.protocol import decode
+from sim import motors
 from sim.emulator import Emulator, LocalHost
+from sim.errors import SimError
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapSettings, MocapStream, decode_mocap
 from sim.motors import MOTORS, PANEL, Motor
@@ -354,10 +356,17 @@ def run_local(
     ``control_every`` runs the controller on every n-th telemetry frame (1: at 1 kHz);
     ``on_tick(output, plant)`` is called after every controller tick (tests and plots);
     ``push`` pushes the body once (the environment, through the plant); ``motor`` is the
-    boards' motor build: its winding in the plant (unless ``params`` gives the plant), its
-    firmware on the boards and its hop current limit.
+    boards' motor build: its winding in the plant, its firmware on the boards and its hop
+    current limit. ``params`` gives the plant instead; with a motor other than the panel's
+    they must hold that motor's winding (HopRunError otherwise).
     """
     check_run(scenario, seconds)
+    if params is not None and motor is not PANEL and motor.truth(params.hyposea) != params.hyposea:
+        # The boards run the motor's firmware: a plant with another winding would not be it.
+        raise HopRunError(
+            f"params give the plant a winding other than motor {motor.name!r}'s: leave params "
+            f"out, or give them its winding (motor.truth)"
+        )
     command = command or HopCommand()
     emulator = Emulator(scenario, params=params or hop_params(motor), constants=motor.firmware())
     plant = emulator.plant
@@ -472,7 +481,7 @@ def motor_report(motor: Motor, sea: HypoSeaParams) -> dict[str, Any]:
         "l_h": sea.l_h,
         "current_limit_a": motor.hop_current_limit_ma * 1e-3,
         "pos_p_gain": motor.hop_pos_p_gain,
-        "limit_torque_nm": sea.k_t_nm_per_a * sea.gear_ratio * motor.hop_current_limit_ma * 1e-3,
+        "limit_torque_nm": motor.hop_torque_nm(sea.gear_ratio),
         "no_load_joint_speed_rad_s": rotor_joint_speed_rad_s(sea),
     }
 
@@ -582,9 +591,10 @@ def cmd_jump(args: Any) -> int:
 
 
 def _motor(name: str) -> Motor:
-    if name not in MOTORS:
-        raise HopRunError(f"--motor must be one of {sorted(MOTORS)}, got {name!r}")
-    return MOTORS[name]
+    try:
+        return motors.motor(name)
+    except SimError as err:
+        raise HopRunError(f"--motor must be one of {sorted(MOTORS)}, got {name!r}") from err
 
 
 _MOTOR_HELP = "the boards' motor build: panel (default, K_T 0.3) or table (K_T 0.14, 10.6 rad/s)"

@@ -1,7 +1,7 @@
 """Motor builds (``sim.motors``): the winding and the firmware built for it, chosen together.
 
-Costs about 15 s: a 3 s table-motor hop and a squat jump on the boom, and a few hundred
-bench steps."""
+Costs about 20 s: a 3 s and a 2 s table-motor hop and a squat jump on the boom, and a few
+hundred bench steps."""
 
 from __future__ import annotations
 
@@ -12,16 +12,26 @@ import numpy as np
 import pytest
 
 from backend.balance.gait import HopCommand
+from backend.balance.metrics import HopRecorder
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams, rotor_joint_speed_rad_s
 from console.cli import main as jimi
-from console.hop_run import hop_board_config, hop_params, run_jump, run_local
+from console.hop_run import (
+    HopRunError,
+    _local_loop,
+    hop_board_config,
+    hop_controller,
+    hop_params,
+    run_jump,
+    run_local,
+)
 from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode, MsgType, Request
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator, LocalHost
 from sim.errors import SimError
 from sim.firmware import Firmware
 from sim.flash import FlashStore
-from sim.jimi_sea_plant import KNEE, JimiSeaPlant
+from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
+from sim.mocap import MocapSettings, MocapStream
 from sim.motors import MOTORS, PANEL, TABLE, Motor, motor, rewound
 from sim.params import TrueParams
 from tests.test_firmware import Board
@@ -171,11 +181,17 @@ def test_only_the_firmware_built_for_the_winding_delivers_the_commanded_torque()
 
 def test_a_table_motor_hop_drives_currents_beyond_the_panel_limit() -> None:
     peak = {"a": 0.0}
+    ticks: dict[str, list[float]] = {"knee": [], "hip": []}
 
     def watch(_out: object, plant: JimiSeaPlant) -> None:
         peak["a"] = max(peak["a"], abs(plant.actuator(KNEE).current_a))
+        ticks["knee"].append(plant.actuator(KNEE).current_a)
+        ticks["hip"].append(plant.actuator(HIP).current_a)
 
     report = run_local("boom", 3.0, HopCommand(), motor=TABLE, on_tick=watch)
+    # The currents an observer samples once per controller tick (every other plant step).
+    knee_a = np.array(ticks["knee"])
+    hip_a = np.array(ticks["hip"])
     assert not report["fell"] and report["faults"] == {"Knee": 0, "Hip": 0}
     assert report["motor"]["name"] == "table"
     assert report["motor"]["no_load_joint_speed_rad_s"] > JOINT_SPEED_LIMIT_RAD_S
@@ -187,9 +203,51 @@ def test_a_table_motor_hop_drives_currents_beyond_the_panel_limit() -> None:
     drives = report["motor"]
     rms = drives["current_rms_a"]["knee"]
     assert 1.0 < rms < peak["a"]
-    assert drives["copper_loss_w"]["knee"] == pytest.approx(TABLE.r_ohm * rms**2)
+    # The report's r.m.s. over every step against the r.m.s. of the per-tick sample.
+    for joint, sample in (("knee", knee_a), ("hip", hip_a)):
+        sampled_rms = float(np.sqrt(np.mean(sample**2)))
+        assert drives["current_rms_a"][joint] == pytest.approx(sampled_rms, rel=0.03)
+        assert drives["copper_loss_w"][joint] == pytest.approx(
+            TABLE.r_ohm * sampled_rms**2, rel=0.06
+        )
     assert drives["winding_end_c"]["knee"] > HypoSeaParams().ambient_c
     assert 0.0 <= drives["full_bus_fraction"]["hip"] <= drives["full_bus_fraction"]["knee"] < 1.0
+
+
+def test_full_bus_steps_are_counted_against_the_bus_the_step_was_driven_from() -> None:
+    # Two seconds of the table motor's boom hop, the loop of ``run_local``; the emulator's
+    # step wrapped to count, independently of the report, the steps whose voltage was the
+    # bus as it stood when the step began (the bus moves by 0.05 ohm x di over a step).
+    emulator = Emulator("boom", params=hop_params(TABLE), constants=TABLE.firmware())
+    plant = emulator.plant
+    assert isinstance(plant, JimiSeaPlant)
+    drives = (plant.actuator(KNEE), plant.actuator(HIP))
+    counted = [0, 0]
+    steps = [0]
+    step = emulator.step
+
+    def counting_step() -> None:
+        buses = [d.v_bus_v for d in drives]
+        step()
+        steps[0] += 1
+        for k, (drive, bus) in enumerate(zip(drives, buses, strict=True)):
+            if drive.voltage_v is not None and abs(drive.voltage_v) >= 0.999 * bus:
+                counted[k] += 1
+
+    emulator.step = counting_step  # type: ignore[method-assign]
+    ctrl = hop_controller("boom", plant.params.hyposea, HopCommand(), None)
+    recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=ctrl.dyn.total_mass_kg)
+    stream = MocapStream(plant.body_pose, MocapSettings(seed=0))
+    fell, truth = _local_loop(emulator, ctrl, 2.0, stream, recorder, 1, None, motor=TABLE)
+    assert not fell and steps[0] == round(2.0 / plant.dt)
+    fraction = truth.drive_summary()["full_bus_fraction"]
+    assert counted[0] > 0 and counted[1] > 0  # both drives reach the full bus
+    assert fraction == {"knee": counted[0] / steps[0], "hip": counted[1] / steps[0]}
+
+
+def test_a_motor_other_than_the_panels_refuses_params_with_another_winding() -> None:
+    with pytest.raises(HopRunError, match="params give the plant a winding other than motor"):
+        run_local("boom", 1.0, motor=TABLE, params=hop_params(PANEL))
 
 
 def test_the_boom_jump_with_the_table_motor_keeps_the_cap_and_the_bound() -> None:
