@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from console.cli import build_parser, emulator_server
-from console.cli import main as jimi
 from sim.emulator import Emulator
+from sim.errors import SimError
 
 
 def _sensed_currents(emulator: Emulator, steps: int = 200) -> list[int]:
@@ -31,13 +31,19 @@ def _served(tmp_path: Path, *extra: str) -> list[int]:
         server.stop()
 
 
-def test_emulate_draws_its_sensor_noise_from_the_given_seed(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_emulate_draws_its_sensor_noise_from_the_given_seed(tmp_path: Path) -> None:
     seeded = _served(tmp_path, "--noise-seed", "7")
     assert seeded == _sensed_currents(Emulator(noise_seed=7))
     assert _served(tmp_path, "--noise-seed", "8") != seeded
     # Without the option every run reads the emulator's default noise.
     assert _served(tmp_path) == _sensed_currents(Emulator())
-    assert jimi(["emulate", "--port", "0", "--flash-dir", str(tmp_path), "--noise-seed", "-1"]) == 2
-    assert "noise_seed must be an integer >= 0, got -1" in capsys.readouterr().err
+
+
+def test_emulate_refuses_a_negative_noise_seed_before_serving(tmp_path: Path) -> None:
+    # The server `jimi emulate` would serve is refused at construction (built, never run:
+    # were the check lost, this fails instead of serving forever).
+    args = build_parser().parse_args(
+        ["emulate", "--port", "0", "--flash-dir", str(tmp_path), "--noise-seed", "-1"]
+    )
+    with pytest.raises(SimError, match=r"noise_seed must be an integer >= 0, got -1"):
+        emulator_server(args).stop()
