@@ -24,6 +24,8 @@ from console.hop_run import (
     run_jump,
     run_local,
 )
+from drivers.client import connect
+from drivers.errors import BoardRefused
 from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode, MsgType, Request
 from sim.control import FirmwareConstants
 from sim.emulator import Emulator, LocalHost
@@ -34,6 +36,7 @@ from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapSettings, MocapStream
 from sim.motors import MOTORS, PANEL, TABLE, Motor, motor, rewound
 from sim.params import TrueParams
+from sim.server import EmulatorServer
 from tests.test_firmware import Board
 
 
@@ -147,6 +150,24 @@ def test_a_refused_current_limit_says_what_the_board_allows() -> None:
     )
     assert ErrorCode.OUT_OF_RANGE.describe(None) == "value out of range"
     assert ErrorCode.FLASH_EMPTY.describe("current_limit_ma") == "no valid config saved in flash"
+
+
+async def test_the_driver_tells_the_operator_the_refused_limit_and_the_rating(
+    tmp_path: Path,
+) -> None:
+    # What the page shows (ConsoleError carries the BoardRefused text): a 20 A board over UDP.
+    with EmulatorServer("bench", port=0, flash_dir=tmp_path) as server:
+        _, host, port = server.endpoints[0]
+        async with connect(host, port) as client:
+            config = await client.request_config()
+            with pytest.raises(BoardRefused) as refused:
+                await client.write_config(replace(config, current_limit_ma=25_000))
+    assert refused.value.field == "current_limit_ma"
+    assert str(refused.value) == (
+        "board refused config write: value out of range: current_limit_ma allows "
+        "100..43000 mA, and no more than the board's own motor is rated for (20000 mA on the "
+        "default K_T 0.3 Nm/A build) (field current_limit_ma)"
+    )
 
 
 def _torque_mode_currents_a(build: Motor, winding: Motor, torque_nm: float) -> np.ndarray:
