@@ -106,7 +106,8 @@ def rewound(base: Motor, name: str, k_t_nm_per_a: float, hop_current_limit_ma: i
         l_h=base.l_h * a * a,
         hop_current_limit_ma=hop_current_limit_ma,
         hop_pos_p_gain=round(base.hop_pos_p_gain * a),
-        current_limit_max_ma=math.floor(base.current_limit_max_ma / a / 1000) * 1000,
+        # Down to whole amperes; the 1e-9 keeps a ratio's rounding error from losing one.
+        current_limit_max_ma=math.floor(base.current_limit_max_ma / a / 1000 + 1e-9) * 1000,
     )
 
 
