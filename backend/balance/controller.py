@@ -42,7 +42,7 @@ from backend.balance.rules import (
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
 from backend.control.sea import RAD_PER_COUNT
-from backend.hyposea import HypoSeaParams
+from backend.hyposea import HypoSeaParams, rotor_joint_speed_rad_s
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.errors import RobotModelError
 from backend.robot.inverse_dynamics import flight_inverse_dynamics, stance_inverse_dynamics
@@ -124,6 +124,11 @@ class HopController:
         self._momentum_bias = 0.0
         self._speed_far = 0.0
         self._vx_touchdown = 0.0
+        self._placement_bias = 0.0
+        self._fast_motor = rotor_joint_speed_rad_s(self.sea) >= (
+            self.gait.placement_i_min_joint_speed_rad_s
+        )
+        self._last_liftoff: tuple[float, float] | None = None
         self.pitch_acc_pred = 0.0
         """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
@@ -268,6 +273,7 @@ class HopController:
             est.foot_v_xz[1] - est.com_v_xz[1],
         )
         self.liftoffs.append(t)
+        self._integrate_placement(est, t)
         if self._free and self._momentum_aim is not None:
             # Hop to hop: the unloading at the end of the stance (where the spring's torque
             # lags the sinusoid's tail) adds momentum the rule cannot see coming; aim that
@@ -276,6 +282,30 @@ class HopController:
             bias = self._momentum_bias + self.gait.momentum_bias_gain * miss
             self._momentum_bias = min(max(bias, -_MAX_MOMENTUM_BIAS), _MAX_MOMENTUM_BIAS)
             self._momentum_aim = None
+
+    @property
+    def _placement_integral(self) -> bool:
+        """Whether the touchdown place has its speed integral: the free robot, running, on a
+        motor fast enough to follow (``GaitParams.placement_i_min_joint_speed_rad_s``)."""
+        on = self._free and self._fast_motor and self.command.speed_mps != 0.0
+        return on and self.gait.k_speed_i_per_s > 0.0
+
+    def _integrate_placement(self, est: RobotState, t: float) -> None:
+        """Free robot, running: once per stride, the stride's mean speed error (lift-off to
+        lift-off, on the fused estimate) moves the touchdown place. Raibert's proportional
+        term alone leaves the stance's own braking uncorrected (0.5 m/s strides at 1.0 m/s)."""
+        g = self.gait
+        last, self._last_liftoff = self._last_liftoff, (t, est.com_xz[0])
+        if not self._placement_integral:
+            self._placement_bias = 0.0
+            return
+        if last is None or not 0.2 < t - last[0] < 1.0:
+            return  # no stride to judge (the first lift-off, or a stumble)
+        dt = t - last[0]
+        error = (est.com_xz[0] - last[1]) / dt - self._speed_ref
+        bias = self._placement_bias + g.k_speed_i_per_s * error * dt
+        lim = g.placement_bias_max_m
+        self._placement_bias = min(max(bias, -lim), lim)
 
     def _speed_target(self, est: RobotState) -> float:
         """The commanded speed, reached at ``speed_ramp_mps2``; hopping in place also pulls
@@ -407,6 +437,7 @@ class HopController:
         offset = touchdown_foot_offset_m(
             speed_mps, self._speed_target(est), g.stance_s, g.k_speed_s
         )
+        offset += self._placement_bias
         return min(max(offset, -0.25), 0.25)
 
     def _swing_target(

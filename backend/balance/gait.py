@@ -64,6 +64,17 @@ class GaitParams:
     """How far the swing lifts the foot towards the body at mid-flight."""
     k_speed_s: float = 0.06
     """Raibert's gain: foot placed this many seconds x speed error further ahead."""
+    k_speed_i_per_s: float = 0.05
+    """Free robot, running: the touchdown place moves this many metres further back per
+    second per m/s of stride speed short of the command (an integral on top of Raibert's
+    proportional term, updated once per stride)."""
+    placement_bias_max_m: float = 0.1
+    """Free robot: the integral's bound (anti-windup)."""
+    placement_i_min_joint_speed_rad_s: float = 8.0
+    """Free robot: the integral runs only on a motor whose no-load joint speed (the
+    controller's belief, V / (K_T N)) reaches this. The panel motor's 5 rad/s hip cannot
+    follow a faster stride: with the integral, 6 s at 0.5 m/s took its knee to 15.2 rad/s;
+    the table motor (10.76 rad/s) holds 1.0 m/s (docs/balance-controller.md)."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
     k_speed_stance_far: float = 3.5
