@@ -55,12 +55,6 @@ FALLEN_PITCH_RAD = 0.7
 _REPLAN_UNTIL = 0.6
 #: Largest hop-to-hop correction of the lift-off momentum [N m s].
 _MAX_MOMENTUM_BIAS = 0.2
-#: The swing reaches its touchdown place at this fraction of the expected flight. The hip's
-#: rotor gives about 5 rad/s at the joint; at 1 m/s the foot must turn from sweeping back at
-#: the running speed to 10 cm ahead, and in 75 % of the flight the hip lagged and then
-#: overshot (11 cm behind, then 5 cm beyond the target on the boom). 90 % leaves a margin
-#: for a flight shorter than planned.
-_SWING_DONE = 0.9
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,7 +95,11 @@ class HopController:
         self.dyn = dyn
         self.sea = sea or HypoSeaParams()
         self.command = command or HopCommand()
-        self.gait = gait or GaitParams()
+        self.base_gait = gait or GaitParams()
+        """The gait as given (at rest)."""
+        self.gait = self.base_gait
+        """The gait in effect: the base, or on a fast motor its running schedule at the
+        ramped speed (``GaitParams.running``), set at each touchdown and lift-off."""
         self.thresholds = thresholds or ContactThresholds()
         self.estimator = estimator or StateEstimator(dyn)
         self._data: Any = dyn.create_data()
@@ -126,7 +124,7 @@ class HopController:
         self._vx_touchdown = 0.0
         self._placement_bias = 0.0
         self._fast_motor = rotor_joint_speed_rad_s(self.sea) >= (
-            self.gait.placement_i_min_joint_speed_rad_s
+            self.base_gait.placement_i_min_joint_speed_rad_s
         )
         self._last_liftoff: tuple[float, float] | None = None
         self.pitch_acc_pred = 0.0
@@ -254,7 +252,14 @@ class HopController:
             if (fz > th.touchdown_bw * weight and height < 0.02) or height < 0.004:
                 self._enter_stance(est, t)
 
+    def _schedule(self) -> None:
+        """Set the gait in effect for the phase that begins (see ``gait``)."""
+        self.gait = (
+            self.base_gait.running(self._speed_ref) if self._fast_running else self.base_gait
+        )
+
     def _enter_stance(self, est: RobotState, t: float) -> None:
+        self._schedule()
         self.phase = Phase.STANCE
         self._t_phase = t
         self._peak_n = self.formula_peak_n
@@ -274,6 +279,7 @@ class HopController:
         )
         self.liftoffs.append(t)
         self._integrate_placement(est, t)
+        self._schedule()
         if self._free and self._momentum_aim is not None:
             # Hop to hop: the unloading at the end of the stance (where the spring's torque
             # lags the sinusoid's tail) adds momentum the rule cannot see coming; aim that
@@ -284,11 +290,10 @@ class HopController:
             self._momentum_aim = None
 
     @property
-    def _placement_integral(self) -> bool:
-        """Whether the touchdown place has its speed integral: the free robot, running, on a
-        motor fast enough to follow (``GaitParams.placement_i_min_joint_speed_rad_s``)."""
-        on = self._free and self._fast_motor and self.command.speed_mps != 0.0
-        return on and self.gait.k_speed_i_per_s > 0.0
+    def _fast_running(self) -> bool:
+        """Whether the speed integral and the running schedule act: the free robot, running,
+        on a motor fast enough to follow (``GaitParams.placement_i_min_joint_speed_rad_s``)."""
+        return self._free and self._fast_motor and self.command.speed_mps != 0.0
 
     def _integrate_placement(self, est: RobotState, t: float) -> None:
         """Free robot, running: once per stride, the stride's mean speed error (lift-off to
@@ -296,7 +301,7 @@ class HopController:
         term alone leaves the stance's own braking uncorrected (0.5 m/s strides at 1.0 m/s)."""
         g = self.gait
         last, self._last_liftoff = self._last_liftoff, (t, est.com_xz[0])
-        if not self._placement_integral:
+        if not self._fast_running:
             self._placement_bias = 0.0
             return
         if last is None or not 0.2 < t - last[0] < 1.0:
@@ -450,13 +455,13 @@ class HopController:
         z1 = -math.sqrt(g.touchdown_leg_m**2 - x1 * x1)
         x0, z0 = self._liftoff_rel
         # sigma runs from pi/2 (lift-off) to 3 pi/2 (touchdown); s = (sigma - pi/2) / pi.
-        sigma = swing_phase(t_f, flight * _SWING_DONE)
+        sigma = swing_phase(t_f, flight * g.swing_done)
         s = min((sigma - 0.5 * math.pi) / math.pi, 1.0)
-        ds = 1.0 / (flight * _SWING_DONE) if s < 1.0 else 0.0
+        ds = 1.0 / (flight * g.swing_done) if s < 1.0 else 0.0
         # Cubic Hermite from the lift-off place *and velocity* to the touchdown place at
         # rest: a reference that starts where the foot is going asks for no torque spike at
         # lift-off (a spike the free robot's light body would turn with).
-        span = flight * _SWING_DONE
+        span = flight * g.swing_done
         vx0, vz0 = self._liftoff_rel_v
         h00, h10, h01 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2
         d00, d10, d01 = (

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from backend.balance.errors import BalanceError
 from backend.balance.rules import GRAVITY
@@ -75,6 +75,26 @@ class GaitParams:
     controller's belief, V / (K_T N)) reaches this. The panel motor's 5 rad/s hip cannot
     follow a faster stride: with the integral, 6 s at 0.5 m/s took its knee to 15.2 rad/s;
     the table motor (10.76 rad/s) holds 1.0 m/s (docs/balance-controller.md)."""
+    swing_done: float = 0.9
+    """The swing reaches its touchdown place at this fraction of the expected flight. At
+    1 m/s the foot must turn from sweeping back at the running speed to 10 cm ahead; on the
+    boom, with 75 % the panel motor's hip lagged and then overshot (11 cm behind, then 5 cm
+    beyond the target). 90 % leaves a margin for a flight shorter than planned."""
+    running_speed_mps: float = 1.0
+    """Free robot on a fast motor (as the speed integral): from rest to this speed the
+    touchdown leg, the extension guard, the stance time and the swing's share move linearly
+    to their ``running_*`` values, set at each touchdown and lift-off from the ramped speed."""
+    running_touchdown_leg_m: float = 0.57
+    """``touchdown_leg_m`` at ``running_speed_mps``: a bent knee flexes and extends slower for
+    the same rate of leg length (at 1.0 m/s with 0.605 m the knee reached 12.5 rad/s)."""
+    running_max_leg_m: float = 0.60
+    """``max_leg_m`` at ``running_speed_mps`` (3 cm beyond the touchdown leg, as at rest)."""
+    running_stance_s: float = 0.23
+    """``stance_s`` at ``running_speed_mps``: a shorter sweep, for a slower thigh at lift-off
+    (about 2.12 hops/s instead of 2.06)."""
+    running_swing_done: float = 0.97
+    """``swing_done`` at ``running_speed_mps``: the swing's peak hip speed falls with the
+    time it is given (at 0.9 the hip reached 11.8 rad/s in flight, at 0.97 11.1)."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
     k_speed_stance_far: float = 3.5
@@ -146,8 +166,35 @@ class GaitParams:
                 raise BalanceError(f"gait {f.name} must be >= 0, got {value!r}")
         if not 0.1 <= self.stance_s <= 0.5:
             raise BalanceError(f"stance_s must lie in [0.1, 0.5] s, got {self.stance_s!r}")
-        if not 0.3 <= self.touchdown_leg_m < self.max_leg_m <= 0.69:
+        for prefix in ("", "running_"):
+            td, top = getattr(self, prefix + "touchdown_leg_m"), getattr(self, prefix + "max_leg_m")
+            if not 0.3 <= td < top <= 0.69:
+                raise BalanceError(
+                    f"need 0.3 <= {prefix}touchdown_leg_m < {prefix}max_leg_m <= 0.69 m (the "
+                    f"leg is 0.67 m), got {td!r} and {top!r}"
+                )
+        if not 0.1 <= self.running_stance_s <= 0.5:
             raise BalanceError(
-                "need 0.3 <= touchdown_leg_m < max_leg_m <= 0.69 m (the leg is 0.67 m), got "
-                f"{self.touchdown_leg_m!r} and {self.max_leg_m!r}"
+                f"running_stance_s must lie in [0.1, 0.5] s, got {self.running_stance_s!r}"
             )
+        for name in ("swing_done", "running_swing_done"):
+            if not 0.5 <= getattr(self, name) <= 1.0:
+                raise BalanceError(f"{name} must lie in [0.5, 1], got {getattr(self, name)!r}")
+        if self.running_speed_mps <= 0.0:
+            raise BalanceError(f"running_speed_mps must be > 0 m/s, got {self.running_speed_mps!r}")
+
+    def running(self, speed_mps: float) -> GaitParams:
+        """This gait with the running schedule applied at ``speed_mps`` (see
+        ``running_speed_mps``)."""
+        s = min(abs(speed_mps) / self.running_speed_mps, 1.0)
+
+        def lerp(rest: float, run: float) -> float:
+            return rest + (run - rest) * s
+
+        return replace(
+            self,
+            touchdown_leg_m=lerp(self.touchdown_leg_m, self.running_touchdown_leg_m),
+            max_leg_m=lerp(self.max_leg_m, self.running_max_leg_m),
+            stance_s=lerp(self.stance_s, self.running_stance_s),
+            swing_done=lerp(self.swing_done, self.running_swing_done),
+        )
