@@ -89,9 +89,9 @@ class GaitParams:
     the same rate of leg length (at 1.0 m/s with 0.605 m the knee reached 12.5 rad/s)."""
     running_max_leg_m: float = 0.60
     """``max_leg_m`` at ``running_speed_mps`` (3 cm beyond the touchdown leg, as at rest)."""
-    running_stance_s: float = 0.23
+    running_stance_s: float = 0.22
     """``stance_s`` at ``running_speed_mps``: a shorter sweep, for a slower thigh at lift-off
-    (about 2.12 hops/s instead of 2.06)."""
+    (2.16 hops/s at 1.0 m/s; with 0.23 s 2.11 hops/s, but the hip reached 10.84 rad/s in 30 s)."""
     running_swing_done: float = 0.97
     """``swing_done`` at ``running_speed_mps``: the swing's peak hip speed falls with the
     time it is given (at 0.9 the hip reached 11.8 rad/s in flight, at 0.97 11.1)."""

@@ -1,0 +1,60 @@
+"""The free robot runs at 1.0 m/s (issue 8's running item) on the table motor.
+
+In-process on the emulator's simulated clock (deterministic). Cost: one 10 s run, about
+12 s of CPU; the gait checks are instant.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from backend.balance.errors import BalanceError
+from backend.balance.gait import GaitParams, HopCommand
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
+from console.hop_run import run_local
+from sim.motors import TABLE
+
+
+def test_free_robot_on_the_table_motor_reaches_and_holds_one_metre_per_second() -> None:
+    # Before the stride's speed integral in the touchdown place, the strides settled at
+    # 0.47-0.52 m/s (Raibert's proportional term leaves the stance's braking); before the
+    # running schedule (touchdown leg, guard, stance time, swing share moving with the speed)
+    # the knee reached 12.5 rad/s and the hip 13.6. The command ramps at 0.15 m/s^2 (1.0 at
+    # 6.7 s); from 7.5 s every stride is within 5 % of it (measured 0.993-1.003 m/s).
+    report = run_local("jimi", 10.0, HopCommand(speed_mps=1.0), motor=TABLE)
+    assert not report["fell"]
+    assert report["motor"]["name"] == "table"
+    strides = [h for h in report["per_hop"] if h["t_s"] > 7.5]
+    assert len(strides) >= 4
+    assert all(abs(h["speed_mps"] - 1.0) <= 0.05 for h in strides)
+    assert all(2.0 <= 1.0 / (h["stance_s"] + h["flight_s"]) <= 2.2 for h in strides)
+    # Within the HypoSEA-v2's 10.6 rad/s and 65 Nm and the spring's 48 mm over the whole run.
+    assert max(report["peak_speed_rad_s"].values()) <= JOINT_SPEED_LIMIT_RAD_S
+    assert all(m > 0.0 for m in report["margins"].values())
+
+
+def test_running_schedule_moves_linearly_with_the_speed() -> None:
+    gait = GaitParams()
+    assert gait.running(0.0) == gait
+    full = gait.running(-2.0)  # beyond running_speed_mps, either direction: the running values
+    assert full.touchdown_leg_m == gait.running_touchdown_leg_m
+    assert full.max_leg_m == gait.running_max_leg_m
+    assert full.stance_s == gait.running_stance_s
+    assert full.swing_done == gait.running_swing_done
+    half = gait.running(0.5 * gait.running_speed_mps)
+    assert half.stance_s == pytest.approx(0.5 * (gait.stance_s + gait.running_stance_s))
+    assert half.touchdown_leg_m < half.max_leg_m
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"running_touchdown_leg_m": 0.61}, "running_touchdown_leg_m < running_max_leg_m"),
+        ({"running_stance_s": 0.6}, "running_stance_s"),
+        ({"running_swing_done": 1.2}, "running_swing_done"),
+        ({"running_speed_mps": 0.0}, "running_speed_mps"),
+    ],
+)
+def test_running_schedule_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
+    with pytest.raises(BalanceError, match=says):
+        GaitParams(**kwargs)
