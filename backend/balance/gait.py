@@ -94,7 +94,8 @@ class GaitParams:
     (2.16 hops/s at 1.0 m/s; with 0.23 s 2.11 hops/s, but the hip reached 10.84 rad/s in 30 s)."""
     running_swing_done: float = 0.97
     """``swing_done`` at ``running_speed_mps``: the swing's peak hip speed falls with the
-    time it is given (at 0.9 the hip reached 11.8 rad/s in flight, at 0.97 11.1)."""
+    time it is given (10 s at 1.0 m/s with a 0.58 m leg: the hip at 11.8 rad/s with 0.9, 11.1
+    with 0.97)."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
     k_speed_stance_far: float = 3.5
