@@ -6,13 +6,16 @@ In-process on the emulator's simulated clock (deterministic). Cost: one 10 s run
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
+from backend.balance.controller import HopController
 from backend.balance.errors import BalanceError
 from backend.balance.gait import GaitParams, HopCommand
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
-from console.hop_run import run_local
-from sim.motors import TABLE
+from console.hop_run import hop_controller, hop_params, run_local
+from sim.motors import PANEL, TABLE, Motor
 
 
 def test_free_robot_on_the_table_motor_reaches_and_holds_one_metre_per_second() -> None:
@@ -42,8 +45,14 @@ def test_running_schedule_moves_linearly_with_the_speed() -> None:
     assert full.stance_s == gait.running_stance_s
     assert full.swing_done == gait.running_swing_done
     half = gait.running(0.5 * gait.running_speed_mps)
-    assert half.stance_s == pytest.approx(0.5 * (gait.stance_s + gait.running_stance_s))
-    assert half.touchdown_leg_m < half.max_leg_m
+    for rest, run, mid in (
+        (gait.touchdown_leg_m, gait.running_touchdown_leg_m, half.touchdown_leg_m),
+        (gait.max_leg_m, gait.running_max_leg_m, half.max_leg_m),
+        (gait.stance_s, gait.running_stance_s, half.stance_s),
+        (gait.swing_done, gait.running_swing_done, half.swing_done),
+    ):
+        assert rest != run and mid == pytest.approx(0.5 * (rest + run))
+    assert gait.running(-0.5 * gait.running_speed_mps) == half  # backward alike
 
 
 @pytest.mark.parametrize(
@@ -58,3 +67,59 @@ def test_running_schedule_moves_linearly_with_the_speed() -> None:
 def test_running_schedule_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:
     with pytest.raises(BalanceError, match=says):
         GaitParams(**kwargs)
+
+
+def _controller(motor: Motor, scenario: str = "jimi") -> HopController:
+    return hop_controller(scenario, hop_params(motor).hyposea, HopCommand(), None)
+
+
+def _at(t: float, x: float) -> SimpleNamespace:
+    """The two fields of an estimate the speed target reads."""
+    return SimpleNamespace(t_s=t, com_xz=(x, 0.9))
+
+
+def test_only_the_free_robot_on_a_fast_motor_runs_the_new_gait() -> None:
+    assert not _controller(PANEL)._fast_motor  # 5.0 rad/s no-load: the old path
+    table = _controller(TABLE)
+    assert table._fast_motor
+    assert not table._fast_running  # in place: the old path
+    table.set_command(HopCommand(speed_mps=1.0))
+    assert table._fast_running
+    boom = _controller(TABLE, "boom")
+    boom.set_command(HopCommand(speed_mps=1.0))
+    assert not boom._fast_running
+
+
+def test_a_command_to_or_from_zero_mid_run_ramps() -> None:
+    ctrl = _controller(TABLE)
+    ctrl._x0 = 0.0
+    for k in range(2001):  # 20 s in place (ticks of 10 ms)
+        assert ctrl._speed_target(_at(0.01 * k, 0.0)) == 0.0
+    ctrl.set_command(HopCommand(speed_mps=1.0))
+    # The ramp starts now, not from the last time it ran (the first tick of the run).
+    assert ctrl._speed_target(_at(20.01, 0.0)) == pytest.approx(0.0015)
+    for k in range(2, 1000):
+        ctrl._speed_target(_at(20.0 + 0.01 * k, 0.0))
+    assert ctrl._speed_ref == 1.0
+    ctrl.set_command(HopCommand())
+    assert ctrl._speed_target(_at(30.01, 10.0)) == pytest.approx(0.997)  # 20 ms since 29.99 s
+    assert ctrl._fast_running  # still running down: the running gait follows the ramp
+    for k in range(2, 700):
+        ctrl._speed_target(_at(30.0 + 0.01 * k, 10.0 + 0.01 * k))
+    assert ctrl._speed_ref == 0.0 and not ctrl._fast_running
+    stopped = ctrl._x0
+    assert stopped is not None and stopped > 10.0  # hops in place where it stopped
+    assert ctrl._speed_target(_at(37.0, stopped)) == 0.0
+
+
+def test_the_placement_bias_is_dropped_when_the_run_turns_round() -> None:
+    ctrl = _controller(TABLE)
+    ctrl.set_command(HopCommand(speed_mps=1.0))
+    ctrl._speed_ref = 1.0
+    ctrl._integrate_placement(_at(10.0, 0.0), 10.0)
+    ctrl._integrate_placement(_at(10.5, 0.4), 10.5)  # 0.8 m/s: 0.2 m/s short
+    assert ctrl._placement_bias == pytest.approx(-0.05 * 0.2 * 0.5)
+    ctrl.set_command(HopCommand(speed_mps=-1.0))
+    ctrl._integrate_placement(_at(11.0, 0.6), 11.0)
+    # A stride at +0.4 m/s against the ramped +1.0: only this stride's error, none carried.
+    assert ctrl._placement_bias == pytest.approx(-0.05 * 0.6 * 0.5)

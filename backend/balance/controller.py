@@ -123,6 +123,8 @@ class HopController:
         self._speed_far = 0.0
         self._vx_touchdown = 0.0
         self._placement_bias = 0.0
+        self._bias_sign = 0.0
+        """The command's direction the placement bias was learnt in."""
         self._fast_motor = rotor_joint_speed_rad_s(self.sea) >= (
             self.base_gait.placement_i_min_joint_speed_rad_s
         )
@@ -293,7 +295,8 @@ class HopController:
     def _fast_running(self) -> bool:
         """Whether the speed integral and the running schedule act: the free robot, running,
         on a motor fast enough to follow (``GaitParams.placement_i_min_joint_speed_rad_s``)."""
-        return self._free and self._fast_motor and self.command.speed_mps != 0.0
+        running = self.command.speed_mps != 0.0 or self._speed_ref != 0.0
+        return self._free and self._fast_motor and running
 
     def _integrate_placement(self, est: RobotState, t: float) -> None:
         """Free robot, running: once per stride, the stride's mean speed error (lift-off to
@@ -304,6 +307,10 @@ class HopController:
         if not self._fast_running:
             self._placement_bias = 0.0
             return
+        sign = math.copysign(1.0, self.command.speed_mps) if self.command.speed_mps else 0.0
+        if sign != self._bias_sign:
+            # A bias learnt running one way would brake the other way for metres.
+            self._placement_bias, self._bias_sign = 0.0, sign
         if last is None or not 0.2 < t - last[0] < 1.0:
             return  # no stride to judge (the first lift-off, or a stumble)
         dt = t - last[0]
@@ -313,14 +320,19 @@ class HopController:
         self._placement_bias = min(max(bias, -lim), lim)
 
     def _speed_target(self, est: RobotState) -> float:
-        """The commanded speed, reached at ``speed_ramp_mps2``; hopping in place also pulls
-        back towards the start."""
+        """The commanded speed, reached at ``speed_ramp_mps2`` (also when the command goes
+        to or from zero); hopping in place also pulls back towards the start, or towards
+        where a run was brought to a stop."""
         cmd = self.command
-        if cmd.speed_mps != 0.0 or self._x0 is None:
-            step = self.gait.speed_ramp_mps2 * max(est.t_s - self._t_speed, 0.0)
-            self._t_speed = est.t_s
+        # The ramp's clock runs on every tick, so a command given after hopping in place
+        # ramps from then, not from the last time the ramp ran.
+        step = self.gait.speed_ramp_mps2 * max(est.t_s - self._t_speed, 0.0)
+        self._t_speed = est.t_s
+        if cmd.speed_mps != 0.0 or self._speed_ref != 0.0 or self._x0 is None:
             ref = self._speed_ref
             self._speed_ref = ref + min(max(cmd.speed_mps - ref, -step), step)
+            if self._speed_ref == 0.0 and cmd.speed_mps == 0.0:
+                self._x0 = est.com_xz[0]  # stopped from a run: hop in place here
             return self._speed_ref
         pull = self.gait.k_home_per_s * (self._x0 - est.com_xz[0])
         return min(max(pull, -0.2), 0.2)
