@@ -234,7 +234,15 @@ async def test_a_busy_page_shows_the_ticks_skipped_for_it(tmp_path: Path) -> Non
             await page.evaluate(
                 "() => { const t = performance.now(); while (performance.now() - t < 1500) {} }"
             )
-            await expect(skipped).not_to_have_text(f"{before} skipped", timeout=10_000)
+            # The frames still in flight when the block began arrive first, with counts a few
+            # ticks on (under load the first change read 6 against 2): wait for the frame sent
+            # after the block, which carries the block's skips.
+            await page.wait_for_function(
+                "(before) => parseInt(document.querySelector('#telemetry-skipped')"
+                ".textContent) > before + 20",
+                arg=before,
+                timeout=10_000,
+            )
             after = int((await skipped.text_content() or "0").split()[0])
             (mine,) = browsers(server)
             await browser.close()
