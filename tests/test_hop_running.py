@@ -1,7 +1,7 @@
 """The free robot runs at 1.0 m/s (issue 8's running item) on the table motor.
 
 In-process on the emulator's simulated clock (deterministic). Cost: one 10 s run, about
-12 s of CPU; the gait checks are instant.
+12 s of CPU; the gait and hip-cap checks are instant.
 """
 
 from __future__ import annotations
@@ -21,16 +21,22 @@ def test_free_robot_on_the_table_motor_reaches_and_holds_one_metre_per_second() 
     # running schedule (touchdown leg, guard, stance time, swing share moving with the speed)
     # the knee reached 12.5 rad/s and the hip 13.6. The command ramps at 0.15 m/s^2 (1.0 at
     # 6.7 s); from 7.5 s every stride is within 5 % of it (measured 0.993-1.003 m/s).
-    report = run_local("jimi", 10.0, HopCommand(speed_mps=1.0), motor=TABLE)
+    # Motion-capture seed 1: the one whose hip went furthest (10.92 rad/s in 30 s, 10.47 in
+    # these 10 s) before the hip's cap at lift-off.
+    report = run_local("jimi", 10.0, HopCommand(speed_mps=1.0), motor=TABLE, seed=1)
     assert not report["fell"]
     assert report["motor"]["name"] == "table"
     strides = [h for h in report["per_hop"] if h["t_s"] > 7.5]
     assert len(strides) >= 4
     assert all(abs(h["speed_mps"] - 1.0) <= 0.05 for h in strides)
     assert all(2.0 <= 1.0 / (h["stance_s"] + h["flight_s"]) <= 2.2 for h in strides)
-    # Within the HypoSEA-v2's 10.6 rad/s and 65 Nm and the spring's 48 mm over the whole run.
+    # Within the HypoSEA-v2's 10.6 rad/s and 65 Nm and the spring's 48 mm over the whole run;
+    # the hip, capped at 10 rad/s in the stance, keeps 0.4 rad/s of it (the rate overshoots
+    # the cap by 0.1-0.2 rad/s after lift-off). The hip's lift-off peak comes with every
+    # stride at speed, so these 10 s show it: uncapped, its margin here was 0.13 rad/s.
     assert max(report["peak_speed_rad_s"].values()) <= JOINT_SPEED_LIMIT_RAD_S
     assert all(m > 0.0 for m in report["margins"].values())
+    assert JOINT_SPEED_LIMIT_RAD_S - report["peak_speed_rad_s"]["hip"] >= 0.4
 
 
 def test_running_schedule_moves_linearly_with_the_speed() -> None:
@@ -53,6 +59,8 @@ def test_running_schedule_moves_linearly_with_the_speed() -> None:
         ({"running_stance_s": 0.6}, "running_stance_s"),
         ({"running_swing_done": 1.2}, "running_swing_done"),
         ({"running_speed_mps": 0.0}, "running_speed_mps"),
+        ({"running_hip_rate_cap_rad_s": -1.0}, "running_hip_rate_cap_rad_s"),
+        ({"hip_rate_horizon_s": float("nan")}, "hip_rate_horizon_s"),
     ],
 )
 def test_running_schedule_refuses_bad_values(kwargs: dict[str, float], says: str) -> None:

@@ -29,6 +29,11 @@ from backend.balance.contact import ContactThresholds, foot_force_n, joint_torqu
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
+from backend.balance.hip_rate import (
+    HIP,
+    hip_acc_bounds,
+    stance_grf_for_hip_rate,
+)
 from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
 from backend.balance.rules import (
     GRAVITY,
@@ -372,6 +377,7 @@ class HopController:
             g = self.gait
             err = float(est.q[2]) - g.pitch_lean_rad
             pitch_acc = -g.pitch_kp * err - g.pitch_kd * float(est.v[2])
+            fz_asked = grf[1]
             qdd, f, tau = stance_pitch_dynamics(
                 self.dyn, self._data, est.q, est.v, grf[1], pitch_acc
             )
@@ -391,7 +397,20 @@ class HopController:
                     fx_l = fx_pitch
                 fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
             fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
-            if fx != float(f[0]):  # a blended or clipped force: the seed's stance solve
+            cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
+            if cap > 0.0:
+                # Running: the hip's rate peaks at lift-off, where the knee's extension turns
+                # the thigh back while the body pitches back; the push along the leg gives
+                # way before the rate passes the cap (backend.balance.hip_rate).
+                _, hi = hip_acc_bounds(float(est.v[HIP]), cap, g.hip_rate_horizon_s)
+                lever = (est.com_xz[0] - est.foot_xz[0], est.com_xz[1] - est.foot_xz[1])
+                fx, fz = stance_grf_for_hip_rate(
+                    self.dyn, self._data, est.q, est.v, (fx, grf[1]), lever, hi
+                )
+                fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+                grf = (fx, fz)
+            if fx != float(f[0]) or grf[1] != fz_asked:
+                # A blended, clipped or capped force: the seed's stance solve.
                 sol = stance_inverse_dynamics(
                     self.dyn, self._data, est.q, est.v, np.array([fx, grf[1]])
                 )

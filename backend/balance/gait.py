@@ -84,10 +84,12 @@ class GaitParams:
     """Free robot on a fast motor (as the speed integral): from rest to this speed the
     touchdown leg, the extension guard, the stance time and the swing's share move linearly
     to their ``running_*`` values, set at each touchdown and lift-off from the ramped speed."""
-    running_touchdown_leg_m: float = 0.57
+    running_touchdown_leg_m: float = 0.56
     """``touchdown_leg_m`` at ``running_speed_mps``: a bent knee flexes and extends slower for
-    the same rate of leg length (at 1.0 m/s with 0.605 m the knee reached 12.5 rad/s)."""
-    running_max_leg_m: float = 0.60
+    the same rate of leg length (at 1.0 m/s with 0.605 m the knee reached 12.5 rad/s). With
+    the hip's cap, 0.56 m rather than 0.57 m took 0.03-0.07 rad/s off the hip's peak for
+    0.7 Nm more at the knee (without the cap 0.56 m broke a stride)."""
+    running_max_leg_m: float = 0.59
     """``max_leg_m`` at ``running_speed_mps`` (3 cm beyond the touchdown leg, as at rest)."""
     running_stance_s: float = 0.22
     """``stance_s`` at ``running_speed_mps``: a shorter sweep, for a slower thigh at lift-off
@@ -96,6 +98,15 @@ class GaitParams:
     """``swing_done`` at ``running_speed_mps``: the swing's peak hip speed falls with the
     time it is given (10 s at 1.0 m/s with a 0.58 m leg: the hip at 11.8 rad/s with 0.9, 11.1
     with 0.97)."""
+    running_hip_rate_cap_rad_s: float = 10.0
+    """Free robot on a fast motor, running: the stance's vertical force gives way (along the
+    leg, keeping the momentum rule's moment) where the hip link's rate would pass this within
+    ``hip_rate_horizon_s`` (0: no cap; ``backend.balance.hip_rate``). Uncapped, the hip
+    peaked at lift-off at 10.54-10.92 rad/s over 30 s at 1.0 m/s; the rate overshoots the cap
+    by about 0.1-0.2 rad/s after lift-off (docs/balance-controller.md)."""
+    hip_rate_horizon_s: float = 0.02
+    """Running stance: the hip may reach its cap this far ahead, not sooner (0.03 s cut the
+    push so early that the flights shortened and the run fell within 9 s)."""
     k_speed_stance: float = 1.5
     """Boom only: the horizontal force removes the speed error with time constant T_S / this."""
     k_speed_stance_far: float = 3.5
