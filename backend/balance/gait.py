@@ -91,9 +91,11 @@ class GaitParams:
     0.7 Nm more at the knee (without the cap 0.56 m broke a stride)."""
     running_max_leg_m: float = 0.59
     """``max_leg_m`` at ``running_speed_mps`` (3 cm beyond the touchdown leg, as at rest)."""
-    running_stance_s: float = 0.22
-    """``stance_s`` at ``running_speed_mps``: a shorter sweep, for a slower thigh at lift-off
-    (2.16 hops/s at 1.0 m/s; with 0.23 s 2.11 hops/s, but the hip reached 10.84 rad/s in 30 s)."""
+    running_stance_s: float = 0.23
+    """``stance_s`` at ``running_speed_mps``: a shorter sweep, for a slower thigh at lift-off.
+    Before the hip's cap 0.22 s (2.16 hops/s at 1.0 m/s; with 0.23 s 2.11 hops/s, but the hip
+    reached 10.84 rad/s in 30 s); with the cap, whose cut shortens the flights, 0.22 s ran at
+    2.21 hops/s and 0.23 s at 2.16, the hip's margin 0.71 and 0.55 rad/s on seed 1."""
     running_swing_done: float = 0.97
     """``swing_done`` at ``running_speed_mps``: the swing's peak hip speed falls with the
     time it is given (10 s at 1.0 m/s with a 0.58 m leg: the hip at 11.8 rad/s with 0.9, 11.1
