@@ -36,7 +36,7 @@ def test_free_robot_on_the_table_motor_reaches_and_holds_one_metre_per_second() 
     assert all(2.0 <= 1.0 / (h["stance_s"] + h["flight_s"]) <= 2.3 for h in strides)
     # Within the HypoSEA-v2's 10.6 rad/s and 65 Nm and the spring's 48 mm over the whole run;
     # the hip, capped at 10 rad/s in the stance, keeps 0.4 rad/s of it (the rate overshoots
-    # the cap by 0.1-0.2 rad/s after lift-off). The hip's lift-off peak comes with every
+    # the cap by up to 0.1 rad/s after lift-off). The hip's lift-off peak comes with every
     # stride at speed, so these 10 s show it: uncapped, its margin here was 0.13 rad/s.
     assert max(report["peak_speed_rad_s"].values()) <= JOINT_SPEED_LIMIT_RAD_S
     assert all(m > 0.0 for m in report["margins"].values())

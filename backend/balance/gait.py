@@ -105,7 +105,7 @@ class GaitParams:
     leg, keeping the momentum rule's moment) where the hip link's rate would pass this within
     ``hip_rate_horizon_s`` (0: no cap; ``backend.balance.hip_rate``). Uncapped, the hip
     peaked at lift-off at 10.54-10.92 rad/s over 30 s at 1.0 m/s; the rate overshoots the cap
-    by about 0.1-0.2 rad/s after lift-off (docs/balance-controller.md)."""
+    by up to 0.1 rad/s after lift-off (docs/balance-controller.md)."""
     hip_rate_horizon_s: float = 0.02
     """Running stance: the hip may reach its cap this far ahead, not sooner (0.03 s cut the
     push so early that the flights shortened and the run fell within 9 s)."""
