@@ -320,7 +320,7 @@ class HopController:
             return  # no stride to judge (the first lift-off, or a stumble)
         dt = t - last[0]
         error = (est.com_xz[0] - last[1]) / dt - self._speed_ref
-        bias = self._placement_bias + g.k_speed_i_per_s * error * dt
+        bias = self._placement_bias + g.k_speed_i * error * dt
         lim = g.placement_bias_max_m
         self._placement_bias = min(max(bias, -lim), lim)
 
@@ -486,13 +486,13 @@ class HopController:
         z1 = -math.sqrt(g.touchdown_leg_m**2 - x1 * x1)
         x0, z0 = self._liftoff_rel
         # sigma runs from pi/2 (lift-off) to 3 pi/2 (touchdown); s = (sigma - pi/2) / pi.
-        sigma = swing_phase(t_f, flight * g.swing_done)
+        span = flight * g.swing_done
+        sigma = swing_phase(t_f, span)
         s = min((sigma - 0.5 * math.pi) / math.pi, 1.0)
-        ds = 1.0 / (flight * g.swing_done) if s < 1.0 else 0.0
+        ds = 1.0 / span if s < 1.0 else 0.0
         # Cubic Hermite from the lift-off place *and velocity* to the touchdown place at
         # rest: a reference that starts where the foot is going asks for no torque spike at
         # lift-off (a spike the free robot's light body would turn with).
-        span = flight * g.swing_done
         vx0, vz0 = self._liftoff_rel_v
         h00, h10, h01 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2
         d00, d10, d01 = (

@@ -64,10 +64,11 @@ class GaitParams:
     """How far the swing lifts the foot towards the body at mid-flight."""
     k_speed_s: float = 0.06
     """Raibert's gain: foot placed this many seconds x speed error further ahead."""
-    k_speed_i_per_s: float = 0.05
+    k_speed_i: float = 0.05
     """Free robot, running: the touchdown place moves this many metres further back per
-    second per m/s of stride speed short of the command (an integral on top of Raibert's
-    proportional term, updated once per stride)."""
+    metre a stride falls short of the commanded speed's distance (speed error x stride time;
+    dimensionless: an integral on top of Raibert's proportional term, updated once per
+    stride)."""
     placement_bias_max_m: float = 0.1
     """Free robot: the integral's bound (anti-windup)."""
     placement_i_min_joint_speed_rad_s: float = 8.0
