@@ -172,6 +172,11 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             real = [t for t, v in recorder.values(0).items() if not math.isnan(v)]
             gap = _largest_step(real)
             assert 0.3 < gap[1] - gap[0] < 1.0, gap  # the blackout, as the board's times show
+            # The same 2 s span, centred on the gap: a slow page can pause with the gap already
+            # scrolled out of the live window (seen in a full run: the view began 1 s after it).
+            middle = 0.5 * (gap[0] + gap[1])
+            await page.evaluate(f"() => window.jimiScope.zoomTo({middle - 1.0}, {middle + 1.0})")
+            await page.evaluate(TWO_FRAMES)
             segments, col_s, t0, t1 = await page.evaluate(SEGMENTS, "Bench.position")
             assert t0 < gap[0] < gap[1] < t1 and col_s > 0  # in view, in min/max columns
             _check_broken(segments, col_s, gap)
