@@ -161,21 +161,24 @@ async def test_a_blackout_is_drawn_as_a_gap(tmp_path: Path) -> None:
             await expect(page.locator("#link-state")).to_have_text("live", timeout=5000)
             await page.select_option("#timebase", "200")  # a 2 s window: decimated
             ring = "s.rings.get('Bench.position')"
-            await wait_scope(page, f"{ring}.n > 1000")
+            # 3000 samples (3 s at the board's 1 kHz) either side of the gap, so the span drawn
+            # below holds more samples than the plot has columns however long the gap is.
+            await wait_scope(page, f"{ring}.n > 3000")
             link.blackout(True)
             await page.wait_for_timeout(400)
             link.blackout(False)
             n = await scope_value(page, f"{ring}.n")
-            await wait_scope(page, f"{ring}.n > {n + 500}")
+            await wait_scope(page, f"{ring}.n > {n + 3000}", timeout=10000)
             await page.click("#pause")
             await page.evaluate(TWO_FRAMES)
             real = [t for t, v in recorder.values(0).items() if not math.isnan(v)]
             gap = _largest_step(real)
             assert 0.3 < gap[1] - gap[0] < 1.0, gap  # the blackout, as the board's times show
-            # The same 2 s span, centred on the gap: a slow page can pause with the gap already
-            # scrolled out of the live window (seen in a full run: the view began 1 s after it).
-            middle = 0.5 * (gap[0] + gap[1])
-            await page.evaluate(f"() => window.jimiScope.zoomTo({middle - 1.0}, {middle + 1.0})")
+            # A span around the gap with 1.2 s of samples either side: a slow page can pause
+            # with the gap already scrolled out of the live window (seen in a full run), and a
+            # slow machine stretches the gap (0.76 s seen), which left too few samples in a
+            # fixed 2 s span to be decimated.
+            await page.evaluate(f"() => window.jimiScope.zoomTo({gap[0] - 1.2}, {gap[1] + 1.2})")
             await page.evaluate(TWO_FRAMES)
             segments, col_s, t0, t1 = await page.evaluate(SEGMENTS, "Bench.position")
             assert t0 < gap[0] < gap[1] < t1 and col_s > 0  # in view, in min/max columns
