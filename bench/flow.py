@@ -56,6 +56,7 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
+from bench.jitter_probe import JitterProbe, ProbeReport, pauses_against_stalls
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -79,6 +80,7 @@ async def _measure(
     record_to: Path | None,
     plan: CpuPlan | None,
     emulator_pid: int,
+    probe: JitterProbe | None = None,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     # Every figure below is counted in bounded bins (1 us wide, the max exact): a list of one
@@ -176,6 +178,11 @@ async def _measure(
             cpu0, wall0 = time.process_time(), time.perf_counter()
             loop_cpu0 = thread_time()
             end = wall0 + seconds
+            # perf_counter and monotonic are one clock on Linux; the offset keeps them one
+            # wherever they are not.
+            to_monotonic = time.monotonic() - time.perf_counter()
+            if probe is not None:
+                probe.begin(wall0 + to_monotonic, end + to_monotonic)
             gc.callbacks.append(gc_watch)
             watch.start()
             try:
@@ -203,6 +210,8 @@ async def _measure(
             gc_after = _gc_totals()
             after = [c.counters() for c in clients]
             stats = graph.stats()
+            # The window is over: the probe has ended it too and reports at once.
+            seen = probe.report() if probe is not None else None
             stopped = True
             for client in clients:
                 try:
@@ -278,7 +287,42 @@ async def _measure(
         if recorder is not None
         else None,
         "cpu_affinity": {"host": host_cpus, "writer": writer_cpus},
-        "machine": machine_load(machine0, machine1, own_cpu, wall1 - wall0),
+        "machine": {
+            **(machine_load(machine0, machine1, own_cpu, wall1 - wall0) or {}),
+            **_against_probe(seen, watch, to_monotonic),
+        },
+    }
+
+
+def _against_probe(
+    seen: ProbeReport | None, watch: LoopWatch, to_monotonic: float
+) -> dict[str, Any]:
+    """The jitter probe's figures, and the loop's turns over 2 ms set beside its stalls."""
+    if seen is None:
+        return {}
+    pauses = [(began + to_monotonic, length, cpu) for began, length, cpu in watch.long_spans]
+    against = pauses_against_stalls(pauses, list(seen.stalls))
+    return {
+        "probe_mode": seen.mode,
+        "probe_realtime": seen.realtime,
+        "probe_cores": list(seen.cores),
+        "probe_samples": seen.samples,
+        "probe_late_us": {"p50": seen.late_p50_s * 1e6, "p99": seen.late_p99_s * 1e6},
+        "probe_longest_stall_ms": seen.longest_stall_s * 1e3,
+        "probe_stalls_over_1ms": seen.over_1ms,
+        "probe_stalls_over_2ms": seen.over_2ms,
+        "probe_stalls_dropped": seen.stalls_dropped,
+        "loop_pauses_over_2ms": watch.turns.over,
+        # Of those (the first MAX_LONG_SPANS), how many share time with a probe stall over
+        # 1 ms, and how many were no longer than 2 ms once the probe's stalls are taken out.
+        "loop_pauses_timed": against["pauses"],
+        "loop_pauses_with_probe_stall": against["with_stall"],
+        "loop_pauses_explained_by_probe": against["explained"],
+        # The same for the turns with over 2 ms of the loop thread's own CPU (the ones that
+        # look like work), judged by that CPU.
+        "loop_cpu_pauses_over_2ms": against["cpu_pauses"],
+        "loop_cpu_pauses_with_probe_stall": against["cpu_with_stall"],
+        "loop_cpu_pauses_explained_by_probe": against["cpu_explained"],
     }
 
 
@@ -301,6 +345,7 @@ def run_flow_bench(
     record: bool = True,
     host: str = "127.0.0.1",
     affinity: bool = True,
+    probe: str | None = "sleep",
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
@@ -312,7 +357,7 @@ def run_flow_bench(
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    return _run(boards, seconds, record, host, plan)
+    return _run(boards, seconds, record, host, plan, probe)
 
 
 def _run(
@@ -321,10 +366,16 @@ def _run(
     record: bool,
     host: str,
     plan: CpuPlan | None,
+    probe_mode: str | None,
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
+        probe: JitterProbe | None = None
         try:
+            if probe_mode is not None:
+                probe = JitterProbe(probe_mode)
+                if plan is not None:
+                    pin_process(probe.pid, plan.host)  # the loop's core: what it went through
             if plan is not None:
                 pin_process(proc.pid, plan.boards)
             boards_cpus = process_cpus(proc.pid)
@@ -332,10 +383,12 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid))
+                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid, probe))
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
+            if probe is not None:
+                probe.end()
             proc.end()
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall

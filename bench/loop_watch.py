@@ -26,6 +26,9 @@ from typing import Any
 from bench.spread import Spread
 from bench.turn_times import TurnTimes
 
+#: At most this many turns over the threshold keep their times (``LoopWatch.long_spans``).
+MAX_LONG_SPANS = 20_000
+
 
 class _RunQueueClock:
     """The calling thread's total wait in the run queue [s], from /proc/thread-self/schedstat
@@ -62,8 +65,10 @@ class _TimedSelector:
         items: Callable[[], int],
         waited: _RunQueueClock,
         cpu_turns: Spread,
+        long_spans: list[tuple[float, float, float]],
     ) -> None:
         self._inner = inner
+        self._long_spans = long_spans
         self._turns = turns
         self._cpu_turns = cpu_turns
         self._items = items
@@ -79,6 +84,8 @@ class _TimedSelector:
             self._turns.add(self._back, turn)
             self._cpu_turns.add(cpu, self._back)
             if turn > self._turns.over_s:
+                if len(self._long_spans) < MAX_LONG_SPANS:
+                    self._long_spans.append((self._back, turn, cpu))
                 self._turns.add_long(
                     turn,
                     cpu,
@@ -123,6 +130,10 @@ class LoopWatch:
         """The loop thread's CPU time in each of those turns: the work the loop did in it,
         apart from any wait to run (what the loop itself can shorten). In 1 us bins, not
         log ones: one is added every turn, and a log bin's logarithm cost 1.7 us of it."""
+        self.long_spans: list[tuple[float, float, float]] = []
+        """The turns over ``over_s`` as (began [``time.perf_counter`` s], length [s], the loop
+        thread's CPU in it [s]), the first ``MAX_LONG_SPANS`` of them: to set beside what
+        else happened then."""
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
         self.available = isinstance(self._inner, selectors.BaseSelector)
         """True when the loop's turns can be timed."""
@@ -132,9 +143,12 @@ class LoopWatch:
         if self.available and self._inner is not None:
             self.turns.clear()
             self.cpu.clear()
+            self.long_spans.clear()
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
-            timed = _TimedSelector(self._inner, self.turns, self._items, self._waited, self.cpu)
+            timed = _TimedSelector(
+                self._inner, self.turns, self._items, self._waited, self.cpu, self.long_spans
+            )
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
 

@@ -53,9 +53,25 @@ def test_flow_bench_reports_its_keys() -> None:
     assert available_cpus() == own_cores
     machine = result["machine"]
     assert set(machine) == {
-        "loadavg_1m", "busy_cores", "bench_cores", "other_cores", "steal_percent"
+        "loadavg_1m", "busy_cores", "bench_cores", "other_cores", "steal_percent",
+        "probe_mode", "probe_realtime", "probe_cores", "probe_samples", "probe_late_us",
+        "probe_longest_stall_ms", "probe_stalls_over_1ms", "probe_stalls_over_2ms",
+        "probe_stalls_dropped", "loop_pauses_over_2ms", "loop_pauses_timed",
+        "loop_pauses_with_probe_stall", "loop_pauses_explained_by_probe",
+        "loop_cpu_pauses_over_2ms", "loop_cpu_pauses_with_probe_stall",
+        "loop_cpu_pauses_explained_by_probe",
     }  # fmt: skip
     assert machine["bench_cores"] > 0 and machine["other_cores"] >= 0
+    # The jitter probe sat on the loop's core for the window; the loop's pauses set beside
+    # its stalls are subsets of one another, in order.
+    assert machine["probe_mode"] == "sleep" and machine["probe_samples"] > 0
+    if result["cpu_pinned"]:
+        assert machine["probe_cores"] == cores["host"]
+    assert machine["loop_pauses_over_2ms"] == turns["over_2ms"] == machine["loop_pauses_timed"]
+    assert machine["loop_pauses_with_probe_stall"] <= machine["loop_pauses_timed"]
+    assert machine["loop_pauses_explained_by_probe"] <= machine["loop_pauses_timed"]
+    assert machine["loop_cpu_pauses_over_2ms"] <= machine["loop_pauses_timed"]
+    assert (machine["probe_stalls_over_2ms"] > 0) == (machine["probe_longest_stall_ms"] > 2.0)
     json.dumps(result)
 
 
