@@ -56,7 +56,7 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
-from bench.jitter_probe import JitterProbe, ProbeReport, pauses_against_stalls
+from bench.jitter_probe import PERIOD_S, JitterProbe, ProbeReport, pauses_against_stalls
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -305,6 +305,7 @@ def _against_probe(
     return {
         "probe_mode": seen.mode,
         "probe_realtime": seen.realtime,
+        "probe_period_us": seen.period_s * 1e6,
         "probe_cores": list(seen.cores),
         "probe_samples": seen.samples,
         "probe_late_us": {"p50": seen.late_p50_s * 1e6, "p99": seen.late_p99_s * 1e6},
@@ -346,6 +347,8 @@ def run_flow_bench(
     host: str = "127.0.0.1",
     affinity: bool = True,
     probe: str | None = "sleep",
+    probe_period_s: float = PERIOD_S,
+    probe_on: str = "other",
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
@@ -357,7 +360,9 @@ def run_flow_bench(
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    return _run(boards, seconds, record, host, plan, probe)
+    if probe_on not in ("loop", "other"):
+        raise DriverError(f"the probe goes on the 'loop' core or an 'other' one, got {probe_on!r}")
+    return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on)
 
 
 def _run(
@@ -367,15 +372,20 @@ def _run(
     host: str,
     plan: CpuPlan | None,
     probe_mode: str | None,
+    probe_period_s: float = PERIOD_S,
+    probe_on: str = "other",
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
         probe: JitterProbe | None = None
         try:
             if probe_mode is not None:
-                probe = JitterProbe(probe_mode)
+                probe = JitterProbe(probe_mode, probe_period_s)
                 if plan is not None:
-                    pin_process(probe.pid, plan.host)  # the loop's core: what it went through
+                    # Beside the loop's core by default: on it, every wake-up is a chance for
+                    # other work to take the core from the loop (measured: 1.5-3x the turns
+                    # over 2 ms on a loaded machine).
+                    pin_process(probe.pid, plan.host if probe_on == "loop" else plan.boards)
             if plan is not None:
                 pin_process(proc.pid, plan.boards)
             boards_cpus = process_cpus(proc.pid)

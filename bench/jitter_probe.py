@@ -7,9 +7,11 @@ the loop) tells the two apart by doing almost nothing, on time, for the whole ru
 
 - ``sleep`` (the one the flow bench uses): it sleeps to a deadline every ``period`` and
   records how late it woke. It asks for a real-time priority (``SCHED_FIFO``, where allowed),
-  so on the loop's core it takes the core from the loop the moment its timer fires: the loop's
-  own work cannot make it late, only what stops the core itself (interrupts, the kernel, the
-  hypervisor) can. Waking costs the loop a few microseconds a period, no core.
+  so it takes its core the moment its timer fires: no task's work can make it late, only
+  what stops the core itself (interrupts, the kernel, the hypervisor) can. It uses almost no
+  CPU, but each wake-up preempts whatever runs there: on the loop's core, with other work
+  waiting for that core, the loop then loses the core to that work more often (measured in
+  docs/flow-bench.md), so the flow bench puts it beside the loop's core by default.
 - ``busy``: it runs a fixed small unit of work back to back at normal priority and records
   how long each took. It competes for the core with the loop and the emulator, so its stalls
   include theirs, and it takes CPU from them: kept to show why the sleeping one is used.
@@ -63,6 +65,8 @@ class ProbeReport:
     """``sleep`` or ``busy``."""
     realtime: bool
     """True when it ran at a real-time priority (``SCHED_FIFO``)."""
+    period_s: float
+    """The ``sleep`` probe's period [s]."""
     cores: tuple[int, ...]
     """The cores it was allowed on."""
     samples: int
@@ -204,6 +208,7 @@ def probe(
         "probe": "done",
         "mode": mode,
         "realtime": realtime,
+        "period_s": period_s,
         "cores": cores,
         "samples": late.count,
         "late_p50_s": late.quantile(0.5),
@@ -221,6 +226,7 @@ def report_from(record: dict[str, Any]) -> ProbeReport:
     return ProbeReport(
         mode=str(record["mode"]),
         realtime=bool(record["realtime"]),
+        period_s=float(record["period_s"]),
         cores=tuple(int(c) for c in record["cores"]),
         samples=int(record["samples"]),
         late_p50_s=float(record["late_p50_s"]),

@@ -54,7 +54,8 @@ def test_flow_bench_reports_its_keys() -> None:
     machine = result["machine"]
     assert set(machine) == {
         "loadavg_1m", "busy_cores", "bench_cores", "other_cores", "steal_percent",
-        "probe_mode", "probe_realtime", "probe_cores", "probe_samples", "probe_late_us",
+        "probe_mode", "probe_realtime", "probe_period_us", "probe_cores", "probe_samples",
+        "probe_late_us",
         "probe_longest_stall_ms", "probe_stalls_over_1ms", "probe_stalls_over_2ms",
         "probe_stalls_dropped", "loop_pauses_over_2ms", "loop_pauses_timed",
         "loop_pauses_with_probe_stall", "loop_pauses_explained_by_probe",
@@ -62,11 +63,11 @@ def test_flow_bench_reports_its_keys() -> None:
         "loop_cpu_pauses_explained_by_probe",
     }  # fmt: skip
     assert machine["bench_cores"] > 0 and machine["other_cores"] >= 0
-    # The jitter probe sat on the loop's core for the window; the loop's pauses set beside
+    # The jitter probe sat beside the loop's core for the window; the loop's pauses set beside
     # its stalls are subsets of one another, in order.
     assert machine["probe_mode"] == "sleep" and machine["probe_samples"] > 0
     if result["cpu_pinned"]:
-        assert machine["probe_cores"] == cores["host"]
+        assert machine["probe_cores"] == cores["boards"]
     assert machine["loop_pauses_over_2ms"] == turns["over_2ms"] == machine["loop_pauses_timed"]
     assert machine["loop_pauses_with_probe_stall"] <= machine["loop_pauses_timed"]
     assert machine["loop_pauses_explained_by_probe"] <= machine["loop_pauses_timed"]
