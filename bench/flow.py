@@ -56,6 +56,7 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
+from bench.handle_times import HandleTrace, LongTurn
 from bench.jitter_probe import PERIOD_S, JitterProbe, ProbeReport, pauses_against_stalls
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
@@ -81,6 +82,7 @@ async def _measure(
     plan: CpuPlan | None,
     emulator_pid: int,
     probe: JitterProbe | None = None,
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     # Every figure below is counted in bounded bins (1 us wide, the max exact): a list of one
@@ -168,7 +170,9 @@ async def _measure(
             gc.freeze()
             for figures in (latencies, from_sample, frame_cpu):
                 figures.clear()
-            watch = LoopWatch(asyncio.get_running_loop(), items=lambda: frame_cpu.count)
+            loop = asyncio.get_running_loop()
+            trace = HandleTrace(loop) if trace_handles else None
+            watch = LoopWatch(loop, items=lambda: frame_cpu.count, trace=trace)
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
@@ -287,10 +291,49 @@ async def _measure(
         if recorder is not None
         else None,
         "cpu_affinity": {"host": host_cpus, "writer": writer_cpus},
+        **(
+            {
+                "long_turn_callbacks": _callbacks(trace.turns, trace.dropped),
+                "busy_turn_callbacks": _callbacks(trace.busy_turns, 0),
+            }
+            if trace
+            else {}
+        ),
         "machine": {
             **(machine_load(machine0, machine1, own_cpu, wall1 - wall0) or {}),
             **_against_probe(seen, watch, to_monotonic),
         },
+    }
+
+
+def _callbacks(turns: list[LongTurn], dropped: int) -> dict[str, Any]:
+    """The long turns' callbacks: per name, in how many turns it was the one with the most
+    CPU, and its own CPU there [ms]; the turns themselves, the first few."""
+    worst: dict[str, list[float]] = {}
+    for turn in turns:
+        if turn.top:
+            name, _, cpu = turn.top[0]
+            worst.setdefault(name, []).append(cpu * 1e3)
+    return {
+        "turns": len(turns),
+        "dropped": dropped,
+        "most_cpu_by": {
+            name: {
+                "turns": len(cpus),
+                "cpu_ms_max": max(cpus),
+                "cpu_ms_mean": sum(cpus) / len(cpus),
+            }
+            for name, cpus in sorted(worst.items(), key=lambda kv: -len(kv[1]))
+        },
+        "first": [
+            {
+                "wall_ms": t.wall_s * 1e3,
+                "cpu_ms": t.cpu_s * 1e3,
+                "callbacks": t.callbacks,
+                "top": [[name, wall * 1e3, cpu * 1e3] for name, wall, cpu in t.top],
+            }
+            for t in turns[:20]
+        ],
     }
 
 
@@ -349,6 +392,7 @@ def run_flow_bench(
     probe: str | None = "sleep",
     probe_period_s: float = PERIOD_S,
     probe_on: str = "other",
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
@@ -362,7 +406,7 @@ def run_flow_bench(
     plan = plan_cpus(available_cpus()) if affinity else None
     if probe_on not in ("loop", "other"):
         raise DriverError(f"the probe goes on the 'loop' core or an 'other' one, got {probe_on!r}")
-    return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on)
+    return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on, trace_handles)
 
 
 def _run(
@@ -374,6 +418,7 @@ def _run(
     probe_mode: str | None,
     probe_period_s: float = PERIOD_S,
     probe_on: str = "other",
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
@@ -393,7 +438,9 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid, probe))
+                result = asyncio.run(
+                    _measure(endpoints, seconds, rrd, plan, proc.pid, probe, trace_handles)
+                )
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:

@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from bench.handle_times import HandleTrace
 from bench.spread import Spread
 from bench.turn_times import TurnTimes
 
@@ -66,8 +67,10 @@ class _TimedSelector:
         waited: _RunQueueClock,
         cpu_turns: Spread,
         long_spans: list[tuple[float, float, float]],
+        trace: HandleTrace | None = None,
     ) -> None:
         self._inner = inner
+        self._trace = trace
         self._long_spans = long_spans
         self._turns = turns
         self._cpu_turns = cpu_turns
@@ -83,6 +86,8 @@ class _TimedSelector:
             cpu = time.thread_time() - self._cpu
             self._turns.add(self._back, turn)
             self._cpu_turns.add(cpu, self._back)
+            if self._trace is not None:
+                self._trace.ended(self._back, turn, cpu)
             if turn > self._turns.over_s:
                 if len(self._long_spans) < MAX_LONG_SPANS:
                     self._long_spans.append((self._back, turn, cpu))
@@ -99,6 +104,8 @@ class _TimedSelector:
             self._cpu = time.thread_time()
             self._wait = self._waited()
             self._count = self._items()
+            if self._trace is not None:
+                self._trace.polled()
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
@@ -120,8 +127,11 @@ class LoopWatch:
         over_s: float = 0.002,
         items: Callable[[], int] = lambda: 0,
         cpu_over_s: float = 0.001,
+        trace: HandleTrace | None = None,
     ) -> None:
         self._loop = loop
+        self.trace = trace
+        """Where the long turns' callbacks are timed, if anywhere (``bench.handle_times``)."""
         self._items = items
         self._waited: _RunQueueClock | None = None
         self.turns = TurnTimes(over_s=over_s)
@@ -147,8 +157,11 @@ class LoopWatch:
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
             timed = _TimedSelector(
-                self._inner, self.turns, self._items, self._waited, self.cpu, self.long_spans
-            )
+                self._inner, self.turns, self._items, self._waited, self.cpu, self.long_spans,
+                self.trace,
+            )  # fmt: skip
+            if self.trace is not None:
+                self.trace.install()
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
 
@@ -156,6 +169,8 @@ class LoopWatch:
         """Stop timing; the loop gets its own selector back."""
         if self.available and self._inner is not None:
             self._loop._selector = self._inner  # type: ignore[attr-defined]
+            if self.trace is not None:
+                self.trace.remove()
         if self._waited is not None:
             self._waited.close()
             self._waited = None
