@@ -343,7 +343,7 @@ def _against_probe(
     """The jitter probe's figures, and the loop's turns over 2 ms set beside its stalls."""
     if seen is None:
         return {}
-    pauses = [(began + to_monotonic, length, cpu) for began, length, cpu in watch.long_spans]
+    pauses = [(began + to_monotonic, length, cpu) for began, length, cpu in watch.long_spans()]
     against = pauses_against_stalls(pauses, list(seen.stalls))
     return {
         "probe_mode": seen.mode,

@@ -20,6 +20,7 @@ import asyncio
 import os
 import selectors
 import time
+from array import array
 from collections.abc import Callable
 from typing import Any
 
@@ -66,7 +67,7 @@ class _TimedSelector:
         items: Callable[[], int],
         waited: _RunQueueClock,
         cpu_turns: Spread,
-        long_spans: list[tuple[float, float, float]],
+        long_spans: array[float],
         trace: HandleTrace | None = None,
     ) -> None:
         self._inner = inner
@@ -89,8 +90,10 @@ class _TimedSelector:
             if self._trace is not None:
                 self._trace.ended(self._back, turn, cpu)
             if turn > self._turns.over_s:
-                if len(self._long_spans) < MAX_LONG_SPANS:
-                    self._long_spans.append((self._back, turn, cpu))
+                if len(self._long_spans) < 3 * MAX_LONG_SPANS:
+                    # Floats in an array, not tuples in a list: tuples kept would count
+                    # towards the collector's threshold and set off a collection mid-run.
+                    self._long_spans.extend((self._back, turn, cpu))
                 self._turns.add_long(
                     turn,
                     cpu,
@@ -140,10 +143,7 @@ class LoopWatch:
         """The loop thread's CPU time in each of those turns: the work the loop did in it,
         apart from any wait to run (what the loop itself can shorten). In 1 us bins, not
         log ones: one is added every turn, and a log bin's logarithm cost 1.7 us of it."""
-        self.long_spans: list[tuple[float, float, float]] = []
-        """The turns over ``over_s`` as (began [``time.perf_counter`` s], length [s], the loop
-        thread's CPU in it [s]), the first ``MAX_LONG_SPANS`` of them: to set beside what
-        else happened then."""
+        self._long_spans: array[float] = array("d")
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
         self.available = isinstance(self._inner, selectors.BaseSelector)
         """True when the loop's turns can be timed."""
@@ -153,17 +153,24 @@ class LoopWatch:
         if self.available and self._inner is not None:
             self.turns.clear()
             self.cpu.clear()
-            self.long_spans.clear()
+            del self._long_spans[:]
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
             timed = _TimedSelector(
-                self._inner, self.turns, self._items, self._waited, self.cpu, self.long_spans,
+                self._inner, self.turns, self._items, self._waited, self.cpu, self._long_spans,
                 self.trace,
             )  # fmt: skip
             if self.trace is not None:
                 self.trace.install()
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
+
+    def long_spans(self) -> list[tuple[float, float, float]]:
+        """The turns over ``over_s`` as (began [``time.perf_counter`` s], length [s], the loop
+        thread's CPU in it [s]), the first ``MAX_LONG_SPANS`` of them: to set beside what
+        else happened then."""
+        spans = self._long_spans
+        return [(spans[i], spans[i + 1], spans[i + 2]) for i in range(0, len(spans), 3)]
 
     def stop(self) -> None:
         """Stop timing; the loop gets its own selector back."""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import gc
+import itertools
 import os
 import random
 import subprocess
@@ -146,3 +148,23 @@ def test_every_turn_s_cpu_is_kept_apart_from_its_wall_time() -> None:
     assert watch.cpu.over == 1  # the spin only: the nap's turn was long but idle
     assert 0.0195 <= watch.cpu.max_s <= 0.022
     assert watch.turns.max_s >= 0.03
+
+
+def test_long_turns_keep_their_times_without_setting_off_the_collector() -> None:
+    # Every turn counts as long here; 3,000 kept spans as tuples would pass gen0's threshold.
+    async def run() -> tuple[LoopWatch, int, int]:
+        loop = asyncio.get_running_loop()
+        watch = LoopWatch(loop, over_s=0.0)
+        gc.collect()
+        before = gc.get_stats()[0]["collections"]
+        with watch:
+            for _ in range(3000):
+                await asyncio.sleep(0)
+        return watch, watch.turns.over, gc.get_stats()[0]["collections"] - before
+
+    watch, long_turns, collections = asyncio.run(run())
+    spans = watch.long_spans()
+    assert long_turns >= 2900 and len(spans) == long_turns
+    assert all(b1 + d1 <= b2 for (b1, d1, _), (b2, _, _) in itertools.pairwise(spans))
+    assert all(d > 0.0 and cpu >= 0.0 for _, d, cpu in spans)
+    assert collections == 0
