@@ -31,6 +31,10 @@ boards' stand-in) with the recorder's writer on the others (``bench.affinity`` s
 ``cpu_pinned`` whether they were pinned (``affinity=False``: wherever the OS puts them).
 ``machine`` says how busy the whole machine was over the window (cores busy, the bench's own
 share of them, the rest, the hypervisor's steal, the load average): read the pauses beside it.
+It also holds what a jitter probe (``bench.jitter_probe``: a real-time process that sleeps
+0.5 ms at a time, beside the loop's core) went through, and how many of the loop's turns over
+2 ms shared time with the probe's stalls (``loop_pauses_with_probe_stall``; the ``loop_cpu_``
+figures for the turns with over 2 ms of the loop's own CPU): the machine's stalls, not ours.
 """
 
 from __future__ import annotations
