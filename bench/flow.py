@@ -61,7 +61,7 @@ from bench.affinity import (
     this_thread_on,
 )
 from bench.handle_times import HandleTrace, LongTurn
-from bench.jitter_probe import PERIOD_S, JitterProbe, ProbeReport, pauses_against_stalls
+from bench.jitter_probe import MODES, PERIOD_S, JitterProbe, ProbeReport, pauses_against_stalls
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -408,6 +408,8 @@ def run_flow_bench(
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
+    if probe is not None and probe not in MODES:
+        raise DriverError(f"the jitter probe's mode must be one of {MODES} or None, got {probe!r}")
     if probe_on not in ("loop", "other"):
         raise DriverError(f"the probe goes on the 'loop' core or an 'other' one, got {probe_on!r}")
     return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on, trace_handles)

@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from bench.flow import run_flow_bench
 from bench.jitter_probe import JitterProbe, overlap_s, pauses_against_stalls, probe, report_from
 from drivers.errors import DriverError
 
@@ -91,3 +92,10 @@ def test_the_probe_process_reports_its_window_and_refuses_a_bad_mode() -> None:
         assert seen.mode == mode and seen.samples > 50
         assert 0 < seen.late_p50_s <= seen.late_p99_s <= seen.longest_stall_s
         assert len(seen.stalls) + seen.stalls_dropped >= seen.over_1ms
+
+
+def test_the_flow_bench_refuses_a_probe_it_does_not_have_before_starting_anything() -> None:
+    with pytest.raises(DriverError, match="mode"):
+        run_flow_bench(boards=1, seconds=0.1, probe="spin")
+    with pytest.raises(DriverError, match="core"):
+        run_flow_bench(boards=1, seconds=0.1, probe_on="both")
