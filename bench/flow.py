@@ -61,7 +61,13 @@ from bench.affinity import (
     this_thread_on,
 )
 from bench.handle_times import HandleTrace, LongTurn
-from bench.jitter_probe import MODES, PERIOD_S, JitterProbe, ProbeReport, pauses_against_stalls
+from bench.jitter_probe import (
+    PERIOD_S,
+    JitterProbe,
+    ProbeReport,
+    check_probe,
+    pauses_against_stalls,
+)
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -189,11 +195,12 @@ async def _measure(
             # perf_counter and monotonic are one clock on Linux; the offset keeps them one
             # wherever they are not.
             to_monotonic = time.monotonic() - time.perf_counter()
-            if probe is not None:
-                probe.begin(wall0 + to_monotonic, end + to_monotonic)
             gc.callbacks.append(gc_watch)
-            watch.start()
             try:
+                # Inside the try: the collector is frozen, and a refusal here must thaw it.
+                if probe is not None:
+                    probe.begin(wall0 + to_monotonic, end + to_monotonic)
+                watch.start()
                 while (now := time.perf_counter()) < end:
                     busy = time.thread_time()
                     await asyncio.sleep(TICK_S)
@@ -298,16 +305,24 @@ async def _measure(
         **(
             {
                 "long_turn_callbacks": _callbacks(trace.turns, trace.dropped),
-                "busy_turn_callbacks": _callbacks(trace.busy_turns, 0),
+                "busy_turn_callbacks": _callbacks(trace.busy_turns, trace.busy_dropped),
             }
             if trace
             else {}
         ),
-        "machine": {
-            **(machine_load(machine0, machine1, own_cpu, wall1 - wall0) or {}),
-            **_against_probe(seen, watch, to_monotonic),
-        },
+        "machine": _machine(
+            machine_load(machine0, machine1, own_cpu, wall1 - wall0),
+            _against_probe(seen, watch, to_monotonic, wall0),
+        ),
     }
+
+
+def _machine(load: dict[str, Any] | None, against: dict[str, Any]) -> dict[str, Any] | None:
+    """The machine's load with the probe's figures; None when there is neither (no /proc/stat
+    and no probe)."""
+    if load is None and not against:
+        return None
+    return {**(load or {}), **against}
 
 
 def _callbacks(turns: list[LongTurn], dropped: int) -> dict[str, Any]:
@@ -342,13 +357,21 @@ def _callbacks(turns: list[LongTurn], dropped: int) -> dict[str, Any]:
 
 
 def _against_probe(
-    seen: ProbeReport | None, watch: LoopWatch, to_monotonic: float
+    seen: ProbeReport | None, watch: LoopWatch, to_monotonic: float, began: float
 ) -> dict[str, Any]:
-    """The jitter probe's figures, and the loop's turns over 2 ms set beside its stalls."""
+    """The jitter probe's figures, and the loop's turns over 2 ms set beside its stalls
+    (``began``: the window's start, ``time.perf_counter`` s)."""
     if seen is None:
         return {}
     pauses = [(began + to_monotonic, length, cpu) for began, length, cpu in watch.long_spans()]
-    against = pauses_against_stalls(pauses, list(seen.stalls))
+    against = pauses_against_stalls(pauses, list(seen.stalls), until=seen.first_dropped)
+    # Without a real-time priority the probe is late whenever other work has its core: its
+    # stalls are not the machine's, so they explain nothing.
+    judged: dict[str, int | None] = (
+        {k: against[k] for k in ("with_stall", "explained", "cpu_with_stall", "cpu_explained")}
+        if seen.realtime
+        else dict.fromkeys(("with_stall", "explained", "cpu_with_stall", "cpu_explained"))
+    )
     return {
         "probe_mode": seen.mode,
         "probe_realtime": seen.realtime,
@@ -360,17 +383,23 @@ def _against_probe(
         "probe_stalls_over_1ms": seen.over_1ms,
         "probe_stalls_over_2ms": seen.over_2ms,
         "probe_stalls_dropped": seen.stalls_dropped,
+        # How far into the window the probe's stalls are all listed [s]; None: all of it.
+        # Only the loop's pauses that ended before then are set beside them.
+        "probe_stalls_listed_s": None
+        if seen.first_dropped is None
+        else seen.first_dropped - (began + to_monotonic),
         "loop_pauses_over_2ms": watch.turns.over,
         # Of those (the first MAX_LONG_SPANS), how many share time with a probe stall over
-        # 1 ms, and how many were no longer than 2 ms once the probe's stalls are taken out.
+        # 1 ms, and how many of them were no longer than 2 ms once those stalls are taken out
+        # (None when the probe had no real-time priority).
         "loop_pauses_timed": against["pauses"],
-        "loop_pauses_with_probe_stall": against["with_stall"],
-        "loop_pauses_explained_by_probe": against["explained"],
+        "loop_pauses_with_probe_stall": judged["with_stall"],
+        "loop_pauses_explained_by_probe": judged["explained"],
         # The same for the turns with over 2 ms of the loop thread's own CPU (the ones that
         # look like work), judged by that CPU.
         "loop_cpu_pauses_over_2ms": against["cpu_pauses"],
-        "loop_cpu_pauses_with_probe_stall": against["cpu_with_stall"],
-        "loop_cpu_pauses_explained_by_probe": against["cpu_explained"],
+        "loop_cpu_pauses_with_probe_stall": judged["cpu_with_stall"],
+        "loop_cpu_pauses_explained_by_probe": judged["cpu_explained"],
     }
 
 
@@ -408,10 +437,15 @@ def run_flow_bench(
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    if probe is not None and probe not in MODES:
-        raise DriverError(f"the jitter probe's mode must be one of {MODES} or None, got {probe!r}")
+    if probe is not None:
+        check_probe(probe, probe_period_s)
     if probe_on not in ("loop", "other"):
         raise DriverError(f"the probe goes on the 'loop' core or an 'other' one, got {probe_on!r}")
+    if probe_on == "loop" and not affinity:
+        raise DriverError(
+            "probe_on='loop' needs affinity=True: unpinned, the loop has no core of its own for "
+            "the probe to sit on"
+        )
     return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on, trace_handles)
 
 
@@ -450,9 +484,11 @@ def _run(
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
-            if probe is not None:
-                probe.end()
-            proc.end()
+            try:
+                if probe is not None:
+                    probe.end()
+            finally:
+                proc.end()
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall
         if cpu_before is not None and cpu_after is not None

@@ -80,24 +80,38 @@ class HandleTrace:
         ones that look like work; on a loaded machine the others are mostly waits to run)."""
         self.dropped = 0
         """Turns over ``over_s`` past the list's bound."""
+        self.busy_dropped = 0
+        """Turns with over ``over_s`` of CPU past ``busy_turns``' bound."""
         self._ran: list[tuple[Any, float, float]] = []
         self._last: Any = "<events>"
         self._at = self._cpu = 0.0
 
     def install(self) -> bool:
-        """Swap the loop's ready queue for the timed one; False where the loop has none."""
+        """Swap the loop's ready queue for the timed one, starting with no turns kept; False
+        (nothing changed) where the loop has none."""
         ready = getattr(self._loop, "_ready", None)
         if not isinstance(ready, deque):
             return False
-        self._loop._ready = _TimedReady(ready, self)  # type: ignore[attr-defined]
-        ready.clear()  # its callbacks are in the timed queue now
+        self.turns.clear()
+        self.busy_turns.clear()
+        self.dropped = self.busy_dropped = 0
+        self._swap(ready, _TimedReady(ready, self))
         return True
 
     def remove(self) -> None:
         """Give the loop a plain ready queue back, with what is waiting in it."""
         ready = getattr(self._loop, "_ready", None)
         if isinstance(ready, _TimedReady):
-            self._loop._ready = deque(ready)  # type: ignore[attr-defined]
+            self._swap(ready, deque(ready))
+
+    def _swap(self, old: deque[Any], new: deque[Any]) -> None:
+        """Make ``new`` (a copy of ``old``) the loop's ready queue. Another thread's
+        ``call_soon_threadsafe`` may append to ``old`` between the copy and the swap: those
+        callbacks are moved over, after the copied ones and before any appended since."""
+        copied = len(new)
+        self._loop._ready = new  # type: ignore[attr-defined]
+        for at, handle in enumerate(list(old)[copied:], start=copied):
+            new.insert(at, handle)
 
     def polled(self) -> None:
         """The poll returned: a turn begins."""
@@ -117,6 +131,7 @@ class HandleTrace:
             return
         self.taken("<next poll>")  # closes the last callback's span
         busy = cpu_s > self.over_s and len(self.busy_turns) < MAX_TURNS
+        self.busy_dropped += cpu_s > self.over_s and not busy
         if len(self.turns) >= MAX_TURNS:
             self.dropped += 1
             if not busy:

@@ -38,7 +38,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Final
 
-from backend.child_process import ChildProcess, json_record
+from backend.child_process import ChildProcess, ChildProcessStartError, json_record
 from bench.spread import Spread
 from drivers.errors import DriverError
 
@@ -85,6 +85,17 @@ class ProbeReport:
     """Spans (began [monotonic s], length [s]) over ``STALL_S``, the first ``MAX_STALLS``."""
     stalls_dropped: int
     """Stalls over ``STALL_S`` past the list's bound."""
+    first_dropped: float | None
+    """When the first stall past the list's bound began [monotonic s]; None if none was
+    dropped. Spans after it can no longer be set beside the probe's stalls."""
+
+
+def check_probe(mode: str, period_s: float) -> None:
+    """DriverError unless ``mode`` is one of ``MODES`` and ``period_s`` is 0.1-10 ms."""
+    if mode not in MODES:
+        raise DriverError(f"the jitter probe's mode must be one of {MODES}, got {mode!r}")
+    if not 0.0001 <= period_s <= 0.01:
+        raise DriverError(f"the probe's period must be 0.1-10 ms, got {period_s * 1e3:g} ms")
 
 
 def overlap_s(began: float, length: float, stalls: list[tuple[float, float]]) -> float:
@@ -107,33 +118,36 @@ def pauses_against_stalls(
     stalls: list[tuple[float, float]],
     over_s: float = 0.002,
     stall_over_s: float = 0.001,
+    until: float | None = None,
 ) -> dict[str, int]:
     """The loop's ``pauses`` (began, length, the loop thread's CPU in it) over ``over_s`` set
     beside the probe's ``stalls`` (began, length).
 
     ``pauses``: how many there are; ``with_stall``: how many share time with a stall longer
-    than ``stall_over_s``; ``explained``: how many would have been no longer than ``over_s``
-    without the time they share with any listed stall (the machine took the rest). The
-    ``cpu_`` figures are the same for the pauses whose CPU alone is over ``over_s`` (the
-    turns that look like the program's own work), judged by that CPU.
+    than ``stall_over_s``; ``explained``: how many of those would have been no longer than
+    ``over_s`` without the time they share with those stalls (the machine took the rest;
+    shorter stalls are the probe's ordinary jitter and explain nothing). The ``cpu_`` figures
+    are the same for the pauses whose CPU alone is over ``over_s`` (the turns that look like
+    the program's own work), judged by that CPU less the stalls' time (this kernel charges
+    what stopped the thread to its CPU). ``until``: only the pauses that ended before it
+    count (the probe's stalls are listed up to then).
     """
-    ordered = sorted(stalls)
-    long = [s for s in ordered if s[1] > stall_over_s]
+    long = sorted(s for s in stalls if s[1] > stall_over_s)
     counts = dict.fromkeys(
         ("pauses", "with_stall", "explained", "cpu_pauses", "cpu_with_stall", "cpu_explained"), 0
     )
     for began, length, cpu in pauses:
-        if length <= over_s:
+        if length <= over_s or (until is not None and began + length >= until):
             continue
-        shared = overlap_s(began, length, ordered)
-        stalled = overlap_s(began, length, long) > 0.0
+        shared = overlap_s(began, length, long)
+        stalled = shared > 0.0
         counts["pauses"] += 1
         counts["with_stall"] += stalled
-        counts["explained"] += length - shared <= over_s
+        counts["explained"] += stalled and length - shared <= over_s
         if cpu > over_s:
             counts["cpu_pauses"] += 1
             counts["cpu_with_stall"] += stalled
-            counts["cpu_explained"] += cpu - shared <= over_s
+            counts["cpu_explained"] += stalled and cpu - shared <= over_s
     return counts
 
 
@@ -162,18 +176,20 @@ def probe(
 ) -> dict[str, Any]:
     """Probe this process's core(s) from ``start`` to ``end`` (monotonic s); the record.
 
-    ``realtime``: the ``sleep`` probe asks for ``SCHED_FIFO`` (for the calling thread).
+    ``realtime``: the ``sleep`` probe asks for ``SCHED_FIFO`` (for the calling thread). A
+    ``start`` already past when it is read starts the grid one period from now: the time
+    spent getting here is not a stall.
     """
     realtime = _realtime() if realtime and mode == "sleep" else False
-    gc.disable()  # nothing here may pause for its own garbage
     late = Spread(over_s=0.002)
     stalls: list[tuple[float, float]] = []
     dropped = over_1ms = 0
+    first_dropped: float | None = None
     clock = time.monotonic
     while clock() < start:
         time.sleep(min(0.01, max(0.0, start - clock())))
     if mode == "sleep":
-        deadline = start + period_s
+        deadline = max(start, clock()) + period_s
         while deadline < end:
             left = deadline - clock()
             if left > 0:
@@ -186,6 +202,7 @@ def probe(
                 if len(stalls) < MAX_STALLS:
                     stalls.append((deadline, lateness))
                 else:
+                    first_dropped = deadline if first_dropped is None else first_dropped
                     dropped += 1
             # The next deadline on the grid after this wake-up: a stall skips missed ones.
             deadline += period_s * max(1, int((woke - deadline) / period_s) + 1)
@@ -201,6 +218,7 @@ def probe(
                 if len(stalls) < MAX_STALLS:
                     stalls.append((began, took))
                 else:
+                    first_dropped = began if first_dropped is None else first_dropped
                     dropped += 1
             began = done
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -218,6 +236,7 @@ def probe(
         "over_2ms": late.over,
         "stalls": stalls,
         "stalls_dropped": dropped,
+        "first_dropped": first_dropped,
     }
 
 
@@ -236,6 +255,7 @@ def report_from(record: dict[str, Any]) -> ProbeReport:
         over_2ms=int(record["over_2ms"]),
         stalls=tuple((float(b), float(d)) for b, d in record["stalls"]),
         stalls_dropped=int(record["stalls_dropped"]),
+        first_dropped=None if record["first_dropped"] is None else float(record["first_dropped"]),
     )
 
 
@@ -244,16 +264,19 @@ class JitterProbe:
     ``begin``, take its ``report`` after the window; ``end`` stops it whatever happened."""
 
     def __init__(self, mode: str = "sleep", period_s: float = PERIOD_S) -> None:
-        if mode not in MODES:
-            raise DriverError(f"the jitter probe's mode must be one of {MODES}, got {mode!r}")
-        if not 0.0001 <= period_s <= 0.01:
-            raise DriverError(f"the probe's period must be 0.1-10 ms, got {period_s * 1e3:g} ms")
+        check_probe(mode, period_s)
         self.mode = mode
         cmd = [sys.executable, "-m", "bench.jitter_probe", mode, str(round(period_s * 1e6))]
-        self._child = ChildProcess(cmd, name="the jitter probe", stdin=True)
+        try:
+            self._child = ChildProcess(cmd, name="the jitter probe", stdin=True)
+        except ChildProcessStartError as err:
+            raise DriverError(str(err)) from err
         self._end = 0.0
         try:
             self._child.ready(lambda line: json_record(line, "probe"), START_TIMEOUT_S)
+        except ChildProcessStartError as err:
+            self._child.end()
+            raise DriverError(str(err)) from err
         except BaseException:
             self._child.end()
             raise
@@ -266,7 +289,10 @@ class JitterProbe:
     def begin(self, start: float, end: float) -> None:
         """Probe from ``start`` to ``end`` (``time.monotonic`` seconds)."""
         self._end = end
-        self._child.send(f"{start!r} {end!r}")
+        try:
+            self._child.send(f"{start!r} {end!r}")
+        except ChildProcessStartError as err:
+            raise DriverError(str(err)) from err
 
     def report(self) -> ProbeReport:
         """What it saw (waits for the window's end); DriverError if it said nothing."""
@@ -289,6 +315,11 @@ class JitterProbe:
 def main(argv: list[str]) -> int:
     """The probe's process: ``MODE PERIOD_US``, then the window on stdin."""
     mode, period_us = argv[0], int(argv[1])
+    gc.disable()  # nothing here may pause for its own garbage (this process only)
+    # At its real-time priority before it waits for its window, so it reads the window at
+    # once; probe() asks again (the same setting, for the same thread).
+    if mode == "sleep":
+        _realtime()
     print(json.dumps({"probe": "ready", "mode": mode}), flush=True)
     line = sys.stdin.readline().split()
     if len(line) != 2:

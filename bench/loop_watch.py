@@ -156,12 +156,12 @@ class LoopWatch:
             del self._long_spans[:]
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
+            # A trace that could not swap the loop's ready queue would see no callbacks: off.
+            traced = self.trace is not None and self.trace.install()
             timed = _TimedSelector(
                 self._inner, self.turns, self._items, self._waited, self.cpu, self._long_spans,
-                self.trace,
+                self.trace if traced else None,
             )  # fmt: skip
-            if self.trace is not None:
-                self.trace.install()
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
 

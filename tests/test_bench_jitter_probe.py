@@ -3,14 +3,26 @@ pauses by time."""
 
 from __future__ import annotations
 
+import asyncio
+import gc
+import os
 import sys
 import threading
 import time
 
 import pytest
 
-from bench.flow import run_flow_bench
-from bench.jitter_probe import JitterProbe, overlap_s, pauses_against_stalls, probe, report_from
+import bench.flow
+from bench.flow import _against_probe, run_flow_bench
+from bench.jitter_probe import (
+    STALL_S,
+    JitterProbe,
+    overlap_s,
+    pauses_against_stalls,
+    probe,
+    report_from,
+)
+from bench.loop_watch import LoopWatch
 from drivers.errors import DriverError
 
 
@@ -24,25 +36,37 @@ def test_overlap_counts_only_the_shared_time() -> None:
 
 
 def test_pauses_are_counted_against_the_stalls_they_share_time_with() -> None:
-    stalls = [(1.0, 0.0015), (2.0, 0.0004), (3.0, 0.003)]
+    stalls = [(1.0, 0.0015), (2.0, 0.0004), (2.0006, 0.0008), (3.0, 0.003), (4.0, 0.002)]
     pauses = [
         (0.9995, 0.0030, 0.0005),  # shares 1.5 ms with a long stall: 1.5 ms left, explained
-        (1.9990, 0.0025, 0.0023),  # only a 0.4 ms stall: not with_stall; CPU 1.9 ms left
+        # Only stalls under 1 ms (1.2 ms together): not with_stall, and they explain nothing,
+        # though its wall and CPU less their time would be under 2 ms.
+        (1.9990, 0.0025, 0.0023),
         (2.9990, 0.0060, 0.0010),  # shares 3 ms with a long stall, 3 ms left: not explained
+        (3.9995, 0.0035, 0.0030),  # shares 2 ms: wall 1.5 ms and CPU 1.0 ms left, explained
         (5.0000, 0.0040, 0.0035),  # nothing of the machine's: the program's own
         (0.5000, 0.0015, 0.0000),  # not over 2 ms: not counted at all
     ]
     counts = pauses_against_stalls(pauses, stalls)
     assert counts == {
-        "pauses": 4,
-        "with_stall": 2,
-        "explained": 1,
-        "cpu_pauses": 2,
-        "cpu_with_stall": 0,
+        "pauses": 5,
+        "with_stall": 3,
+        "explained": 2,
+        "cpu_pauses": 3,
+        "cpu_with_stall": 1,
         "cpu_explained": 1,
     }
     # The stalls' order does not matter.
     assert pauses_against_stalls(pauses, stalls[::-1]) == counts
+    # Past the probe's list (its first dropped stall at 3.5 s) the pauses are not counted.
+    assert pauses_against_stalls(pauses, stalls, until=3.5) == {
+        "pauses": 3,
+        "with_stall": 2,
+        "explained": 1,
+        "cpu_pauses": 1,
+        "cpu_with_stall": 0,
+        "cpu_explained": 0,
+    }
 
 
 def test_the_sleeping_probe_reports_what_held_it_up() -> None:
@@ -65,6 +89,8 @@ def test_the_sleeping_probe_reports_what_held_it_up() -> None:
     finally:
         sys.setswitchinterval(switch)
     worker.join(5.0)
+    # The probe leaves this process's collector as it found it.
+    assert gc.isenabled()
     seen = report_from(out)
     assert seen.mode == "sleep" and not seen.realtime
     assert seen.longest_stall_s > 0.01 and seen.over_2ms >= 1 and seen.over_1ms >= seen.over_2ms
@@ -91,11 +117,82 @@ def test_the_probe_process_reports_its_window_and_refuses_a_bad_mode() -> None:
             child.end()
         assert seen.mode == mode and seen.samples > 50
         assert 0 < seen.late_p50_s <= seen.late_p99_s <= seen.longest_stall_s
-        assert len(seen.stalls) + seen.stalls_dropped >= seen.over_1ms
+        # The listed stalls are the ones over STALL_S, in the window, counted again here.
+        assert seen.stalls_dropped == 0 and seen.first_dropped is None
+        assert all(now <= b < now + 0.2 and d > STALL_S for b, d in seen.stalls)
+        assert seen.over_1ms == sum(d > 0.001 for _, d in seen.stalls)
+        if seen.longest_stall_s > STALL_S:
+            assert max(d for _, d in seen.stalls) == seen.longest_stall_s
 
 
-def test_the_flow_bench_refuses_a_probe_it_does_not_have_before_starting_anything() -> None:
+def test_a_start_already_past_is_not_a_stall() -> None:
+    # The window's start is 50 ms gone when the probe reads it: its grid starts from now.
+    called = time.monotonic()
+    record = probe("sleep", 0.0005, called - 0.05, called + 0.1, realtime=False)
+    assert gc.isenabled()
+    seen = report_from(record)
+    assert seen.samples > 20
+    assert all(began >= called for began, _ in seen.stalls)
+
+
+def test_without_real_time_priority_the_probe_explains_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    def refuse(*_: object) -> None:
+        raise PermissionError("not allowed")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    now = time.monotonic()
+    seen = report_from(probe("sleep", 0.0005, now, now + 0.05))
+    assert seen.realtime is False
+    loop = asyncio.new_event_loop()
+    try:
+        keys = _against_probe(seen, LoopWatch(loop), 0.0, now)
+    finally:
+        loop.close()
+    assert keys["probe_realtime"] is False and keys["loop_pauses_timed"] == 0
+    for key in (
+        "loop_pauses_with_probe_stall",
+        "loop_pauses_explained_by_probe",
+        "loop_cpu_pauses_with_probe_stall",
+        "loop_cpu_pauses_explained_by_probe",
+    ):
+        assert keys[key] is None
+
+
+def test_the_flow_bench_refuses_a_probe_it_does_not_have_before_starting_anything(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    def started(*_: object) -> None:
+        raise AssertionError("the emulator was started")
+
+    monkeypatch.setattr(bench.flow, "start_emulator", started)
     with pytest.raises(DriverError, match="mode"):
         run_flow_bench(boards=1, seconds=0.1, probe="spin")
+    with pytest.raises(DriverError, match="period"):
+        run_flow_bench(boards=1, seconds=0.1, probe_period_s=0.05)
     with pytest.raises(DriverError, match="core"):
         run_flow_bench(boards=1, seconds=0.1, probe_on="both")
+    with pytest.raises(DriverError, match="affinity"):
+        run_flow_bench(boards=1, seconds=0.1, probe_on="loop", affinity=False)
+
+
+def test_an_error_in_the_measured_run_stops_the_probe_and_the_emulator(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    pids: list[int] = []
+
+    async def fails(*args: object) -> dict[str, object]:
+        # _measure's arguments: the emulator's pid fifth, the probe sixth.
+        emulator_pid, child = args[4], args[5]
+        assert isinstance(emulator_pid, int) and isinstance(child, JitterProbe)
+        pids.extend((emulator_pid, child.pid))
+        raise RuntimeError("broken mid-run")
+
+    monkeypatch.setattr(bench.flow, "_measure", fails)
+    with pytest.raises(RuntimeError, match="mid-run"):
+        run_flow_bench(boards=1, seconds=0.5)
+    assert len(pids) == 2
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)

@@ -152,6 +152,8 @@ def test_every_turn_s_cpu_is_kept_apart_from_its_wall_time() -> None:
 
 def test_long_turns_keep_their_times_without_setting_off_the_collector() -> None:
     # Every turn counts as long here; 3,000 kept spans as tuples would pass gen0's threshold.
+    assert gc.isenabled()  # else no collection could happen and the test could not fail
+
     async def run() -> tuple[LoopWatch, int, int]:
         loop = asyncio.get_running_loop()
         watch = LoopWatch(loop, over_s=0.0)
