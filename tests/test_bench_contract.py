@@ -57,22 +57,50 @@ def test_flow_bench_reports_its_keys() -> None:
         "probe_mode", "probe_realtime", "probe_period_us", "probe_cores", "probe_samples",
         "probe_late_us",
         "probe_longest_stall_ms", "probe_stalls_over_1ms", "probe_stalls_over_2ms",
-        "probe_stalls_dropped", "loop_pauses_over_2ms", "loop_pauses_timed",
+        "probe_stalls_dropped", "probe_stalls_listed_s", "loop_pauses_over_2ms",
+        "loop_pauses_timed",
         "loop_pauses_with_probe_stall", "loop_pauses_explained_by_probe",
         "loop_cpu_pauses_over_2ms", "loop_cpu_pauses_with_probe_stall",
         "loop_cpu_pauses_explained_by_probe",
     }  # fmt: skip
     assert machine["bench_cores"] > 0 and machine["other_cores"] >= 0
-    # The jitter probe sat beside the loop's core for the window; the loop's pauses set beside
-    # its stalls are subsets of one another, in order.
+    # The jitter probe sat beside the loop's core for the window.
     assert machine["probe_mode"] == "sleep" and machine["probe_samples"] > 0
     if result["cpu_pinned"]:
         assert machine["probe_cores"] == cores["boards"]
-    assert machine["loop_pauses_over_2ms"] == turns["over_2ms"] == machine["loop_pauses_timed"]
-    assert machine["loop_pauses_with_probe_stall"] <= machine["loop_pauses_timed"]
-    assert machine["loop_pauses_explained_by_probe"] <= machine["loop_pauses_timed"]
-    assert machine["loop_cpu_pauses_over_2ms"] <= machine["loop_pauses_timed"]
     assert (machine["probe_stalls_over_2ms"] > 0) == (machine["probe_longest_stall_ms"] > 2.0)
+    assert (machine["probe_stalls_listed_s"] is None) == (machine["probe_stalls_dropped"] == 0)
+    # The loop's pauses set beside its stalls, against counts kept apart from them: the turns'
+    # own histogram, the CPU histogram's max and count, the probe's own count of stalls.
+    assert machine["loop_pauses_over_2ms"] == turns["over_2ms"] == machine["loop_pauses_timed"]
+    assert (machine["loop_cpu_pauses_over_2ms"] > 0) == (cpu["max"] > 2.0)
+    assert machine["loop_cpu_pauses_over_2ms"] <= cpu["over_1ms"]
+    judged = (
+        "loop_pauses_with_probe_stall", "loop_pauses_explained_by_probe",
+        "loop_cpu_pauses_with_probe_stall", "loop_cpu_pauses_explained_by_probe",
+    )  # fmt: skip
+    if not machine["probe_realtime"]:
+        assert all(machine[key] is None for key in judged)
+    elif machine["probe_stalls_over_1ms"] == 0:
+        assert all(machine[key] == 0 for key in judged)
+    json.dumps(result)
+
+
+def test_flow_bench_names_the_callbacks_of_its_long_turns() -> None:
+    result = run_flow_bench(boards=1, seconds=0.3, record=False, probe=None, trace_handles=True)
+    assert "probe_mode" not in (result["machine"] or {})
+    every, busy = result["long_turn_callbacks"], result["busy_turn_callbacks"]
+    for kept in (every, busy):
+        assert set(kept) == {"turns", "dropped", "most_cpu_by", "first"}
+        assert len(kept["first"]) == min(kept["turns"], 20)
+        for turn in kept["first"]:
+            assert set(turn) == {"wall_ms", "cpu_ms", "callbacks", "top"}
+            assert turn["wall_ms"] > 2.0 and len(turn["top"]) <= 4
+        assert sum(by["turns"] for by in kept["most_cpu_by"].values()) <= kept["turns"]
+    # Every turn over 2 ms is kept or counted as dropped, as the turns' own histogram counts.
+    assert every["turns"] + every["dropped"] == result["loop_turn_ms"]["over_2ms"]
+    assert busy["turns"] + busy["dropped"] <= every["turns"] + every["dropped"]
+    assert (busy["turns"] > 0) == (result["loop_turn_cpu_ms"]["max"] > 2.0)
     json.dumps(result)
 
 
