@@ -13,7 +13,8 @@ import time
 import pytest
 
 import bench.flow
-from bench.flow import _against_probe, run_flow_bench
+import bench.jitter_probe
+from bench.flow import _against_probe, _machine, run_flow_bench
 from bench.jitter_probe import (
     STALL_S,
     JitterProbe,
@@ -158,6 +159,30 @@ def test_without_real_time_priority_the_probe_explains_nothing(
         "loop_cpu_pauses_explained_by_probe",
     ):
         assert keys[key] is None
+    # No /proc/stat: the probe's keys alone; with no probe either, no machine block at all.
+    assert _machine(None, keys) == keys and _machine(None, {}) is None
+
+
+def test_a_full_stall_list_says_when_it_filled(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every wake-up counts as a stall, and the list holds three.
+    monkeypatch.setattr(bench.jitter_probe, "STALL_S", 0.0)
+    monkeypatch.setattr(bench.jitter_probe, "MAX_STALLS", 3)
+    now = time.monotonic()
+    seen = report_from(probe("sleep", 0.0005, now, now + 0.02, realtime=False))
+    assert len(seen.stalls) == 3 and 0 < seen.stalls_dropped <= seen.samples - 3
+    assert seen.first_dropped is not None and seen.first_dropped > seen.stalls[-1][0]
+    loop = asyncio.new_event_loop()
+    try:
+        keys = _against_probe(seen, LoopWatch(loop), 0.0, now)
+    finally:
+        loop.close()
+    assert keys["probe_stalls_listed_s"] == pytest.approx(seen.first_dropped - now)
+
+
+def test_a_probe_that_cannot_start_is_a_driver_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sys, "executable", "/nonexistent/python")
+    with pytest.raises(DriverError, match="cannot start the jitter probe"):
+        JitterProbe("sleep")
 
 
 def test_the_flow_bench_refuses_a_probe_it_does_not_have_before_starting_anything(
