@@ -31,6 +31,10 @@ boards' stand-in) with the recorder's writer on the others (``bench.affinity`` s
 ``cpu_pinned`` whether they were pinned (``affinity=False``: wherever the OS puts them).
 ``machine`` says how busy the whole machine was over the window (cores busy, the bench's own
 share of them, the rest, the hypervisor's steal, the load average): read the pauses beside it.
+It also holds what a jitter probe (``bench.jitter_probe``: a real-time process that sleeps
+0.5 ms at a time, beside the loop's core) went through, and how many of the loop's turns over
+2 ms shared time with the probe's stalls (``loop_pauses_with_probe_stall``; the ``loop_cpu_``
+figures for the turns with over 2 ms of the loop's own CPU): the machine's stalls, not ours.
 """
 
 from __future__ import annotations
@@ -56,6 +60,14 @@ from bench.affinity import (
     process_cpus,
     this_thread_on,
 )
+from bench.handle_times import HandleTrace, LongTurn
+from bench.jitter_probe import (
+    PERIOD_S,
+    JitterProbe,
+    ProbeReport,
+    check_probe,
+    pauses_against_stalls,
+)
 from bench.loop_watch import LoopWatch
 from bench.machine_load import machine_load, read_cpu_times
 from bench.spread import Spread
@@ -79,6 +91,8 @@ async def _measure(
     record_to: Path | None,
     plan: CpuPlan | None,
     emulator_pid: int,
+    probe: JitterProbe | None = None,
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     network = await BoardNetwork.open("127.0.0.1")
     # Every figure below is counted in bounded bins (1 us wide, the max exact): a list of one
@@ -166,7 +180,9 @@ async def _measure(
             gc.freeze()
             for figures in (latencies, from_sample, frame_cpu):
                 figures.clear()
-            watch = LoopWatch(asyncio.get_running_loop(), items=lambda: frame_cpu.count)
+            loop = asyncio.get_running_loop()
+            trace = HandleTrace(loop) if trace_handles else None
+            watch = LoopWatch(loop, items=lambda: frame_cpu.count, trace=trace)
             gc_before = _gc_totals()
             before = [c.counters() for c in clients]
             writer_pid = recorder.writer_pid if recorder is not None else None
@@ -176,9 +192,15 @@ async def _measure(
             cpu0, wall0 = time.process_time(), time.perf_counter()
             loop_cpu0 = thread_time()
             end = wall0 + seconds
+            # perf_counter and monotonic are one clock on Linux; the offset keeps them one
+            # wherever they are not.
+            to_monotonic = time.monotonic() - time.perf_counter()
             gc.callbacks.append(gc_watch)
-            watch.start()
             try:
+                # Inside the try: the collector is frozen, and a refusal here must thaw it.
+                if probe is not None:
+                    probe.begin(wall0 + to_monotonic, end + to_monotonic)
+                watch.start()
                 while (now := time.perf_counter()) < end:
                     busy = time.thread_time()
                     await asyncio.sleep(TICK_S)
@@ -203,6 +225,8 @@ async def _measure(
             gc_after = _gc_totals()
             after = [c.counters() for c in clients]
             stats = graph.stats()
+            # The window is over: the probe has ended it too and reports at once.
+            seen = probe.report() if probe is not None else None
             stopped = True
             for client in clients:
                 try:
@@ -278,7 +302,104 @@ async def _measure(
         if recorder is not None
         else None,
         "cpu_affinity": {"host": host_cpus, "writer": writer_cpus},
-        "machine": machine_load(machine0, machine1, own_cpu, wall1 - wall0),
+        **(
+            {
+                "long_turn_callbacks": _callbacks(trace.turns, trace.dropped),
+                "busy_turn_callbacks": _callbacks(trace.busy_turns, trace.busy_dropped),
+            }
+            if trace
+            else {}
+        ),
+        "machine": _machine(
+            machine_load(machine0, machine1, own_cpu, wall1 - wall0),
+            _against_probe(seen, watch, to_monotonic, wall0),
+        ),
+    }
+
+
+def _machine(load: dict[str, Any] | None, against: dict[str, Any]) -> dict[str, Any] | None:
+    """The machine's load with the probe's figures; None when there is neither (no /proc/stat
+    and no probe)."""
+    if load is None and not against:
+        return None
+    return {**(load or {}), **against}
+
+
+def _callbacks(turns: list[LongTurn], dropped: int) -> dict[str, Any]:
+    """The long turns' callbacks: per name, in how many turns it was the one with the most
+    CPU, and its own CPU there [ms]; the turns themselves, the first few."""
+    worst: dict[str, list[float]] = {}
+    for turn in turns:
+        if turn.top:
+            name, _, cpu = turn.top[0]
+            worst.setdefault(name, []).append(cpu * 1e3)
+    return {
+        "turns": len(turns),
+        "dropped": dropped,
+        "most_cpu_by": {
+            name: {
+                "turns": len(cpus),
+                "cpu_ms_max": max(cpus),
+                "cpu_ms_mean": sum(cpus) / len(cpus),
+            }
+            for name, cpus in sorted(worst.items(), key=lambda kv: -len(kv[1]))
+        },
+        "first": [
+            {
+                "wall_ms": t.wall_s * 1e3,
+                "cpu_ms": t.cpu_s * 1e3,
+                "callbacks": t.callbacks,
+                "top": [[name, wall * 1e3, cpu * 1e3] for name, wall, cpu in t.top],
+            }
+            for t in turns[:20]
+        ],
+    }
+
+
+def _against_probe(
+    seen: ProbeReport | None, watch: LoopWatch, to_monotonic: float, began: float
+) -> dict[str, Any]:
+    """The jitter probe's figures, and the loop's turns over 2 ms set beside its stalls
+    (``began``: the window's start, ``time.perf_counter`` s)."""
+    if seen is None:
+        return {}
+    pauses = [(began + to_monotonic, length, cpu) for began, length, cpu in watch.long_spans()]
+    against = pauses_against_stalls(pauses, list(seen.stalls), until=seen.first_dropped)
+    # Without a real-time priority the probe is late whenever other work has its core: its
+    # stalls are not the machine's, so they explain nothing.
+    judged: dict[str, int | None] = (
+        {k: against[k] for k in ("with_stall", "explained", "cpu_with_stall", "cpu_explained")}
+        if seen.realtime
+        else dict.fromkeys(("with_stall", "explained", "cpu_with_stall", "cpu_explained"))
+    )
+    return {
+        "probe_mode": seen.mode,
+        "probe_realtime": seen.realtime,
+        "probe_period_us": seen.period_s * 1e6,
+        "probe_cores": list(seen.cores),
+        "probe_samples": seen.samples,
+        "probe_late_us": {"p50": seen.late_p50_s * 1e6, "p99": seen.late_p99_s * 1e6},
+        "probe_longest_stall_ms": seen.longest_stall_s * 1e3,
+        "probe_stalls_over_1ms": seen.over_1ms,
+        "probe_stalls_over_2ms": seen.over_2ms,
+        "probe_stalls_dropped": seen.stalls_dropped,
+        # How far into the window the probe's stalls are all listed [s]; None: all of it.
+        # Only the loop's pauses that ended before then are set beside them.
+        "probe_stalls_listed_s": None
+        if seen.first_dropped is None
+        else seen.first_dropped - (began + to_monotonic),
+        "loop_pauses_over_2ms": watch.turns.over,
+        # Of those (the first MAX_LONG_SPANS), how many share time with a probe stall over
+        # 1 ms, and how many of them were no longer than 2 ms once those stalls are taken out
+        # (None when the probe had no real-time priority).
+        "loop_pauses_timed": against["pauses"],
+        "loop_pauses_with_probe_stall": judged["with_stall"],
+        "loop_pauses_explained_by_probe": judged["explained"],
+        # The same for the turns with over 2 ms of the loop thread's own CPU (the ones that
+        # look like work), judged by that CPU.
+        "loop_cpu_pauses_over_2ms": against["cpu_pauses"],
+        "loop_cpu_pauses_with_probe_stall": judged["cpu_with_stall"],
+        "loop_cpu_pauses_explained_by_probe": judged["cpu_explained"],
     }
 
 
@@ -301,6 +422,10 @@ def run_flow_bench(
     record: bool = True,
     host: str = "127.0.0.1",
     affinity: bool = True,
+    probe: str | None = "sleep",
+    probe_period_s: float = PERIOD_S,
+    probe_on: str = "other",
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     """Run the emulator with ``boards`` benches at 2 kHz and measure the flow path.
 
@@ -312,7 +437,16 @@ def run_flow_bench(
     if not 0 < seconds <= 600:
         raise DriverError(f"--seconds must be in (0, 600], got {seconds}")
     plan = plan_cpus(available_cpus()) if affinity else None
-    return _run(boards, seconds, record, host, plan)
+    if probe is not None:
+        check_probe(probe, probe_period_s)
+    if probe_on not in ("loop", "other"):
+        raise DriverError(f"the probe goes on the 'loop' core or an 'other' one, got {probe_on!r}")
+    if probe_on == "loop" and not affinity:
+        raise DriverError(
+            "probe_on='loop' needs affinity=True: unpinned, the loop has no core of its own for "
+            "the probe to sit on"
+        )
+    return _run(boards, seconds, record, host, plan, probe, probe_period_s, probe_on, trace_handles)
 
 
 def _run(
@@ -321,10 +455,22 @@ def _run(
     record: bool,
     host: str,
     plan: CpuPlan | None,
+    probe_mode: str | None,
+    probe_period_s: float = PERIOD_S,
+    probe_on: str = "other",
+    trace_handles: bool = False,
 ) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as scratch:
         proc, endpoints = start_emulator(boards, 2000, host, scratch)
+        probe: JitterProbe | None = None
         try:
+            if probe_mode is not None:
+                probe = JitterProbe(probe_mode, probe_period_s)
+                if plan is not None:
+                    # Beside the loop's core by default: on it, every wake-up is a chance for
+                    # other work to take the core from the loop (measured: 1.5-3x the turns
+                    # over 2 ms on a loaded machine).
+                    pin_process(probe.pid, plan.host if probe_on == "loop" else plan.boards)
             if plan is not None:
                 pin_process(proc.pid, plan.boards)
             boards_cpus = process_cpus(proc.pid)
@@ -332,11 +478,17 @@ def _run(
             wall = time.perf_counter()
             rrd = Path(scratch) / "bench.rrd" if record else None
             with this_thread_on(plan.host) if plan is not None else contextlib.nullcontext():
-                result = asyncio.run(_measure(endpoints, seconds, rrd, plan, proc.pid))
+                result = asyncio.run(
+                    _measure(endpoints, seconds, rrd, plan, proc.pid, probe, trace_handles)
+                )
             cpu_after = cpu_seconds(proc.pid)
             wall = time.perf_counter() - wall
         finally:
-            proc.end()
+            try:
+                if probe is not None:
+                    probe.end()
+            finally:
+                proc.end()
     emulator_cpu = (
         100.0 * (cpu_after - cpu_before) / wall
         if cpu_before is not None and cpu_after is not None

@@ -20,11 +20,16 @@ import asyncio
 import os
 import selectors
 import time
+from array import array
 from collections.abc import Callable
 from typing import Any
 
+from bench.handle_times import HandleTrace
 from bench.spread import Spread
 from bench.turn_times import TurnTimes
+
+#: At most this many turns over the threshold keep their times (``LoopWatch.long_spans``).
+MAX_LONG_SPANS = 20_000
 
 
 class _RunQueueClock:
@@ -62,8 +67,12 @@ class _TimedSelector:
         items: Callable[[], int],
         waited: _RunQueueClock,
         cpu_turns: Spread,
+        long_spans: array[float],
+        trace: HandleTrace | None = None,
     ) -> None:
         self._inner = inner
+        self._trace = trace
+        self._long_spans = long_spans
         self._turns = turns
         self._cpu_turns = cpu_turns
         self._items = items
@@ -78,7 +87,13 @@ class _TimedSelector:
             cpu = time.thread_time() - self._cpu
             self._turns.add(self._back, turn)
             self._cpu_turns.add(cpu, self._back)
+            if self._trace is not None:
+                self._trace.ended(self._back, turn, cpu)
             if turn > self._turns.over_s:
+                if len(self._long_spans) < 3 * MAX_LONG_SPANS:
+                    # Floats in an array, not tuples in a list: tuples kept would count
+                    # towards the collector's threshold and set off a collection mid-run.
+                    self._long_spans.extend((self._back, turn, cpu))
                 self._turns.add_long(
                     turn,
                     cpu,
@@ -92,6 +107,8 @@ class _TimedSelector:
             self._cpu = time.thread_time()
             self._wait = self._waited()
             self._count = self._items()
+            if self._trace is not None:
+                self._trace.polled()
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
@@ -113,8 +130,11 @@ class LoopWatch:
         over_s: float = 0.002,
         items: Callable[[], int] = lambda: 0,
         cpu_over_s: float = 0.001,
+        trace: HandleTrace | None = None,
     ) -> None:
         self._loop = loop
+        self.trace = trace
+        """Where the long turns' callbacks are timed, if anywhere (``bench.handle_times``)."""
         self._items = items
         self._waited: _RunQueueClock | None = None
         self.turns = TurnTimes(over_s=over_s)
@@ -123,6 +143,7 @@ class LoopWatch:
         """The loop thread's CPU time in each of those turns: the work the loop did in it,
         apart from any wait to run (what the loop itself can shorten). In 1 us bins, not
         log ones: one is added every turn, and a log bin's logarithm cost 1.7 us of it."""
+        self._long_spans: array[float] = array("d")
         self._inner: selectors.BaseSelector | None = getattr(loop, "_selector", None)
         self.available = isinstance(self._inner, selectors.BaseSelector)
         """True when the loop's turns can be timed."""
@@ -132,16 +153,31 @@ class LoopWatch:
         if self.available and self._inner is not None:
             self.turns.clear()
             self.cpu.clear()
+            del self._long_spans[:]
             # Opened here, in the loop's thread: the file is that thread's own.
             self._waited = _RunQueueClock()
-            timed = _TimedSelector(self._inner, self.turns, self._items, self._waited, self.cpu)
+            # A trace that could not swap the loop's ready queue would see no callbacks: off.
+            traced = self.trace is not None and self.trace.install()
+            timed = _TimedSelector(
+                self._inner, self.turns, self._items, self._waited, self.cpu, self._long_spans,
+                self.trace if traced else None,
+            )  # fmt: skip
             # The event loop's own selector attribute: the only seam between its polls.
             self._loop._selector = timed  # type: ignore[attr-defined]
+
+    def long_spans(self) -> list[tuple[float, float, float]]:
+        """The turns over ``over_s`` as (began [``time.perf_counter`` s], length [s], the loop
+        thread's CPU in it [s]), the first ``MAX_LONG_SPANS`` of them: to set beside what
+        else happened then."""
+        spans = self._long_spans
+        return [(spans[i], spans[i + 1], spans[i + 2]) for i in range(0, len(spans), 3)]
 
     def stop(self) -> None:
         """Stop timing; the loop gets its own selector back."""
         if self.available and self._inner is not None:
             self._loop._selector = self._inner  # type: ignore[attr-defined]
+            if self.trace is not None:
+                self.trace.remove()
         if self._waited is not None:
             self._waited.close()
             self._waited = None
