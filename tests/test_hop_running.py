@@ -10,11 +10,12 @@ from types import SimpleNamespace
 
 import pytest
 
-from backend.balance.controller import HopController
+from backend.balance.controller import ControlOutput, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.gait import GaitParams, HopCommand
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
 from console.hop_run import hop_controller, hop_params, run_local
+from sim.jimi_sea_plant import JimiSeaPlant
 from sim.motors import PANEL, TABLE, Motor
 
 
@@ -26,8 +27,16 @@ def test_free_robot_on_the_table_motor_reaches_and_holds_one_metre_per_second() 
     # 6.7 s); from 7.5 s every stride is within 5 % of it (measured 0.993-1.003 m/s).
     # Motion-capture seed 1: the one whose hip went furthest (10.92 rad/s in 30 s, 10.47 in
     # these 10 s) before the hip's cap at lift-off.
-    report = run_local("jimi", 10.0, HopCommand(speed_mps=1.0), motor=TABLE, seed=1)
+    pushed: list[float] = []
+
+    def tick(out: ControlOutput, plant: JimiSeaPlant) -> None:
+        if out.pushed:
+            pushed.append(plant.time_s)
+
+    report = run_local("jimi", 10.0, HopCommand(speed_mps=1.0), motor=TABLE, seed=1, on_tick=tick)
     assert not report["fell"]
+    # Unpushed, the pushed-run rule (backend.balance.push) never acts: the gait is its own.
+    assert pushed == []
     assert report["motor"]["name"] == "table"
     strides = [h for h in report["per_hop"] if h["t_s"] > 7.5]
     assert len(strides) >= 4

@@ -35,6 +35,7 @@ from backend.balance.hip_rate import (
     stance_grf_for_hip_rate,
 )
 from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
+from backend.balance.push import PushRule, pushed_in_flight, pushed_in_stance
 from backend.balance.rules import (
     GRAVITY,
     centroidal_torque_nm,
@@ -81,6 +82,8 @@ class ControlOutput:
     speed_error_far_mps: float = 0.0
     """Boom stance: the part of the speed error the push gain ``k_speed_stance_far`` acted on
     this tick (zero while the error is the steady gait's)."""
+    pushed: bool = False
+    """Free robot running: the pushed-run rule acts this tick (``backend.balance.push``)."""
 
 
 class HopController:
@@ -94,6 +97,7 @@ class HopController:
         gait: GaitParams | None = None,
         thresholds: ContactThresholds | None = None,
         estimator: StateEstimator | None = None,
+        push_rule: PushRule | None = None,
     ) -> None:
         if dyn.scenario.mount is Mount.STAND:
             raise BalanceError("hopping needs a floating base: the boom or the free robot")
@@ -134,6 +138,13 @@ class HopController:
             self.base_gait.placement_i_min_joint_speed_rad_s
         )
         self._last_liftoff: tuple[float, float] | None = None
+        self.push_rule = push_rule or PushRule()
+        self._pushed = False
+        self._liftoff_vx_l = (0.0, 0.0)
+        """Horizontal CoM speed and angular momentum at the last lift-off (both constant in
+        an unpushed flight)."""
+        self.pushes: list[float] = []
+        """When the pushed-run rule began (board clock), once per push noticed."""
         self.pitch_acc_pred = 0.0
         """The body's pitch acceleration the last solve predicts (the estimator's input)."""
         self.touchdowns: list[float] = []
@@ -177,6 +188,8 @@ class HopController:
         force = foot_force_n(self.dyn, self._data, est.q, tau_meas)
         self._check_fallen(est)
         self._switch(est, t, tau_meas)
+        if not self._pushed and self._fast_running:
+            self._watch_push(est, t)
         grf = (0.0, 0.0)
         try:
             if self.phase is Phase.STAND:
@@ -223,7 +236,9 @@ class HopController:
             self._ratchet = None
         target, self._foot_target = self._foot_target, None
         far, self._speed_far = self._speed_far, 0.0
-        return ControlOutput(self.phase, tau, (hip, knee), grf, force, est, target, far)
+        return ControlOutput(
+            self.phase, tau, (hip, knee), grf, force, est, target, far, self._pushed
+        )
 
     # --------------------------------------------------------------------- phase logic
     def _check_fallen(self, est: RobotState) -> None:
@@ -285,8 +300,21 @@ class HopController:
             est.foot_v_xz[1] - est.com_v_xz[1],
         )
         self.liftoffs.append(t)
-        self._integrate_placement(est, t)
+        self._liftoff_vx_l = (est.com_v_xz[0], est.angular_momentum_nms)
+        # A pushed stride (the stance after a pushed flight, or one that lifts off at a speed
+        # only a push gives) is not the gait's error: neither the placement integral nor the
+        # momentum bias learns from it.
+        was = self._pushed
+        self._pushed = False
+        if self._fast_running and pushed_in_stance(
+            self.push_rule, est.com_v_xz[0], self._speed_ref
+        ):
+            self._begin_push(t)
+        learn = not (was or self._pushed)
+        self._integrate_placement(est, t, learn)
         self._schedule()
+        if not learn:
+            self._momentum_aim = None
         if self._free and self._momentum_aim is not None:
             # Hop to hop: the unloading at the end of the stance (where the spring's torque
             # lags the sinusoid's tail) adds momentum the rule cannot see coming; aim that
@@ -303,12 +331,38 @@ class HopController:
         running = self.command.speed_mps != 0.0 or self._speed_ref != 0.0
         return self._free and self._fast_motor and running
 
-    def _integrate_placement(self, est: RobotState, t: float) -> None:
+    def _watch_push(self, est: RobotState, t: float) -> None:
+        """Begin the pushed-run rule where the estimate shows a push (``backend.balance.push``)."""
+        rule = self.push_rule
+        if self.phase is Phase.FLIGHT:
+            now = (est.com_v_xz[0], est.angular_momentum_nms)
+            if pushed_in_flight(rule, self._liftoff_vx_l, now):
+                self._begin_push(t)
+        elif self.phase is Phase.STANCE:
+            # The rolling-foot estimate dips after touchdown (to 0.1 m/s at 1.0 m/s in the
+            # first 20-30 ms) and the stance brakes and re-accelerates: a speed too high is
+            # judged after the dip, one too low from mid-stance on.
+            since = (t - self._t_phase) / self.gait.stance_s
+            error = est.com_v_xz[0] - self._speed_ref
+            fast = since >= rule.stance_fast_after and error > rule.speed_error_mps
+            slow = since >= rule.stance_slow_after and error < -rule.speed_error_mps
+            if fast or slow:
+                self._begin_push(t)
+
+    def _begin_push(self, t: float) -> None:
+        if not self._pushed:
+            self.pushes.append(t)
+        self._pushed = True
+
+    def _integrate_placement(self, est: RobotState, t: float, learn: bool = True) -> None:
         """Free robot, running: once per stride, the stride's mean speed error (lift-off to
         lift-off, on the fused estimate) moves the touchdown place. Raibert's proportional
-        term alone leaves the stance's own braking uncorrected (0.5 m/s strides at 1.0 m/s)."""
+        term alone leaves the stance's own braking uncorrected (0.5 m/s strides at 1.0 m/s).
+        ``learn`` False (a pushed stride): the stride starts the next one, nothing else."""
         g = self.gait
         last, self._last_liftoff = self._last_liftoff, (t, est.com_xz[0])
+        if not learn:
+            return
         if not self._fast_running:
             self._placement_bias = 0.0
             return
@@ -410,6 +464,8 @@ class HopController:
                 fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
             fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
             cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
+            if self._pushed:
+                cap = 0.0
             if cap > 0.0:
                 # Running: the hip's rate peaks at lift-off, where the knee's extension turns
                 # the thigh back while the body pitches back; the push along the leg gives
@@ -461,6 +517,8 @@ class HopController:
     def _momentum_share(self, est: RobotState) -> float:
         """Share of the momentum rule in the stance's horizontal force, linear in time from
         ``momentum_blend[0]`` at touchdown to ``momentum_blend[1]`` at T_S."""
+        if self._pushed:
+            return 1.0  # what a push left must go through tau_c, from touchdown on
         b0, b1 = self.gait.momentum_blend
         s = min(max((est.t_s - self._t_phase) / self.gait.stance_s, 0.0), 1.0)
         return min(max(b0 + (b1 - b0) * s, 0.0), 1.0)
@@ -520,8 +578,17 @@ class HopController:
             pitch_acc = -g.flight_pitch_kp * (float(est.q[2]) - g.pitch_lean_rad) - (
                 g.flight_pitch_kd * float(est.v[2])
             )
+            weights, hip_range = g.flight_weights, None
+            if self._pushed:
+                # The push's momentum turns the body unless the leg takes it: the pitch task
+                # above the placement, within the hip's rate.
+                rule = self.push_rule
+                weights = rule.flight_weights
+                hip_range = hip_acc_bounds(
+                    float(est.v[HIP]), rule.hip_rate_cap_rad_s, rule.hip_rate_horizon_s
+                )
             tau = flight_weighted_torques(
-                self.dyn, self._data, est.q, est.v, (ax, az), pitch_acc, g.flight_weights
+                self.dyn, self._data, est.q, est.v, (ax, az), pitch_acc, weights, hip_range
             )
             return float(tau[0]), float(tau[1])
         sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))

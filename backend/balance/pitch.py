@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.balance.hip_rate import HIP
 from backend.robot.dynamics import FloatArray, JimiDynamics, frozen
 from backend.robot.errors import RobotModelError
 
@@ -63,13 +64,16 @@ def flight_weighted_torques(
     foot_acc: tuple[float, float],
     pitch_acc: float,
     weights: tuple[float, float, float],
+    hip_acc_range: tuple[float, float] | None = None,
 ) -> FloatArray:
     """Flight torques (hip, knee) for three tasks with two torques, in weighted least squares:
     the foot's world acceleration (x, z) and the body's pitch acceleration.
 
     In flight ``M qdd + C v + g = S tau``; each task is affine in tau through
     ``qdd = M^-1 (S tau - C v - g)``. The free robot's body is light in pitch, so a swing that
-    ignores it turns the body by tenths of a radian in one flight.
+    ignores it turns the body by tenths of a radian in one flight. ``hip_acc_range`` (lo, hi):
+    where the solution's hip acceleration leaves it, the hip is held at the bound it passed
+    and the three tasks share the one torque direction left.
     """
     terms = dyn.terms(data, q, v)
     jac = np.asarray(dyn.world_J_foot(data, q))[_XZ]
@@ -80,4 +84,14 @@ def flight_weighted_torques(
     rhs = np.array([*foot_acc, pitch_acc]) - np.concatenate((jac @ drift + jdot_v, [drift[PITCH]]))
     w = np.asarray(weights, dtype=np.float64)
     tau, *_ = np.linalg.lstsq(rows * w[:, None], rhs * w, rcond=None)
+    if hip_acc_range is not None:
+        lo, hi = hip_acc_range
+        hip_acc = float(m_inv_s[HIP] @ tau + drift[HIP])
+        if not lo <= hip_acc <= hi:
+            bound = min(max(hip_acc, lo), hi)
+            # A row weighted far above the tasks: the bound holds to rounding.
+            heavy = 1e3 * float(w.max(initial=1.0))
+            rows = np.vstack((rows * w[:, None], heavy * m_inv_s[HIP]))
+            rhs = np.concatenate((rhs * w, [heavy * (bound - drift[HIP])]))
+            tau, *_ = np.linalg.lstsq(rows, rhs, rcond=None)
     return frozen(tau)
