@@ -14,6 +14,9 @@ STANCE and FLIGHT in turn; FALLEN when the estimate leaves the range the rules h
   touchdown place ahead of the centre of mass (Raibert's placement), parametrised by the
   seed's sigma; torques from the flight inverse dynamics with a PD on the foot.
 - Torque to rotor: the HypoSEA torque loop (``backend.control.sea.rotor_setpoint``).
+- Free robot running on a fast motor: once the estimate shows a push, the pushed-run rule
+  (``backend.balance.push``) changes the flight's weights and the next stance's momentum share
+  until the stride after it.
 """
 
 from __future__ import annotations
@@ -465,6 +468,8 @@ class HopController:
             fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
             cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
             if self._pushed:
+                # A pushed stance needs its vertical force as tau_c's lever: the cut took it
+                # to zero within 15 ms there (docs/balance-controller.md).
                 cap = 0.0
             if cap > 0.0:
                 # Running: the hip's rate peaks at lift-off, where the knee's extension turns
