@@ -40,6 +40,7 @@ from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
 from console.errors import ConsoleError
+from console.jump_report import after_landing
 from drivers.errors import JimiError
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, Command, InputMode, Telemetry
 from drivers.protocol import decode
@@ -56,6 +57,8 @@ TRANSPORTS: Final = ("local", "udp")
 #: The plant counts as fallen when the hip axis is this low (it stands at 0.54 m).
 FALLEN_HIP_Z_M: Final = 0.3
 _POSITION: Final = int(InputMode.POSITION)
+#: A jump that ends in hopping goes on hopping this long after the jump's 2 s [s].
+JUMP_HOP_S: Final = 2.0
 #: Spring pretension of both HypoSEAs when hopping (the HypoSEA-v2 allows 0 to 20 mm).
 HOP_PRETENSION_M: Final = 0.020
 
@@ -421,7 +424,8 @@ def run_jump(
     stream = MocapStream(plant.body_pose, MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=dyn.total_mass_kg)
     p = ctrl.params
-    seconds = p.stand_s + p.squat_s + p.hold_s + 2.0
+    # Handed over in flight, the run goes on hopping after the landing, long enough to count hops.
+    seconds = p.stand_s + p.squat_s + p.hold_s + 2.0 + (JUMP_HOP_S if ctrl.hands_over else 0.0)
     stages: dict[str, float] = {}
 
     def tick(out: ControlOutput, plant: JimiSeaPlant) -> None:
@@ -445,7 +449,7 @@ def run_jump(
     fell = fell or tumbled(pitch)
     # The landing: from the controller's land stage (the foot near the ground) on; None if
     # the jump never got there (a zero would read as a soft landing).
-    landing = t >= stages.get("land", math.inf)
+    landing = t >= stages.get("land", stages.get("hop", math.inf))
     landing_w = (
         {j: float(abs(recorder.array(f"w_{j}")[landing]).max()) for j in ("hip", "knee")}
         if landing.any()
@@ -464,12 +468,27 @@ def run_jump(
         },
         "speed_limit_rad_s": p.speed_limit_rad_s or None,
         "max_pitch_rad": max_pitch,
+        "ended_in": _jump_ending(ctrl, fell),
+        # Handed over in flight: the hops after the landing (None for the jump's own landing).
+        "after_landing": (
+            after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
+            if ctrl.hop is not None
+            else None
+        ),
         "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,
         "faults": {fw.name: fw.faults for fw in emulator.firmwares},
         "motor": motor_report(motor, plant.params.hyposea) | truth.drive_summary(),
     }
+
+
+def _jump_ending(ctrl: JumpController, fell: bool) -> str:
+    """How the jump ended: a fall, hopping (the hop controller took over in the flight) or
+    standing (the jump's own landing)."""
+    if fell:
+        return "fall"
+    return "hopping" if ctrl.hop is not None else "standing"
 
 
 def motor_report(motor: Motor, sea: HypoSeaParams) -> dict[str, Any]:

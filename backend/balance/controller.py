@@ -141,6 +141,13 @@ class HopController:
         self.liftoffs: list[float] = []
         """Estimated lift-off times (board clock)."""
 
+    def take_over_in_flight(self, est: RobotState) -> None:
+        """Start in flight from ``est`` (the squat jump hands the robot over in the air): the
+        swing runs from the foot's place now, and the start is where the robot is now."""
+        self._t0 = self._t_speed = est.t_s
+        self._x0 = est.com_xz[0]
+        self._enter_flight(est, est.t_s)
+
     def set_command(self, command: HopCommand) -> None:
         """Change speed or hop height; acts from the next stance or swing."""
         self.command = command

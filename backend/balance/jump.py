@@ -22,14 +22,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from backend.balance.controller import ControlOutput
+from backend.balance.contact import foot_force_n, joint_torque_nm
+from backend.balance.controller import ControlOutput, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
+from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
@@ -89,6 +91,28 @@ class JumpParams:
     0-3 the knee peaked at 9.6-10.2 rad/s on the ground with 0.65, 10.2-11.05 with 0.7."""
     speed_gain_per_s: float = 300.0
     """Vertical acceleration per m/s of rise beyond the aimed cap [1/s]."""
+    hop_in_flight: bool = True
+    """Free robot: the hop controller (``HopController``) takes the robot over in the
+    flight, once the time left to touchdown is ``handover_before_touchdown_s``, so that its
+    flight rules (Raibert's placement and the pitch task) have the descent to place the foot
+    and take out the pitch, and its stance absorbs the landing: the jump ends in hopping.
+    The boom lands on the jump's own landing stage."""
+    handover_before_touchdown_s: float = 0.3
+    """Free robot: hand over once the ballistic time left to touchdown is at most this."""
+    hop_landing_leg_m: float = 0.605
+    """Free robot handed over: the hop controller's touchdown length for the landing only
+    (its hops touch down at ``GaitParams.touchdown_leg_m``, 0.605 m)."""
+    hop_landing_stance_s: float = 0.245
+    """Free robot handed over: the hop controller's stance time for the landing only."""
+    hop_landing_pitch_weight: float = 0.1
+    """Free robot handed over: the weight of the pitch task in the hop's flight solve for
+    the descent (``GaitParams.flight_weights``; its hops use 0.1)."""
+    unloading_hip: bool = True
+    """Free robot, take-off: while the knee spring unloads against the ground after the push
+    (``extend_after_s``), the hip holds the foot force on the line through the centre of
+    mass, given the knee's measured spring torque (``_unloading_hip_nm``): that force has no
+    moment about the centre of mass, so the unloading adds no angular momentum (0.264 N m s
+    at lift-off without it, by the plant)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_limit_rad_s) and self.speed_limit_rad_s >= 0.0):
@@ -147,7 +171,8 @@ class JumpController:
         self._mass = dyn.total_mass_kg
         self.phase = Phase.STAND
         self.stage = "stand"
-        """stand, squat, hold, push, flight, land."""
+        """stand, squat, hold, push, flight, land; or (free robot) hop, once the hop
+        controller has taken over in the flight."""
         self._t0: float | None = None
         self._z0 = 0.0
         self._x0 = 0.0
@@ -159,17 +184,46 @@ class JumpController:
         self.bound = jump_bound(dyn, speed_limit_rad_s=limit or JOINT_SPEED_LIMIT_RAD_S, path=path)
         """The model's bound within the speed limit (the table's 10.6 rad/s when uncapped)."""
         self._flight_leg_m = self.params.landing_leg_m
+        self._sea = sea
+        self._free = dyn.scenario.mount is Mount.FREE
+        # The hop controller's own estimator (the momentum-based pitch rate its rules need)
+        # runs beside the jump's from the start, so that it has the take-off's angular
+        # momentum when it takes over.
+        self._hop_estimator = (
+            StateEstimator(dyn) if self._free and self.params.hop_in_flight else None
+        )
+        self.hop: HopController | None = None
+        """The hop controller once it has taken over (free robot, in the flight)."""
+
+    @property
+    def hands_over(self) -> bool:
+        """Whether this jump hands the robot to the hop controller in the flight."""
+        return self._hop_estimator is not None
 
     def _stage(self, name: str, t: float) -> None:
         self.stage = name
         self._t_stage = t
-        self.phase = {"push": Phase.STANCE, "flight": Phase.FLIGHT}.get(name, Phase.STANCE)
+        self.phase = {"flight": Phase.FLIGHT, "hop": Phase.FLIGHT}.get(name, Phase.STANCE)
 
     def update(
         self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
     ) -> ControlOutput:
         """One tick: estimate, advance the stage, torques, rotor setpoints."""
-        est = self.estimator.update(hip, knee, mocap, stance=self.stage != "flight")
+        if self.hop is not None:
+            out = self.hop.update(hip, knee, mocap)
+            if self.hop.touchdowns:
+                # Landed: from this stance's lift-off on, the hop's own gait.
+                self.hop.base_gait = GaitParams()
+            self.phase = out.phase
+            return out
+        frames = list(mocap)  # both estimators read them
+        stance = self.stage != "flight"
+        est = self.estimator.update(hip, knee, frames, stance=stance)
+        hop_est = (
+            None
+            if self._hop_estimator is None
+            else self._hop_estimator.update(hip, knee, frames, stance=stance)
+        )
         if est is None:
             counts = (
                 self._map.rotor_counts(0.0, hip.link_rad),
@@ -183,8 +237,10 @@ class JumpController:
         self._advance(est, t)
         grf = (0.0, 0.0)
         try:
-            if self.stage == "flight":
+            if self.phase is Phase.FLIGHT:
                 tau = self._flight_torques(est, t - self._t_stage)
+                if self._free and self.params.unloading_hip:
+                    tau = (self._unloading_hip_nm(est, hip, knee, tau[0]), tau[1])
             else:
                 grf = self._stance_force(est, t - self._t_stage)
                 sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
@@ -193,6 +249,8 @@ class JumpController:
             tau = (0.0, 0.0)
         lim = self.params.torque_limit_nm
         tau = (min(max(tau[0], -lim), lim), min(max(tau[1], -lim), lim))
+        if hop_est is not None and self._hand_over_now(est):
+            self._hand_over(hop_est, t)  # from the next tick on
         counts = (
             self._map.rotor_counts(tau[0], float(est.q[-2])),
             self._map.rotor_counts(tau[1], float(est.q[-1])),
@@ -217,6 +275,64 @@ class JumpController:
             self._stage("flight", t)
         elif self.stage == "flight" and since > 0.1 and est.foot_xz[1] < 0.025:
             self._stage("land", t)
+
+    def _unloading_hip_nm(
+        self, est: RobotState, hip: JointSample, knee: JointSample, flight_hip_nm: float
+    ) -> float:
+        """The hip torque while the knee spring unloads against the ground after the push.
+
+        A foot force f on the line from the foot to the centre of mass (unit ``u``) has no
+        moment about it; statically ``tau = -J^T f`` (``contact.foot_force_n``), so such a
+        force needs ``tau_h = tau_k (J_h . u) / (J_k . u)`` with the knee's measured spring
+        torque ``tau_k``. The flight's own hip torque once the foot is off (the measured
+        force below 5 % of the weight) or after ``extend_after_s``.
+        """
+        if est.t_s - self._t_stage >= self.params.extend_after_s:
+            return flight_hip_nm
+        tau_k = joint_torque_nm(knee.deflection_rad, self._sea)
+        tau_h = joint_torque_nm(hip.deflection_rad, self._sea)
+        _, fz = foot_force_n(self.dyn, self._data, est.q, (tau_h, tau_k))
+        if fz < 0.05 * self._mass * GRAVITY:
+            return flight_hip_nm
+        ux, uz = est.com_xz[0] - est.foot_xz[0], est.com_xz[1] - est.foot_xz[1]
+        jac = np.asarray(self.dyn.world_J_foot(self._data, est.q))[[0, 2]]
+        along_h = float(jac[0, -2] * ux + jac[1, -2] * uz)
+        along_k = float(jac[0, -1] * ux + jac[1, -1] * uz)
+        if abs(along_k) < 1e-6:
+            return flight_hip_nm  # the knee has no lever along the leg: nothing to balance
+        return tau_k * along_h / along_k
+
+    def _hand_over_now(self, est: RobotState) -> bool:
+        """In the flight, after the take-off's spring unloading, once the ballistic time left
+        to a touchdown at the hop's touchdown length is at most ``handover_before_touchdown_s``."""
+        p = self.params
+        if self.stage != "flight" or est.t_s - self._t_stage < p.extend_after_s:
+            return False
+        drop = est.com_xz[1] - (self.dyn.description.foot_radius_m + GaitParams().touchdown_leg_m)
+        vz = est.com_v_xz[1]
+        left = (vz + math.sqrt(max(vz * vz + 2.0 * GRAVITY * drop, 0.0))) / GRAVITY
+        return left <= p.handover_before_touchdown_s
+
+    def _hand_over(self, hop_est: RobotState, t: float) -> None:
+        p = self.params
+        hop_gait = GaitParams()
+        w = hop_gait.flight_weights
+        landing = replace(
+            hop_gait,
+            touchdown_leg_m=p.hop_landing_leg_m,
+            stance_s=p.hop_landing_stance_s,
+            flight_weights=(w[0], w[1], p.hop_landing_pitch_weight),
+        )
+        hop = HopController(
+            self.dyn,
+            sea=self._sea,
+            command=HopCommand(),
+            gait=landing,
+            estimator=self._hop_estimator,
+        )
+        hop.take_over_in_flight(hop_est)
+        self.hop = hop
+        self._stage("hop", t)
 
     def _at_takeoff(self, est: RobotState) -> bool:
         """Speed-capped push: the centre of mass rises at the cap, which only falls from here
