@@ -455,10 +455,19 @@ def run_jump(
         if landing.any()
         else None
     )
+    # Handed over in flight: the hops after the landing (None for the jump's own landing).
+    hops = (
+        after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
+        if ctrl.hop is not None
+        else None
+    )
+    # The jump's apex is before its landing (the hops after it are not the jump).
+    flying = t < hops["landing_s"] if hops is not None else np.ones_like(t, dtype=bool)
+    apex = float(com_z[flying].max())
     return {
-        "jump_height_m": float(com_z.max()) - standing,
+        "jump_height_m": apex - standing,
         "standing_com_z_m": standing,
-        "apex_com_z_m": float(com_z.max()),
+        "apex_com_z_m": apex,
         "peak_grf_bw": float(grf.max()) / weight,
         # Over the whole run: peak_torque_nm, peak_speed_rad_s, peak_spring_stroke_m, margins.
         **recorder.limit_peaks(np.ones_like(t, dtype=bool), plant.params.hyposea.spring_r_m),
@@ -469,12 +478,7 @@ def run_jump(
         "speed_limit_rad_s": p.speed_limit_rad_s or None,
         "max_pitch_rad": max_pitch,
         "ended_in": _jump_ending(ctrl, fell),
-        # Handed over in flight: the hops after the landing (None for the jump's own landing).
-        "after_landing": (
-            after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
-            if ctrl.hop is not None
-            else None
-        ),
+        "after_landing": hops,
         "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,

@@ -33,6 +33,7 @@ from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
+from backend.balance.pitch import stance_pitch_dynamics
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -96,17 +97,28 @@ class JumpParams:
     flight, once the time left to touchdown is ``handover_before_touchdown_s``, so that its
     flight rules (Raibert's placement and the pitch task) have the descent to place the foot
     and take out the pitch, and its stance absorbs the landing: the jump ends in hopping.
-    The boom lands on the jump's own landing stage."""
+    (Handed over at the landing's touchdown or in its rebound, the robot fell.) The boom
+    lands on the jump's own landing stage."""
     handover_before_touchdown_s: float = 0.3
-    """Free robot: hand over once the ballistic time left to touchdown is at most this."""
+    """Free robot: hand over once the ballistic time left to touchdown is at most this (and
+    not before the take-off's spring unloading, ``extend_after_s``). 0.2 s gave the knee
+    10.1-12.0 rad/s on the landing over motion-capture seeds 0-3, 0.3 s 10.0-11.2."""
     hop_landing_leg_m: float = 0.605
     """Free robot handed over: the hop controller's touchdown length for the landing only
-    (its hops touch down at ``GaitParams.touchdown_leg_m``, 0.605 m)."""
-    hop_landing_stance_s: float = 0.245
-    """Free robot handed over: the hop controller's stance time for the landing only."""
-    hop_landing_pitch_weight: float = 0.1
-    """Free robot handed over: the weight of the pitch task in the hop's flight solve for
-    the descent (``GaitParams.flight_weights``; its hops use 0.1)."""
+    (its hops touch down at ``GaitParams.touchdown_leg_m``, 0.605 m; 0.58 and 0.59 m fell on
+    three and on four of seeds 0-3 with the swing-leg retraction, 0.58 m on three without)."""
+    hop_landing_stance_s: float = 0.3
+    """Free robot handed over: the hop controller's stance time for the landing only (its
+    hops take 0.245 s): the landing stops a fall of about 1.5 m/s, and a longer sinusoid
+    asks for a lower peak (the knee's spring reached 64.4-67 Nm with 0.245 s, 60.6-61.8 Nm
+    with 0.3 s; 0.35 s fell on three of the four seeds)."""
+    stance_pitch_lean_rad: float | None = -0.2
+    """Free robot handed over: from standing to the take-off the stance holds the body's
+    pitch here (the hop's stance pitch task, ``backend.balance.pitch``) instead of leaving it
+    free; None: free. Left free, the squat pitched the body by -0.47 to +0.23 rad by the
+    take-off, depending on the motion-capture seed, and seed 3 reached 0.65-0.69 rad at the
+    landing; held at 0, -0.2 or -0.4 rad, seeds 0-3 peaked at 0.53-0.56, 0.44-0.47 and
+    0.52-0.53 rad (the take-off's momentum turns the body forward in the flight)."""
     unloading_hip: bool = True
     """Free robot, take-off: while the knee spring unloads against the ground after the push
     (``extend_after_s``), the hip holds the foot force on the line through the centre of
@@ -140,6 +152,21 @@ class JumpParams:
             raise BalanceError(
                 f"jump retract_nm must be a finite number >= 0 (0: no retraction), "
                 f"got {self.retract_nm!r}"
+            )
+        for name in ("handover_before_touchdown_s", "hop_landing_stance_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.1 <= value <= 0.5):
+                raise BalanceError(f"jump {name} must lie in [0.1, 0.5] s, got {value!r}")
+        if not (math.isfinite(self.hop_landing_leg_m) and 0.5 <= self.hop_landing_leg_m < 0.635):
+            raise BalanceError(
+                f"jump hop_landing_leg_m must lie in [0.5, 0.635) m (below the hop's extension "
+                f"guard), got {self.hop_landing_leg_m!r}"
+            )
+        lean = self.stance_pitch_lean_rad
+        if lean is not None and not (math.isfinite(lean) and abs(lean) <= 0.5):
+            raise BalanceError(
+                f"jump stance_pitch_lean_rad must be None (pitch free) or within 0.5 rad of "
+                f"upright, got {lean!r}"
             )
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
@@ -210,10 +237,7 @@ class JumpController:
     ) -> ControlOutput:
         """One tick: estimate, advance the stage, torques, rotor setpoints."""
         if self.hop is not None:
-            out = self.hop.update(hip, knee, mocap)
-            if self.hop.touchdowns:
-                # Landed: from this stance's lift-off on, the hop's own gait.
-                self.hop.base_gait = GaitParams()
+            out = self._hop_tick(self.hop, hip, knee, mocap)
             self.phase = out.phase
             return out
         frames = list(mocap)  # both estimators read them
@@ -243,8 +267,13 @@ class JumpController:
                     tau = (self._unloading_hip_nm(est, hip, knee, tau[0]), tau[1])
             else:
                 grf = self._stance_force(est, t - self._t_stage)
-                sol = stance_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.asarray(grf))
-                tau = (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+                if hop_est is not None and self.params.stance_pitch_lean_rad is not None:
+                    grf, tau = self._pitch_task_torques(est, hop_est, grf[1])
+                else:
+                    sol = stance_inverse_dynamics(
+                        self.dyn, self._data, est.q, est.v, np.asarray(grf)
+                    )
+                    tau = (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
         except RobotModelError:
             tau = (0.0, 0.0)
         lim = self.params.torque_limit_nm
@@ -304,24 +333,48 @@ class JumpController:
 
     def _hand_over_now(self, est: RobotState) -> bool:
         """In the flight, after the take-off's spring unloading, once the ballistic time left
-        to a touchdown at the hop's touchdown length is at most ``handover_before_touchdown_s``."""
+        to a touchdown at the landing's length is at most ``handover_before_touchdown_s``."""
         p = self.params
         if self.stage != "flight" or est.t_s - self._t_stage < p.extend_after_s:
             return False
-        drop = est.com_xz[1] - (self.dyn.description.foot_radius_m + GaitParams().touchdown_leg_m)
+        drop = est.com_xz[1] - (self.dyn.description.foot_radius_m + p.hop_landing_leg_m)
         vz = est.com_v_xz[1]
         left = (vz + math.sqrt(max(vz * vz + 2.0 * GRAVITY * drop, 0.0))) / GRAVITY
         return left <= p.handover_before_touchdown_s
 
+    def _pitch_task_torques(
+        self, est: RobotState, hop_est: RobotState, vertical_n: float
+    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Free robot before the take-off: the vertical force and the body's pitch
+        acceleration (the hop's stance pitch task, ``backend.balance.pitch``), the pitch rate
+        from the hop estimator's angular momentum; the horizontal force within a friction
+        cone of 0.6 (the seed's stance solve with it clipped)."""
+        g = GaitParams()
+        lean = self.params.stance_pitch_lean_rad or 0.0
+        pitch_acc = -g.pitch_kp * (float(est.q[2]) - lean) - g.pitch_kd * float(hop_est.v[2])
+        _, f, tau = stance_pitch_dynamics(self.dyn, self._data, est.q, est.v, vertical_n, pitch_acc)
+        fx = float(f[0])
+        if abs(fx) <= 0.6 * vertical_n:
+            return (fx, vertical_n), (float(tau[0]), float(tau[1]))
+        fx = math.copysign(0.6 * vertical_n, fx)
+        sol = stance_inverse_dynamics(
+            self.dyn, self._data, est.q, est.v, np.array([fx, vertical_n])
+        )
+        return (fx, vertical_n), (float(sol.tau_nm[0]), float(sol.tau_nm[1]))
+
+    def _hop_tick(
+        self, hop: HopController, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample]
+    ) -> ControlOutput:
+        """The hop controller's tick; once it has landed, its own gait from the next phase."""
+        out = hop.update(hip, knee, mocap)
+        if hop.touchdowns:
+            hop.base_gait = GaitParams()
+        return out
+
     def _hand_over(self, hop_est: RobotState, t: float) -> None:
         p = self.params
-        hop_gait = GaitParams()
-        w = hop_gait.flight_weights
         landing = replace(
-            hop_gait,
-            touchdown_leg_m=p.hop_landing_leg_m,
-            stance_s=p.hop_landing_stance_s,
-            flight_weights=(w[0], w[1], p.hop_landing_pitch_weight),
+            GaitParams(), touchdown_leg_m=p.hop_landing_leg_m, stance_s=p.hop_landing_stance_s
         )
         hop = HopController(
             self.dyn,
