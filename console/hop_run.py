@@ -594,6 +594,10 @@ def cmd_hop(args: Any) -> int:
 
 def cmd_jump(args: Any) -> int:
     """``jimi jump``: one squat jump and its height."""
+    if args.transport != "local":
+        raise HopRunError(
+            f"jimi jump runs in-process only: --transport local, got {args.transport!r}"
+        )
     params = JumpParams(speed_limit_rad_s=0.0) if args.no_speed_limit else None
     report = run_jump(args.scenario, params=params, seed=args.seed, motor=_motor(args.motor))
     if args.json:
@@ -604,7 +608,7 @@ def cmd_jump(args: Any) -> int:
         landed = f"landing knee {landing['knee']:.2f} rad/s" if landing else "no landing"
         print(
             f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
-            f"({'fell' if report['fell'] else 'landed'}); the model's bound "
+            f"(ended in {report['ended_in']}); the model's bound "
             f"{bound['height_m']:.3f} m within {bound['speed_limit_rad_s']:g} rad/s, "
             f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s, "
             f"{landed}; margins "
@@ -645,6 +649,7 @@ def register(subparsers: Any) -> None:
     jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
     jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
     jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument("--transport", default="local", help="local only: the jump runs in-process")
     jump.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     jump.add_argument(
         "--no-speed-limit",

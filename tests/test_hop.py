@@ -389,6 +389,7 @@ async def test_the_tick_waits_for_a_fresh_frame_of_each_board() -> None:
         (["hop", "--control-hz", "300", "--transport", "local"], "--control-hz"),
         (["hop", "--push", "2", "--transport", "udp"], "--push needs --transport local"),
         (["hop", "--push", "500", "--transport", "local"], "push impulse"),
+        (["jump", "--transport", "udp"], "in-process only"),
     ],
 )
 def test_cli_refuses_bad_requests(argv: list[str], says: str, capsys) -> None:  # type: ignore[no-untyped-def]
