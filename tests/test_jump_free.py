@@ -69,6 +69,7 @@ def test_touchdowns_skip_a_bounce_and_count_after_the_hand_over() -> None:
         ({"hop_landing_stance_s": float("nan")}, "hop_landing_stance_s"),
         ({"hop_landing_leg_m": 0.64}, "extension guard"),
         ({"stance_pitch_lean_rad": 1.0}, "within 0.5 rad"),
+        ({"flight_pitch_weight": -0.1}, "flight_pitch_weight"),
     ],
 )
 def test_jump_params_refuse_bad_hand_over_values(kwargs: dict[str, float], says: str) -> None:

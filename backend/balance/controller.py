@@ -148,6 +148,12 @@ class HopController:
         self._x0 = est.com_xz[0]
         self._enter_flight(est, est.t_s)
 
+    def take_over_in_stance(self, est: RobotState) -> None:
+        """Start in stance from ``est`` (the foot just came down): the stance's clock starts now."""
+        self._t0 = self._t_speed = est.t_s
+        self._x0 = est.com_xz[0]
+        self._enter_stance(est, est.t_s)
+
     def set_command(self, command: HopCommand) -> None:
         """Change speed or hop height; acts from the next stance or swing."""
         self.command = command

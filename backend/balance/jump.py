@@ -16,6 +16,10 @@ once the rise meets that cap, which only falls as the leg straightens; the fligh
 take-off length while the knee spring unloads, then stretches to the landing length.
 Uncapped (``speed_limit_rad_s = 0``) the knee reaches 15 rad/s before the foot leaves the
 ground and 28.8 rad/s as the shank springs out after it.
+
+The free robot (``JumpParams.hop_in_flight``) holds its body's pitch until the take-off,
+keeps the unloading knee spring's force through the centre of mass, and hands over to the
+hop controller in the flight: the landing is its first hop, and the jump ends in hopping.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
-from backend.balance.pitch import stance_pitch_dynamics
+from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -103,6 +107,17 @@ class JumpParams:
     """Free robot: hand over once the ballistic time left to touchdown is at most this (and
     not before the take-off's spring unloading, ``extend_after_s``). 0.2 s gave the knee
     10.1-12.0 rad/s on the landing over motion-capture seeds 0-3, 0.3 s 10.0-11.2."""
+    handover_at_touchdown: bool = False
+    """Free robot: hand over at the landing's touchdown instead (the ``land`` stage: the foot
+    within 2.5 cm of the ground) into the hop controller's stance, after the jump's own
+    flight with its swing-leg retraction. With ``flight_pitch_weight`` 0.2 and
+    ``stance_pitch_lean_rad`` -0.3 it lands within 10.6 rad/s on seeds 0-3, but a neighbour
+    of that point (a lean of -0.4 rad, a weight of 0 or 0.3) falls on seed 3, and the body
+    comes down at 0.57-0.60 rad (docs/balance-controller.md): not the default."""
+    flight_pitch_weight: float = 0.0
+    """Free robot: the weight of a pitch task in the jump's own flight solve (the hop's
+    ``flight_pitch_kp``/``kd`` on the hop estimator's pitch rate, against 1 for the foot's x
+    and z, ``flight_weighted_torques``); 0: the foot alone."""
     hop_landing_leg_m: float = 0.605
     """Free robot handed over: the hop controller's touchdown length for the landing only
     (its hops touch down at ``GaitParams.touchdown_leg_m``, 0.605 m; 0.58 and 0.59 m fell on
@@ -152,6 +167,11 @@ class JumpParams:
             raise BalanceError(
                 f"jump retract_nm must be a finite number >= 0 (0: no retraction), "
                 f"got {self.retract_nm!r}"
+            )
+        if not (math.isfinite(self.flight_pitch_weight) and 0.0 <= self.flight_pitch_weight <= 1.0):
+            raise BalanceError(
+                f"jump flight_pitch_weight must lie in [0, 1] (the foot's weight is 1), "
+                f"got {self.flight_pitch_weight!r}"
             )
         for name in ("handover_before_touchdown_s", "hop_landing_stance_s"):
             value = getattr(self, name)
@@ -278,7 +298,10 @@ class JumpController:
             tau = (0.0, 0.0)
         lim = self.params.torque_limit_nm
         tau = (min(max(tau[0], -lim), lim), min(max(tau[1], -lim), lim))
-        if hop_est is not None and self._hand_over_now(est):
+        if hop_est is not None and self.params.handover_at_touchdown:
+            if self.stage == "land":
+                self._hand_over(hop_est, t, in_stance=True)
+        elif hop_est is not None and self._hand_over_now(est):
             self._hand_over(hop_est, t)  # from the next tick on
         counts = (
             self._map.rotor_counts(tau[0], float(est.q[-2])),
@@ -371,7 +394,9 @@ class JumpController:
             hop.base_gait = GaitParams()
         return out
 
-    def _hand_over(self, hop_est: RobotState, t: float) -> None:
+    def _hand_over(self, hop_est: RobotState, t: float, in_stance: bool = False) -> None:
+        """The hop controller takes over from the next tick, on its own estimator, with the
+        landing's gait until it has landed."""
         p = self.params
         landing = replace(
             GaitParams(), touchdown_leg_m=p.hop_landing_leg_m, stance_s=p.hop_landing_stance_s
@@ -383,7 +408,10 @@ class JumpController:
             gait=landing,
             estimator=self._hop_estimator,
         )
-        hop.take_over_in_flight(hop_est)
+        if in_stance:
+            hop.take_over_in_stance(hop_est)
+        else:
+            hop.take_over_in_flight(hop_est)
         self.hop = hop
         self._stage("hop", t)
 
@@ -457,5 +485,16 @@ class JumpController:
         ax = 300.0 * (px - est.foot_xz[0]) + 35.0 * (est.com_v_xz[0] - est.foot_v_xz[0])
         vz = est.com_v_xz[1] - dleg
         az = -GRAVITY + 300.0 * (pz - est.foot_xz[1]) + 35.0 * (vz - est.foot_v_xz[1])
+        hop_est = self._hop_estimator.state if self._hop_estimator is not None else None
+        if hop_est is not None and p.flight_pitch_weight > 0.0:
+            g = GaitParams()
+            pitch_acc = -g.flight_pitch_kp * float(est.q[2]) - g.flight_pitch_kd * float(
+                hop_est.v[2]
+            )
+            w = (1.0, 1.0, p.flight_pitch_weight)
+            tau = flight_weighted_torques(
+                self.dyn, self._data, est.q, est.v, (ax, az), pitch_acc, w
+            )
+            return float(tau[0]), float(tau[1])
         sol = flight_inverse_dynamics(self.dyn, self._data, est.q, est.v, np.array([ax, az]))
         return float(sol.tau_nm[0]), float(sol.tau_nm[1])
