@@ -447,18 +447,24 @@ def run_jump(
     pitch = recorder.array("pitch")
     max_pitch = float(np.abs(pitch).max())
     fell = fell or tumbled(pitch)
-    # The landing: from the controller's land stage (the foot near the ground) on; None if
-    # the jump never got there (a zero would read as a soft landing).
-    landing = t >= stages.get("land", stages.get("hop", math.inf))
-    landing_w = (
-        {j: float(abs(recorder.array(f"w_{j}")[landing]).max()) for j in ("hip", "knee")}
-        if landing.any()
-        else None
-    )
     # Handed over in flight: the hops after the landing (None for the jump's own landing).
     hops = (
         after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
         if ctrl.hop is not None
+        else None
+    )
+    # The landing: from the controller's land stage (the foot near the ground) on; handed
+    # over, the first touchdown's stance on the plant only (the hops after it are no part of
+    # the jump's landing). None if the jump never got there (a zero would read as soft).
+    if hops is not None:
+        down = t >= hops["landing_s"]
+        up = np.flatnonzero(down & (grf <= CONTACT_N))
+        landing = down & (t < (t[up[0]] if up.size else math.inf))
+    else:
+        landing = t >= stages.get("land", math.inf)
+    landing_w = (
+        {j: float(abs(recorder.array(f"w_{j}")[landing]).max()) for j in ("hip", "knee")}
+        if landing.any()
         else None
     )
     # The jump's apex is before its landing (the hops after it are not the jump).
@@ -477,8 +483,10 @@ def run_jump(
         },
         "speed_limit_rad_s": p.speed_limit_rad_s or None,
         "max_pitch_rad": max_pitch,
-        "ended_in": _jump_ending(ctrl, fell),
+        "ended_in": _jump_ending(hops, fell),
         "after_landing": hops,
+        # When each of the controller's stages began (plant clock), and the jump's apex.
+        "stages": stages | {"apex": float(t[flying][np.argmax(com_z[flying])])},
         "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,
@@ -487,12 +495,12 @@ def run_jump(
     }
 
 
-def _jump_ending(ctrl: JumpController, fell: bool) -> str:
-    """How the jump ended: a fall, hopping (the hop controller took over in the flight) or
-    standing (the jump's own landing)."""
+def _jump_ending(hops: dict[str, Any] | None, fell: bool) -> str:
+    """How the jump ended: a fall, hopping (hops counted on the plant after the landing) or
+    standing (the jump's own landing, or no hop after it)."""
     if fell:
         return "fall"
-    return "hopping" if ctrl.hop is not None else "standing"
+    return "hopping" if hops is not None and hops["hops"] > 0 else "standing"
 
 
 def motor_report(motor: Motor, sea: HypoSeaParams) -> dict[str, Any]:

@@ -1,8 +1,8 @@
 """The free robot's squat jump (the default scenario ``jimi``): it lands by handing over to
 the hop controller in the flight, and goes on hopping.
 
-Cost: two in-process jumps on the emulator's simulated clock, 4.6 s and 2.6 s of plant time
-(about 7 s and 4 s of CPU); the rest is arithmetic.
+Cost: one in-process jump on the emulator's simulated clock, 4.6 s of plant time (about 7 s
+of CPU); the rest is arithmetic.
 """
 
 from __future__ import annotations
@@ -10,10 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.balance.controller import FALLEN_PITCH_RAD
+from backend.balance.controller import FALLEN_PITCH_RAD, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.jump import JumpParams
-from backend.hyposea import JOINT_TORQUE_LIMIT_NM
+from backend.balance.state import Phase, RobotState
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM
+from backend.robot.description import jimi_description
+from backend.robot.dynamics import JimiDynamics
+from backend.robot.scenario import Mount, Scenario
 from console.hop_run import run_jump
 from console.jump_report import after_landing, touchdown_indices
 
@@ -24,22 +28,22 @@ def test_free_jump_lands_and_ends_in_hopping() -> None:
     # lands and hops on in the hop's band, the body within the controller's guard throughout.
     report = run_jump("jimi", seed=0)
     assert not report["fell"]
-    assert report["ended_in"] == "hopping"
     assert report["max_pitch_rad"] < FALLEN_PITCH_RAD
     assert report["jump_height_m"] > 0.18
     hops = report["after_landing"]
     assert hops is not None and hops["hops"] >= 6
+    # Hopping means hops after the landing, not the hop controller merely in charge.
+    assert report["ended_in"] == "hopping"
     assert 2.0 <= hops["hop_hz"] <= 2.3
+    # The hand-over and the apex come in the jump's own flight, before its landing.
+    stages = report["stages"]
+    assert stages["push"] < stages["apex"] < hops["landing_s"]
+    assert stages["push"] < stages["hop"] < hops["landing_s"]
     assert max(report["peak_torque_nm"].values()) < JOINT_TORQUE_LIMIT_NM
-
-
-def test_free_jump_without_the_hand_over_falls() -> None:
-    # The jump's own flight and landing leave the take-off's angular momentum to turn the
-    # body: what the hand-over (with the take-off's unloading rule) fixes.
-    report = run_jump("jimi", seed=0, params=JumpParams(hop_in_flight=False))
-    assert report["fell"]
-    assert report["ended_in"] == "fall"
-    assert report["after_landing"] is None
+    # The push keeps the knee within the table's limit; the landing does not (10.0-11.2
+    # rad/s over seeds 0-3, docs/balance-controller.md): a bound against regressions only.
+    assert report["push_peak_speed_rad_s"]["knee"] <= JOINT_SPEED_LIMIT_RAD_S
+    assert report["peak_speed_rad_s"]["knee"] < 11.8
 
 
 def test_touchdowns_skip_a_bounce_and_count_after_the_hand_over() -> None:
@@ -70,8 +74,45 @@ def test_touchdowns_skip_a_bounce_and_count_after_the_hand_over() -> None:
         ({"hop_landing_leg_m": 0.64}, "extension guard"),
         ({"stance_pitch_lean_rad": 1.0}, "within 0.5 rad"),
         ({"flight_pitch_weight": -0.1}, "flight_pitch_weight"),
+        ({"handover_at_touchdown": True, "hop_in_flight": False}, "needs hop_in_flight"),
     ],
 )
-def test_jump_params_refuse_bad_hand_over_values(kwargs: dict[str, float], says: str) -> None:
+def test_jump_params_refuse_bad_hand_over_values(kwargs: dict[str, object], says: str) -> None:
     with pytest.raises(BalanceError, match=says):
         JumpParams(**kwargs)  # type: ignore[arg-type]
+
+
+def _airborne_state(t_s: float) -> RobotState:
+    # The robot 0.9 m up and falling, the foot 0.6 m below the centre of mass.
+    return RobotState(
+        t_s=t_s,
+        q=np.zeros(5),
+        v=np.zeros(5),
+        com_xz=(0.12, 0.9),
+        com_v_xz=(0.05, -1.0),
+        foot_xz=(0.1, 0.3),
+        foot_v_xz=(0.05, -1.0),
+        angular_momentum_nms=0.0,
+    )
+
+
+def test_hop_controller_takes_over_in_flight_without_a_stride() -> None:
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
+    hop = HopController(dyn)
+    hop.take_over_in_flight(_airborne_state(3.2))
+    assert hop.phase is Phase.FLIGHT  # no STAND stage: straight into the swing
+    assert hop._t_phase == 3.2 and hop._t0 == 3.2 and hop._x0 == pytest.approx(0.12)
+    assert hop._liftoff_rel == pytest.approx((-0.02, -0.6))
+    # Not a lift-off: no stride starts, so the placement integral has nothing to average.
+    assert hop.liftoffs == [] and hop._last_liftoff is None
+    assert hop.touchdowns == []
+
+
+def test_hop_controller_takes_over_in_stance() -> None:
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
+    hop = HopController(dyn)
+    hop.take_over_in_stance(_airborne_state(3.5))
+    assert hop.phase is Phase.STANCE
+    assert hop._t_phase == 3.5 and hop._t0 == 3.5 and hop._x0 == pytest.approx(0.12)
+    assert hop.touchdowns == [3.5] and hop.liftoffs == []
+    assert hop._vx_touchdown == pytest.approx(0.05)

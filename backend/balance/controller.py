@@ -143,10 +143,11 @@ class HopController:
 
     def take_over_in_flight(self, est: RobotState) -> None:
         """Start in flight from ``est`` (the squat jump hands the robot over in the air): the
-        swing runs from the foot's place now, and the start is where the robot is now."""
+        swing runs from the foot's place now, and the start is where the robot is now. Not a
+        lift-off: no stride starts here (``liftoffs`` and the placement integral skip it)."""
         self._t0 = self._t_speed = est.t_s
         self._x0 = est.com_xz[0]
-        self._enter_flight(est, est.t_s)
+        self._enter_flight(est, est.t_s, liftoff=False)
 
     def take_over_in_stance(self, est: RobotState) -> None:
         """Start in stance from ``est`` (the foot just came down): the stance's clock starts now."""
@@ -286,7 +287,7 @@ class HopController:
         self._vx_touchdown = est.com_v_xz[0]
         self.touchdowns.append(t)
 
-    def _enter_flight(self, est: RobotState, t: float) -> None:
+    def _enter_flight(self, est: RobotState, t: float, liftoff: bool = True) -> None:
         self.phase = Phase.FLIGHT
         self._t_phase = t
         self._liftoff_rel = (
@@ -297,8 +298,9 @@ class HopController:
             est.foot_v_xz[0] - est.com_v_xz[0],
             est.foot_v_xz[1] - est.com_v_xz[1],
         )
-        self.liftoffs.append(t)
-        self._integrate_placement(est, t)
+        if liftoff:
+            self.liftoffs.append(t)
+            self._integrate_placement(est, t)
         self._schedule()
         if self._free and self._momentum_aim is not None:
             # Hop to hop: the unloading at the end of the stance (where the spring's torque

@@ -188,6 +188,11 @@ class JumpParams:
                 f"jump stance_pitch_lean_rad must be None (pitch free) or within 0.5 rad of "
                 f"upright, got {lean!r}"
             )
+        if self.handover_at_touchdown and not self.hop_in_flight:
+            raise BalanceError(
+                "jump handover_at_touchdown needs hop_in_flight=True (it picks when the hop "
+                "controller takes over; without the hand-over the jump lands on its own)"
+            )
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
         # A share of the speed cap: above 1 the push would aim beyond the joints' limit.
@@ -239,6 +244,26 @@ class JumpController:
         self._hop_estimator = (
             StateEstimator(dyn) if self._free and self.params.hop_in_flight else None
         )
+        # The hop's gait (its pitch gains serve the jump's own pitch tasks too) and the
+        # landing's, built once: a GaitParams costs a fifth of a 1 ms tick.
+        self._hop_gait = GaitParams(torque_limit_nm=self.params.torque_limit_nm)
+        self._hop_ctrl = (
+            None
+            if self._hop_estimator is None
+            else HopController(
+                dyn,
+                sea=sea,
+                command=HopCommand(),
+                gait=replace(
+                    self._hop_gait,
+                    touchdown_leg_m=self.params.hop_landing_leg_m,
+                    stance_s=self.params.hop_landing_stance_s,
+                ),
+                estimator=self._hop_estimator,
+            )
+        )
+        self._landed = False
+        """Whether the hop controller has landed (and runs on its own gait)."""
         self.hop: HopController | None = None
         """The hop controller once it has taken over (free robot, in the flight)."""
 
@@ -372,7 +397,7 @@ class JumpController:
         acceleration (the hop's stance pitch task, ``backend.balance.pitch``), the pitch rate
         from the hop estimator's angular momentum; the horizontal force within a friction
         cone of 0.6 (the seed's stance solve with it clipped)."""
-        g = GaitParams()
+        g = self._hop_gait
         lean = self.params.stance_pitch_lean_rad or 0.0
         pitch_acc = -g.pitch_kp * (float(est.q[2]) - lean) - g.pitch_kd * float(hop_est.v[2])
         _, f, tau = stance_pitch_dynamics(self.dyn, self._data, est.q, est.v, vertical_n, pitch_acc)
@@ -390,30 +415,23 @@ class JumpController:
     ) -> ControlOutput:
         """The hop controller's tick; once it has landed, its own gait from the next phase."""
         out = hop.update(hip, knee, mocap)
-        if hop.touchdowns:
-            hop.base_gait = GaitParams()
+        if hop.touchdowns and not self._landed:
+            hop.base_gait = self._hop_gait
+            self._landed = True
         return out
 
     def _hand_over(self, hop_est: RobotState, t: float, in_stance: bool = False) -> None:
         """The hop controller takes over from the next tick, on its own estimator, with the
         landing's gait until it has landed."""
-        p = self.params
-        landing = replace(
-            GaitParams(), touchdown_leg_m=p.hop_landing_leg_m, stance_s=p.hop_landing_stance_s
-        )
-        hop = HopController(
-            self.dyn,
-            sea=self._sea,
-            command=HopCommand(),
-            gait=landing,
-            estimator=self._hop_estimator,
-        )
+        hop = self._hop_ctrl
+        assert hop is not None  # built in __init__ whenever the jump hands over
         if in_stance:
             hop.take_over_in_stance(hop_est)
         else:
             hop.take_over_in_flight(hop_est)
         self.hop = hop
         self._stage("hop", t)
+        self.phase = hop.phase
 
     def _at_takeoff(self, est: RobotState) -> bool:
         """Speed-capped push: the centre of mass rises at the cap, which only falls from here
@@ -487,7 +505,7 @@ class JumpController:
         az = -GRAVITY + 300.0 * (pz - est.foot_xz[1]) + 35.0 * (vz - est.foot_v_xz[1])
         hop_est = self._hop_estimator.state if self._hop_estimator is not None else None
         if hop_est is not None and p.flight_pitch_weight > 0.0:
-            g = GaitParams()
+            g = self._hop_gait
             pitch_acc = -g.flight_pitch_kp * float(est.q[2]) - g.flight_pitch_kd * float(
                 hop_est.v[2]
             )
