@@ -40,8 +40,8 @@ def test_free_jump_lands_and_ends_in_hopping() -> None:
     assert stages["push"] < stages["apex"] < hops["landing_s"]
     assert stages["push"] < stages["hop"] < hops["landing_s"]
     assert max(report["peak_torque_nm"].values()) < JOINT_TORQUE_LIMIT_NM
-    # The push keeps the knee within the table's limit; the landing does not (10.0-11.2
-    # rad/s over seeds 0-3, docs/balance-controller.md): a bound against regressions only.
+    # The push keeps the knee within the table's limit; the landing does not (11.48-11.55
+    # rad/s over seeds 0-3, docs/balance-controller.md): 11.8 is a bound against regressions.
     assert report["push_peak_speed_rad_s"]["knee"] <= JOINT_SPEED_LIMIT_RAD_S
     assert report["peak_speed_rad_s"]["knee"] < 11.8
 
