@@ -7,22 +7,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from backend.balance.metrics import CONTACT_N, MIN_FLIGHT_S
-
-
-def touchdown_indices(grf_z_n: npt.ArrayLike, rate_hz: float) -> npt.NDArray[np.intp]:
-    """Samples where the foot comes down after a flight: the foot force rises above
-    ``CONTACT_N`` after at least ``MIN_FLIGHT_S`` below it (shorter gaps are a bounce)."""
-    contact = np.asarray(grf_z_n, dtype=np.float64) > CONTACT_N
-    min_gap = round(MIN_FLIGHT_S * rate_hz)
-    onsets = np.flatnonzero(~contact[:-1] & contact[1:]) + 1
-    offsets = np.flatnonzero(contact[:-1] & ~contact[1:]) + 1
-    keep = [
-        int(a)
-        for a in onsets
-        if not len(offsets[offsets < a]) or a - offsets[offsets < a][-1] >= min_gap
-    ]
-    return np.asarray(keep, dtype=np.intp)
+from backend.balance.metrics import touchdown_indices
 
 
 def after_landing(
@@ -36,7 +21,8 @@ def after_landing(
     that followed (touchdowns after it), their rate, the time covered and the body's largest
     pitch; None if the foot never came down."""
     t = np.asarray(t_s, dtype=np.float64)
-    tds = [i for i in touchdown_indices(grf_z_n, rate_hz) if t[i] >= from_s]
+    grf = np.asarray(grf_z_n, dtype=np.float64)
+    tds = [int(i) for i in touchdown_indices(grf, rate_hz) if t[i] >= from_s]
     if not tds:
         return None
     span = float(t[tds[-1]] - t[tds[0]])

@@ -13,13 +13,14 @@ import pytest
 from backend.balance.controller import FALLEN_PITCH_RAD, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.jump import JumpParams
+from backend.balance.metrics import touchdown_indices
 from backend.balance.state import Phase, RobotState
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
 from console.hop_run import run_jump
-from console.jump_report import after_landing, touchdown_indices
+from console.jump_report import after_landing
 
 
 def test_free_jump_lands_and_ends_in_hopping() -> None:

@@ -34,7 +34,12 @@ from backend.balance.hip_rate import (
     hip_acc_bounds,
     stance_grf_for_hip_rate,
 )
-from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
+from backend.balance.pitch import (
+    flight_weighted_torques,
+    in_friction_cone,
+    pitch_acc_aim,
+    stance_pitch_dynamics,
+)
 from backend.balance.rules import (
     GRAVITY,
     centroidal_torque_nm,
@@ -391,8 +396,7 @@ class HopController:
             fx = horizontal_grf_n(fz, tau_c, est.com_xz, est.foot_xz)
         except BalanceError:
             fx = 0.0
-        # Stay inside a friction cone of 0.6: the foot must not slip.
-        fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+        fx = in_friction_cone(fx, fz)
         return fx, fz
 
     def _stance_torques(
@@ -402,8 +406,9 @@ class HopController:
         the vertical force and the body's pitch acceleration (``backend.balance.pitch``)."""
         if self._free and self.gait.pitch_task:
             g = self.gait
-            err = float(est.q[2]) - g.pitch_lean_rad
-            pitch_acc = -g.pitch_kp * err - g.pitch_kd * float(est.v[2])
+            pitch_acc = pitch_acc_aim(
+                float(est.q[2]), float(est.v[2]), g.pitch_lean_rad, g.pitch_kp, g.pitch_kd
+            )
             fz_asked = grf[1]
             qdd, f, tau = stance_pitch_dynamics(
                 self.dyn, self._data, est.q, est.v, grf[1], pitch_acc
@@ -423,7 +428,7 @@ class HopController:
                 except BalanceError:
                     fx_l = fx_pitch
                 fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
-            fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
+            fx = in_friction_cone(fx_pitch, grf[1])
             cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
             if cap > 0.0:
                 # Running: the hip's rate peaks at lift-off, where the knee's extension turns
@@ -434,7 +439,7 @@ class HopController:
                 fx, fz = stance_grf_for_hip_rate(
                     self.dyn, self._data, est.q, est.v, (fx, grf[1]), lever, hi
                 )
-                fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+                fx = in_friction_cone(fx, fz)
                 grf = (fx, fz)
             if fx != float(f[0]) or grf[1] != fz_asked:
                 # A blended, clipped or capped force: the seed's stance solve.
@@ -532,8 +537,12 @@ class HopController:
         ax = g.swing_kp * (px - est.foot_xz[0]) + g.swing_kd * (vx - est.foot_v_xz[0])
         az = -GRAVITY + g.swing_kp * (pz - est.foot_xz[1]) + g.swing_kd * (vz - est.foot_v_xz[1])
         if self._free and g.pitch_task:
-            pitch_acc = -g.flight_pitch_kp * (float(est.q[2]) - g.pitch_lean_rad) - (
-                g.flight_pitch_kd * float(est.v[2])
+            pitch_acc = pitch_acc_aim(
+                float(est.q[2]),
+                float(est.v[2]),
+                g.pitch_lean_rad,
+                g.flight_pitch_kp,
+                g.flight_pitch_kd,
             )
             tau = flight_weighted_torques(
                 self.dyn, self._data, est.q, est.v, (ax, az), pitch_acc, g.flight_weights

@@ -37,7 +37,12 @@ from backend.balance.errors import BalanceError
 from backend.balance.estimator import EstimatorGains, StateEstimator
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump_bound import UprightPath, jump_bound, upright_path
-from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
+from backend.balance.pitch import (
+    flight_weighted_torques,
+    in_friction_cone,
+    pitch_acc_aim,
+    stance_pitch_dynamics,
+)
 from backend.balance.rules import GRAVITY
 from backend.balance.state import JointSample, MocapSample, Phase, RobotState
 from backend.balance.torque import SeaTorqueMap
@@ -396,15 +401,16 @@ class JumpController:
         """Free robot before the take-off: the vertical force and the body's pitch
         acceleration (the hop's stance pitch task, ``backend.balance.pitch``), the pitch rate
         from the hop estimator's angular momentum; the horizontal force within a friction
-        cone of 0.6 (the seed's stance solve with it clipped)."""
+        cone (``FRICTION_MU``; the seed's stance solve with it clipped)."""
         g = self._hop_gait
         lean = self.params.stance_pitch_lean_rad or 0.0
-        pitch_acc = -g.pitch_kp * (float(est.q[2]) - lean) - g.pitch_kd * float(hop_est.v[2])
+        pitch_acc = pitch_acc_aim(
+            float(est.q[2]), float(hop_est.v[2]), lean, g.pitch_kp, g.pitch_kd
+        )
         _, f, tau = stance_pitch_dynamics(self.dyn, self._data, est.q, est.v, vertical_n, pitch_acc)
-        fx = float(f[0])
-        if abs(fx) <= 0.6 * vertical_n:
+        fx = in_friction_cone(float(f[0]), vertical_n)
+        if fx == float(f[0]):
             return (fx, vertical_n), (float(tau[0]), float(tau[1]))
-        fx = math.copysign(0.6 * vertical_n, fx)
         sol = stance_inverse_dynamics(
             self.dyn, self._data, est.q, est.v, np.array([fx, vertical_n])
         )
@@ -506,8 +512,8 @@ class JumpController:
         hop_est = self._hop_estimator.state if self._hop_estimator is not None else None
         if hop_est is not None and p.flight_pitch_weight > 0.0:
             g = self._hop_gait
-            pitch_acc = -g.flight_pitch_kp * float(est.q[2]) - g.flight_pitch_kd * float(
-                hop_est.v[2]
+            pitch_acc = pitch_acc_aim(
+                float(est.q[2]), float(hop_est.v[2]), 0.0, g.flight_pitch_kp, g.flight_pitch_kd
             )
             w = (1.0, 1.0, p.flight_pitch_weight)
             tau = flight_weighted_torques(

@@ -59,6 +59,18 @@ def _debounced(contact: np.ndarray, min_gap: int) -> np.ndarray:
     return out
 
 
+def debounced_contact(grf_z_n: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Whether the foot is on the ground, sample by sample: the foot force above
+    ``CONTACT_N``, with gaps shorter than ``MIN_FLIGHT_S`` (a bounce) filled in."""
+    return _debounced(np.asarray(grf_z_n) > CONTACT_N, round(MIN_FLIGHT_S * rate_hz))
+
+
+def touchdown_indices(grf_z_n: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Samples where the foot comes down after a flight (``debounced_contact``'s onsets)."""
+    contact = debounced_contact(grf_z_n, rate_hz)
+    return np.flatnonzero(~contact[:-1] & contact[1:]) + 1
+
+
 @dataclass(slots=True)
 class HopRecorder:
     """Columns of plant samples, appended once per recorder tick (mutable by design)."""
@@ -134,7 +146,7 @@ class HopRecorder:
             keep = np.ones_like(t, dtype=bool)
         tw = t[keep]
         duration = float(tw[-1] - tw[0])
-        contact = _debounced(grf[keep] > CONTACT_N, round(MIN_FLIGHT_S * self.rate_hz))
+        contact = debounced_contact(grf[keep], self.rate_hz)
         onsets = np.flatnonzero(~contact[:-1] & contact[1:]) + 1
         offsets = np.flatnonzero(contact[:-1] & ~contact[1:]) + 1
         hops = len(onsets)

@@ -25,6 +25,20 @@ from backend.robot.errors import RobotModelError
 _XZ = [0, 2]
 #: Index of the body pitch in the free robot's coordinates (x, z, pitch, hip, knee).
 PITCH = 2
+#: The friction coefficient a stance force stays within: the foot must not slip.
+FRICTION_MU = 0.6
+
+
+def pitch_acc_aim(
+    pitch_rad: float, rate_rad_s: float, lean_rad: float, kp: float, kd: float
+) -> float:
+    """The pitch task's aimed acceleration [rad/s^2]: a PD law toward ``lean_rad``."""
+    return -kp * (pitch_rad - lean_rad) - kd * rate_rad_s
+
+
+def in_friction_cone(fx_n: float, fz_n: float) -> float:
+    """The horizontal force ``fx_n`` clipped to the cone ``|fx| <= FRICTION_MU fz``."""
+    return min(max(fx_n, -FRICTION_MU * fz_n), FRICTION_MU * fz_n)
 
 
 def stance_pitch_dynamics(
