@@ -12,10 +12,10 @@ import pytest
 
 from backend.balance.controller import FALLEN_PITCH_RAD, HopController
 from backend.balance.errors import BalanceError
-from backend.balance.jump import JumpParams
+from backend.balance.jump import JumpController, JumpParams
 from backend.balance.metrics import touchdown_indices
 from backend.balance.state import Phase, RobotState
-from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM
+from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM, HypoSeaParams
 from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
@@ -117,3 +117,21 @@ def test_hop_controller_takes_over_in_stance() -> None:
     assert hop._t_phase == 3.5 and hop._t0 == 3.5 and hop._x0 == pytest.approx(0.12)
     assert hop.touchdowns == [3.5] and hop.liftoffs == []
     assert hop._vx_touchdown == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(("in_stance", "phase"), [(False, Phase.FLIGHT), (True, Phase.STANCE)])
+def test_jump_hands_over_to_its_hop_controller(in_stance: bool, phase: Phase) -> None:
+    # The hand-over itself (no simulation): the hop controller built with the jump, on the
+    # landing's gait and the jump's torque limit, and the jump's phase now the hop's.
+    dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
+    params = JumpParams(torque_limit_nm=50.0, handover_at_touchdown=in_stance)
+    jump = JumpController(dyn, HypoSeaParams(), params=params)
+    assert jump.hands_over and jump.hop is None
+    jump._hand_over(_airborne_state(3.2), 3.2, in_stance=in_stance)
+    hop = jump.hop
+    assert hop is not None and jump.stage == "hop"
+    assert jump.phase is hop.phase is phase
+    assert hop.base_gait.stance_s == params.hop_landing_stance_s
+    assert hop.base_gait.touchdown_leg_m == params.hop_landing_leg_m
+    assert hop.gait.torque_limit_nm == 50.0
+    assert hop.liftoffs == []
