@@ -40,6 +40,7 @@ from backend.robot.description import jimi_description
 from backend.robot.dynamics import JimiDynamics
 from backend.robot.scenario import Mount, Scenario
 from console.errors import ConsoleError
+from console.jump_report import after_landing
 from drivers.errors import JimiError
 from drivers.messages import COUNTS_PER_RAD, BoardConfig, Command, InputMode, Telemetry
 from drivers.protocol import decode
@@ -56,6 +57,8 @@ TRANSPORTS: Final = ("local", "udp")
 #: The plant counts as fallen when the hip axis is this low (it stands at 0.54 m).
 FALLEN_HIP_Z_M: Final = 0.3
 _POSITION: Final = int(InputMode.POSITION)
+#: A jump that ends in hopping goes on hopping this long after the jump's 2 s [s].
+JUMP_HOP_S: Final = 2.0
 #: Spring pretension of both HypoSEAs when hopping (the HypoSEA-v2 allows 0 to 20 mm).
 HOP_PRETENSION_M: Final = 0.020
 
@@ -421,7 +424,8 @@ def run_jump(
     stream = MocapStream(plant.body_pose, MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=dyn.total_mass_kg)
     p = ctrl.params
-    seconds = p.stand_s + p.squat_s + p.hold_s + 2.0
+    # Handed over in flight, the run goes on hopping after the landing, long enough to count hops.
+    seconds = p.stand_s + p.squat_s + p.hold_s + 2.0 + (JUMP_HOP_S if ctrl.hands_over else 0.0)
     stages: dict[str, float] = {}
 
     def tick(out: ControlOutput, plant: JimiSeaPlant) -> None:
@@ -443,18 +447,33 @@ def run_jump(
     pitch = recorder.array("pitch")
     max_pitch = float(np.abs(pitch).max())
     fell = fell or tumbled(pitch)
-    # The landing: from the controller's land stage (the foot near the ground) on; None if
-    # the jump never got there (a zero would read as a soft landing).
-    landing = t >= stages.get("land", math.inf)
+    # Handed over in flight: the hops after the landing (None for the jump's own landing).
+    hops = (
+        after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
+        if ctrl.hop is not None
+        else None
+    )
+    # The landing: from the controller's land stage (the foot near the ground) on; handed
+    # over, the first touchdown's stance on the plant only (the hops after it are no part of
+    # the jump's landing). None if the jump never got there (a zero would read as soft).
+    if hops is not None:
+        down = t >= hops["landing_s"]
+        up = np.flatnonzero(down & (grf <= CONTACT_N))
+        landing = down & (t < (t[up[0]] if up.size else math.inf))
+    else:
+        landing = t >= stages.get("land", math.inf)
     landing_w = (
         {j: float(abs(recorder.array(f"w_{j}")[landing]).max()) for j in ("hip", "knee")}
         if landing.any()
         else None
     )
+    # The jump's apex is before its landing (the hops after it are not the jump).
+    flying = t < hops["landing_s"] if hops is not None else np.ones_like(t, dtype=bool)
+    apex = float(com_z[flying].max())
     return {
-        "jump_height_m": float(com_z.max()) - standing,
+        "jump_height_m": apex - standing,
         "standing_com_z_m": standing,
-        "apex_com_z_m": float(com_z.max()),
+        "apex_com_z_m": apex,
         "peak_grf_bw": float(grf.max()) / weight,
         # Over the whole run: peak_torque_nm, peak_speed_rad_s, peak_spring_stroke_m, margins.
         **recorder.limit_peaks(np.ones_like(t, dtype=bool), plant.params.hyposea.spring_r_m),
@@ -464,12 +483,24 @@ def run_jump(
         },
         "speed_limit_rad_s": p.speed_limit_rad_s or None,
         "max_pitch_rad": max_pitch,
+        "ended_in": _jump_ending(hops, fell),
+        "after_landing": hops,
+        # When each of the controller's stages began (plant clock), and the jump's apex.
+        "stages": stages | {"apex": float(t[flying][np.argmax(com_z[flying])])},
         "bound": ctrl.bound.as_dict(),
         "fell": fell,
         "scenario": scenario,
         "faults": {fw.name: fw.faults for fw in emulator.firmwares},
         "motor": motor_report(motor, plant.params.hyposea) | truth.drive_summary(),
     }
+
+
+def _jump_ending(hops: dict[str, Any] | None, fell: bool) -> str:
+    """How the jump ended: a fall, hopping (hops counted on the plant after the landing) or
+    standing (the jump's own landing, or no hop after it)."""
+    if fell:
+        return "fall"
+    return "hopping" if hops is not None and hops["hops"] > 0 else "standing"
 
 
 def motor_report(motor: Motor, sea: HypoSeaParams) -> dict[str, Any]:
@@ -571,6 +602,10 @@ def cmd_hop(args: Any) -> int:
 
 def cmd_jump(args: Any) -> int:
     """``jimi jump``: one squat jump and its height."""
+    if args.transport != "local":
+        raise HopRunError(
+            f"jimi jump runs in-process only: --transport local, got {args.transport!r}"
+        )
     params = JumpParams(speed_limit_rad_s=0.0) if args.no_speed_limit else None
     report = run_jump(args.scenario, params=params, seed=args.seed, motor=_motor(args.motor))
     if args.json:
@@ -581,7 +616,7 @@ def cmd_jump(args: Any) -> int:
         landed = f"landing knee {landing['knee']:.2f} rad/s" if landing else "no landing"
         print(
             f"{report['scenario']}: jumped {report['jump_height_m']:.3f} m "
-            f"({'fell' if report['fell'] else 'landed'}); the model's bound "
+            f"(ended in {report['ended_in']}); the model's bound "
             f"{bound['height_m']:.3f} m within {bound['speed_limit_rad_s']:g} rad/s, "
             f"push knee {report['push_peak_speed_rad_s']['knee']:.2f} rad/s, "
             f"{landed}; margins "
@@ -622,6 +657,7 @@ def register(subparsers: Any) -> None:
     jump = subparsers.add_parser("jump", help="one squat jump, as high as the actuators allow")
     jump.add_argument("--scenario", default="jimi", choices=SCENARIOS, help="default jimi (free)")
     jump.add_argument("--seed", type=int, default=0)
+    jump.add_argument("--transport", default="local", help="local only: the jump runs in-process")
     jump.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     jump.add_argument(
         "--no-speed-limit",

@@ -37,7 +37,12 @@ from backend.balance.hip_rate import (
     hip_acc_bounds,
     stance_grf_for_hip_rate,
 )
-from backend.balance.pitch import flight_weighted_torques, stance_pitch_dynamics
+from backend.balance.pitch import (
+    flight_weighted_torques,
+    in_friction_cone,
+    pitch_acc_aim,
+    stance_pitch_dynamics,
+)
 from backend.balance.push import PushRule, pushed_in_flight, pushed_in_stance
 from backend.balance.rules import (
     GRAVITY,
@@ -154,6 +159,20 @@ class HopController:
         """Estimated touchdown times (board clock)."""
         self.liftoffs: list[float] = []
         """Estimated lift-off times (board clock)."""
+
+    def take_over_in_flight(self, est: RobotState) -> None:
+        """Start in flight from ``est`` (the squat jump hands the robot over in the air): the
+        swing runs from the foot's place now, and the start is where the robot is now. Not a
+        lift-off: no stride starts here (``liftoffs`` and the placement integral skip it)."""
+        self._t0 = self._t_speed = est.t_s
+        self._x0 = est.com_xz[0]
+        self._enter_flight(est, est.t_s, liftoff=False)
+
+    def take_over_in_stance(self, est: RobotState) -> None:
+        """Start in stance from ``est`` (the foot just came down): the stance's clock starts now."""
+        self._t0 = self._t_speed = est.t_s
+        self._x0 = est.com_xz[0]
+        self._enter_stance(est, est.t_s)
 
     def set_command(self, command: HopCommand) -> None:
         """Change speed or hop height; acts from the next stance or swing."""
@@ -291,7 +310,7 @@ class HopController:
         self._vx_touchdown = est.com_v_xz[0]
         self.touchdowns.append(t)
 
-    def _enter_flight(self, est: RobotState, t: float) -> None:
+    def _enter_flight(self, est: RobotState, t: float, liftoff: bool = True) -> None:
         self.phase = Phase.FLIGHT
         self._t_phase = t
         self._liftoff_rel = (
@@ -302,19 +321,21 @@ class HopController:
             est.foot_v_xz[0] - est.com_v_xz[0],
             est.foot_v_xz[1] - est.com_v_xz[1],
         )
-        self.liftoffs.append(t)
         self._liftoff_vx_l = (est.com_v_xz[0], est.angular_momentum_nms)
-        # A pushed stride (the stance after a pushed flight, or one that lifts off at a speed
-        # only a push gives) is not the gait's error: neither the placement integral nor the
-        # momentum bias learns from it.
         was = self._pushed
         self._pushed = False
-        if self._fast_running and pushed_in_stance(
-            self.push_rule, est.com_v_xz[0], self._speed_ref
-        ):
-            self._begin_push(t)
-        learn = not (was or self._pushed)
-        self._integrate_placement(est, t, learn)
+        learn = False
+        if liftoff:
+            self.liftoffs.append(t)
+            # A pushed stride (the stance after a pushed flight, or one that lifts off at a
+            # speed only a push gives) is not the gait's error: neither the placement integral
+            # nor the momentum bias learns from it.
+            if self._fast_running and pushed_in_stance(
+                self.push_rule, est.com_v_xz[0], self._speed_ref
+            ):
+                self._begin_push(t)
+            learn = not (was or self._pushed)
+            self._integrate_placement(est, t, learn)
         self._schedule()
         if not learn:
             self._momentum_aim = None
@@ -433,8 +454,7 @@ class HopController:
             fx = horizontal_grf_n(fz, tau_c, est.com_xz, est.foot_xz)
         except BalanceError:
             fx = 0.0
-        # Stay inside a friction cone of 0.6: the foot must not slip.
-        fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+        fx = in_friction_cone(fx, fz)
         return fx, fz
 
     def _stance_torques(
@@ -444,8 +464,9 @@ class HopController:
         the vertical force and the body's pitch acceleration (``backend.balance.pitch``)."""
         if self._free and self.gait.pitch_task:
             g = self.gait
-            err = float(est.q[2]) - g.pitch_lean_rad
-            pitch_acc = -g.pitch_kp * err - g.pitch_kd * float(est.v[2])
+            pitch_acc = pitch_acc_aim(
+                float(est.q[2]), float(est.v[2]), g.pitch_lean_rad, g.pitch_kp, g.pitch_kd
+            )
             fz_asked = grf[1]
             qdd, f, tau = stance_pitch_dynamics(
                 self.dyn, self._data, est.q, est.v, grf[1], pitch_acc
@@ -465,7 +486,7 @@ class HopController:
                 except BalanceError:
                     fx_l = fx_pitch
                 fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
-            fx = min(max(fx_pitch, -0.6 * grf[1]), 0.6 * grf[1])
+            fx = in_friction_cone(fx_pitch, grf[1])
             cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
             if self._pushed:
                 # A pushed stance needs its vertical force as tau_c's lever: the cut took it
@@ -480,7 +501,7 @@ class HopController:
                 fx, fz = stance_grf_for_hip_rate(
                     self.dyn, self._data, est.q, est.v, (fx, grf[1]), lever, hi
                 )
-                fx = min(max(fx, -0.6 * fz), 0.6 * fz)
+                fx = in_friction_cone(fx, fz)
                 grf = (fx, fz)
             if fx != float(f[0]) or grf[1] != fz_asked:
                 # A blended, clipped or capped force: the seed's stance solve.
@@ -580,8 +601,12 @@ class HopController:
         ax = g.swing_kp * (px - est.foot_xz[0]) + g.swing_kd * (vx - est.foot_v_xz[0])
         az = -GRAVITY + g.swing_kp * (pz - est.foot_xz[1]) + g.swing_kd * (vz - est.foot_v_xz[1])
         if self._free and g.pitch_task:
-            pitch_acc = -g.flight_pitch_kp * (float(est.q[2]) - g.pitch_lean_rad) - (
-                g.flight_pitch_kd * float(est.v[2])
+            pitch_acc = pitch_acc_aim(
+                float(est.q[2]),
+                float(est.v[2]),
+                g.pitch_lean_rad,
+                g.flight_pitch_kp,
+                g.flight_pitch_kd,
             )
             weights, hip_range = g.flight_weights, None
             if self._pushed:
