@@ -4,6 +4,11 @@ and the replay through the same flows gives the live observer outputs exactly.
 The boards are ``jimi emulate --count 2`` in their own process (as an operator runs them);
 the host side is this test: driver, dataflow graph (observer and power balance per board),
 recorder. Costs about 65 s (the recording runs in real time).
+
+The live outputs are kept as packed bytes, not as the 240 000 pairs of dataclasses: a heap
+growing by that many objects made the collector's full passes take 0.3-0.9 s each in the
+loop that reads the boards (a loaded machine then overflowed the socket and lost frames the
+recorder never saw); bytes are not tracked by the collector, and comparing them is bitwise.
 """
 
 from __future__ import annotations
@@ -11,12 +16,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import struct
 import subprocess
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from backend.dataflow import Graph, Source
@@ -29,7 +37,26 @@ from drivers.messages import InputMode
 SECONDS = 60.0
 DT_S = 5e-4
 
-Outputs = dict[int, tuple[Estimate, PowerTerms]]
+#: Live or replayed outputs by sequence number: an estimate and its power terms, packed.
+Outputs = dict[int, bytes]
+
+
+def _packer(cls: type[Estimate] | type[PowerTerms]) -> tuple[struct.Struct, attrgetter[Any]]:
+    """Every field of ``cls`` in one C call, and their bit patterns as float64s."""
+    names = [f.name for f in fields(cls)]
+    # A bool packs exactly as 0.0 or 1.0 (and True == 1.0, as the dataclass compared).
+    assert {f.type for f in fields(cls)} <= {"bool", "float"}, cls
+    return struct.Struct(f"<{len(names)}d"), attrgetter(*names)
+
+
+_ESTIMATE, _ESTIMATE_VALUES = _packer(Estimate)
+_TERMS, _TERMS_VALUES = _packer(PowerTerms)
+
+
+def _packed(estimate: Estimate, terms: PowerTerms) -> bytes:
+    """An estimate and its terms as bytes: equal only when every value is bitwise equal
+    (stricter than ``==`` on the dataclasses but for NaN, which ``_finite`` rules out)."""
+    return _ESTIMATE.pack(*_ESTIMATE_VALUES(estimate)) + _TERMS.pack(*_TERMS_VALUES(terms))
 
 
 def _observer_flows(graph: Graph, name: str, out: Outputs) -> Source[Any]:
@@ -42,7 +69,9 @@ def _observer_flows(graph: Graph, name: str, out: Outputs) -> Source[Any]:
     power = graph.flow(
         lambda e: power_terms(e, observer.params), inputs=[estimate], name=f"{name}.power"
     )
-    graph.subscribe(power, lambda terms: out.__setitem__(source.value.seq, (estimate.value, terms)))
+    graph.subscribe(
+        power, lambda terms: out.__setitem__(source.value.seq, _packed(estimate.value, terms))
+    )
     return source
 
 
@@ -85,6 +114,11 @@ async def _record_live(
         await network.close()
     assert faulted == []
     return live, counts
+
+
+def _finite(outputs: Outputs) -> bool:
+    """No NaN or infinity among the values (a NaN would have failed the dataclasses' ``==``)."""
+    return bool(np.isfinite(np.frombuffer(b"".join(outputs.values()), "<f8")).all())
 
 
 def _replay(frames: list[TelemetryFrame], name: str) -> Outputs:
@@ -132,5 +166,6 @@ def test_a_minute_of_two_boards_loses_no_frame_and_replays_identically(tmp_path:
         assert len(frames) > 60_000, (name, len(frames))
         replayed = _replay(frames, name)
         assert list(replayed) == seqs
+        assert _finite(outputs), name
         for seq in seqs:
-            assert replayed[seq] == outputs[seq], (name, seq)  # bitwise: dataclass equality
+            assert replayed[seq] == outputs[seq], (name, seq)  # bitwise: packed bytes
