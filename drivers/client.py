@@ -103,6 +103,10 @@ class ClientOptions:
     up to 1.8)."""
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
+    backlog_wait_s: float = 2.0
+    """After a try's timeout, wait up to this long more while the socket still holds
+    datagrams this host has not read: the answer may be queued behind telemetry that a
+    stalled loop fell behind on, and a re-sent request would be answered behind it too."""
 
     def __post_init__(self) -> None:
         if not self.request_timeout_s > 0:
@@ -117,6 +121,8 @@ class ClientOptions:
             )
         if self.stream_queue < 1:
             raise DriverError(f"stream_queue must be >= 1, got {self.stream_queue}")
+        if not 0 <= self.backlog_wait_s <= 60:
+            raise DriverError(f"backlog_wait_s must be in [0, 60], got {self.backlog_wait_s}")
 
 
 #: Datagrams read per wake-up before yielding to the loop. Small: after a stall the boards'
@@ -145,6 +151,7 @@ class BoardNetwork:
         """Datagrams from addresses no client was made for."""
         self.socket_errors = 0
         """Send or receive errors the socket reported (each datagram lost alone)."""
+        self._drain_waiters: list[asyncio.Future[None]] = []
         self._loop.add_reader(sock.fileno(), self._readable)
 
     @classmethod
@@ -178,12 +185,53 @@ class BoardNetwork:
             try:
                 data, addr = sock.recvfrom(_RECV_BYTES)
             except BlockingIOError:
+                if self._drain_waiters:
+                    self._drained()
                 return
             except OSError:
                 # e.g. an ICMP error queued on the socket: that datagram is gone, go on.
                 self.socket_errors += 1
                 continue
             self._datagram(data, addr)
+        if self._drain_waiters and not self._unread():
+            self._drained()  # emptied by the batch's last read: no wake-up would tell
+
+    def _drained(self) -> None:
+        """The socket was found empty: every datagram that arrived before now was read."""
+        waiters, self._drain_waiters = self._drain_waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(None)
+
+    def _unread(self) -> bool:
+        """True while the socket holds a datagram this host has not read yet."""
+        sock = self._sock
+        if sock is None:
+            return False
+        try:
+            sock.recv(1, socket.MSG_PEEK)
+        except BlockingIOError:
+            return False
+        except OSError:
+            return True  # a queued error: the reader takes it, and what is behind it
+        return True
+
+    async def caught_up(self, timeout_s: float) -> bool:
+        """Wait until every datagram that has arrived by now was read and handled (at once
+        when none is waiting); False if that took over ``timeout_s``."""
+        if not self._unread():
+            return True
+        waiter = self._loop.create_future()
+        self._drain_waiters.append(waiter)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await waiter
+        except TimeoutError:
+            return False
+        finally:
+            if not waiter.done():
+                waiter.cancel()
+        return True
 
     def board(
         self,
@@ -251,6 +299,7 @@ class BoardNetwork:
         if sock is not None:
             self._loop.remove_reader(sock.fileno())
             sock.close()
+        self._drained()  # nothing more will be read
 
     async def __aenter__(self) -> BoardNetwork:
         return self
@@ -438,7 +487,12 @@ class BoardClient:
                     async with asyncio.timeout(self.options.request_timeout_s):
                         answer = await asyncio.shield(future)
                 except TimeoutError:
-                    continue
+                    # A loop that fell behind has not read what came meanwhile: the answer
+                    # may be there, and a copy sent now would wait behind the same backlog.
+                    await self.network.caught_up(self.options.backlog_wait_s)
+                    if not future.done():
+                        continue
+                    answer = future.result()
                 self._rtt.append((time.perf_counter() - sent) * 1e6)
                 return answer
         finally:
