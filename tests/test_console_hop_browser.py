@@ -11,7 +11,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.async_api import Browser, expect
+from playwright.async_api import Browser, Page, expect
+from playwright.async_api import TimeoutError as PlaywrightTimeout
 
 from console.serve import ConsoleServer
 from tests.browser import needs_chromium
@@ -41,6 +42,38 @@ _INKED = """(canvas) => {
 }"""
 
 
+#: Wraps the panel's showReport to count the reports it shows (in ``jimiHop.reports``).
+_COUNT_REPORTS = """() => {
+  const panel = window.jimiHop;
+  const show = panel.showReport.bind(panel);
+  panel.reports = 0;
+  panel.showReport = (report, reason) => { panel.reports++; show(report, reason); };
+}"""
+#: A running hop whose plots hold the samples the test checks after Stop.
+_PLOTTED = (
+    "window.jimiHop.running && ((c) => c.grf >= 3 && c.forward >= 2 && c.height >= 1)"
+    "(window.jimiHop.counts())"
+)
+
+
+#: What the panel holds, for a failure's message.
+_STATE = """() => ({
+  running: window.jimiHop.running, counts: window.jimiHop.counts(),
+  reports: window.jimiHop.reports,
+  caption: document.querySelector("#hop-panel .hop-report caption")?.textContent ?? null,
+  notices: document.querySelector("#notices")?.textContent ?? null,
+})"""
+
+
+async def _until(page: Page, condition: str, timeout_ms: float) -> None:
+    """Wait until ``condition`` holds in the page; fail with the panel's state if it does not."""
+    try:
+        await page.wait_for_function(condition, timeout=timeout_ms)
+    except PlaywrightTimeout:
+        state = await page.evaluate(_STATE)
+        pytest.fail(f"not within {timeout_ms / 1000:.0f} s: {condition}; the panel: {state}")
+
+
 async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artifacts: Path) -> None:
     page = await browser.new_page(viewport={"width": 1500, "height": 1400})
     errors: list[str] = []
@@ -55,6 +88,9 @@ async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artif
     await expect(start).to_be_enabled()
     await panel.locator("input[name=seconds]").fill("30")
     caption = panel.locator(".hop-report caption")
+    # Reports are counted as the panel shows them, so that a run's end is told from the
+    # previous run's report still on the page.
+    await page.evaluate(_COUNT_REPORTS)
     # In one interpreter with the emulator, a loaded machine may not keep the hop up for long
     # (the panel then ends the run itself and the page's Stop comes too late): up to three
     # runs, one of which must be stopped by the page.
@@ -62,15 +98,16 @@ async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artif
     for _ in range(3):
         runs += 1
         await expect(start).to_be_enabled(timeout=15_000)
+        reports = await page.evaluate("window.jimiHop.reports")
         await start.click()
-        await page.wait_for_function(
-            "window.jimiHop.running && window.jimiHop.counts().height >= 1", timeout=20_000
-        )
+        # Stop once the plots hold what is checked below (however slowly a loaded machine
+        # draws them), or go on when the run ended by itself first.
+        await _until(page, f"({_PLOTTED}) || window.jimiHop.reports > {reports}", 30_000)
         stop = panel.get_by_role("button", name="Stop hop")
         # Checked and clicked in one step in the page: a run that ends itself between a
         # separate check and click would leave the click waiting on a disabled button.
         await stop.evaluate("(b) => { if (!b.disabled) b.click(); }")
-        await expect(caption).to_contain_text("report", timeout=15_000)
+        await _until(page, f"window.jimiHop.reports > {reports}", 15_000)
         if "stopped by" in await caption.inner_text():
             break
     assert "stopped by" in await caption.inner_text(), f"{runs} runs ended by themselves"
