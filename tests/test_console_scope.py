@@ -446,6 +446,10 @@ DRAW_BENCH = """async () => {
 }"""
 
 
+#: The board's telemetry period at its default ``bcast_period`` (half-ms) [s].
+PERIOD_S = BoardConfig().bcast_period * 5e-4
+
+
 class Recorder:
     """A second scope connection recording ``channels`` (board time -> value) in a thread,
     while the page under test runs (``async with``)."""
@@ -501,7 +505,7 @@ def samples_of(name: str) -> str:
 async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
     from playwright.async_api import async_playwright, expect
 
-    with running_console(tmp_path / "flash") as (server, _emu):
+    with running_console(tmp_path / "flash") as (server, emu):
         op = WsClient(server)
         try:
             assert op.request("take_control")["ok"] and op.request("move", board="Bench")["ok"]
@@ -575,7 +579,6 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                     await page.click("#export")
                 csv = Path(await (await download.value).path()).read_text().splitlines()
                 assert csv[0] == "time_s,Bench.position,Bench.deflection"
-                assert len(csv) > 900  # a 1 s window at the default 1 kHz
                 assert all(len(line.split(",")) == 3 for line in csv[1:])
                 # Every row is a frame the board sent, as a second scope connection recorded
                 # it, and every recorded frame of the visible window is a row.
@@ -584,6 +587,21 @@ async def test_scope_page(tmp_path: Path, artifacts: Path) -> None:
                 position, deflection = recorder.values(0), recorder.values(1)
                 assert all(position[t] == p and deflection[t] == d for t, p, d in rows)
                 assert [r[0] for r in rows] == sorted(t for t in position if t0 <= t < t1)
+                # A 1 s window at the default 1 kHz: a row every board period, but where the
+                # emulator itself resynced (a loaded machine; the board's clock jumped there).
+                times = [t0] + [r[0] for r in rows] + [t1]
+                holes = [(a, b) for a, b in itertools.pairwise(times) if b - a > PERIOD_S * 1.5]
+                resyncs = [
+                    (s.deadline_ns * 1e-9, s.end_ns * 1e-9) for s in emu.stalls() if s.overrun
+                ]
+                unexplained = [
+                    (a, b)
+                    for a, b in holes
+                    if not any(start < b and a < end + PERIOD_S for start, end in resyncs)
+                ]
+                assert unexplained == [], (len(rows), unexplained, resyncs)
+                if not holes:
+                    assert len(rows) > 900  # the window is whole (it starts between frames)
                 await page.screenshot(path=str(artifacts / "scope.png"))
                 assert await page.evaluate(RING_CHECK) == 0
                 # Each frame summarises only the columns that are new (or still filling).
