@@ -80,9 +80,13 @@ async def impaired(server: EmulatorServer) -> AsyncIterator[tuple[LossyLink, Boa
 async def test_driver_counts_what_the_link_did(impaired: tuple[LossyLink, BoardClient]) -> None:
     link, client = impaired
     await client.next_frame(2.0)
-    await asyncio.sleep(1.0)  # ~1000 frames at 1 kHz
-    counters = client.counters()
+    # Over 800 frames through the link (1 s at 1 kHz; a loaded machine's emulator sends
+    # fewer per second, so they are waited for rather than a fixed second).
     down = link.to_host
+    since = time.monotonic()
+    while down.received <= 800 and time.monotonic() - since < 20.0:
+        await asyncio.sleep(0.05)
+    counters = client.counters()
     assert down.received > 800
     assert counters.malformed == down.corrupted > 0
     assert counters.duplicates > 0 and counters.reordered > 0
