@@ -252,9 +252,12 @@ async def test_operator_session_in_the_page(
         # MOVE still has the focus: Space must not click it again.
         estop = page.locator(f'{PANEL} li[data-fault="EMERGENCY_STOP"] .lamp')
         await page.keyboard.press("Space")
-        await expect(estop).to_have_text("1")
+        # A loaded machine's console may read the ACK behind a backlog of telemetry.
+        await expect(estop).to_have_text("1", timeout=LIVE_MS)
         await expect(page.locator(f"{PANEL} .chips")).not_to_contain_text("ARMED")
-        await expect(page.locator("#notices")).to_contain_text("STOP sent to Bench")
+        await expect(page.locator("#notices")).to_contain_text(
+            "STOP sent to Bench", timeout=LIVE_MS
+        )
         await page.wait_for_timeout(100)
         await expect(status).to_have_text("MOVE: ok")
         await button(page, "Clear").click()
@@ -280,7 +283,9 @@ async def test_takeover_tells_the_previous_operator(browser: Browser, tmp_path: 
         await expect(take).to_contain_text("Take over from")
         # A viewer's STOP is always allowed.
         await second.click("#stop-all")
-        await expect(second.locator("#notices")).to_contain_text("STOP sent to Bench")
+        await expect(second.locator("#notices")).to_contain_text(
+            "STOP sent to Bench", timeout=LIVE_MS
+        )
         await take.click()
         await expect(first.locator("#notices")).to_contain_text("you lost control: taken over")
         await expect(first.locator(f"{PANEL} button.move")).to_be_disabled()
@@ -525,9 +530,14 @@ async def test_jimi_scenario_shows_knee_and_hip(
         await page.eval_on_selector("#topbar", "el => { el.style.position = 'static'; }")
         await page.screenshot(path=str(artifacts / "jimi.png"), full_page=True)
         await page.click("#stop-all")
-        await expect(page.locator("#notices")).to_contain_text("STOP sent to Knee, Hip")
+        # Acknowledged by both boards: on a loaded machine the console may read the ACKs
+        # behind a backlog of two boards' telemetry (the STOP itself is not delayed).
+        await expect(page.locator("#notices")).to_contain_text(
+            "STOP sent to Knee, Hip", timeout=LIVE_MS
+        )
         for panel in panels.values():
-            await expect(panel.locator('li[data-fault="EMERGENCY_STOP"] .lamp')).to_have_text("1")
+            lamp = panel.locator('li[data-fault="EMERGENCY_STOP"] .lamp')
+            await expect(lamp).to_have_text("1", timeout=LIVE_MS)
             await expect(panel.locator(".chips")).not_to_contain_text("ARMED")
         await page.close()
 

@@ -49,6 +49,8 @@ _COUNT_REPORTS = """() => {
   panel.reports = 0;
   panel.showReport = (report, reason) => { panel.reports++; show(report, reason); };
 }"""
+#: A running hop that has drawn its first sample.
+_RUNNING = "window.jimiHop.running && window.jimiHop.counts().height >= 1"
 #: A running hop whose plots hold the samples the test checks after Stop.
 _PLOTTED = (
     "window.jimiHop.running && ((c) => c.grf >= 3 && c.forward >= 2 && c.height >= 1)"
@@ -63,6 +65,14 @@ _STATE = """() => ({
   caption: document.querySelector("#hop-panel .hop-report caption")?.textContent ?? null,
   notices: document.querySelector("#notices")?.textContent ?? null,
 })"""
+
+
+#: The first three charts (GRF, CoM height, CoM forward) each have more inked pixels
+#: than ``DRAWN_PIXELS``.
+_DRAWN = (
+    "[...document.querySelectorAll('#hop-panel canvas')].slice(0, 3)"
+    f".every((c) => ({_INKED})(c) > {DRAWN_PIXELS})"
+)
 
 
 async def _until(page: Page, condition: str, timeout_ms: float) -> None:
@@ -92,33 +102,39 @@ async def test_hop_from_the_page(browser: Browser, console: ConsoleServer, artif
     # previous run's report still on the page.
     await page.evaluate(_COUNT_REPORTS)
     # In one interpreter with the emulator, a loaded machine may not keep the hop up for long
-    # (the panel then ends the run itself and the page's Stop comes too late): up to three
-    # runs, one of which must be stopped by the page.
+    # (the panel then ends the run itself and the page's Stop comes too late): up to four
+    # runs, until one has drawn the plots and one was stopped by the page (often the same).
+    canvases = panel.locator("canvas")
+    assert await canvases.count() == 4
+    plotted = stopped = False
     runs = 0
-    for _ in range(3):
+    while runs < 4 and not (plotted and stopped):
         runs += 1
         await expect(start).to_be_enabled(timeout=15_000)
         reports = await page.evaluate("window.jimiHop.reports")
         await start.click()
         # Stop once the plots hold what is checked below (however slowly a loaded machine
-        # draws them), or go on when the run ended by itself first.
-        await _until(page, f"({_PLOTTED}) || window.jimiHop.reports > {reports}", 30_000)
+        # draws them; once a run has shown them, as soon as this one runs), or go on when
+        # the run ended by itself first.
+        ready = _RUNNING if plotted else _PLOTTED
+        await _until(page, f"({ready}) || window.jimiHop.reports > {reports}", 30_000)
         stop = panel.get_by_role("button", name="Stop hop")
         # Checked and clicked in one step in the page: a run that ends itself between a
         # separate check and click would leave the click waiting on a disabled button.
         await stop.evaluate("(b) => { if (!b.disabled) b.click(); }")
         await _until(page, f"window.jimiHop.reports > {reports}", 15_000)
-        if "stopped by" in await caption.inner_text():
-            break
-    assert "stopped by" in await caption.inner_text(), f"{runs} runs ended by themselves"
-    await expect(panel.locator(".hop-state")).to_have_text("idle")
-    await expect(panel.locator(".hop-report tr[data-key=fell]")).to_be_visible()
-    counts = await page.evaluate("window.jimiHop.counts()")
-    assert counts["grf"] >= 3 and counts["forward"] >= 2, counts
-    canvases = panel.locator("canvas")
-    assert await canvases.count() == 4
-    for k in range(3):  # GRF, CoM height, CoM forward draw traces (energy needs whole hops)
-        assert await canvases.nth(k).evaluate(_INKED) > DRAWN_PIXELS
+        await expect(panel.locator(".hop-state")).to_have_text("idle")
+        await expect(panel.locator(".hop-report tr[data-key=fell]")).to_be_visible()
+        # The run's plots stay on the page until the next start.
+        counts = await page.evaluate("window.jimiHop.counts()")
+        if counts["grf"] >= 3 and counts["forward"] >= 2:
+            # GRF, CoM height, CoM forward draw traces (energy needs whole hops), at the
+            # panel's next redraw (every 50 ms, later on a loaded machine).
+            await _until(page, _DRAWN, 5_000)
+            plotted = True
+        stopped = stopped or "stopped by" in await caption.inner_text()
+    assert stopped, f"{runs} runs ended by themselves"
+    assert plotted, f"no run of {runs} drew 3 GRF and 2 forward samples: {counts}"
     watcher = WsClient(console)
     for board in ("Knee", "Hip"):
         state = watcher.board_state(lambda s: not s["frame"]["armed"], board=board, timeout=5)
