@@ -72,6 +72,10 @@ async def test_position_command_moves_the_bench(client: BoardClient) -> None:
     await client.move()
     start = await frame_where(client, lambda t: t.armed)
     target = start.telemetry.position + int(0.5 * 17 * COUNTS_PER_RAD)  # half a radian of link
+    # Every frame from here on, in order: the link's first pass is read from these, not from
+    # a stream opened later (a loaded machine opened it with the link already swinging back).
+    seen: list[TelemetryFrame] = []
+    unsubscribe = client.subscribe(seen.append)
     for _ in range(150):
         client.command(InputMode.POSITION, position=target)
         await asyncio.sleep(0.01)
@@ -82,8 +86,10 @@ async def test_position_command_moves_the_bench(client: BoardClient) -> None:
     # The link follows through the soft spring, held back by the 2 kg pendulum's weight (it
     # lags the rotor, so it is waited for rather than read off the rotor's frame).
     moved = start.telemetry.twin_pos + 0.1 * COUNTS_PER_RAD
-    followed = await frame_where(client, lambda t: t.twin_pos > moved)
-    assert followed.telemetry.deflection > 0
+    await frame_where(client, lambda t: t.twin_pos > moved)
+    unsubscribe()
+    followed = next(f for f in seen if f.telemetry.twin_pos > moved)  # its first pass
+    assert followed.telemetry.deflection > 0, followed
     last = client.counters().last_command_seq
     await frame_where(client, lambda t: t.last_cmd_seq == last)  # the board applied them all
     await client.stop()
