@@ -104,9 +104,9 @@ class ClientOptions:
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
     backlog_wait_s: float = 2.0
-    """After a try's timeout, wait up to this long more while the socket still holds
-    datagrams this host has not read: the answer may be queued behind telemetry that a
-    stalled loop fell behind on, and a re-sent request would be answered behind it too."""
+    """After the last try's timeout, wait up to this long more for the answer while the
+    socket still holds datagrams this host has not read: it may be queued behind telemetry
+    that a stalled loop fell behind on. Re-sends keep their schedule."""
 
     def __post_init__(self) -> None:
         if not self.request_timeout_s > 0:
@@ -231,6 +231,8 @@ class BoardNetwork:
         finally:
             if not waiter.done():
                 waiter.cancel()
+            with contextlib.suppress(ValueError):
+                self._drain_waiters.remove(waiter)  # not left behind under a lasting backlog
         return True
 
     def board(
@@ -471,6 +473,9 @@ class BoardClient:
         loop = asyncio.get_running_loop()
         future: asyncio.Future[Message] = loop.create_future()
         self._pending[request_id] = future
+        # When the answer was handled, not when this task resumed (after a backlog wait).
+        answered = [0.0]
+        future.add_done_callback(lambda _: answered.__setitem__(0, time.perf_counter()))
         self._requests += 1
         try:
             for attempt in range(self.options.retries + 1):
@@ -487,13 +492,15 @@ class BoardClient:
                     async with asyncio.timeout(self.options.request_timeout_s):
                         answer = await asyncio.shield(future)
                 except TimeoutError:
-                    # A loop that fell behind has not read what came meanwhile: the answer
-                    # may be there, and a copy sent now would wait behind the same backlog.
-                    await self.network.caught_up(self.options.backlog_wait_s)
-                    if not future.done():
-                        continue
+                    if attempt < self.options.retries:
+                        continue  # re-send on time: a lost request is mended at once
+                    # After the last try, a loop that fell behind may not have read the answer
+                    # yet (it can queue behind telemetry): wait for it or for the backlog to
+                    # be read, whichever comes first.
+                    if not await self._behind_backlog(future):
+                        break
                     answer = future.result()
-                self._rtt.append((time.perf_counter() - sent) * 1e6)
+                self._rtt.append((answered[0] - sent) * 1e6)
                 return answer
         finally:
             self._pending.pop(request_id, None)
@@ -503,8 +510,21 @@ class BoardClient:
         tries = self.options.retries + 1
         raise BoardTimeout(
             f"{what} to {self.name}: no answer after {tries} tries "
-            f"of {self.options.request_timeout_s * 1000:.0f} ms"
+            f"of {self.options.request_timeout_s * 1000:.0f} ms (the last one waited up to "
+            f"{self.options.backlog_wait_s * 1000:.0f} ms more while this host's socket held "
+            "unread datagrams)"
         )
+
+    async def _behind_backlog(self, future: asyncio.Future[Message]) -> bool:
+        """Wait for ``future`` until every datagram that arrived by now was read (at most
+        ``backlog_wait_s``); True if the answer came."""
+        drained = asyncio.ensure_future(self.network.caught_up(self.options.backlog_wait_s))
+        try:
+            either: set[asyncio.Future[Message] | asyncio.Future[bool]] = {future, drained}
+            await asyncio.wait(either, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            drained.cancel()
+        return future.done() and not future.cancelled()
 
     async def _acked(
         self,

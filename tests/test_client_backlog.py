@@ -70,20 +70,18 @@ async def test_an_answer_queued_behind_telemetry_is_waited_for(
     client = network.board("127.0.0.1", board.port, name="Hip", options=options)
     frames: list[int] = []
     client.subscribe(slow_frames(frames))
-    started = time.monotonic()
     if backlog_wait_s == 0:
         # The old behaviour: every try times out while the ACK waits unread in the socket.
         with pytest.raises(BoardTimeout, match="no answer after 3 tries of 30 ms"):
             await client.stop()
         return
     await client.stop()
-    took = time.monotonic() - started
     counters = client.counters()
-    # Acknowledged once the burst was read, with no STOP re-sent into the same backlog.
-    assert counters.retries == 0 and counters.timeouts == 0, counters
-    assert len(stops) == 2  # the two copies a STOP starts with, nothing more
+    # The re-sends kept their schedule (a lost STOP is mended at once), and after the last
+    # try the ACK was waited for behind the burst instead of given up on.
+    assert counters.retries == 2 and counters.timeouts == 0, counters
+    assert len(stops) == 4  # the two copies a STOP starts with, then one per retry
     assert frames[:BURST] == list(range(BURST)), frames[:5]
-    assert took > BURST * FRAME_COST_S  # the wait covered the burst, not a fixed time
 
 
 async def test_a_request_still_times_out_when_no_answer_comes(network: BoardNetwork) -> None:
@@ -95,7 +93,7 @@ async def test_a_request_still_times_out_when_no_answer_comes(network: BoardNetw
     client.subscribe(slow_frames(frames))
     with pytest.raises(BoardTimeout, match="no answer after 3 tries"):
         await client.stop()
-    assert len(stops) == 4  # two copies, then one per retry once the backlog was read
+    assert len(stops) == 4  # two copies, then one per retry
     assert client.counters().timeouts == 1
 
 
