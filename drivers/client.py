@@ -103,6 +103,10 @@ class ClientOptions:
     up to 1.8)."""
     stream_queue: int = 256
     """Frames buffered per ``frames()`` consumer before the oldest are dropped."""
+    backlog_wait_s: float = 2.0
+    """After the last try's timeout, wait up to this long more for the answer while the
+    socket still holds datagrams this host has not read: it may be queued behind telemetry
+    that a stalled loop fell behind on. Re-sends keep their schedule."""
 
     def __post_init__(self) -> None:
         if not self.request_timeout_s > 0:
@@ -117,6 +121,8 @@ class ClientOptions:
             )
         if self.stream_queue < 1:
             raise DriverError(f"stream_queue must be >= 1, got {self.stream_queue}")
+        if not 0 <= self.backlog_wait_s <= 60:
+            raise DriverError(f"backlog_wait_s must be in [0, 60], got {self.backlog_wait_s}")
 
 
 #: Datagrams read per wake-up before yielding to the loop. Small: after a stall the boards'
@@ -145,6 +151,7 @@ class BoardNetwork:
         """Datagrams from addresses no client was made for."""
         self.socket_errors = 0
         """Send or receive errors the socket reported (each datagram lost alone)."""
+        self._drain_waiters: list[asyncio.Future[None]] = []
         self._loop.add_reader(sock.fileno(), self._readable)
 
     @classmethod
@@ -178,12 +185,55 @@ class BoardNetwork:
             try:
                 data, addr = sock.recvfrom(_RECV_BYTES)
             except BlockingIOError:
+                if self._drain_waiters:
+                    self._drained()
                 return
             except OSError:
                 # e.g. an ICMP error queued on the socket: that datagram is gone, go on.
                 self.socket_errors += 1
                 continue
             self._datagram(data, addr)
+        if self._drain_waiters and not self._unread():
+            self._drained()  # emptied by the batch's last read: no wake-up would tell
+
+    def _drained(self) -> None:
+        """The socket was found empty: every datagram that arrived before now was read."""
+        waiters, self._drain_waiters = self._drain_waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(None)
+
+    def _unread(self) -> bool:
+        """True while the socket holds a datagram this host has not read yet."""
+        sock = self._sock
+        if sock is None:
+            return False
+        try:
+            sock.recv(1, socket.MSG_PEEK)
+        except BlockingIOError:
+            return False
+        except OSError:
+            return True  # a queued error: the reader takes it, and what is behind it
+        return True
+
+    async def caught_up(self, timeout_s: float) -> bool:
+        """Wait until every datagram that has arrived by now was read and handled (at once
+        when none is waiting); False if that took over ``timeout_s``."""
+        if not self._unread():
+            return True
+        waiter = self._loop.create_future()
+        self._drain_waiters.append(waiter)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await waiter
+        except TimeoutError:
+            return False
+        finally:
+            if not waiter.done():
+                waiter.cancel()
+            with contextlib.suppress(ValueError):
+                self._drain_waiters.remove(waiter)  # not left behind under a lasting backlog
+        return True
 
     def board(
         self,
@@ -251,6 +301,7 @@ class BoardNetwork:
         if sock is not None:
             self._loop.remove_reader(sock.fileno())
             sock.close()
+        self._drained()  # nothing more will be read
 
     async def __aenter__(self) -> BoardNetwork:
         return self
@@ -422,6 +473,9 @@ class BoardClient:
         loop = asyncio.get_running_loop()
         future: asyncio.Future[Message] = loop.create_future()
         self._pending[request_id] = future
+        # When the answer was handled, not when this task resumed (after a backlog wait).
+        answered = [0.0]
+        future.add_done_callback(lambda _: answered.__setitem__(0, time.perf_counter()))
         self._requests += 1
         try:
             for attempt in range(self.options.retries + 1):
@@ -438,8 +492,15 @@ class BoardClient:
                     async with asyncio.timeout(self.options.request_timeout_s):
                         answer = await asyncio.shield(future)
                 except TimeoutError:
-                    continue
-                self._rtt.append((time.perf_counter() - sent) * 1e6)
+                    if attempt < self.options.retries:
+                        continue  # re-send on time: a lost request is mended at once
+                    # After the last try, a loop that fell behind may not have read the answer
+                    # yet (it can queue behind telemetry): wait for it or for the backlog to
+                    # be read, whichever comes first.
+                    if not await self._behind_backlog(future):
+                        break
+                    answer = future.result()
+                self._rtt.append((answered[0] - sent) * 1e6)
                 return answer
         finally:
             self._pending.pop(request_id, None)
@@ -449,8 +510,21 @@ class BoardClient:
         tries = self.options.retries + 1
         raise BoardTimeout(
             f"{what} to {self.name}: no answer after {tries} tries "
-            f"of {self.options.request_timeout_s * 1000:.0f} ms"
+            f"of {self.options.request_timeout_s * 1000:.0f} ms (the last one waited up to "
+            f"{self.options.backlog_wait_s * 1000:.0f} ms more while this host's socket held "
+            "unread datagrams)"
         )
+
+    async def _behind_backlog(self, future: asyncio.Future[Message]) -> bool:
+        """Wait for ``future`` until every datagram that arrived by now was read (at most
+        ``backlog_wait_s``); True if the answer came."""
+        drained = asyncio.ensure_future(self.network.caught_up(self.options.backlog_wait_s))
+        try:
+            either: set[asyncio.Future[Message] | asyncio.Future[bool]] = {future, drained}
+            await asyncio.wait(either, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            drained.cancel()
+        return future.done() and not future.cancelled()
 
     async def _acked(
         self,
