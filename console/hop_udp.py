@@ -11,7 +11,6 @@ otherwise.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import multiprocessing
 import socket
 import time
@@ -32,8 +31,7 @@ from console.hop_run import (
     hop_params,
 )
 from console.hop_tick import HopTick
-from drivers.client import BoardClient, BoardNetwork, TelemetryFrame
-from drivers.errors import DriverError
+from drivers.client import BoardClient, BoardNetwork, TelemetryFrame, stop_boards
 from drivers.messages import Fault
 from sim.jimi_sea_plant import HIP, KNEE, JimiSeaPlant
 from sim.mocap import MocapSender, MocapSettings
@@ -170,10 +168,9 @@ async def _host(
             plant_low = bool(conn.recv())  # always read the answer: the pipe stays in step
             fell = hop.fallen or plant_low
         loop.remove_reader(mocap_sock.fileno())
-        for client in clients:
-            # The emulator is stopped next anyway; its loop may be behind on a busy machine.
-            with contextlib.suppress(DriverError):
-                await client.stop()
+        # The emulator is stopped next anyway (its loop may be behind on a busy machine): a
+        # STOP that failed is not an error of the run.
+        await stop_boards(clients)
         return fell, hop.hop.ticks, hop.hop.stale
     finally:
         await network.close()

@@ -15,7 +15,13 @@ from backend.observer import ObserverParams, power_terms, smooth_run
 from backend.observer.identify import LEADS, identify_run
 from backend.observer.smoother import min_samples
 from console.recorder import Recorder, RecordingError, read_recording
-from drivers.client import BoardClient, BoardNetwork, ClientOptions, TelemetryFrame
+from drivers.client import (
+    BoardClient,
+    BoardNetwork,
+    ClientOptions,
+    TelemetryFrame,
+    stop_boards,
+)
 from drivers.discovery import discover
 from drivers.messages import CONFIG_LIMITS, InputMode, Telemetry
 
@@ -181,8 +187,9 @@ async def record(
                 ended = {c.name: c.latest.telemetry if c.latest else None for c in clients}
             finally:
                 if excite != "none":
-                    for client in clients:
-                        await client.stop()
+                    failed = await stop_boards(clients)
+                    if failed:
+                        raise next(iter(failed.values()))
         boards = {}
         for client in clients:
             now, was = client.counters(), before[client.name]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import contextlib
 import time
 from dataclasses import replace
 from typing import Any, Final, Protocol
@@ -30,8 +29,7 @@ from backend.control.controllers import ControllerOptions
 from backend.control.names import TaskName
 from backend.control.stand import HIP_BOARD, KNEE_BOARD, StandLoop, StandTick
 from console.control_run import STIFFNESS_LAWS, ControlRunError, check_request
-from drivers.client import BoardClient, BoardNetwork
-from drivers.errors import DriverError
+from drivers.client import BoardClient, BoardNetwork, stop_boards
 from drivers.messages import BoardConfig, Heartbeat, InputMode, Telemetry
 from drivers.protocol import decode
 from sim.emulator import Emulator, LocalHost
@@ -287,10 +285,8 @@ async def run_udp_async(
                 ) from None
             faults = {c.name: c.latest.telemetry.faults if c.latest else -1 for c in (hip, knee)}
             wall = time.perf_counter() - started
-            for client in (hip, knee):
-                # The emulator ends with the block anyway: a lost STOP only costs a warning.
-                with contextlib.suppress(DriverError):
-                    await client.stop()
+            # The emulator ends with the block anyway: a lost STOP is not an error of the run.
+            await stop_boards((hip, knee))
         finally:
             await network.close()
     report = result.report("udp", faults, wall, keep_series)

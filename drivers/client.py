@@ -14,7 +14,7 @@ import itertools
 import socket
 import time
 from collections import deque
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterable
 from dataclasses import dataclass
 
 from drivers.counters import (
@@ -710,3 +710,18 @@ async def connect(
         yield client
     finally:
         await network.close()
+
+
+async def stop_boards(clients: Iterable[BoardClient]) -> dict[str, DriverError]:
+    """STOP every board at once, so a board that does not answer (or whose answer waits
+    behind a backlog) delays none of the others; the boards whose STOP failed, by name.
+    Anything but a driver error is raised once all were tried."""
+    clients = list(clients)
+    results = await asyncio.gather(*(c.stop() for c in clients), return_exceptions=True)
+    failed: dict[str, DriverError] = {}
+    for client, result in zip(clients, results, strict=True):
+        if isinstance(result, DriverError):
+            failed[client.name] = result
+        elif isinstance(result, BaseException):
+            raise result
+    return failed

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import pytest
 
-from drivers.client import BoardNetwork, ClientOptions, TelemetryFrame
+from drivers.client import BoardNetwork, ClientOptions, TelemetryFrame, stop_boards
 from drivers.errors import BoardTimeout, DriverError
 from drivers.messages import Ack, ErrorCode, Message, MsgType, Packet, Request
 from tests.scripted_board import Responder, start_scripted_board
@@ -100,3 +100,31 @@ async def test_a_request_still_times_out_when_no_answer_comes(network: BoardNetw
 def test_backlog_wait_is_checked() -> None:
     with pytest.raises(DriverError, match=r"backlog_wait_s must be in \[0, 60\], got -1"):
         ClientOptions(backlog_wait_s=-1)
+
+
+async def test_stop_boards_stops_every_board_at_once(network: BoardNetwork) -> None:
+    order: list[str] = []  # which board each STOP reached, in arrival order
+
+    def noting(name: str, respond: Responder) -> Responder:
+        def noted(packet: Packet) -> list[Message]:
+            if isinstance(packet.message, Request) and packet.message.kind == MsgType.STOP:
+                order.append(name)
+            return respond(packet)
+
+        return noted
+
+    silent = noting("Silent", flooding(answers=False)[1])
+    answering = noting("Answering", flooding(answers=True)[1])
+    boards = [await start_scripted_board(respond) for respond in (silent, answering)]
+    options = replace(TRIES, backlog_wait_s=0.0)
+    clients = [
+        network.board("127.0.0.1", b.port, name=name, options=options)
+        for b, name in zip(boards, ("Silent", "Answering"), strict=True)
+    ]
+    failed = await stop_boards(clients)
+    assert list(failed) == ["Silent"] and isinstance(failed["Silent"], BoardTimeout), failed
+    assert clients[1].counters().timeouts == 0
+    # Both STOPs went out at once: the answering board had its STOP before the silent one's
+    # re-sends (one after the other, it would have come after all four).
+    assert order.count("Silent") == 4 and order.count("Answering") == 2, order
+    assert order.index("Answering") < len(order) - order[::-1].index("Silent") - 1, order
