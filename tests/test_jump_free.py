@@ -25,8 +25,8 @@ from console.jump_report import after_landing
 
 def test_free_jump_lands_and_ends_in_hopping() -> None:
     # Issue 8's squat jump on the free robot: before the hand-over it reached 0.167 m and
-    # tumbled (the body at 2.3 rad). Handed to the hop controller 0.3 s before touchdown, it
-    # lands and hops on in the hop's band, the body within the controller's guard throughout.
+    # tumbled (the body at 2.3 rad). Handed to the hop controller at the landing's touchdown,
+    # it lands and hops on in the hop's band, the body within the controller's guard throughout.
     report = run_jump("jimi", seed=0)
     assert not report["fell"]
     assert report["max_pitch_rad"] < FALLEN_PITCH_RAD
@@ -36,15 +36,16 @@ def test_free_jump_lands_and_ends_in_hopping() -> None:
     # Hopping means hops after the landing, not the hop controller merely in charge.
     assert report["ended_in"] == "hopping"
     assert 2.0 <= hops["hop_hz"] <= 2.3
-    # The hand-over and the apex come in the jump's own flight, before its landing.
+    # The apex comes in the jump's own flight, the hand-over as the foot comes down to the
+    # landing (the land stage, just before the plant's touchdown).
     stages = report["stages"]
     assert stages["push"] < stages["apex"] < hops["landing_s"]
     assert stages["push"] < stages["hop"] < hops["landing_s"]
     assert max(report["peak_torque_nm"].values()) < JOINT_TORQUE_LIMIT_NM
-    # The push keeps the knee within the table's limit; the landing does not (11.48-11.55
-    # rad/s over seeds 0-3, docs/balance-controller.md): 11.8 is a bound against regressions.
-    assert report["push_peak_speed_rad_s"]["knee"] <= JOINT_SPEED_LIMIT_RAD_S
-    assert report["peak_speed_rad_s"]["knee"] < 11.8
+    # The whole run, push, flight, landing and hops, keeps both joints within the table's
+    # limit with 0.3 rad/s to spare (the knee peaked at 10.16-10.23 rad/s over seeds 0-3,
+    # docs/balance-controller.md; handed over in the flight it landed at 11.48-11.55).
+    assert max(report["peak_speed_rad_s"].values()) < JOINT_SPEED_LIMIT_RAD_S - 0.3
 
 
 def test_touchdowns_skip_a_bounce_and_count_after_the_hand_over() -> None:
@@ -75,7 +76,7 @@ def test_touchdowns_skip_a_bounce_and_count_after_the_hand_over() -> None:
         ({"hop_landing_leg_m": 0.64}, "extension guard"),
         ({"stance_pitch_lean_rad": 1.0}, "within 0.5 rad"),
         ({"flight_pitch_weight": -0.1}, "flight_pitch_weight"),
-        ({"handover_at_touchdown": True, "hop_in_flight": False}, "needs hop_in_flight"),
+        ({"touchdown_speed_margin": 1.2}, "touchdown_speed_margin is a share of the speed cap"),
     ],
 )
 def test_jump_params_refuse_bad_hand_over_values(kwargs: dict[str, object], says: str) -> None:

@@ -99,6 +99,12 @@ class JumpParams:
     """The push aims at this share of the speed cap: the force acts through the springs,
     whose stored torque keeps pushing after the rotor backs off. Over motion-capture seeds
     0-3 the knee peaked at 9.6-10.2 rad/s on the ground with 0.65, 10.2-11.05 with 0.7."""
+    touchdown_speed_margin: float = 0.63
+    """Free robot handed over at the touchdown (``handover_at_touchdown``): the push's share
+    of the speed cap instead of ``speed_margin``. Over motion-capture seeds 0-3 the whole
+    jump's knee peaked at 10.45-10.60 rad/s with 0.65 (the push, and the shank's spring-out
+    after it) and at 10.16-10.23 rad/s with 0.63 (0.62 and 0.64 fell on one seed each);
+    docs/balance-controller.md."""
     speed_gain_per_s: float = 300.0
     """Vertical acceleration per m/s of rise beyond the aimed cap [1/s]."""
     hop_in_flight: bool = True
@@ -106,20 +112,23 @@ class JumpParams:
     flight, once the time left to touchdown is ``handover_before_touchdown_s``, so that its
     flight rules (Raibert's placement and the pitch task) have the descent to place the foot
     and take out the pitch, and its stance absorbs the landing: the jump ends in hopping.
-    (Handed over at the landing's touchdown or in its rebound, the robot fell.) The boom
-    lands on the jump's own landing stage."""
+    (Handed over at the landing's touchdown or in its rebound, with the pitch left free in
+    the push, the robot fell.) The boom lands on the jump's own landing stage."""
     handover_before_touchdown_s: float = 0.3
     """Free robot: hand over once the ballistic time left to touchdown is at most this (and
     not before the take-off's spring unloading, ``extend_after_s``). 0.2 s gave the knee
     10.1-12.0 rad/s on the landing over motion-capture seeds 0-3, 0.3 s 10.0-11.2."""
-    handover_at_touchdown: bool = False
-    """Free robot: hand over at the landing's touchdown instead (the ``land`` stage: the foot
-    within 2.5 cm of the ground) into the hop controller's stance, after the jump's own
-    flight with its swing-leg retraction. With ``flight_pitch_weight`` 0.2 and
-    ``stance_pitch_lean_rad`` -0.3 it lands within 10.6 rad/s on seeds 0-3, but a neighbour
-    of that point (a lean of -0.4 rad, a weight of 0 or 0.3) falls on seed 3, and the body
-    comes down at 0.57-0.60 rad (docs/balance-controller.md): not the default."""
-    flight_pitch_weight: float = 0.0
+    handover_at_touchdown: bool = True
+    """Free robot (with ``hop_in_flight``): hand over at the landing's touchdown (the
+    ``land`` stage: the foot within 2.5 cm of the ground) into the hop controller's stance,
+    after the jump's own flight with its swing-leg retraction, which winds the knee spring
+    before contact. With ``flight_pitch_weight`` 0.2, ``stance_pitch_lean_rad`` -0.3 and
+    ``touchdown_speed_margin`` 0.63 the whole jump keeps the knee within 10.16-10.23 rad/s on
+    motion-capture seeds 0-3; handed over in the flight instead (False) the landing's knee
+    reached 11.48-11.55 rad/s. A narrow point: each neighbour tried (a margin of 0.62 or
+    0.64, a lean of -0.25 or -0.4 rad) fell on one of the four seeds
+    (docs/balance-controller.md)."""
+    flight_pitch_weight: float = 0.2
     """Free robot: the weight of a pitch task in the jump's own flight solve (the hop's
     ``flight_pitch_kp``/``kd`` on the hop estimator's pitch rate, against 1 for the foot's x
     and z, ``flight_weighted_torques``); 0: the foot alone."""
@@ -132,13 +141,14 @@ class JumpParams:
     hops take 0.245 s): the landing stops a fall of about 1.5 m/s, and a longer sinusoid
     asks for a lower peak (the knee's spring reached 64.4-67 Nm with 0.245 s, 60.6-61.8 Nm
     with 0.3 s; 0.35 s fell on three of the four seeds)."""
-    stance_pitch_lean_rad: float | None = -0.2
+    stance_pitch_lean_rad: float | None = -0.3
     """Free robot handed over: from standing to the take-off the stance holds the body's
     pitch here (the hop's stance pitch task, ``backend.balance.pitch``) instead of leaving it
     free; None: free. Left free, the squat pitched the body by -0.47 to +0.23 rad by the
     take-off, depending on the motion-capture seed, and seed 3 reached 0.65-0.69 rad at the
     landing; held at 0, -0.2 or -0.4 rad, seeds 0-3 peaked at 0.53-0.56, 0.44-0.47 and
-    0.52-0.53 rad (the take-off's momentum turns the body forward in the flight)."""
+    0.52-0.53 rad (the take-off's momentum turns the body forward in the flight), all with
+    the hand-over in the flight; handed over at the touchdown, -0.3 rad."""
     unloading_hip: bool = True
     """Free robot, take-off: while the knee spring unloads against the ground after the push
     (``extend_after_s``), the hip holds the foot force on the line through the centre of
@@ -193,19 +203,15 @@ class JumpParams:
                 f"jump stance_pitch_lean_rad must be None (pitch free) or within 0.5 rad of "
                 f"upright, got {lean!r}"
             )
-        if self.handover_at_touchdown and not self.hop_in_flight:
-            raise BalanceError(
-                "jump handover_at_touchdown needs hop_in_flight=True (it picks when the hop "
-                "controller takes over; without the hand-over the jump lands on its own)"
-            )
         if not 0.0 < self.squat_m <= 0.2:
             raise BalanceError(f"squat_m must lie in (0, 0.2] m, got {self.squat_m!r}")
         # A share of the speed cap: above 1 the push would aim beyond the joints' limit.
-        if not (math.isfinite(self.speed_margin) and 0.0 < self.speed_margin <= 1.0):
-            raise BalanceError(
-                f"jump speed_margin is a share of the speed cap and must lie in (0, 1], "
-                f"got {self.speed_margin!r}"
-            )
+        for name in ("speed_margin", "touchdown_speed_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= 1.0):
+                raise BalanceError(
+                    f"jump {name} is a share of the speed cap and must lie in (0, 1], got {value!r}"
+                )
 
 
 class JumpController:
@@ -450,9 +456,13 @@ class JumpController:
         return est.com_v_xz[1] >= self._aimed_rise_mps(self._path, float(est.q[-1]))
 
     def _aimed_rise_mps(self, path: UprightPath, knee_rad: float) -> float:
-        """The rise the speed-capped push aims at: ``speed_margin`` of the path's cap here."""
+        """The rise the speed-capped push aims at: ``speed_margin`` of the path's cap here
+        (``touchdown_speed_margin`` when the jump hands over to the hop controller at the
+        touchdown)."""
         p = self.params
-        return p.speed_margin * path.speed_cap_mps(knee_rad, p.speed_limit_rad_s)
+        at_touchdown = self.hands_over and p.handover_at_touchdown
+        margin = p.touchdown_speed_margin if at_touchdown else p.speed_margin
+        return margin * path.speed_cap_mps(knee_rad, p.speed_limit_rad_s)
 
     def _stance_force(self, est: RobotState, since: float) -> tuple[float, float]:
         p, m = self.params, self._mass
