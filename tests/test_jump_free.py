@@ -1,7 +1,7 @@
 """The free robot's squat jump (the default scenario ``jimi``): it lands by handing over to
-the hop controller in the flight, and goes on hopping.
+the hop controller at the landing's touchdown, and goes on hopping.
 
-Cost: one in-process jump on the emulator's simulated clock, 4.6 s of plant time (about 7 s
+Cost: one in-process jump on the emulator's simulated clock, 4.6 s of plant time (about 5 s
 of CPU); the rest is arithmetic.
 """
 
