@@ -40,15 +40,21 @@ def test_capped_force_keeps_its_moment_and_meets_the_bound_or_stops_at_zero() ->
         grf = (rng.uniform(-40.0, 40.0), rng.uniform(20.0, 250.0))
         a0 = float(stance_inverse_dynamics(dyn, data, q, v, np.array(grf)).qdd[HIP])
         hi = a0 - 20.0  # always asks for less hip acceleration than the force gives
-        fx, fz = stance_grf_for_hip_rate(dyn, data, q, v, grf, lever, hi)
+        (fx, fz), solved = stance_grf_for_hip_rate(dyn, data, q, v, grf, lever, hi)
         a = float(stance_inverse_dynamics(dyn, data, q, v, np.array([fx, fz])).qdd[HIP])
         if (fx, fz) == grf:
+            assert solved is not None and float(solved.qdd[HIP]) == a0  # the solve handed back
             continue  # more push would slow the hip here: nothing to take away
+        assert solved is None  # lowered: no solve at the new force
         checked += 1
         assert 0.0 <= fz < grf[1]
         # The moment about the centre of mass (the momentum rule's tau_c) is kept.
         assert _moment(lever, (fx, fz)) == pytest.approx(_moment(lever, grf), abs=1e-9)
         assert a == pytest.approx(hi, abs=1e-6) or (fz == 0.0 and a > hi)
         # A bound the force already meets changes nothing.
-        assert stance_grf_for_hip_rate(dyn, data, q, v, grf, lever, a0 + 1.0) == grf
+        (same, here) = stance_grf_for_hip_rate(dyn, data, q, v, grf, lever, a0 + 1.0)
+        assert same == grf and here is not None
+        assert np.array_equal(
+            here.tau_nm, stance_inverse_dynamics(dyn, data, q, v, np.array(grf)).tau_nm
+        )
     assert checked >= 10

@@ -487,25 +487,24 @@ class HopController:
                     fx_l = fx_pitch
                 fx_pitch = (1.0 - beta) * fx_pitch + beta * fx_l
             fx = in_friction_cone(fx_pitch, grf[1])
-            cap = g.running_hip_rate_cap_rad_s if self._fast_running else 0.0
-            if self._pushed:
-                # A pushed stance needs its vertical force as tau_c's lever: the cut took it
-                # to zero within 15 ms there (docs/balance-controller.md).
-                cap = 0.0
-            if cap > 0.0:
+            cap = g.running_hip_rate_cap_rad_s
+            solved = None  # the stance solve at (fx, grf[1]), where the hip's cap made one
+            # A pushed stance needs its vertical force as tau_c's lever: the cut took it to
+            # zero within 15 ms there (docs/balance-controller.md).
+            if self._fast_running and not self._pushed and cap > 0.0:
                 # Running: the hip's rate peaks at lift-off, where the knee's extension turns
                 # the thigh back while the body pitches back; the push along the leg gives
                 # way before the rate passes the cap (backend.balance.hip_rate).
                 _, hi = hip_acc_bounds(float(est.v[HIP]), cap, g.hip_rate_horizon_s)
                 lever = (est.com_xz[0] - est.foot_xz[0], est.com_xz[1] - est.foot_xz[1])
-                fx, fz = stance_grf_for_hip_rate(
+                (fx, fz), solved = stance_grf_for_hip_rate(
                     self.dyn, self._data, est.q, est.v, (fx, grf[1]), lever, hi
                 )
-                fx = in_friction_cone(fx, fz)
+                fx = in_friction_cone(fx, fz)  # unchanged where the cap left the force
                 grf = (fx, fz)
             if fx != float(f[0]) or grf[1] != fz_asked:
                 # A blended, clipped or capped force: the seed's stance solve.
-                sol = stance_inverse_dynamics(
+                sol = solved or stance_inverse_dynamics(
                     self.dyn, self._data, est.q, est.v, np.array([fx, grf[1]])
                 )
                 self.pitch_acc_pred = float(sol.qdd[2])

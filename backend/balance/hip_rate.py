@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from backend.robot.dynamics import FloatArray, JimiDynamics
-from backend.robot.inverse_dynamics import stance_inverse_dynamics
+from backend.robot.inverse_dynamics import StanceSolution, stance_inverse_dynamics
 
 #: Index of the hip link in the free robot's coordinates (x, z, pitch, hip, knee).
 HIP = 3
@@ -38,9 +38,11 @@ def stance_grf_for_hip_rate(
     grf_n: tuple[float, float],
     lever_xz: tuple[float, float],
     hi_rad_s2: float,
-) -> tuple[float, float]:
+) -> tuple[tuple[float, float], StanceSolution | None]:
     """The ground force ``grf_n`` with its vertical part lowered (never raised, never below
-    zero) until the stance solve's hip acceleration is at most ``hi_rad_s2``.
+    zero) until the stance solve's hip acceleration is at most ``hi_rad_s2``; and the stance
+    solve at that force when it is ``grf_n`` itself (None when it was lowered), so that the
+    caller does not solve the same force again.
 
     The force moves along ``(dx / dz, 1)``, ``lever_xz`` = (dx, dz) from the foot to the centre
     of mass: its moment about the centre of mass, the momentum rule's ``tau_c``, stays as it
@@ -49,12 +51,13 @@ def stance_grf_for_hip_rate(
     fx, fz = grf_n
     dx, dz = lever_xz
     along = dx / dz
-    a0 = float(stance_inverse_dynamics(dyn, data, q, v, np.array([fx, fz])).qdd[HIP])
+    here = stance_inverse_dynamics(dyn, data, q, v, np.array([fx, fz]))
+    a0 = float(here.qdd[HIP])
     if a0 <= hi_rad_s2:
-        return grf_n
+        return grf_n, here
     a1 = float(stance_inverse_dynamics(dyn, data, q, v, np.array([fx + along, fz + 1.0])).qdd[HIP])
     per_n = a1 - a0
     if per_n <= 1e-9:
-        return grf_n  # less push would not slow the hip here
+        return grf_n, here  # less push would not slow the hip here
     s = max((hi_rad_s2 - a0) / per_n, -fz)
-    return fx + along * s, fz + s
+    return (fx + along * s, fz + s), None
