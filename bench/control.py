@@ -80,11 +80,11 @@ class _Rig:
         self.collected = 0
         """The collector's runs that began inside a timed tick."""
 
-    def run(self, ticks: int, warm: int = 0, collections: list[int] | None = None) -> None:
+    def run(self, ticks: int, warm: int, collections: list[int]) -> None:
         """``warm`` untimed ticks, then ``ticks`` timed ones; the plant steps between them
         (untimed). ``collections[0]``: the collector's runs so far (a ``gc.callbacks``
         counter), for those that began inside the timed ticks (``collected``)."""
-        runs = [0] if collections is None else collections
+        runs = collections
         emulator, host, hip_fw, knee_fw = self.emulator, self.host, self.hip_fw, self.knee_fw
         step, wall, cpu, switched = self.loop.step, self.wall_ns, self.cpu_ns, self.switched
         rusage = resource.getrusage

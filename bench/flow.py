@@ -74,7 +74,7 @@ from bench.spread import Spread
 from bench.turn_times import TurnTimes
 from bench.wire import cpu_seconds, start_emulator
 from console.recorder import Recorder
-from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us
+from drivers.client import BoardNetwork, TelemetryFrame, monotonic_us, stop_boards
 from drivers.errors import DriverError
 from drivers.messages import InputMode
 
@@ -227,14 +227,9 @@ async def _measure(
             stats = graph.stats()
             # The window is over: the probe has ended it too and reports at once.
             seen = probe.report() if probe is not None else None
-            stopped = True
-            for client in clients:
-                try:
-                    await client.stop()
-                except DriverError:
-                    # The measurement is done; a busy emulator missing a STOP changes no
-                    # figure (it is terminated next), so report it rather than lose the run.
-                    stopped = False
+            # The measurement is done; a busy emulator missing a STOP changes no figure (it
+            # is terminated next), so report it rather than lose the run.
+            stopped = not await stop_boards(clients)
     finally:
         await network.close()
         if recorder is not None:

@@ -186,6 +186,17 @@ def probe(
     dropped = over_1ms = 0
     first_dropped: float | None = None
     clock = time.monotonic
+
+    def stalled(at: float, span: float) -> None:
+        """Note a stall over ``STALL_S`` (called only for those: the loops stay light)."""
+        nonlocal dropped, over_1ms, first_dropped
+        over_1ms += span > 0.001
+        if len(stalls) < MAX_STALLS:
+            stalls.append((at, span))
+            return
+        first_dropped = at if first_dropped is None else first_dropped
+        dropped += 1
+
     while clock() < start:
         time.sleep(min(0.01, max(0.0, start - clock())))
     if mode == "sleep":
@@ -198,12 +209,7 @@ def probe(
             lateness = woke - deadline
             late.add(lateness, deadline)
             if lateness > STALL_S:
-                over_1ms += lateness > 0.001
-                if len(stalls) < MAX_STALLS:
-                    stalls.append((deadline, lateness))
-                else:
-                    first_dropped = deadline if first_dropped is None else first_dropped
-                    dropped += 1
+                stalled(deadline, lateness)
             # The next deadline on the grid after this wake-up: a stall skips missed ones.
             deadline += period_s * max(1, int((woke - deadline) / period_s) + 1)
     else:
@@ -214,12 +220,7 @@ def probe(
             took = done - began
             late.add(took, began)
             if took > STALL_S:
-                over_1ms += took > 0.001
-                if len(stalls) < MAX_STALLS:
-                    stalls.append((began, took))
-                else:
-                    first_dropped = began if first_dropped is None else first_dropped
-                    dropped += 1
+                stalled(began, took)
             began = done
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return {

@@ -23,11 +23,11 @@ from drivers.client import (
     stop_boards,
 )
 from drivers.discovery import discover
-from drivers.messages import CONFIG_LIMITS, InputMode, Telemetry
+from drivers.messages import LIMIT_BY_NAME, InputMode, Telemetry
 
 EXCITATIONS = ("none", "sine", "chirp")
 #: The BCast Per range a board takes [half-ms].
-BCAST_PER = next(limit for limit in CONFIG_LIMITS if limit.name == "bcast_period")
+BCAST_PER = LIMIT_BY_NAME["bcast_period"]
 #: Sine excitation: amplitude on the rotor [counts].
 EXCITE_AMPLITUDE = 200_000
 #: Chirp excitation for identification: rotor amplitude [counts] and the frequency [Hz] at
@@ -170,7 +170,8 @@ async def record(
             for client in clients:
                 client.start()
                 client.subscribe(recorder.add_frame)
-            if bcast_per is not None:
+            if bcast_per is not None and excite == "none":
+                # (An excitation writes its own config, with this period in it.)
                 for client in clients:
                     await _set_bcast_period(client, bcast_per)
             before = {c.name: c.counters() for c in clients}

@@ -357,6 +357,8 @@ class BoardClient:
         self._seq = itertools.count(1)
         self._request_ids = itertools.count(1)
         self._pending: dict[int, asyncio.Future[Message]] = {}
+        self._answered_at: dict[int, float] = {}
+        """perf_counter() when each pending request's answer was read (popped by the request)."""
         self._streams: list[asyncio.Queue[TelemetryFrame]] = []
         self._callbacks: list[Callable[[TelemetryFrame], object]] = []
         self._callback_errors = 0
@@ -404,6 +406,7 @@ class BoardClient:
         if future is None or future.done():
             self._unexpected += 1
             return
+        self._answered_at[request_id] = time.perf_counter()
         future.set_result(message)
 
     def _on_telemetry(self, packet: Packet, telemetry: Telemetry, arrival_us: int) -> None:
@@ -473,9 +476,6 @@ class BoardClient:
         loop = asyncio.get_running_loop()
         future: asyncio.Future[Message] = loop.create_future()
         self._pending[request_id] = future
-        # When the answer was handled, not when this task resumed (after a backlog wait).
-        answered = [0.0]
-        future.add_done_callback(lambda _: answered.__setitem__(0, time.perf_counter()))
         self._requests += 1
         try:
             for attempt in range(self.options.retries + 1):
@@ -500,7 +500,8 @@ class BoardClient:
                     if not await self._behind_backlog(future):
                         break
                     answer = future.result()
-                self._rtt.append((answered[0] - sent) * 1e6)
+                # When the answer was read, not when this task resumed (after a backlog wait).
+                self._rtt.append((self._answered_at.pop(request_id, sent) - sent) * 1e6)
                 return answer
         finally:
             self._pending.pop(request_id, None)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from enum import IntEnum, IntFlag
+from types import MappingProxyType
 from typing import Final
 
 #: Protocol counts per radian: 1 count = 1e-5 rad (rotor, link and deflection alike).
@@ -99,7 +100,7 @@ class ErrorCode(IntEnum):
         """A sentence for operators; OUT_OF_RANGE of a known config ``field`` says what the
         field allows."""
         text = _ERROR_TEXT[self]
-        limit = _LIMIT_BY_NAME.get(field or "") if self is ErrorCode.OUT_OF_RANGE else None
+        limit = LIMIT_BY_NAME.get(field or "") if self is ErrorCode.OUT_OF_RANGE else None
         if limit is None:
             return text
         text = f"{text}: {limit.name} allows {limit.low}..{limit.high} {limit.unit}".rstrip()
@@ -323,7 +324,8 @@ CONFIG_LIMITS: tuple[FieldLimit, ...] = (
     FieldLimit("stall_ms", 20, 10_000, "ms", "stall trip time"),
 )
 assert [f.name for f in fields(BoardConfig)] == [lim.name for lim in CONFIG_LIMITS]
-_LIMIT_BY_NAME: Final = {lim.name: lim for lim in CONFIG_LIMITS}
+#: Each BoardConfig field's range, by field name.
+LIMIT_BY_NAME: Final = MappingProxyType({lim.name: lim for lim in CONFIG_LIMITS})
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Final
 
 from backend.hyposea import HypoSeaParams
-from drivers.messages import CONFIG_LIMITS, BoardConfig
+from drivers.messages import LIMIT_BY_NAME, BoardConfig
 from sim.control import FirmwareConstants
 from sim.errors import SimError
 
@@ -26,7 +26,7 @@ from sim.errors import SimError
 #: (``FirmwareConstants.current_kp_v_per_a`` and ``current_ki_v_per_as``).
 CURRENT_LOOP_RAD_S: Final = 1000.0
 #: The wire's range of Current Limit, which every build's rating lies within.
-_WIRE_LIMIT: Final = next(lim for lim in CONFIG_LIMITS if lim.name == "current_limit_ma")
+_WIRE_LIMIT: Final = LIMIT_BY_NAME["current_limit_ma"]
 
 
 @dataclass(frozen=True, slots=True)
