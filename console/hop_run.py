@@ -27,7 +27,7 @@ import numpy.typing as npt
 from backend.balance.controller import FALLEN_PITCH_RAD, ControlOutput, HopController
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.jump import JumpController, JumpParams
-from backend.balance.metrics import CONTACT_N, HopRecorder
+from backend.balance.metrics import CONTACT_N, HopRecorder, debounced_contact
 from backend.balance.state import JointSample, MocapSample, Phase
 from backend.hyposea import (
     HypoSeaParams,
@@ -401,6 +401,13 @@ def run_local(
     return report
 
 
+def _until_liftoff(t: np.ndarray, contact: np.ndarray, from_s: float) -> np.ndarray:
+    """The samples from ``from_s`` until the first one after it without ``contact``."""
+    since = t >= from_s
+    off = np.flatnonzero(since & ~contact)
+    return since & (t < (t[off[0]] if off.size else math.inf))
+
+
 def run_jump(
     scenario: str = "jimi",
     *,
@@ -424,7 +431,8 @@ def run_jump(
     stream = MocapStream(plant.body_pose, MocapSettings(seed=seed))
     recorder = HopRecorder(rate_hz=1.0 / (2 * plant.dt), mass_kg=dyn.total_mass_kg)
     p = ctrl.params
-    # Handed over in flight, the run goes on hopping after the landing, long enough to count hops.
+    # Handed over to the hop controller, the run goes on hopping after the landing, long enough
+    # to count hops.
     seconds = p.stand_s + p.squat_s + p.hold_s + 2.0 + (JUMP_HOP_S if ctrl.hands_over else 0.0)
     stages: dict[str, float] = {}
 
@@ -439,15 +447,13 @@ def run_jump(
     # The push on the plant: from the controller's push until the foot leaves the ground
     # (contact as in the hop report: a foot force above 2 N).
     grf = recorder.array("grf_z")
-    start = t >= stages.get("push", math.inf)
-    off = np.flatnonzero(start & (grf <= CONTACT_N))
-    push = start & (t < (t[off[0]] if off.size else math.inf))
+    push = _until_liftoff(t, grf > CONTACT_N, stages.get("push", math.inf))
     standing = float(com_z[(t > 0.1) & (t < p.stand_s)].mean())
     weight = dyn.total_mass_kg * 9.81
     pitch = recorder.array("pitch")
     max_pitch = float(np.abs(pitch).max())
     fell = fell or tumbled(pitch)
-    # Handed over in flight: the hops after the landing (None for the jump's own landing).
+    # Handed over: the hops after the landing (None for the jump's own landing).
     hops = (
         after_landing(t, grf, pitch, stages.get("hop", math.inf), recorder.rate_hz)
         if ctrl.hop is not None
@@ -457,9 +463,9 @@ def run_jump(
     # over, the first touchdown's stance on the plant only (the hops after it are no part of
     # the jump's landing). None if the jump never got there (a zero would read as soft).
     if hops is not None:
-        down = t >= hops["landing_s"]
-        up = np.flatnonzero(down & (grf <= CONTACT_N))
-        landing = down & (t < (t[up[0]] if up.size else math.inf))
+        # Contact debounced as the hops after it are counted: a bounce does not end it.
+        contact = debounced_contact(grf, recorder.rate_hz)
+        landing = _until_liftoff(t, contact, hops["landing_s"])
     else:
         landing = t >= stages.get("land", math.inf)
     landing_w = (

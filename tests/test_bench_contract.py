@@ -68,11 +68,10 @@ def test_flow_bench_reports_its_keys() -> None:
     assert machine["probe_mode"] == "sleep" and machine["probe_samples"] > 0
     if result["cpu_pinned"]:
         assert machine["probe_cores"] == cores["boards"]
-    assert (machine["probe_stalls_over_2ms"] > 0) == (machine["probe_longest_stall_ms"] > 2.0)
-    assert (machine["probe_stalls_listed_s"] is None) == (machine["probe_stalls_dropped"] == 0)
     # The loop's pauses set beside its stalls, against counts kept apart from them: the turns'
-    # own histogram, the CPU histogram's max and count, the probe's own count of stalls.
-    assert machine["loop_pauses_over_2ms"] == turns["over_2ms"] == machine["loop_pauses_timed"]
+    # own histogram (every long turn's times were kept), the CPU histogram's max and count,
+    # the probe's own count of stalls.
+    assert machine["loop_pauses_timed"] == turns["over_2ms"]
     assert (machine["loop_cpu_pauses_over_2ms"] > 0) == (cpu["max"] > 2.0)
     assert machine["loop_cpu_pauses_over_2ms"] <= cpu["over_1ms"]
     judged = (

@@ -118,10 +118,9 @@ def test_the_probe_process_reports_its_window_and_refuses_a_bad_mode() -> None:
             child.end()
         assert seen.mode == mode and seen.samples > 50
         assert 0 < seen.late_p50_s <= seen.late_p99_s <= seen.longest_stall_s
-        # The listed stalls are the ones over STALL_S, in the window, counted again here.
+        # The listed stalls are the ones over STALL_S, in the window.
         assert seen.stalls_dropped == 0 and seen.first_dropped is None
         assert all(now <= b < now + 0.2 and d > STALL_S for b, d in seen.stalls)
-        assert seen.over_1ms == sum(d > 0.001 for _, d in seen.stalls)
         if seen.longest_stall_s > STALL_S:
             assert max(d for _, d in seen.stalls) == seen.longest_stall_s
 

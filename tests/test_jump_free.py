@@ -123,9 +123,10 @@ def test_hop_controller_takes_over_in_stance() -> None:
 @pytest.mark.parametrize(("in_stance", "phase"), [(False, Phase.FLIGHT), (True, Phase.STANCE)])
 def test_jump_hands_over_to_its_hop_controller(in_stance: bool, phase: Phase) -> None:
     # The hand-over itself (no simulation): the hop controller built with the jump, on the
-    # landing's gait and the jump's torque limit, and the jump's phase now the hop's.
+    # landing's gait (a touchdown length other than the hop's own, so that it shows) and the
+    # jump's torque limit, and the jump's phase now the hop's.
     dyn = JimiDynamics(jimi_description(reflect_rotor=False), Scenario(Mount.FREE))
-    params = JumpParams(torque_limit_nm=50.0, handover_at_touchdown=in_stance)
+    params = JumpParams(torque_limit_nm=50.0, hop_landing_leg_m=0.59)
     jump = JumpController(dyn, HypoSeaParams(), params=params)
     assert jump.hands_over and jump.hop is None
     jump._hand_over(_airborne_state(3.2), 3.2, in_stance=in_stance)
@@ -133,6 +134,6 @@ def test_jump_hands_over_to_its_hop_controller(in_stance: bool, phase: Phase) ->
     assert hop is not None and jump.stage == "hop"
     assert jump.phase is hop.phase is phase
     assert hop.base_gait.stance_s == params.hop_landing_stance_s
-    assert hop.base_gait.touchdown_leg_m == params.hop_landing_leg_m
+    assert hop.base_gait.touchdown_leg_m == 0.59
     assert hop.gait.torque_limit_nm == 50.0
     assert hop.liftoffs == []

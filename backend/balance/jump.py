@@ -19,7 +19,8 @@ ground and 28.8 rad/s as the shank springs out after it.
 
 The free robot (``JumpParams.hop_in_flight``) holds its body's pitch until the take-off,
 keeps the unloading knee spring's force through the centre of mass, and hands over to the
-hop controller in the flight: the landing is its first hop, and the jump ends in hopping.
+hop controller at the landing's touchdown (``handover_at_touchdown``; or in the flight): the
+landing is its first stance, and the jump ends in hopping.
 """
 
 from __future__ import annotations
@@ -226,8 +227,8 @@ class JumpController:
         self.params = params or JumpParams()
         # The jump's stance fixes both GRF components and leaves the body's pitch free. With
         # the momentum-based pitch rate the free robot's squat turned the body by 1.4 rad and
-        # it tumbled after take-off; it was tuned on the motion-capture rate alone, which
-        # keeps it on its feet (a pitch rule for the jump is still to do).
+        # it tumbled after take-off; it was tuned on the motion-capture rate alone. (The free
+        # robot's pitch task runs on the hop controller's estimator, built below.)
         self.estimator = StateEstimator(dyn, EstimatorGains(momentum_pitch_rate=False))
         self._map = SeaTorqueMap(sea)
         self._data: Any = dyn.create_data()
@@ -235,7 +236,7 @@ class JumpController:
         self.phase = Phase.STAND
         self.stage = "stand"
         """stand, squat, hold, push, flight, land; or (free robot) hop, once the hop
-        controller has taken over in the flight."""
+        controller has taken over."""
         self._t0: float | None = None
         self._z0 = 0.0
         self._x0 = 0.0
@@ -276,17 +277,18 @@ class JumpController:
         self._landed = False
         """Whether the hop controller has landed (and runs on its own gait)."""
         self.hop: HopController | None = None
-        """The hop controller once it has taken over (free robot, in the flight)."""
+        """The hop controller once it has taken over (free robot)."""
 
     @property
     def hands_over(self) -> bool:
-        """Whether this jump hands the robot to the hop controller in the flight."""
+        """Whether this jump hands the robot to the hop controller (the free robot)."""
         return self._hop_estimator is not None
 
     def _stage(self, name: str, t: float) -> None:
         self.stage = name
         self._t_stage = t
-        self.phase = {"flight": Phase.FLIGHT, "hop": Phase.FLIGHT}.get(name, Phase.STANCE)
+        # (At the hand-over the jump takes the hop controller's phase, ``_hand_over``.)
+        self.phase = Phase.FLIGHT if name == "flight" else Phase.STANCE
 
     def update(
         self, hip: JointSample, knee: JointSample, mocap: Iterable[MocapSample] = ()
