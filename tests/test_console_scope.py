@@ -183,6 +183,12 @@ def test_the_token_is_required(server: ConsoleServer) -> None:
     assert httpx.get(f"{server.base_url}/scope").status_code == 401
 
 
+def _board_span(frames: list[tuple[int, int, list[Any]]]) -> float:
+    """The board time [s] the first channel's samples of ``frames`` cover."""
+    times = [t for _seq, _generation, blocks in frames for t in blocks[0][1]]
+    return max(times) - min(times) if times else 0.0
+
+
 def test_observer_and_power_terms_stream_as_channels(server: ConsoleServer) -> None:
     with scope_socket(server) as ws:
         text_reply(ws)
@@ -191,7 +197,11 @@ def test_observer_and_power_terms_stream_as_channels(server: ConsoleServer) -> N
         reply = text_reply(ws)
         assert [c["kind"] for c in reply["channels"]] == ["telemetry", "observer", "power", "power"]
         collect(ws, 0.3)
+        # A second of the board's time (however long a slow machine takes to stream it).
         frames = collect(ws, 1.0)
+        deadline = time.monotonic() + 10.0
+        while _board_span(frames) < 1.0 and time.monotonic() < deadline:
+            frames += collect(ws, 0.25)
     position: dict[float, float] = {}
     q_r: dict[float, float] = {}
     power: list[float] = []
