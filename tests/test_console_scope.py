@@ -91,6 +91,24 @@ def collect(ws: Connection, seconds: float) -> list[tuple[int, int, list[Any]]]:
     return frames
 
 
+def _board_span(frames: list[tuple[int, int, list[Any]]]) -> float:
+    """The board time [s] the first channel's samples of ``frames`` cover."""
+    times = [t for _seq, _generation, blocks in frames for t in blocks[0][1]]
+    return max(times) - min(times) if times else 0.0
+
+
+def collect_board_time(
+    ws: Connection, seconds: float, frames: list[tuple[int, int, list[Any]]] | None = None
+) -> list[tuple[int, int, list[Any]]]:
+    """``frames`` and those that follow until they cover ``seconds`` of the board's time
+    (its first channel's), however long a slow machine takes (at most 10 s more)."""
+    frames = list(frames or [])
+    deadline = time.monotonic() + 10.0
+    while _board_span(frames) < seconds and time.monotonic() < deadline:
+        frames += collect(ws, 0.1)
+    return frames
+
+
 def test_channels_are_listed(server: ConsoleServer) -> None:
     body = httpx.get(f"{server.base_url}/api/scope/channels", params={"token": TOKEN}).json()
     names = {c["name"] for c in body["channels"]}
@@ -119,8 +137,11 @@ def test_stream_delivers_every_sample_at_2_khz(server: ConsoleServer) -> None:
         assert [c["name"] for c in reply["channels"]] == ["Bench.position", "Bench.temp_c"]
         collect(ws, 0.3)  # the new rate is under way
         frames = collect(ws, 1.0)
-    # ~60 frames a second, each with both channels on the same time stamps.
-    assert 40 <= len(frames) <= 80, len(frames)
+        # ~60 frames a second (of wall time), each with both channels on the same stamps;
+        # then on to a second of the board's time, however long a slow machine takes.
+        per_second = len(frames)
+        frames = collect_board_time(ws, 1.0, frames)
+    assert 40 <= per_second <= 80, per_second
     times: list[float] = []
     for _seq, generation, blocks in frames:
         assert generation == reply["generation"]
@@ -160,7 +181,7 @@ def test_bad_subscribe_is_refused_and_the_stream_continues(server: ConsoleServer
         ws.send(b"\x00\x01")
         assert text_reply(ws)["code"] == "BAD_MESSAGE"
         # Nothing changed: the same subscription keeps streaming.
-        frames = collect(ws, 0.4)
+        frames = collect_board_time(ws, 0.4)
         assert frames and all(g == good["generation"] for _s, g, _b in frames)
         assert sum(len(b[0][1]) for _s, _g, b in frames) > 200
 
@@ -183,12 +204,6 @@ def test_the_token_is_required(server: ConsoleServer) -> None:
     assert httpx.get(f"{server.base_url}/scope").status_code == 401
 
 
-def _board_span(frames: list[tuple[int, int, list[Any]]]) -> float:
-    """The board time [s] the first channel's samples of ``frames`` cover."""
-    times = [t for _seq, _generation, blocks in frames for t in blocks[0][1]]
-    return max(times) - min(times) if times else 0.0
-
-
 def test_observer_and_power_terms_stream_as_channels(server: ConsoleServer) -> None:
     with scope_socket(server) as ws:
         text_reply(ws)
@@ -197,11 +212,7 @@ def test_observer_and_power_terms_stream_as_channels(server: ConsoleServer) -> N
         reply = text_reply(ws)
         assert [c["kind"] for c in reply["channels"]] == ["telemetry", "observer", "power", "power"]
         collect(ws, 0.3)
-        # A second of the board's time (however long a slow machine takes to stream it).
-        frames = collect(ws, 1.0)
-        deadline = time.monotonic() + 10.0
-        while _board_span(frames) < 1.0 and time.monotonic() < deadline:
-            frames += collect(ws, 0.25)
+        frames = collect_board_time(ws, 1.0)
     position: dict[float, float] = {}
     q_r: dict[float, float] = {}
     power: list[float] = []
@@ -258,7 +269,7 @@ def test_a_derived_channel_is_added_streamed_and_removed(server: ConsoleServer) 
         ws.send(json.dumps({"type": "subscribe", "channels": wanted}))
         assert text_reply(ws)["type"] == "subscribed"
         collect(ws, 0.3)
-        frames = collect(ws, 0.6)
+        frames = collect_board_time(ws, 0.6)
         position: dict[float, float] = {}
         doubled: dict[float, float] = {}
         for _seq, _generation, blocks in frames:
@@ -276,7 +287,7 @@ def test_a_derived_channel_is_added_streamed_and_removed(server: ConsoleServer) 
             gone = httpx.delete(f"{api}/{name}", params={"token": TOKEN}, timeout=5)
             assert gone.status_code == 200, gone.text
         collect(ws, 0.2)
-        after = collect(ws, 0.3)
+        after = collect_board_time(ws, 0.3)
         assert after and all(not b[1][1] and not b[2][1] for _s, _g, b in after)
         assert sum(len(b[0][1]) for _s, _g, b in after) > 100  # the position keeps streaming
     again = httpx.delete(f"{api}/twice", params={"token": TOKEN}, timeout=5)
