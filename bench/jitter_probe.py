@@ -30,6 +30,7 @@ JSON record ``{"probe": "done", ...}``.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import gc
 import json
 import os
@@ -163,6 +164,16 @@ def _realtime() -> bool:
     return True
 
 
+def _ordinary() -> None:
+    """Back to ``SCHED_OTHER`` (where it was ``SCHED_FIFO``): what follows the window is no
+    measurement, and at a real-time priority building and printing the report (some 25 ms
+    of CPU for a few thousand stalls) held the core from the loop for that long."""
+    setter = getattr(os, "sched_setscheduler", None)
+    if setter is not None:
+        with contextlib.suppress(OSError):
+            setter(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def _unit(n: int) -> int:
     """A fixed small unit of pure-Python work."""
     total = 0
@@ -222,6 +233,8 @@ def probe(
             if took > STALL_S:
                 stalled(began, took)
             began = done
+    if realtime:
+        _ordinary()
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return {
         "probe": "done",

@@ -135,6 +135,25 @@ def test_a_start_already_past_is_not_a_stall() -> None:
     assert all(began >= called for began, _ in seen.stalls)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no scheduling policies here")
+def test_the_probe_leaves_its_real_time_priority_when_its_window_ends() -> None:
+    """Its report is built after the window at an ordinary priority: at SCHED_FIFO that work
+    held the loop's core for 18-25 ms, read as the bench's longest pause."""
+    seen: dict[str, object] = {}
+
+    def run() -> None:  # a thread of its own: the policy is the calling thread's
+        now = time.monotonic()
+        seen.update(probe("sleep", 0.0005, now, now + 0.05))
+        seen["policy"] = os.sched_getscheduler(0)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    thread.join(5.0)
+    if not seen.get("realtime"):
+        pytest.skip("SCHED_FIFO is not allowed here, so the probe never had it")
+    assert seen["policy"] == os.SCHED_OTHER
+
+
 def test_without_real_time_priority_the_probe_explains_nothing(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
