@@ -102,7 +102,9 @@ def _start_console(endpoints: list[tuple[str, str, int]], workdir: str) -> tuple
     return start_console_process(boards, Path(workdir) / "audit.log", START_TIMEOUT_S)
 
 
-def _wait_http(url: str, timeout_s: float = 30.0) -> None:
+def wait_http(url: str, timeout_s: float = 30.0) -> None:
+    """Return once ``url`` answers (the console prints its URL before it listens);
+    ``DriverError`` after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
@@ -231,7 +233,7 @@ def run_console_bench(
         try:
             console, url = _start_console(endpoints, workdir)
             base, _, token = url.partition("/?token=")
-            _wait_http(url)
+            wait_http(url)
             channels, frame_hz = _channels(base, token)
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(

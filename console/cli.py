@@ -360,6 +360,12 @@ def _bench_stop(args: argparse.Namespace) -> dict[str, Any]:
     return run_stop_bench(boards=args.boards, trials=args.trials, rate_hz=args.rate, host=args.host)
 
 
+def _bench_embedded(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.embedded import run_embedded_bench
+
+    return run_embedded_bench(seconds=args.seconds, scenario=args.scenario)
+
+
 def _bench_identify(args: argparse.Namespace) -> dict[str, Any]:
     from bench.identify_draws import run_identify_bench
 
@@ -376,6 +382,7 @@ BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "stop": _bench_stop,
     "ws": _bench_ws,
     "identify": _bench_identify,
+    "embedded": _bench_embedded,
 }
 
 
@@ -390,10 +397,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_console(args: argparse.Namespace) -> int:
-    """Serve the web console; without --boards, on an in-process emulator of a scenario."""
+    """Serve the web console; without --boards, on an emulator of a scenario in a child process."""
     from console.auth import new_token
     from console.boards import BoardEndpoint
-    from console.observer import emulator_truth
     from console.runtime import ConsoleSettings
     from console.serve import ConsoleServer
 
@@ -413,37 +419,28 @@ def cmd_console(args: argparse.Namespace) -> int:
             endpoints = tuple(parse_board(text) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
         else:
-            from console.hop_panel_mocap import embed_mocap
-            from console.hop_run import SCENARIOS, hop_params
-            from sim.server import EmulatorServer
+            from console.emulator_process import EmulatorProcess
 
             if mocap is not None or twin_mocap is not None:
                 raise UsageError(
                     "--mocap and --twin-mocap name real motion capture; the emulator brings its own"
                 )
-            # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
-            emulator = EmulatorServer(
-                scenario=args.scenario,
-                host="127.0.0.1",
-                port=0,
-                flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
-                stand_height_m=args.stand_height,
-                # The robot scenarios are set up for the hop panel: springs at 20 mm pretension.
-                params=hop_params() if args.scenario in SCENARIOS else None,
-            )
-            if args.scenario in SCENARIOS:
-                embedded = embed_mocap(emulator)
-                stack.callback(embedded.close)
-                mocap, twin_mocap = embedded.address, embedded.twin_address
-            stack.enter_context(emulator)
+            # In a process of its own: sharing this one's interpreter lock, its physics fell
+            # behind and the boards' telemetry arrived at 65-80 % of its rate.
+            ready = stack.enter_context(
+                EmulatorProcess(
+                    args.scenario,
+                    flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+                    stand_height_m=args.stand_height,
+                )
+            ).ready
+            mocap, twin_mocap = ready.mocap, ready.twin_mocap
             endpoints = tuple(
                 BoardEndpoint(host, port, stop[2])
-                for (_, host, port), stop in zip(
-                    emulator.endpoints, emulator.stop_endpoints, strict=True
-                )
+                for (_, host, port), stop in zip(ready.endpoints, ready.stop_endpoints, strict=True)
             )
             description = f"emulator: {args.scenario}"
-            truth = emulator_truth(emulator)
+            truth = ready.truth
         settings = ConsoleSettings(
             endpoints,
             new_token(),
@@ -564,6 +561,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--rate", type=float, default=2000.0, help="telemetry rate per board [Hz]")
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
+    bench.add_argument(
+        "--scenario", default="jimi", help="embedded: the scenario of the console's emulator"
+    )
     bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
     bench.add_argument(
         "--trials", type=int, default=100, help="stop: trials to time; identify: truths to draw"
