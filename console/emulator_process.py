@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import signal
+from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
@@ -43,9 +44,15 @@ class EmulatorProcessError(ConsoleError):
         super().__init__("EMULATOR_PROCESS", message)
 
 
-def start_child(process: BaseProcess, conn: Connection, what: str, timeout_s: float) -> Any:
-    """Start ``process`` and return its first message; ``EmulatorProcessError`` (the child
-    ended) if it sends none in ``timeout_s`` or sends ``{"error": ...}``."""
+def start_child(
+    process: BaseProcess,
+    conn: Connection,
+    what: str,
+    timeout_s: float,
+    error: Callable[[str], ConsoleError] = EmulatorProcessError,
+) -> Any:
+    """Start ``process`` and return its first message; ``error`` (the child ended) if it
+    sends none in ``timeout_s`` or sends ``{"error": ...}``."""
     process.start()
     try:
         ready = conn.poll(timeout_s)
@@ -54,10 +61,10 @@ def start_child(process: BaseProcess, conn: Connection, what: str, timeout_s: fl
         first = {"error": f"it exited (code {process.exitcode}) before it said it was ready"}
     if first is None:
         end_child(process, conn)
-        raise EmulatorProcessError(f"{what} did not start in {timeout_s:g} s")
+        raise error(f"{what} did not start in {timeout_s:g} s")
     if isinstance(first, dict) and "error" in first:
         end_child(process, conn)
-        raise EmulatorProcessError(f"{what} failed to start: {first['error']}")
+        raise error(f"{what} failed to start: {first['error']}")
     return first
 
 

@@ -18,6 +18,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from console.emulator_process import end_child, start_child
 from console.errors import ConsoleError
 
 #: Copy period of the instruments [s].
@@ -82,14 +83,9 @@ class StandProcess:
         """The emulator loop's statistics, after the block."""
 
     def __enter__(self) -> StandProcess:
-        self._process.start()
-        if not self._conn.poll(START_TIMEOUT_S):
-            self._end()
-            raise StandProcessError(f"the stand emulator did not start in {START_TIMEOUT_S} s")
-        first = self._conn.recv()
-        if "error" in first:
-            self._end()
-            raise StandProcessError(f"the stand emulator failed to start: {first['error']}")
+        first = start_child(
+            self._process, self._conn, "the stand emulator", START_TIMEOUT_S, StandProcessError
+        )
         self.endpoints = [tuple(e) for e in first["endpoints"]]
         return self
 
@@ -106,11 +102,7 @@ class StandProcess:
 
     def _end(self) -> None:
         self._stop.set()
-        self._process.join(10.0)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join(5.0)
-        self._conn.close()
+        end_child(self._process, self._conn)
 
     def normal_force_n(self) -> float:
         """The plate's normal force on the foot, as last copied [N]."""
