@@ -398,42 +398,47 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_console(args: argparse.Namespace) -> int:
     """Serve the web console; without --boards, on an emulator of a scenario in a child process."""
-    from console.auth import new_token
-    from console.boards import BoardEndpoint
-    from console.runtime import ConsoleSettings
-    from console.serve import ConsoleServer
+    from console.emulator_process import EmulatorProcess
 
+    mocap = parse_endpoint(args.mocap) if args.mocap else None
+    twin_mocap = parse_endpoint(args.twin_mocap) if args.twin_mocap else None
+    if mocap is not None and mocap == twin_mocap:
+        raise UsageError(
+            "--mocap and --twin-mocap must be different HOST:PORTs: each binds its own port"
+        )
+    if args.boards and args.stand_height is not None:
+        raise UsageError("--stand-height sets up the emulator; real boards have no use for it")
+    if not args.boards and (mocap is not None or twin_mocap is not None):
+        raise UsageError(
+            "--mocap and --twin-mocap name real motion capture; the emulator brings its own"
+        )
     with contextlib.ExitStack() as stack:
-        truth: tuple[ObserverParams, ...] = ()
-        mocap = parse_endpoint(args.mocap) if args.mocap else None
-        twin_mocap = parse_endpoint(args.twin_mocap) if args.twin_mocap else None
-        if mocap is not None and mocap == twin_mocap:
-            raise UsageError(
-                "--mocap and --twin-mocap must be different HOST:PORTs: each binds its own port"
-            )
-        if args.boards:
-            if args.stand_height is not None:
-                raise UsageError(
-                    "--stand-height sets up the emulator; real boards have no use for it"
+        emulator: EmulatorProcess | None = None
+        if not args.boards:
+            # In a process of its own: sharing this one's interpreter lock, its physics fell
+            # behind and the boards' telemetry arrived at 65-80 % of its rate. Started first,
+            # it builds its plant while this process imports the console.
+            emulator = stack.enter_context(
+                contextlib.closing(
+                    EmulatorProcess(
+                        args.scenario,
+                        flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
+                        stand_height_m=args.stand_height,
+                    )
                 )
+            )
+            emulator.start()
+        from console.auth import new_token
+        from console.boards import BoardEndpoint
+        from console.runtime import ConsoleSettings
+        from console.serve import ConsoleServer
+
+        truth: tuple[ObserverParams, ...] = ()
+        if emulator is None:
             endpoints = tuple(parse_board(text) for text in args.boards)
             description = "boards: " + ", ".join(args.boards)
         else:
-            from console.emulator_process import EmulatorProcess
-
-            if mocap is not None or twin_mocap is not None:
-                raise UsageError(
-                    "--mocap and --twin-mocap name real motion capture; the emulator brings its own"
-                )
-            # In a process of its own: sharing this one's interpreter lock, its physics fell
-            # behind and the boards' telemetry arrived at 65-80 % of its rate.
-            ready = stack.enter_context(
-                EmulatorProcess(
-                    args.scenario,
-                    flash_dir=Path(args.flash_dir) if args.flash_dir else default_flash_dir(),
-                    stand_height_m=args.stand_height,
-                )
-            ).ready
+            ready = emulator.wait_ready()
             mocap, twin_mocap = ready.mocap, ready.twin_mocap
             endpoints = tuple(
                 BoardEndpoint(host, port, stop[2])

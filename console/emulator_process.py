@@ -51,9 +51,20 @@ def start_child(
     timeout_s: float,
     error: Callable[[str], ConsoleError] = EmulatorProcessError,
 ) -> Any:
-    """Start ``process`` and return its first message; ``error`` (the child ended) if it
-    sends none in ``timeout_s`` or sends ``{"error": ...}``."""
+    """Start ``process`` and return its first message (``first_message``)."""
     process.start()
+    return first_message(process, conn, what, timeout_s, error)
+
+
+def first_message(
+    process: BaseProcess,
+    conn: Connection,
+    what: str,
+    timeout_s: float,
+    error: Callable[[str], ConsoleError] = EmulatorProcessError,
+) -> Any:
+    """The started ``process``'s first message; ``error`` (the child ended) if it sends none
+    in ``timeout_s`` or sends ``{"error": ...}``."""
     try:
         ready = conn.poll(timeout_s)
         first = conn.recv() if ready else None
@@ -180,16 +191,29 @@ class EmulatorProcess:
         """The child's process id (None before it started)."""
         return self._process.pid
 
-    def __enter__(self) -> EmulatorProcess:
-        try:
-            first = start_child(self._process, self._conn, "the emulator", START_TIMEOUT_S)
-        finally:
+    def start(self) -> None:
+        """Start the child (idempotent); ``wait_ready`` waits for its boards. Started early,
+        it imports and builds its plant while this process does its own imports."""
+        if self._process.pid is None:
+            self._process.start()
             # The child holds its own copy now: ours would keep its pipe open after it died.
             self._child_conn.close()
+
+    def wait_ready(self) -> EmulatorReady:
+        """Start the child if needed and wait until its boards are up
+        (``EmulatorProcessError`` if it fails, says something else, or stays silent)."""
+        if self._ready is not None:
+            return self._ready
+        self.start()
+        first = first_message(self._process, self._conn, "the emulator", START_TIMEOUT_S)
         if not isinstance(first, EmulatorReady):
             self.close()
             raise EmulatorProcessError(f"the emulator sent {first!r} instead of its boards")
         self._ready = first
+        return first
+
+    def __enter__(self) -> EmulatorProcess:
+        self.wait_ready()
         return self
 
     def __exit__(

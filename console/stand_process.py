@@ -18,13 +18,11 @@ from typing import Any, Final
 
 import numpy as np
 
-from console.emulator_process import end_child, start_child
+from console.emulator_process import START_TIMEOUT_S, end_child, start_child
 from console.errors import ConsoleError
 
 #: Copy period of the instruments [s].
 INSTRUMENT_PERIOD_S: Final = 0.0005
-#: How long the emulator may take to start (imports of MuJoCo and pinocchio included) [s].
-START_TIMEOUT_S: Final = 60.0
 
 
 class StandProcessError(ConsoleError):
