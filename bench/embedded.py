@@ -6,7 +6,10 @@ operator would, lets it settle, and counts every board's frames over ``--seconds
 ``GET /api/boards``, against the rate the boards' broadcast period asks for. No browser is
 connected: the figures are the console's and the emulator's alone.
 
-Keys: ``telemetry_hz: {BOARD: rate}``, ``expected_hz`` (from the boards' ``bcast_period``),
+Keys: ``telemetry_hz: {BOARD: rate}`` (frames per second of the boards' own clock, from the
+counters and the newest frame read together, so the HTTP requests' timing does not enter),
+``board_time_per_wall`` (how fast the boards' clock ran against this host's wall clock: 1
+when the emulator kept real time), ``expected_hz`` (from the boards' ``bcast_period``),
 ``rate_ratio`` (the slowest board's rate over ``expected_hz``), ``lost_frames`` (sequence
 gaps the driver counted), ``cpu_percent: {console, emulator}`` (each process's CPU over wall
 time; ``emulator`` is null when it runs inside the console's process), ``emulator_process``
@@ -17,18 +20,18 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tempfile
 import time
 import urllib.request
 from pathlib import Path
 from typing import Any, Final
 
-from backend.child_process import ChildProcess, ChildProcessStartError
+from backend.child_process import ChildProcessStartError
 from bench.console import wait_http
 from bench.wire import cpu_seconds
-from console.serve import announced_url
+from console.serve import start_console_process
 from drivers.errors import DriverError
+from sim.scenarios import SCENARIOS
 
 #: The console's start, MuJoCo and pinocchio imported twice (console and emulator) [s].
 START_TIMEOUT_S: Final = 90.0
@@ -36,21 +39,14 @@ START_TIMEOUT_S: Final = 90.0
 SETTLE_S: Final = 2.0
 #: One unit of ``bcast_period`` [us] (the board broadcasts every that many half-milliseconds).
 BCAST_UNIT_US: Final = 500.0
-SCENARIOS: Final = ("jimi", "boom", "bench", "stand")
 
 
-def _boards(url: str) -> list[dict[str, Any]]:
+def boards_of(url: str) -> list[dict[str, Any]]:
+    """``GET /api/boards`` of the console at ``url`` (its page's URL, with the token)."""
     base, token = url.split("/?token=", 1)
     with urllib.request.urlopen(f"{base}/api/boards?token={token}", timeout=5.0) as reply:
         boards: list[dict[str, Any]] = json.load(reply)["boards"]
     return boards
-
-
-def _timed_boards(url: str) -> tuple[float, list[dict[str, Any]]]:
-    """The boards, and when their counters were read (the middle of the request)."""
-    sent = time.monotonic()
-    boards = _boards(url)
-    return (sent + time.monotonic()) / 2.0, boards
 
 
 def _children(pid: int) -> list[int]:
@@ -86,32 +82,39 @@ def run_embedded_bench(seconds: float = 10.0, scenario: str = "jimi") -> dict[st
     if scenario not in SCENARIOS:
         raise DriverError(f"--scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
     with tempfile.TemporaryDirectory(prefix="jimi-bench-embedded-") as work:
-        cmd = [
-            sys.executable, "-m", "console.cli", "console",
-            "--scenario", scenario, "--port", "0", "--flash-dir", str(Path(work) / "flash"),
-            "--audit-log", str(Path(work) / "audit.log"), "--state-dir", str(Path(work) / "state"),
+        extra = [
+            "--scenario", scenario, "--flash-dir", str(Path(work) / "flash"),
+            "--state-dir", str(Path(work) / "state"),
         ]  # fmt: skip
         try:
-            child = ChildProcess(cmd, name="the console")
-            url = child.ready(announced_url, START_TIMEOUT_S)
+            child, url = start_console_process((), Path(work) / "audit.log", START_TIMEOUT_S, extra)
         except ChildProcessStartError as err:
             raise DriverError(str(err)) from err
         try:
             wait_http(url)
             time.sleep(SETTLE_S)
             emulator = emulator_pid(child.pid)
-            wall0, before = _timed_boards(url)
+            before = boards_of(url)
+            wall0 = time.monotonic()
             cpu0 = cpu_seconds(child.pid), cpu_seconds(emulator) if emulator else None
             time.sleep(seconds)
-            wall1, after = _timed_boards(url)
+            after = boards_of(url)
+            wall1 = time.monotonic()
             cpu1 = cpu_seconds(child.pid), cpu_seconds(emulator) if emulator else None
         finally:
             child.end()
     elapsed = wall1 - wall0
-    rates = {
-        b["name"]: (b["counters"]["frames"] - a["counters"]["frames"]) / elapsed
-        for a, b in zip(before, after, strict=True)
-    }
+    rates: dict[str, float] = {}
+    spans: list[float] = []
+    for a, b in zip(before, after, strict=True):
+        if a["frame"] is None or b["frame"] is None:
+            raise DriverError(f"{b['name']} sent no telemetry to the console")
+        span = (b["frame"]["values"]["board_time_us"] - a["frame"]["values"]["board_time_us"]) / 1e6
+        if span <= 0:
+            raise DriverError(f"{b['name']}'s telemetry did not advance in {elapsed:.1f} s")
+        # The frames counted up to the newest one: the counter and the frame are read together.
+        rates[b["name"]] = (b["counters"]["frames"] - a["counters"]["frames"]) / span
+        spans.append(span)
     periods = {b["config"]["bcast_period"] for b in after if b.get("config")}
     expected = 1e6 / (periods.pop() * BCAST_UNIT_US) if len(periods) == 1 else None
 
@@ -124,6 +127,7 @@ def run_embedded_bench(seconds: float = 10.0, scenario: str = "jimi") -> dict[st
         "seconds": elapsed,
         "boards": len(rates),
         "telemetry_hz": rates,
+        "board_time_per_wall": min(spans) / elapsed,
         "expected_hz": expected,
         "rate_ratio": min(rates.values()) / expected if expected and rates else None,
         "lost_frames": sum(

@@ -416,7 +416,7 @@ def cmd_console(args: argparse.Namespace) -> int:
         emulator: EmulatorProcess | None = None
         if not args.boards:
             # In a process of its own: sharing this one's interpreter lock, its physics fell
-            # behind and the boards' telemetry arrived at 65-80 % of its rate. Started first,
+            # behind and the boards' telemetry arrived at 64-99 % of its rate. Started first,
             # it builds its plant while this process imports the console.
             emulator = stack.enter_context(
                 contextlib.closing(

@@ -3,7 +3,7 @@
 In the console's process the emulator's real-time loop shared one interpreter lock with the
 console's event loop, the 3D twin and the motion-capture threads. Each waited for the others,
 the 2 kHz physics fell behind and resynced, and the boards' 1 kHz telemetry reached the
-console at 650-810 frames/s with no browser open (``jimi bench embedded``). In its own
+console at 641-995 frames/s with no browser open (``jimi bench embedded``). In its own
 process the emulator is a pair of boards on the network, as the robot is, and the console
 reads every frame.
 
@@ -69,9 +69,10 @@ def first_message(
         ready = conn.poll(timeout_s)
         first = conn.recv() if ready else None
     except (EOFError, OSError):
+        process.join(1.0)  # reaped, so that its exit code is known
         first = {"error": f"it exited (code {process.exitcode}) before it said it was ready"}
     if first is None:
-        end_child(process, conn)
+        end_child(process, conn, timeout_s=0.0)  # never told to stop: no wait for it
         raise error(f"{what} did not start in {timeout_s:g} s")
     if isinstance(first, dict) and "error" in first:
         end_child(process, conn)
@@ -120,42 +121,41 @@ def _serve(
     """The child: serve the scenario's boards until told to stop or orphaned."""
     # Ctrl-C reaches the whole process group: the console decides when its emulator stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from console.hop_panel_mocap import embed_mocap
-    from console.hop_run import SCENARIOS, hop_params
-    from console.observer import emulator_truth
-    from sim.server import EmulatorServer
+    with contextlib.ExitStack() as stack:
+        try:
+            from console.hop_panel_mocap import embed_mocap
+            from console.hop_run import SCENARIOS, hop_params
+            from console.observer import emulator_truth
+            from sim.server import EmulatorServer
 
-    try:
-        server = EmulatorServer(
-            scenario=scenario,
-            host="127.0.0.1",
-            # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
-            port=0,
-            flash_dir=Path(flash_dir) if flash_dir is not None else None,
-            stand_height_m=stand_height_m,
-            # The robot scenarios are set up for the hop panel: springs at 20 mm pretension.
-            params=hop_params() if scenario in SCENARIOS else None,
-        )
-        embedded = embed_mocap(server) if scenario in SCENARIOS else None
-    except Exception as err:  # the console shows it: a child's traceback would be lost
-        conn.send({"error": f"{type(err).__name__}: {err}"})
-        return
-    try:
-        with server:
-            conn.send(
-                EmulatorReady(
-                    endpoints=tuple(server.endpoints),
-                    stop_endpoints=tuple(server.stop_endpoints),
-                    truth=emulator_truth(server),
-                    mocap=embedded.address if embedded is not None else None,
-                    twin_mocap=embedded.twin_address if embedded is not None else None,
-                )
+            server = EmulatorServer(
+                scenario=scenario,
+                host="127.0.0.1",
+                # Ephemeral UDP ports: a `jimi emulate` on 17000 keeps running undisturbed.
+                port=0,
+                flash_dir=Path(flash_dir) if flash_dir is not None else None,
+                stand_height_m=stand_height_m,
+                # The robot scenarios are set up for the hop panel: springs at 20 mm pretension.
+                params=hop_params() if scenario in SCENARIOS else None,
             )
-            while not _stopped(conn):
-                pass
-    finally:
-        if embedded is not None:
-            embedded.close()
+            embedded = embed_mocap(server) if scenario in SCENARIOS else None
+            if embedded is not None:
+                stack.callback(embedded.close)  # after the server has stopped (LIFO)
+            stack.enter_context(server)
+            ready = EmulatorReady(
+                endpoints=tuple(server.endpoints),
+                stop_endpoints=tuple(server.stop_endpoints),
+                truth=emulator_truth(server),
+                mocap=embedded.address if embedded is not None else None,
+                twin_mocap=embedded.twin_address if embedded is not None else None,
+            )
+        except Exception as err:  # the console shows it: a child's traceback would be lost
+            conn.send({"error": f"{type(err).__name__}: {err}"})
+            return
+        conn.send(ready)
+        # A loop that died leaves nothing to serve: the child ends and its boards go silent.
+        while server.running and not _stopped(conn):
+            pass
 
 
 class EmulatorProcess:

@@ -30,15 +30,21 @@ def announced_url(line: str) -> str | None:
 
 
 def start_console_process(
-    boards: Sequence[tuple[str, int]], audit_log: Path, timeout_s: float
+    boards: Sequence[tuple[str, int]],
+    audit_log: Path,
+    timeout_s: float,
+    extra: Sequence[str] = (),
 ) -> tuple[ChildProcess, str]:
-    """``jimi console`` on ``boards`` (host, port) on an ephemeral port, in its own process;
-    the process and its page's URL once it listens (``ChildProcessStartError`` with its
-    stderr if it fails or stays silent for ``timeout_s``)."""
+    """``jimi console`` on ``boards`` (host, port; none: on its own emulator) on an ephemeral
+    port, in its own process, with ``extra`` arguments; the process and its page's URL once
+    it listens (``ChildProcessStartError`` with its stderr if it fails or stays silent for
+    ``timeout_s``)."""
     cmd = [
         sys.executable, "-m", "console.cli", "console", "--port", "0",
-        "--audit-log", str(audit_log), "--boards", *(f"{h}:{p}" for h, p in boards),
+        "--audit-log", str(audit_log), *extra,
     ]  # fmt: skip
+    if boards:
+        cmd += ["--boards", *(f"{h}:{p}" for h, p in boards)]
     child = ChildProcess(cmd, name="the console")
     return child, child.ready(announced_url, timeout_s)
 

@@ -149,7 +149,8 @@ def test_the_probe_leaves_its_real_time_priority_when_its_window_ends() -> None:
     thread = threading.Thread(target=run)
     thread.start()
     thread.join(5.0)
-    if not seen.get("realtime"):
+    assert not thread.is_alive() and "policy" in seen, "the probe did not finish its window"
+    if seen["realtime"] is False:
         pytest.skip("SCHED_FIFO is not allowed here, so the probe never had it")
     assert seen["policy"] == os.SCHED_OTHER
 

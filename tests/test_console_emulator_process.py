@@ -10,17 +10,15 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
-from backend.child_process import ChildProcess
 from bench.console import wait_http
-from bench.embedded import emulator_pid, run_embedded_bench
+from bench.embedded import boards_of, emulator_pid, run_embedded_bench
 from console.emulator_process import EmulatorProcess, EmulatorProcessError
 from console.observer import emulator_truth
-from console.serve import announced_url
+from console.serve import start_console_process
 from drivers.errors import DriverError
 from sim.server import EmulatorServer
 
@@ -70,39 +68,40 @@ def _udp_owner(port: int) -> int | None:
 needs_proc = pytest.mark.skipif(not Path("/proc/net/udp").exists(), reason="needs Linux /proc")
 
 
-def _boards(url: str) -> list[dict[str, object]]:
-    base, token = url.split("/?token=", 1)
-    with urllib.request.urlopen(f"{base}/api/boards?token={token}", timeout=5.0) as reply:
-        boards: list[dict[str, object]] = json.load(reply)["boards"]
-    return boards
-
-
 def _frames(url: str) -> dict[str, int]:
-    return {str(b["name"]): int(b["counters"]["frames"]) for b in _boards(url)}  # type: ignore[index]
+    return {str(b["name"]): int(b["counters"]["frames"]) for b in boards_of(url)}
+
+
+def _wait_frames(url: str, count: int, timeout_s: float = 20.0) -> None:
+    """Wait until every board has sent ``count`` more frames to the console."""
+    first = _frames(url)
+    deadline = time.monotonic() + timeout_s
+    while min(n - first[k] for k, n in _frames(url).items()) < count:
+        assert time.monotonic() < deadline, "the boards' telemetry did not reach the console"
+        time.sleep(0.2)
 
 
 @needs_proc
 def test_the_console_serves_its_boards_from_a_child_and_ctrl_c_stops_both(tmp_path: Path) -> None:
-    cmd = [
-        sys.executable, "-m", "console.cli", "console", "--scenario", "jimi", "--port", "0",
-        "--flash-dir", str(tmp_path / "flash"), "--audit-log", str(tmp_path / "audit.log"),
+    extra = [
+        "--scenario", "jimi", "--flash-dir", str(tmp_path / "flash"),
         "--state-dir", str(tmp_path / "state"),
     ]  # fmt: skip
-    with ChildProcess(cmd, name="the console") as console:
-        url = console.ready(announced_url, START_S)
+    console, url = start_console_process((), tmp_path / "audit.log", START_S, extra)
+    with console:
         wait_http(url)
         child = emulator_pid(console.pid)
         assert child is not None, "the console started no emulator process"
-        boards = _boards(url)
+        boards = boards_of(url)
         assert [b["name"] for b in boards] == ["Knee", "Hip"]
         # Each board's port is the child's socket, not the console's.
-        assert {_udp_owner(int(b["port"])) for b in boards} == {child}  # type: ignore[call-overload]
-        first = _frames(url)
-        deadline = time.monotonic() + 20.0
-        while min(n - first[k] for k, n in _frames(url).items()) < 500:
-            assert time.monotonic() < deadline, "the boards' telemetry did not reach the console"
-            time.sleep(0.2)
-        console.proc.send_signal(signal.SIGINT)  # what Ctrl-C in `make run` sends
+        assert {_udp_owner(int(b["port"])) for b in boards} == {child}
+        _wait_frames(url, 500)
+        # Ctrl-C in `make run` signals the console and its emulator (one process group): the
+        # emulator ignores it and goes on until the console stops it.
+        os.kill(child, signal.SIGINT)
+        _wait_frames(url, 500)
+        console.proc.send_signal(signal.SIGINT)
         assert console.proc.wait(GONE_S) == 130  # the shell's code for an interrupted command
         assert _wait_gone(child), "the emulator outlived the console"
 
@@ -135,7 +134,8 @@ def test_an_emulator_whose_console_is_killed_stops_by_itself(tmp_path: Path) -> 
 
 
 def test_it_reports_the_truth_and_stops_cleanly() -> None:
-    expected = emulator_truth(EmulatorServer("bench", host="127.0.0.1", port=0, flash_dir=None))
+    with EmulatorServer("bench", host="127.0.0.1", port=0, flash_dir=None) as server:
+        expected = emulator_truth(server)
     process = EmulatorProcess("bench", flash_dir=None)
     with process as emulator:
         ready = emulator.ready
@@ -155,6 +155,18 @@ def test_a_scenario_that_cannot_start_is_refused_with_its_reason() -> None:
         _ = EmulatorProcess("bench", flash_dir=None).ready
 
 
+def test_a_child_that_dies_while_starting_is_reported_at_once() -> None:
+    """Its end of the pipe closes with it: the console says so, with the exit code, and does
+    not wait out the start timeout ("did not start in 60 s")."""
+    process = EmulatorProcess("bench", flash_dir=None)
+    process.start()
+    assert process.pid is not None
+    os.kill(process.pid, signal.SIGKILL)
+    with pytest.raises(EmulatorProcessError, match=r"exited \(code -9\) before it said"):
+        process.wait_ready()
+    process.close()
+
+
 def test_the_embedded_bench_reports_its_keys() -> None:
     with pytest.raises(DriverError, match="seconds must be in"):
         run_embedded_bench(seconds=0.0)
@@ -162,7 +174,11 @@ def test_the_embedded_bench_reports_its_keys() -> None:
         run_embedded_bench(seconds=1.0, scenario="moon")
     result = run_embedded_bench(seconds=1.0, scenario="bench")
     assert result["boards"] == 1 and set(result["telemetry_hz"]) == {"Bench"}
-    assert result["expected_hz"] == 1000.0 and result["rate_ratio"] > 0
+    assert result["telemetry_hz"]["Bench"] > 0 and result["board_time_per_wall"] > 0
+    assert result["expected_hz"] == 1000.0
+    assert result["rate_ratio"] == result["telemetry_hz"]["Bench"] / 1000.0
     assert result["lost_frames"] >= 0 and result["emulator_process"] is True
-    assert set(result["cpu_percent"]) == {"console", "emulator"}
+    # Each process's own CPU: the console's figure is not the emulator's.
+    cpu = result["cpu_percent"]
+    assert set(cpu) == {"console", "emulator"} and cpu["console"] > 0 and cpu["emulator"] > 0
     json.dumps(result)

@@ -123,8 +123,12 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
     assert pushed["report"]["ticks"] == report["ticks"] > 0
     if "error" not in report:
         assert set(report) >= HOP_KEYS  # the panel's report is jimi hop's
-    knee, hip = board(operator, "Knee"), board(operator, "Hip")
-    assert not knee["frame"]["armed"] and not hip["frame"]["armed"]
+    # Telemetry pushed before the STOPs were acknowledged may still be queued: wait (bounded)
+    # for the boards' own word that they are disarmed, and then nothing may hold them.
+    knee, hip = (
+        operator.board_state(lambda s: not s["frame"]["armed"], board=name, timeout=5.0)
+        for name in ("Knee", "Hip")
+    )
     assert not knee["holding"] and not hip["holding"]
     seq = (knee["frame"]["values"]["last_cmd_seq"], hip["frame"]["values"]["last_cmd_seq"])
     time.sleep(0.5)
