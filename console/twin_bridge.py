@@ -36,6 +36,7 @@ from console.runtime import ConsoleRuntime
 from console.twin import Twin, TwinOptions
 from console.twin_body import MocapBody
 from console.twin_pose import HIP_BOARD, KNEE_BOARD, TwinState
+from drivers.client import BoardClient, TelemetryFrame
 
 _log = logging.getLogger(__name__)
 
@@ -51,6 +52,13 @@ NO_TWIN: Final = (
     f"no 3D twin: it needs JIMI's {KNEE_BOARD} and {HIP_BOARD} boards "
     "(e.g. jimi console --scenario stand)"
 )
+
+
+def _named(client: BoardClient) -> TelemetryFrame | None:
+    """``client``'s latest frame, None while it carries the board's address: frames read
+    before the board said its name (the first at start-up) are not the Knee's or the Hip's."""
+    frame = client.latest
+    return frame if frame is not None and frame.board == client.name else None
 
 
 class TwinService:
@@ -80,7 +88,7 @@ class TwinService:
             self.body.start()
         body = self.body.latest if self.body is not None else None
         try:
-            self.twin = Twin(lambda: (knee.latest, hip.latest), TwinOptions(mount=mount), body)
+            self.twin = Twin(lambda: (_named(knee), _named(hip)), TwinOptions(mount=mount), body)
             self.twin.start()
         except BaseException:
             self.stop()  # the motion-capture listener must not outlive a twin that never ran

@@ -240,6 +240,8 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
         while twin_state(server)["updates"] < 5:
             assert time.monotonic() < deadline, "the twin never drew a frame"
             time.sleep(0.05)
+        # Frames read before a board said its name carry its address: skipped, not errors.
+        assert twin_state(server)["errors"] == 0
 
         # Not armed, the preloaded leg creeps: the drawing is the plant's pose at the drawn
         # frame's time, to a millimetre (the frame's stamp against the sampler's clock).
