@@ -116,7 +116,10 @@ def run_embedded_bench(seconds: float = 10.0, scenario: str = "jimi") -> dict[st
         rates[b["name"]] = (b["counters"]["frames"] - a["counters"]["frames"]) / span
         spans.append(span)
     periods = {b["config"]["bcast_period"] for b in after if b.get("config")}
-    expected = 1e6 / (periods.pop() * BCAST_UNIT_US) if len(periods) == 1 else None
+    # One period for every board (0 would mean no broadcast: then there is nothing to expect).
+    expected = (
+        1e6 / (periods.pop() * BCAST_UNIT_US) if len(periods) == 1 and 0 not in periods else None
+    )
 
     def cpu(index: int) -> float | None:
         a, b = cpu0[index], cpu1[index]
