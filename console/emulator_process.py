@@ -191,6 +191,11 @@ class EmulatorProcess:
         """The child's process id (None before it started)."""
         return self._process.pid
 
+    @property
+    def exitcode(self) -> int | None:
+        """The child's exit code once it has ended (0: it stopped when asked)."""
+        return self._process.exitcode
+
     def start(self) -> None:
         """Start the child (idempotent); ``wait_ready`` waits for its boards. Started early,
         it imports and builds its plant while this process does its own imports."""

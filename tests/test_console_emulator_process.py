@@ -144,7 +144,7 @@ def test_it_reports_the_truth_and_stops_cleanly() -> None:
         assert ready.mocap is None and ready.twin_mocap is None  # the bench has no robot
         pid = emulator.pid
     assert pid is not None and _wait_gone(pid)
-    assert process._process.exitcode == 0  # stopped when asked, not terminated
+    assert process.exitcode == 0  # stopped when asked, not terminated
 
 
 def test_a_scenario_that_cannot_start_is_refused_with_its_reason() -> None:
