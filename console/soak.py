@@ -61,6 +61,8 @@ _TRACE = 50_000
 _TRIP_LOG = 50
 #: The longest wait for an expected trip (feeds that keep coming make it a missed one).
 _SETTLE_S = 3.0
+#: Waited beyond the link's longest delay for a late STOP copy to have arrived [s].
+_LATE_COPY_MARGIN_S = 0.05
 #: How long the console may take to print its URL [s].
 _START_TIMEOUT_S = 30.0
 
@@ -239,6 +241,9 @@ class Soak:
         self._explained = 0
         """Trips of the monitor already looked at."""
         self.cycles = 0
+        self.late_stop_copies = 0
+        """MOVEs refused once because a late copy of the last STOP latched Emergency Stop
+        again after the clear (then cleared and retried)."""
         self._held: list[tuple[int, int]] = []
         """Board-clock windows [start, end) in which an operator held and fed the board."""
 
@@ -334,6 +339,7 @@ class Soak:
             },
             "refused": (first.refused + second.refused)[:20],
             "refused_count": len(first.refused) + len(second.refused),
+            "late_stop_copies": self.late_stop_copies,
             "firmware": {
                 "commands_applied": counters.commands_applied,
                 "rx_stale": counters.rx_stale,
@@ -395,9 +401,18 @@ class Soak:
         """Take control, clear, MOVE: the board time the hold starts (None if refused)."""
         op.request("take_control", force=True)
         op.request("clear_faults", board=board)
-        if not op.request("move", board=board).get("ok"):
-            # Which fault, for the report: e.g. a late copy of the last STOP (the link
-            # delays and duplicates) that latched Emergency Stop again after the clear.
+        moved = op.request("move", board=board).get("ok")
+        if not moved and fw.faults == Fault.EMERGENCY_STOP:
+            # A late copy of the last STOP (the link delays, reorders and duplicates it) latched
+            # Emergency Stop again after the clear: the board did right, a STOP is never stale.
+            # Once the link's longest delay has passed no copy is left: clear and MOVE again.
+            op.refused.pop()
+            self.late_stop_copies += 1
+            time.sleep(self.spec.delay_s + self.spec.jitter_s + _LATE_COPY_MARGIN_S)
+            op.request("clear_faults", board=board)
+            moved = op.request("move", board=board).get("ok")
+        if not moved:
+            # Which fault, for the report.
             op.refused[-1] += f" (board faults 0x{fw.faults:02x})"
             return None
         if not _wait_for(lambda: fw.armed, 1.0):

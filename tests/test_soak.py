@@ -65,7 +65,10 @@ def test_short_soak_reports_its_figures() -> None:
     for way in ("to_board", "to_host"):
         counters = report["link_counters"][way]
         assert counters["dropped"] > 0 and counters["duplicated"] > 0 and counters["reordered"] > 0
+    # A late copy of a STOP may latch Emergency Stop after a clear: the script waits it out
+    # and moves again (counted), so no request of the script is left refused.
     assert report["refused_count"] == 0, report["refused"]
+    assert report["late_stop_copies"] >= 0
     for key in ("rss_mb", "fds"):
         assert set(report[key]) == {"start", "end", "max", "growth"}
         assert report[key]["start"] > 0
