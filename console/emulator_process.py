@@ -44,18 +44,6 @@ class EmulatorProcessError(ConsoleError):
         super().__init__("EMULATOR_PROCESS", message)
 
 
-def start_child(
-    process: BaseProcess,
-    conn: Connection,
-    what: str,
-    timeout_s: float,
-    error: Callable[[str], ConsoleError] = EmulatorProcessError,
-) -> Any:
-    """Start ``process`` and return its first message (``first_message``)."""
-    process.start()
-    return first_message(process, conn, what, timeout_s, error)
-
-
 def first_message(
     process: BaseProcess,
     conn: Connection,

@@ -61,7 +61,7 @@ _TRACE = 50_000
 _TRIP_LOG = 50
 #: The longest wait for an expected trip (feeds that keep coming make it a missed one).
 _SETTLE_S = 3.0
-#: Waited beyond the link's longest delay for a late STOP copy to have arrived [s].
+#: Waited beyond the link's longest delay after a STOP, for its last copy to arrive [s].
 _LATE_COPY_MARGIN_S = 0.05
 #: How long the console may take to print its URL [s].
 _START_TIMEOUT_S = 30.0
@@ -241,9 +241,6 @@ class Soak:
         self._explained = 0
         """Trips of the monitor already looked at."""
         self.cycles = 0
-        self.late_stop_copies = 0
-        """MOVEs refused once because a late copy of the last STOP latched Emergency Stop
-        again after the clear (then cleared and retried)."""
         self._held: list[tuple[int, int]] = []
         """Board-clock windows [start, end) in which an operator held and fed the board."""
 
@@ -339,7 +336,6 @@ class Soak:
             },
             "refused": (first.refused + second.refused)[:20],
             "refused_count": len(first.refused) + len(second.refused),
-            "late_stop_copies": self.late_stop_copies,
             "firmware": {
                 "commands_applied": counters.commands_applied,
                 "rx_stale": counters.rx_stale,
@@ -401,17 +397,7 @@ class Soak:
         """Take control, clear, MOVE: the board time the hold starts (None if refused)."""
         op.request("take_control", force=True)
         op.request("clear_faults", board=board)
-        moved = op.request("move", board=board).get("ok")
-        if not moved and fw.faults == Fault.EMERGENCY_STOP:
-            # A late copy of the last STOP (the link delays, reorders and duplicates it) latched
-            # Emergency Stop again after the clear: the board did right, a STOP is never stale.
-            # Once the link's longest delay has passed no copy is left: clear and MOVE again.
-            op.refused.pop()
-            self.late_stop_copies += 1
-            time.sleep(self.spec.delay_s + self.spec.jitter_s + _LATE_COPY_MARGIN_S)
-            op.request("clear_faults", board=board)
-            moved = op.request("move", board=board).get("ok")
-        if not moved:
+        if not op.request("move", board=board).get("ok"):
             # Which fault, for the report.
             op.refused[-1] += f" (board faults 0x{fw.faults:02x})"
             return None
@@ -484,6 +470,10 @@ class Soak:
         op.request("stop")
         if _wait_for(lambda: not fw.armed, 2.0):
             self.stop_ms.append((time.perf_counter() - sent) * 1e3)
+        # Copies of that STOP (duplicates, the console's tries) may still be on the delaying
+        # link: one arriving after the next clear latches Emergency Stop again, as it must (a
+        # STOP is never stale), and the MOVE is refused. Let the link's longest delay pass.
+        time.sleep(self.spec.delay_s + self.spec.jitter_s + _LATE_COPY_MARGIN_S)
         # 2. Arm again, then the link goes dark: the board must trip by itself.
         held = self._arm(op, fw, board)
         if held is None:

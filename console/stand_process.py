@@ -18,7 +18,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from console.emulator_process import START_TIMEOUT_S, end_child, start_child
+from console.emulator_process import START_TIMEOUT_S, end_child, first_message
 from console.errors import ConsoleError
 
 #: Copy period of the instruments [s].
@@ -81,7 +81,8 @@ class StandProcess:
         """The emulator loop's statistics, after the block."""
 
     def __enter__(self) -> StandProcess:
-        first = start_child(
+        self._process.start()
+        first = first_message(
             self._process, self._conn, "the stand emulator", START_TIMEOUT_S, StandProcessError
         )
         self.endpoints = [tuple(e) for e in first["endpoints"]]

@@ -65,10 +65,9 @@ def test_short_soak_reports_its_figures() -> None:
     for way in ("to_board", "to_host"):
         counters = report["link_counters"][way]
         assert counters["dropped"] > 0 and counters["duplicated"] > 0 and counters["reordered"] > 0
-    # A late copy of a STOP may latch Emergency Stop after a clear: the script waits it out
-    # and moves again (counted), so no request of the script is left refused.
+    # The script lets its STOP's last copies cross the link before it clears and moves again
+    # (a copy after the clear latched Emergency Stop and the MOVE was refused).
     assert report["refused_count"] == 0, report["refused"]
-    assert report["late_stop_copies"] >= 0
     for key in ("rss_mb", "fds"):
         assert set(report[key]) == {"start", "end", "max", "growth"}
         assert report[key]["start"] > 0
