@@ -39,10 +39,13 @@ def test_flow_bench_reports_its_keys() -> None:
     assert set(result["sample_to_power_us"]) == {"p50", "p99", "max"}
     long = result["long_turns"]
     assert long["turns"] == turns["over_2ms"] and long["preempted"] + long["busy"] <= long["turns"]
-    # The loop thread's CPU per turn, turn for turn: never more turns, nor a longer one.
+    # The loop thread's CPU per turn, turn for turn: never more turns, nor a longer one. The
+    # two come from different kernel clocks (the scheduler's run time of the thread and
+    # CLOCK_MONOTONIC), which on a virtual machine disagree by some 15 us at times (a 1.034 ms
+    # CPU turn in a 1.019 ms wall turn): hence the 50 us beside the 1 %.
     cpu = result["loop_turn_cpu_ms"]
     assert set(cpu) == {"p50", "p99", "max", "over_1ms"}
-    assert 0 < cpu["p50"] <= cpu["p99"] <= cpu["max"] <= turns["max"] * 1.01
+    assert 0 < cpu["p50"] <= cpu["p99"] <= cpu["max"] <= turns["max"] * 1.01 + 0.05
     # The cores each part was left on, read back: the loop's own apart from the boards' and
     # the writer's where there are two or more; the caller gets its cores back.
     cores = result["cpu_affinity"]
