@@ -64,6 +64,7 @@ class BoardHub:
         self._endpoints = endpoints
         self._options = options or ClientOptions()
         self._network: BoardNetwork | None = None
+        self._bind_host = "0.0.0.0"  # until ``start`` looked where the boards are
         self._clients: dict[str, BoardClient] = {}
         self._online: dict[str, bool] = {}
         self._answered: dict[str, float] = {}
@@ -76,7 +77,8 @@ class BoardHub:
     async def start(self) -> None:
         """Open the socket, ask every endpoint who it is, start heartbeats, fetch configs."""
         loopback = all(resolve_host(e.host).startswith("127.") for e in self._endpoints)
-        self._network = await BoardNetwork.open("127.0.0.1" if loopback else "0.0.0.0")
+        self._bind_host = "127.0.0.1" if loopback else "0.0.0.0"
+        self._network = await BoardNetwork.open(self._bind_host)
         deadline = time.monotonic() + NAME_WAIT_S
         candidates = [(e.host, e.port) for e in self._endpoints]
         found = {(b.host, b.port) for b in await discover(self._network, candidates, retries=2)}
@@ -178,6 +180,22 @@ class BoardHub:
             self._network = None
 
     # -- looking up ----------------------------------------------------------------------------
+
+    @property
+    def bind_host(self) -> str:
+        """The address the hub's socket binds to: loopback when every board is there."""
+        return self._bind_host
+
+    @property
+    def options(self) -> ClientOptions:
+        """The timing every client of the hub uses."""
+        return self._options
+
+    def endpoint(self, name: str) -> BoardEndpoint:
+        """Where board ``name`` listens, as the hub reaches it (for another host to reach)."""
+        client = self.client(name)
+        stop = client.stop_address
+        return BoardEndpoint(client.address[0], client.address[1], stop[1] if stop else None)
 
     @property
     def names(self) -> list[str]:

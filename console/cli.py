@@ -366,6 +366,12 @@ def _bench_embedded(args: argparse.Namespace) -> dict[str, Any]:
     return run_embedded_bench(seconds=args.seconds, scenario=args.scenario)
 
 
+def _bench_hop_panel(args: argparse.Namespace) -> dict[str, Any]:
+    from bench.hop_panel import run_hop_panel_bench
+
+    return run_hop_panel_bench(seconds=args.seconds, scenario=args.scenario, runs=args.runs)
+
+
 def _bench_identify(args: argparse.Namespace) -> dict[str, Any]:
     from bench.identify_draws import run_identify_bench
 
@@ -383,6 +389,7 @@ BENCHES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "ws": _bench_ws,
     "identify": _bench_identify,
     "embedded": _bench_embedded,
+    "hop-panel": _bench_hop_panel,
 }
 
 
@@ -567,8 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--host", default="127.0.0.1", help="loopback address to use")
     bench.add_argument(
-        "--scenario", default="jimi", help="embedded: the scenario of the console's emulator"
+        "--scenario",
+        default="jimi",
+        help="embedded, hop-panel: the scenario of the console's emulator",
     )
+    bench.add_argument("--runs", type=int, default=3, help="hop-panel: hop runs, one after another")
     bench.add_argument("--no-record", action="store_true", help="flow: without the recorder")
     bench.add_argument(
         "--trials", type=int, default=100, help="stop: trials to time; identify: truths to draw"

@@ -69,13 +69,16 @@ def first_message(
 
 
 def end_child(process: BaseProcess, conn: Connection, timeout_s: float = STOP_TIMEOUT_S) -> None:
-    """Wait up to ``timeout_s`` for ``process`` to exit, terminate it if it has not, and close
-    ``conn`` (idempotent)."""
+    """Wait up to ``timeout_s`` for ``process`` to exit, terminate it if it has not (kill it
+    if that does not end it either), and close ``conn`` (idempotent)."""
     if process.pid is not None:
         process.join(timeout_s)
         if process.is_alive():
             process.terminate()
             process.join(5.0)
+        if process.is_alive():  # SIGTERM handled by a loop that does not run
+            process.kill()
+            process.join(1.0)
     conn.close()
 
 

@@ -81,9 +81,11 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
     match msg:
         case WriteConfig(board=board, config=config):
             control.require(sid, "Send Config")
+            refuse_while_hopping(runtime, [board], "Send Config")
             return _config_result(runtime, board, await hub.write_config(board, config))
         case Move(board=board):
             control.require(sid, "MOVE")
+            refuse_while_hopping(runtime, [board], "MOVE")
             _end_servos(runtime, [board], "MOVE")  # a new MOVE never resumes an old torque Mode
             await hub.move(board)
             if not control.is_operator(sid):
@@ -101,9 +103,11 @@ async def handle(runtime: ConsoleRuntime, session: Session, msg: ClientMessage) 
             return {}
         case LoadFlash(board=board):
             control.require(sid, "Load from flash")
+            refuse_while_hopping(runtime, [board], "Load from flash")
             return _config_result(runtime, board, await hub.load_flash(board))
         case SendCommand(board=board, mode=mode, position=pos, torque_nm=tau, pwm_offset=pwm):
             control.require(sid, "Command")
+            refuse_while_hopping(runtime, [board], "Command")
             _end_servos(runtime, [board], "a setpoint command")
             return {"seq": hub.command(board, InputMode[mode], pos, tau, pwm)}
         case WriteObserverParams(board=board, params=params):

@@ -5,16 +5,20 @@
 it broadcasts the plot samples gathered since the last one (a ``hop`` message,
 docs/console-api.md) and, once a run has ended, STOPs the boards and broadcasts the final
 report (``hop_report``).
-The run itself ticks in the boards' receive path (console/hop_panel_run.py).
+The run itself ticks in a process of its own (console/hop_panel_process.py), on its own
+clients of the boards, as ``jimi hop``'s controller does (console/hop_panel_run.py).
 
 Start and stop come over the websocket (``hop_start``, ``hop_stop``) from the operator only;
-everyone sees the plots. A STOP from anyone, a MOVE or a setpoint, a change of operator or a
-board that stops being held ends the run at once (no command after it).
+everyone sees the plots. A STOP from anyone, a change of operator, a fault or a board that
+stops being held ends the run: the panel tells the controller to end, and the STOP (the
+panel's own, or the one that ended it) disarms the boards at once whatever the controller
+still sends. MOVE, setpoints, config and the jog on a hopping board are refused.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import Iterable
 from typing import Any, Final, cast
 
@@ -26,9 +30,9 @@ from backend.dataflow import every
 from console.config_json import config_to_json
 from console.errors import ConsoleError
 from console.fields import fault_names
-from console.hop_panel_mocap import open_mocap_socket
-from console.hop_panel_run import ENERGY_COLUMNS, PLOT_COLUMNS, HopSpec, PanelHop
-from console.hop_run import HopRunError, check_run, hop_board_config, hop_controller, hop_params
+from console.hop_panel_process import HopBoards, HopProcess
+from console.hop_panel_run import ENERGY_COLUMNS, PLOT_COLUMNS, HopSpec, empty_columns
+from console.hop_run import HopRunError, check_run, hop_board_config
 from console.jog_actions import end_jog
 from console.messages import HopStart, notice_message
 from console.runtime import ConsoleRuntime, Session
@@ -50,16 +54,26 @@ class HopPanel:
 
     def __init__(self, runtime: ConsoleRuntime) -> None:
         self._runtime = runtime
-        self.run: PanelHop | None = None
+        self.run: HopProcess | None = None
         self.owner: str | None = None
         """The session that started the run."""
         self.last_report: dict[str, Any] | None = None
         self._starting = False
         self._finishing: asyncio.Task[dict[str, Any]] | None = None
         self._hands_off = False
-        """The run was ended by STOP, MOVE or a setpoint: the panel leaves the boards alone."""
+        """The run was ended by a STOP of both boards: the panel leaves them alone."""
+        self._pending: HopProcess | None = None
+        """The run whose controller is starting (``run`` once it holds the boards)."""
+        self._start_ended: str | None = None
+        """Why the start going was ended (a STOP) before its controller existed."""
+        self._closing = False
 
     # -- what the page reads ---------------------------------------------------------------------
+
+    @property
+    def busy(self) -> bool:
+        """A run is starting or going: nothing else may move its boards."""
+        return self._starting or (self.run is not None and self.run.ended is None)
 
     @property
     def scenario(self) -> str | None:
@@ -91,7 +105,8 @@ class HopPanel:
     # -- requests --------------------------------------------------------------------------------
 
     async def start(self, session: Session, msg: HopStart) -> dict[str, Any]:
-        """Check everything, put both boards in the hop config and MOVE, then start ticking."""
+        """Check everything, put both boards in the hop config, and start the controller's
+        process, which MOVEs them and ticks."""
         runtime = self._runtime
         runtime.control.require(session.id, "Start hop")
         if self._starting or self.run is not None:
@@ -123,6 +138,14 @@ class HopPanel:
         for client in clients:
             if client.latest is None or not hub.online(client.name):
                 raise HopRunError(f"{client.name} sends no telemetry: it must be online to hop")
+            if client.latest.telemetry.armed or client.holding:
+                # The controller must MOVE it, and a board refuses MOVE from a host that is
+                # not its holder: it is not taken over behind the operator's back.
+                held = "by this console (MOVE or the jog)" if client.holding else "by another host"
+                raise HopRunError(
+                    f"{client.name} is armed {held}: STOP it first "
+                    "(Start then clears the STOP, and the hop controller MOVEs it)"
+                )
             other = client.latest.telemetry.faults & ~_STOP_BIT
             if other:
                 raise HopRunError(
@@ -139,43 +162,57 @@ class HopPanel:
         self, session: Session, spec: HopSpec, address: tuple[str, int]
     ) -> dict[str, Any]:
         runtime, hub = self._runtime, self._runtime.hub
-        sea = hop_params().hyposea
-        # Building the rigid-body model takes a while: off the event loop.
-        ctrl = await asyncio.to_thread(hop_controller, spec.scenario, sea, spec.command, None)
-        sock = open_mocap_socket(address)
-        try:
-            if runtime.flows is not None:
-                for board in _BOARDS:
-                    runtime.flows.set_goal(board, None)
-            end_jog(runtime, list(_BOARDS), "the hop run took over")
+        self._start_ended = None
+        if runtime.flows is not None:
             for board in _BOARDS:
-                latest = hub.client(board).latest
-                assert latest is not None  # checked by start
-                if latest.telemetry.faults & _STOP_BIT:
-                    # The last run's STOP (or anyone's): pressing Start again means to go on.
-                    await hub.clear_faults(board)
-                latest = hub.client(board).latest
-                assert latest is not None  # checked by start
-                config = await hub.write_config(board, hop_board_config(latest.telemetry.position))
-                runtime.broadcast(
-                    {"type": "config", "board": board, "config": config_to_json(config)}
-                )
-            await asyncio.gather(*(hub.move(b) for b in _BOARDS))
-            if not runtime.control.is_operator(session.id):
-                hub.release_all()
-                raise ConsoleError("NOT_OPERATOR", "control changed while starting; released")
-            while True:  # motion capture from before the start is stale
+                runtime.flows.set_goal(board, None)
+        end_jog(runtime, list(_BOARDS), "the hop run took over")
+        for board in _BOARDS:
+            latest = hub.client(board).latest
+            assert latest is not None  # checked by start
+            if latest.telemetry.faults & _STOP_BIT:
+                # The last run's STOP (or anyone's): pressing Start again means to go on.
+                await hub.clear_faults(board)
+                self._check_start()  # a STOP meanwhile stands, though the clear wiped its bit
+            latest = hub.client(board).latest
+            assert latest is not None  # checked by start
+            config = await hub.write_config(board, hop_board_config(latest.telemetry.position))
+            runtime.broadcast({"type": "config", "board": board, "config": config_to_json(config)})
+            self._check_start()
+        boards = HopBoards(
+            bind_host=hub.bind_host,
+            knee=hub.endpoint("Knee"),
+            hip=hub.endpoint("Hip"),
+            options=hub.options,
+            mocap=address,
+        )
+        run = HopProcess(spec, boards)
+        self._pending = run  # ended by a STOP or the console's stop from here on
+        try:
+            try:
+                # The child builds the controller, reaches the boards and MOVEs them.
+                await run.start()
+            except ConsoleError:
+                # It may have MOVEd them before it failed (killed, say): leave neither armed.
+                with contextlib.suppress(ConsoleError):
+                    await self._stop_boards()
+                raise
+            lost = run.ended  # a STOP while it started
+            if self._closing:
+                lost = "the console is stopping"
+            elif lost is None and not runtime.control.is_operator(session.id):
+                lost = "control changed while starting"
+            if lost is not None:
+                run.end(lost)
                 try:
-                    sock.recv(256)
-                except BlockingIOError:
-                    break
-        except BaseException:
-            sock.close()
-            raise
-        knee, hip = (hub.client(b) for b in _BOARDS)
-        run = PanelHop(spec, ctrl, knee, hip, sea, sock)
+                    await self._stop_boards()
+                finally:
+                    await run.report()
+                code = "STOPPING" if self._closing else "HOP_ENDED"
+                raise ConsoleError(code, f"{lost}: the hop run did not start; boards stopped")
+        finally:
+            self._pending = None
         self.run, self.owner, self.last_report = run, session.id, None
-        run.start()
         runtime.broadcast({"type": "hop", "running": True, "started": True, **_empty()})
         return {
             "scenario": spec.scenario,
@@ -185,7 +222,17 @@ class HopPanel:
                 "hop_height_m": spec.command.hop_height_m,
             },
             "mocap": f"{address[0]}:{address[1]}",
+            "controller_pid": run.pid,
         }
+
+    def _check_start(self) -> None:
+        """Raise if the start was stopped or the console is stopping (before the child)."""
+        if self._closing:
+            raise ConsoleError("STOPPING", "the console is stopping: no hop run starts")
+        if self._start_ended is not None:
+            raise ConsoleError(
+                "HOP_ENDED", f"{self._start_ended}: the hop run did not start; Start again"
+            )
 
     async def stop(self, session: Session) -> dict[str, Any]:
         """End the run now and STOP both boards (operator only)."""
@@ -199,10 +246,22 @@ class HopPanel:
             raise ConsoleError("STOP_FAILED", result["stop_error"])
         return {"stopped": result["stopped"], "report": result["report"]}
 
-    def end(self, reason: str) -> None:
-        """End the run at once without touching the boards (STOP, MOVE or a setpoint does)."""
+    def end(self, reason: str, boards: Iterable[str] = _BOARDS) -> None:
+        """End the run; a STOP of ``boards`` took over. The panel STOPs the boards itself
+        unless that STOP covered both."""
+        if self._starting and self._start_ended is None:
+            self._start_ended = reason  # before the child: ``_start`` looks after each step
+        if self._pending is not None:
+            self._pending.end(reason)  # still starting: it ends before or right after MOVE
         if self.run is not None and self.run.end(reason):
-            self._hands_off = True
+            self._hands_off = set(_BOARDS) <= set(boards)
+
+    async def close(self) -> None:
+        """The console stops: end a run still going; its controller STOPs the boards."""
+        self._closing = True
+        for run in (self.run, self._pending):
+            if run is not None:
+                await run.abandon("the console stopped")
 
     # -- the periodic flow -----------------------------------------------------------------------
 
@@ -224,13 +283,13 @@ class HopPanel:
             self._conclude(run)
         return sent
 
-    def _conclude(self, run: PanelHop) -> asyncio.Task[dict[str, Any]]:
+    def _conclude(self, run: HopProcess) -> asyncio.Task[dict[str, Any]]:
         """The one task that finishes ``run`` (STOP unless hands off, then the report)."""
         if self._finishing is None:
             self._finishing = self._runtime.spawn(self._end_run(run), "hop end")
         return self._finishing
 
-    async def _end_run(self, run: PanelHop) -> dict[str, Any]:
+    async def _end_run(self, run: HopProcess) -> dict[str, Any]:
         stopped: list[str] = []
         stop_error = None
         if not self._hands_off:
@@ -238,13 +297,19 @@ class HopPanel:
                 stopped = await self._stop_boards()
             except ConsoleError as err:
                 stop_error = str(err)
-        report = await asyncio.to_thread(run.report)
+        report = await run.report()
         self.run, self.owner, self.last_report = None, None, report
         self._finishing, self._hands_off = None, False
         runtime = self._runtime
         plot, energy = run.take_plot()
         runtime.broadcast({"type": "hop", "running": False, "plot": plot, "energy": energy})
         runtime.broadcast({"type": "hop_report", "reason": run.ended, "report": report})
+        if run.stop_failed:
+            # The controller's own STOP, at the end of its run (the console's is stop_error).
+            failed = "; ".join(f"{b}: {why}" for b, why in run.stop_failed.items())
+            runtime.broadcast(
+                notice_message("error", f"hop run ended: the controller's STOP failed: {failed}")
+            )
         if stop_error:
             runtime.broadcast(notice_message("error", f"hop run ended: {stop_error}"))
         return {"stopped": stopped, "report": report, "stop_error": stop_error}
@@ -264,7 +329,8 @@ class HopPanel:
 
 
 def _empty() -> dict[str, Any]:
-    return {"plot": {c: [] for c in PLOT_COLUMNS}, "energy": {c: [] for c in ENERGY_COLUMNS}}
+    plot, energy = empty_columns()
+    return {"plot": plot, "energy": energy}
 
 
 def hop_panel(runtime: ConsoleRuntime) -> HopPanel:
@@ -277,19 +343,21 @@ def hop_panel(runtime: ConsoleRuntime) -> HopPanel:
         return cast(HopPanel, graph[HOP_FLOW].fn)
     panel = HopPanel(runtime)
     graph.flow(panel, trigger=every(PLOT_PERIOD_S), name=HOP_FLOW)
+    runtime.on_stop(panel.close)
     return panel
 
 
 def refuse_while_hopping(runtime: ConsoleRuntime, boards: Iterable[str], action: str) -> None:
     """Raise HOP_RUNNING if a hop run moves any of ``boards``: a second source of setpoints
-    would fight the controller, and quietly ending a run mid-flight drops the robot. STOP,
-    MOVE and a setpoint command still end the run (they are explicit)."""
+    would fight the controller, and quietly ending a run mid-flight drops the robot. The
+    run's controller holds the boards, so the console could not take them over anyway (a
+    board refuses MOVE and config from another host while armed); STOP ends the run."""
     flows = runtime.flows
     if flows is None or HOP_FLOW not in flows.graph:
         return
     panel = cast(HopPanel, flows.graph[HOP_FLOW].fn)
     moving = sorted(set(boards) & set(_BOARDS))
-    if panel.run is not None and panel.run.ended is None and moving:
+    if panel.busy and moving:
         raise ConsoleError(
             "HOP_RUNNING",
             f"{action} refused: a hop run moves {', '.join(moving)}; stop the hop run first",
@@ -297,10 +365,10 @@ def refuse_while_hopping(runtime: ConsoleRuntime, boards: Iterable[str], action:
 
 
 def end_hop(runtime: ConsoleRuntime, boards: Iterable[str], reason: str) -> None:
-    """End a hop run at once if it moves any of ``boards`` (STOP, MOVE or a setpoint took over)."""
-    flows = runtime.flows
-    if flows is not None and HOP_FLOW in flows.graph and set(boards) & set(_BOARDS):
-        cast(HopPanel, flows.graph[HOP_FLOW].fn).end(reason)
+    """End a hop run if it moves any of ``boards`` (a STOP of them took over)."""
+    flows, stopped = runtime.flows, list(boards)
+    if flows is not None and HOP_FLOW in flows.graph and set(stopped) & set(_BOARDS):
+        cast(HopPanel, flows.graph[HOP_FLOW].fn).end(reason, stopped)
 
 
 def hop_router(runtime: ConsoleRuntime) -> APIRouter:

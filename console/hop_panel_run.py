@@ -1,15 +1,16 @@
-"""One hop run of the console's hop panel: the balance controller on the console's own clients.
+"""One hop run of the console's hop panel: the balance controller on two ``BoardClient``s.
 
-``PanelHop`` is the small adapter between the console's ``BoardClient``s (console/boards.py)
-and ``HopController``: it subscribes to both boards' frames and ticks the controller in the
+``PanelHop`` is the small adapter between the clients of the Knee and Hip boards and
+``HopController``: it subscribes to both boards' frames and ticks the controller in the
 receive path once both boards have spoken (as ``jimi hop`` over UDP does), reads the motion
 capture from a socket in the same event loop, and keeps what the page plots and what the
 report needs. It only ever sees the boards' telemetry, the motion capture and the
 controller's estimate: with real boards there is no plant to read, so the report is
 measured on the estimate (see docs/console.md).
 
-Everything here is synchronous and runs in the console's event loop; ``end`` detaches at
-once (no command after it) and the panel does the asynchronous part (STOP, the report).
+It runs in the hop controller's own process, on that process's clients and loop
+(console/hop_panel_process.py). Everything here is synchronous; ``end`` detaches at once (no
+command after it) and the caller does the asynchronous part (STOP, the report).
 """
 
 from __future__ import annotations
@@ -43,6 +44,14 @@ _RECORD_PERIOD_S: Final = 0.004
 PLOT_COLUMNS: Final = ("t", "grf_x", "grf_z", "grf_z_des", "com_x", "com_z", "com_vx")
 #: The per-hop energy columns.
 ENERGY_COLUMNS: Final = ("hop", "t", "rotor_j", "spring_j", "electrical_j")
+
+
+Columns = dict[str, list[float]]
+
+
+def empty_columns() -> tuple[Columns, Columns]:
+    """No plot samples and no per-hop energies yet: every column, empty."""
+    return {c: [] for c in PLOT_COLUMNS}, {c: [] for c in ENERGY_COLUMNS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,10 +120,8 @@ class PanelHop:
         self.ended: str | None = None
         """Why the run ended (None while it runs)."""
         self.fell = False
-        self.plot: dict[str, list[float]] = {c: [] for c in PLOT_COLUMNS}
-        """Plot samples not yet sent to the page."""
-        self.energy: dict[str, list[float]] = {c: [] for c in ENERGY_COLUMNS}
-        """Per-hop energies not yet sent to the page."""
+        self.plot, self.energy = empty_columns()
+        """Plot samples and per-hop energies not yet sent to the page."""
         self.hops = 0
         self.recorder = HopRecorder(rate_hz=250.0, mass_kg=ctrl.dyn.total_mass_kg)
         self._free = ctrl.dyn.scenario.mount is Mount.FREE
@@ -188,10 +195,15 @@ class PanelHop:
         if not self._tick.offer(frame):
             return
         if not all(c.holding for c in self._clients):
-            self.end("a board is no longer held (STOP, release or a change of operator)")
+            self.end("a board is no longer held by the controller")
             return
-        out, knee, hip = self._tick.tick()
-        self._observe(out, knee, hip)
+        try:
+            out, knee, hip = self._tick.tick()
+            self._observe(out, knee, hip)
+        except Exception as err:
+            # Raised on every frame it would leave the boards held on their last setpoint.
+            self.end(f"the controller failed: {type(err).__name__}: {err}")
+            return
         if out.phase is Phase.FALLEN:
             self.fell = True
             self.end("the controller gave up (fallen)")
@@ -274,6 +286,7 @@ class PanelHop:
             "ticks": self.ticks,
             "commands": self.commands,
             "stale_frames_skipped": self.stale,
+            "frames_offered": self._tick.offered,
             "mocap_frames": self.mocap_frames,
             "mocap_malformed": self.malformed_mocap,
             "hops": self.hops,
@@ -284,8 +297,7 @@ class PanelHop:
     def take_plot(self) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
         """The plot samples and per-hop energies gathered since the last call."""
         plot, energy = self.plot, self.energy
-        self.plot = {c: [] for c in PLOT_COLUMNS}
-        self.energy = {c: [] for c in ENERGY_COLUMNS}
+        self.plot, self.energy = empty_columns()
         return plot, energy
 
     def report(self) -> dict[str, Any]:
@@ -315,6 +327,7 @@ class PanelHop:
                 "ended": self.ended,
                 "ticks": self.ticks,
                 "stale_frames_skipped": self.stale,
+                "frames_offered": self._tick.offered,
                 "measured_on": "estimate",
                 "mocap": {
                     "received": self.mocap_frames,

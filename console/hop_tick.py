@@ -44,6 +44,8 @@ class HopTick:
         self._fresh = [0, 0]
         """Fresh frames of (Knee, Hip) since the last tick."""
         self.ticks = 0
+        self.offered = 0
+        """Frames offered (both boards), fresh or stale."""
         self.stale = 0
         """Frames skipped because they were already stale when read."""
         self.mocap_frames = 0
@@ -53,6 +55,7 @@ class HopTick:
         """Keep a board's frame; True when a tick is due (both boards fresh since the last)."""
         index = 0 if frame.board == self.knee.name else 1
         self.latest[index] = frame
+        self.offered += 1
         if monotonic_us() - frame.board_time_us > STALE_US:
             self.stale += 1
             return False

@@ -14,6 +14,7 @@ import contextlib
 import json
 import logging
 import secrets
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +195,7 @@ class ConsoleRuntime:
         self._graph: Graph | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[Any]] = set()
+        self._closers: list[Callable[[], Awaitable[None]]] = []
         self.audit = AuditLog(settings.audit_path)
         self.store = StateStore(settings.state_dir) if settings.state_dir else None
         self.state_notices: list[str] = []
@@ -220,8 +222,18 @@ class ConsoleRuntime:
         self._tasks.append(loop.create_task(self._broadcast(), name="broadcast"))
         self._tasks.append(loop.create_task(self.hub.watch(self._online_changed), name="watch"))
 
+    def on_stop(self, closer: Callable[[], Awaitable[None]]) -> None:
+        """Have ``stop`` await ``closer`` first (a part that runs a process of its own)."""
+        self._closers.append(closer)
+
     async def stop(self) -> None:
-        """Release the boards, stop the tasks, close graph and socket."""
+        """End what runs beside the console, release the boards, stop the tasks, close
+        graph and socket."""
+        for closer in self._closers:
+            try:
+                await closer()
+            except Exception:  # one part that fails to close must not keep the rest open
+                _log.exception("closing a part of the console failed")
         self.hub.release_all()
         for task in (*self._tasks, *self._background):
             task.cancel()

@@ -125,15 +125,15 @@ def test_hop_start_plot_stop(console: ConsoleServer) -> None:
         assert set(report) >= HOP_KEYS  # the panel's report is jimi hop's
     # Telemetry pushed before the STOPs were acknowledged may still be queued: wait (bounded)
     # for the boards' own word that they are disarmed, and then nothing may hold them.
+    # (The console never holds the boards: the controller's process does.)
     knee, hip = (
         operator.board_state(lambda s: not s["frame"]["armed"], board=name, timeout=5.0)
         for name in ("Knee", "Hip")
     )
-    assert not knee["holding"] and not hip["holding"]
     seq = (knee["frame"]["values"]["last_cmd_seq"], hip["frame"]["values"]["last_cmd_seq"])
     time.sleep(0.5)
     later = (board(operator, "Knee"), board(operator, "Hip"))
-    assert tuple(s["frame"]["values"]["last_cmd_seq"] for s in later) == seq  # no command after
+    assert tuple(s["frame"]["values"]["last_cmd_seq"] for s in later) == seq
     assert "EMERGENCY_STOP" in later[0]["frame"]["faults"]
     again = operator.request("hop_start", seconds=30, timeout=20)
     assert again["ok"], again  # Start clears the latched STOP bit (and only that one)
@@ -174,8 +174,8 @@ def test_viewer_stop_ends_a_hop_run(console: ConsoleServer) -> None:
     assert viewer.request("stop", board=None, timeout=5)["ok"]  # anyone may STOP
     pushed = operator.wait(lambda m: m["type"] == "hop_report", timeout=10)
     assert "STOP" in pushed["reason"]
-    knee = operator.board_state(lambda s: not s["frame"]["armed"], board="Knee")
-    assert not knee["holding"]
+    operator.board_state(lambda s: not s["frame"]["armed"], board="Knee")
+    operator.board_state(lambda s: not s["frame"]["armed"], board="Hip")
 
 
 def test_no_motion_capture_refuses(tmp_path: Path) -> None:

@@ -17,6 +17,7 @@ export class HopPanel {
     this.app = app;
     this.status = status;
     this.running = false;
+    this.starting = false;
     this.charts = {
       grf: new StripChart("GRF", "N", [
         { key: "grf_z", label: "vertical" }, { key: "grf_x", label: "horizontal" },
@@ -79,16 +80,23 @@ export class HopPanel {
   setRunning(running) {
     this.running = running;
     const operator = this.app.isOperator;
-    this.startBtn.disabled = running || !operator || !this.status.mocap || !this.status.scenario;
+    const busy = running || this.starting;
+    this.startBtn.disabled = busy || !operator || !this.status.mocap || !this.status.scenario;
     this.stopBtn.disabled = !running || !operator;
-    setText(this.state, running ? "hopping" : "idle");
+    setText(this.state, running ? "hopping" : this.starting ? "starting…" : "idle");
     this.state.classList.toggle("armed", running);
     this.el.dataset.state = running ? "running" : "idle";
   }
 
   async start() {
     const speed = Number(this.speed.value), seconds = Number(this.seconds.value);
+    // The controller's process takes about a second to hold the boards: say so meanwhile
+    // (every redraw of the state keeps saying it until the reply).
+    this.starting = true;
+    this.setRunning(this.running);
     const reply = await this.app.conn.request("hop_start", { speed_mps: speed, seconds });
+    this.starting = false;
+    this.setRunning(this.running || reply.ok);
     if (!reply.ok) this.app.notice("error", describeError("Start hop", reply.error));
     else {
       this.report.replaceChildren();
