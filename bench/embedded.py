@@ -26,7 +26,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Final
 
-from backend.child_process import ChildProcessStartError
+from backend.child_process import ChildProcess, ChildProcessStartError
 from bench.console import wait_http
 from bench.wire import cpu_seconds
 from console.serve import start_console_process
@@ -75,6 +75,26 @@ def emulator_pid(console_pid: int) -> int | None:
     return best[1] if best is not None else None
 
 
+def start_embedded_console(scenario: str, work: Path) -> tuple[ChildProcess, str]:
+    """``jimi console --scenario scenario`` with its own emulator, as ``make run`` starts it
+    (flash, state and audit log under ``work``): the process and its page's URL, once it
+    serves HTTP (``DriverError`` if it does not start)."""
+    extra = [
+        "--scenario", scenario, "--flash-dir", str(work / "flash"),
+        "--state-dir", str(work / "state"),
+    ]  # fmt: skip
+    try:
+        child, url = start_console_process((), work / "audit.log", START_TIMEOUT_S, extra)
+    except ChildProcessStartError as err:
+        raise DriverError(str(err)) from err
+    try:
+        wait_http(url)
+    except BaseException:
+        child.end()
+        raise
+    return child, url
+
+
 def run_embedded_bench(seconds: float = 10.0, scenario: str = "jimi") -> dict[str, Any]:
     """Run ``jimi console --scenario scenario`` and measure its boards' telemetry rate."""
     if not 1.0 <= seconds <= 600.0:
@@ -82,16 +102,8 @@ def run_embedded_bench(seconds: float = 10.0, scenario: str = "jimi") -> dict[st
     if scenario not in SCENARIOS:
         raise DriverError(f"--scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
     with tempfile.TemporaryDirectory(prefix="jimi-bench-embedded-") as work:
-        extra = [
-            "--scenario", scenario, "--flash-dir", str(Path(work) / "flash"),
-            "--state-dir", str(Path(work) / "state"),
-        ]  # fmt: skip
+        child, url = start_embedded_console(scenario, Path(work))
         try:
-            child, url = start_console_process((), Path(work) / "audit.log", START_TIMEOUT_S, extra)
-        except ChildProcessStartError as err:
-            raise DriverError(str(err)) from err
-        try:
-            wait_http(url)
             time.sleep(SETTLE_S)
             emulator = emulator_pid(child.pid)
             before = boards_of(url)

@@ -29,11 +29,8 @@ from typing import Any, Final
 
 from websockets.sync.client import ClientConnection, connect
 
-from backend.child_process import ChildProcessStartError
-from bench.console import wait_http
-from bench.embedded import START_TIMEOUT_S, emulator_pid
+from bench.embedded import emulator_pid, start_embedded_console
 from bench.wire import cpu_seconds
-from console.serve import start_console_process
 from console.telemetry_wire import ack_bytes, decode_frame
 from drivers.errors import DriverError
 
@@ -141,16 +138,8 @@ def run_hop_panel_bench(
         raise DriverError(f"--runs must be in [1, 50], got {runs}")
     records: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="jimi-bench-hop-panel-") as work:
-        extra = [
-            "--scenario", scenario, "--flash-dir", str(Path(work) / "flash"),
-            "--state-dir", str(Path(work) / "state"),
-        ]  # fmt: skip
+        child, url = start_embedded_console(scenario, Path(work))
         try:
-            child, url = start_console_process((), Path(work) / "audit.log", START_TIMEOUT_S, extra)
-        except ChildProcessStartError as err:
-            raise DriverError(str(err)) from err
-        try:
-            wait_http(url)
             page = _Page(url)
             try:
                 time.sleep(SETTLE_S)

@@ -32,22 +32,36 @@ from tests.test_hop import HOP_KEYS
 
 
 @contextmanager
-def hop_console(
+def hop_emulator(
     flash_dir: Path, mocap: bool = True
-) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
-    """The boom emulator set up for hopping, its motion capture, and a console on both."""
+) -> Iterator[tuple[EmulatorServer, ConsoleSettings]]:
+    """The boom emulator set up for hopping, its motion capture, and the settings of a
+    console on both (a test may start and stop consoles on it)."""
     emu = EmulatorServer("boom", host="127.0.0.1", port=0, params=hop_params(), flash_dir=flash_dir)
     embedded = embed_mocap(emu)
     try:
         with emu:
             endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
-            settings = ConsoleSettings(
-                endpoints, TOKEN, twin_mount="boom", mocap=embedded.address if mocap else None
+            yield (
+                emu,
+                ConsoleSettings(
+                    endpoints, TOKEN, twin_mount="boom", mocap=embedded.address if mocap else None
+                ),
             )
-            with ConsoleServer(settings, port=0) as server:
-                yield server, emu
     finally:
         embedded.close()
+
+
+@contextmanager
+def hop_console(
+    flash_dir: Path, mocap: bool = True
+) -> Iterator[tuple[ConsoleServer, EmulatorServer]]:
+    """The boom emulator set up for hopping, its motion capture, and a console on both."""
+    with (
+        hop_emulator(flash_dir, mocap) as (emu, settings),
+        ConsoleServer(settings, port=0) as server,
+    ):
+        yield server, emu
 
 
 @pytest.fixture

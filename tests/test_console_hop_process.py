@@ -19,16 +19,11 @@ from pathlib import Path
 import pytest
 
 from bench.hop_panel import run_hop_panel_bench
-from console.boards import BoardEndpoint
-from console.hop_panel_mocap import embed_mocap
-from console.hop_run import hop_params
-from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from drivers.errors import DriverError
 from drivers.messages import Fault
-from sim.server import EmulatorServer
-from tests.console_harness import TOKEN, WsClient
-from tests.test_console_hop import hop_console, plot_samples
+from tests.console_harness import WsClient
+from tests.test_console_hop import hop_console, hop_emulator, plot_samples
 
 _STOP = int(Fault.EMERGENCY_STOP)
 
@@ -60,6 +55,13 @@ def _controllers() -> list[str]:
     return found
 
 
+def _operator(server: ConsoleServer) -> WsClient:
+    """A page on ``server`` that has taken control."""
+    operator = WsClient(server)
+    assert operator.request("take_control")["ok"]
+    return operator
+
+
 def _wait_for(predicate: object, seconds: float, what: str) -> None:
     deadline = time.monotonic() + seconds
     while not predicate():  # type: ignore[operator]
@@ -72,8 +74,7 @@ def test_the_controller_holds_the_boards_and_the_console_does_not_fight_it(
 ) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
         firmwares = emu.emulator.firmwares
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         config = operator.request("request_config", board="Knee")["result"]["config"]
         console_side = {addr for fw in firmwares for addr in fw.subscribers}
         started = operator.request("hop_start", seconds=30, timeout=20)
@@ -109,8 +110,7 @@ def test_a_run_that_ends_by_itself_stops_both_boards_and_sends_nothing_after(
 ) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
         firmwares = emu.emulator.firmwares
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         # Only the controller commands the boards, and only while they are armed: a command
         # that left it after its run ended would reach a disarmed board and count as ignored.
         ignored = [fw.counters().rx_ignored for fw in firmwares]
@@ -129,8 +129,7 @@ def test_a_run_that_ends_by_itself_stops_both_boards_and_sends_nothing_after(
 
 def test_a_stop_of_one_board_stops_the_other_too(tmp_path: Path) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         assert operator.request("hop_start", seconds=30, timeout=20)["ok"]
         assert len(plot_samples(operator, 5.0, enough=3).get("t", [])) >= 3
         assert operator.request("stop", board="Knee", timeout=5)["ok"]
@@ -144,8 +143,7 @@ def test_a_stop_of_one_board_stops_the_other_too(tmp_path: Path) -> None:
 
 def test_start_refuses_boards_the_console_holds_and_moves_nothing(tmp_path: Path) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         assert operator.request("move", board="Knee")["ok"]  # as before a jog
         reply = operator.request("hop_start", seconds=30, timeout=20)
         assert not reply["ok"] and reply["error"]["code"] == "HOP_RUN", reply
@@ -165,8 +163,7 @@ def test_start_refuses_boards_the_console_holds_and_moves_nothing(tmp_path: Path
 
 def test_a_stop_while_start_writes_the_config_ends_the_start(tmp_path: Path) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         # Boards with a latched STOP, as after a run: Start clears it first.
         assert operator.request("stop", board=None, timeout=5)["ok"]
         operator.board_state(lambda s: not s["frame"]["armed"], board="Knee", timeout=5.0)
@@ -187,36 +184,26 @@ def test_a_stop_while_start_writes_the_config_ends_the_start(tmp_path: Path) -> 
 def test_a_console_that_stops_while_its_controller_starts_leaves_nothing_armed(
     tmp_path: Path, when: str
 ) -> None:
-    emu = EmulatorServer(
-        "boom", host="127.0.0.1", port=0, params=hop_params(), flash_dir=tmp_path / "flash"
-    )
-    embedded = embed_mocap(emu)
-    firmwares = emu.emulator.firmwares
-    try:
-        with emu:
-            endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
-            settings = ConsoleSettings(endpoints, TOKEN, twin_mount="boom", mocap=embedded.address)
-            with ConsoleServer(settings, port=0) as server:
-                operator = WsClient(server)
-                assert operator.request("take_control")["ok"]
-                operator.send_raw(json.dumps({"type": "hop_start", "id": "h", "seconds": 30}))
-                # The console stops while its controller imports, or the moment it has MOVEd.
-                deadline = time.monotonic() + 20.0
-                while not (
-                    _controllers()
-                    if when == "spawned"
-                    else any(fw.holder is not None for fw in firmwares)
-                ):
-                    assert time.monotonic() < deadline, f"the controller never {when}"
-                    time.sleep(0.001)
-            _wait_for(lambda: not _controllers(), 15.0, "the controller outlived its console")
-            for fw in firmwares:
-                assert not fw.armed, fw.name
-                assert not fw.faults & int(Fault.WATCHDOG), (fw.name, fw.faults)
-                if when == "moved":  # its own STOP, before it exited
-                    assert fw.faults & _STOP, (fw.name, fw.faults)
-    finally:
-        embedded.close()
+    with hop_emulator(tmp_path / "flash") as (emu, settings):
+        firmwares = emu.emulator.firmwares
+        with ConsoleServer(settings, port=0) as server:
+            operator = _operator(server)
+            operator.send_raw(json.dumps({"type": "hop_start", "id": "h", "seconds": 30}))
+            # The console stops while its controller imports, or the moment it has MOVEd.
+            deadline = time.monotonic() + 20.0
+            while not (
+                _controllers()
+                if when == "spawned"
+                else any(fw.holder is not None for fw in firmwares)
+            ):
+                assert time.monotonic() < deadline, f"the controller never {when}"
+                time.sleep(0.001)
+        _wait_for(lambda: not _controllers(), 15.0, "the controller outlived its console")
+        for fw in firmwares:
+            assert not fw.armed, fw.name
+            assert not fw.faults & int(Fault.WATCHDOG), (fw.name, fw.faults)
+            if when == "moved":  # its own STOP, before it exited
+                assert fw.faults & _STOP, (fw.name, fw.faults)
 
 
 def test_a_killed_controller_ends_the_run_and_the_console_stops_the_boards(
@@ -224,8 +211,7 @@ def test_a_killed_controller_ends_the_run_and_the_console_stops_the_boards(
 ) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
         firmwares = emu.emulator.firmwares
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         started = operator.request("hop_start", seconds=30, timeout=20)
         assert started["ok"], started
         assert len(plot_samples(operator, 5.0, enough=3).get("t", [])) >= 3
@@ -247,33 +233,22 @@ def test_a_killed_controller_ends_the_run_and_the_console_stops_the_boards(
 def test_a_console_that_stops_mid_run_leaves_the_boards_stopped_and_no_controller(
     tmp_path: Path,
 ) -> None:
-    emu = EmulatorServer(
-        "boom", host="127.0.0.1", port=0, params=hop_params(), flash_dir=tmp_path / "flash"
-    )
-    embedded = embed_mocap(emu)
-    try:
-        with emu:
-            endpoints = tuple(BoardEndpoint(host, port) for _, host, port in emu.endpoints)
-            settings = ConsoleSettings(endpoints, TOKEN, twin_mount="boom", mocap=embedded.address)
-            with ConsoleServer(settings, port=0) as server:
-                operator = WsClient(server)
-                assert operator.request("take_control")["ok"]
-                started = operator.request("hop_start", seconds=30, timeout=20)
-                assert started["ok"], started
-                assert len(plot_samples(operator, 5.0, enough=3).get("t", [])) >= 3
-                assert all(fw.armed for fw in emu.emulator.firmwares)
-            # The server has stopped: its controller STOPped the boards and is gone.
-            for fw in emu.emulator.firmwares:
-                assert not fw.armed and fw.faults & _STOP, fw.faults
-            assert not _controllers()
-    finally:
-        embedded.close()
+    with hop_emulator(tmp_path / "flash") as (emu, settings):
+        with ConsoleServer(settings, port=0) as server:
+            operator = _operator(server)
+            started = operator.request("hop_start", seconds=30, timeout=20)
+            assert started["ok"], started
+            assert len(plot_samples(operator, 5.0, enough=3).get("t", [])) >= 3
+            assert all(fw.armed for fw in emu.emulator.firmwares)
+        # The server has stopped: its controller STOPped the boards and is gone.
+        for fw in emu.emulator.firmwares:
+            assert not fw.armed and fw.faults & _STOP, fw.faults
+        assert not _controllers()
 
 
 def test_a_controller_that_cannot_start_moves_nothing(tmp_path: Path) -> None:
     with hop_console(tmp_path / "flash") as (server, emu):
-        operator = WsClient(server)
-        assert operator.request("take_control")["ok"]
+        operator = _operator(server)
         host, port = server.settings.mocap or ("", 0)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
             taken.bind((host, port))  # someone else listens where the motion capture arrives
