@@ -115,7 +115,7 @@ def _serve(
     with contextlib.ExitStack() as stack:
         try:
             from console.hop_panel_mocap import embed_mocap
-            from console.hop_run import SCENARIOS, hop_params
+            from console.hop_setup import SCENARIOS, hop_params
             from console.observer import emulator_truth
             from sim.server import EmulatorServer
 

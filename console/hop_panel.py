@@ -32,10 +32,12 @@ from console.errors import ConsoleError
 from console.fields import fault_names
 from console.hop_panel_process import HopBoards, HopProcess
 from console.hop_panel_run import ENERGY_COLUMNS, PLOT_COLUMNS, HopSpec, empty_columns
-from console.hop_run import HopRunError, check_run, hop_board_config
+from console.hop_setup import HopRunError, check_run, hop_board_config
 from console.jog_actions import end_jog
 from console.messages import HopStart, notice_message
 from console.runtime import ConsoleRuntime, Session
+from drivers.client import TelemetryFrame
+from drivers.errors import DriverError
 from drivers.messages import Fault
 
 #: Name of the hop panel's periodic flow in the console's graph.
@@ -45,6 +47,8 @@ PLOT_PERIOD_S: Final = 1.0 / 30.0
 #: The scenario the controller runs for each twin mount (the stand cannot hop).
 _SCENARIO_OF_MOUNT: Final = {"boom": "boom", "free": "jimi"}
 _BOARDS: Final = ("Knee", "Hip")
+#: How long Start waits for a frame of each board from now on [s].
+_FRESH_FRAME_S: Final = 1.0
 #: STOP latches this fault; Start clears it (any other latched fault refuses the start).
 _STOP_BIT: Final = int(Fault.EMERGENCY_STOP)
 
@@ -134,49 +138,51 @@ class HopPanel:
                 "no motion capture: start the console with --mocap HOST:PORT "
                 "(the embedded emulator provides one)"
             )
-        clients = [hub.client(b) for b in _BOARDS]
-        for client in clients:
-            if client.latest is None or not hub.online(client.name):
-                raise HopRunError(f"{client.name} sends no telemetry: it must be online to hop")
-            if client.latest.telemetry.armed or client.holding:
-                # The controller must MOVE it, and a board refuses MOVE from a host that is
-                # not its holder: it is not taken over behind the operator's back.
-                held = "by this console (MOVE or the jog)" if client.holding else "by another host"
-                raise HopRunError(
-                    f"{client.name} is armed {held}: STOP it first "
-                    "(Start then clears the STOP, and the hop controller MOVEs it)"
-                )
-            other = client.latest.telemetry.faults & ~_STOP_BIT
-            if other:
-                raise HopRunError(
-                    f"{client.name} has latched faults {', '.join(fault_names(other))}: "
-                    "find the cause and clear them first"
-                )
+        for board in _BOARDS:
+            if hub.client(board).latest is None or not hub.online(board):
+                raise HopRunError(f"{board} sends no telemetry: it must be online to hop")
+        self._start_ended = None
         self._starting = True
         try:
-            return await self._start(session, HopSpec(scenario, msg.seconds, command), address)
+            # A frame from now, not the latest: one read just before a STOP was handled
+            # would say armed, or miss the STOP bit that Start must clear.
+            frames = {board: await self._fresh_frame(board) for board in _BOARDS}
+            for board, frame in frames.items():
+                _check_board(board, frame, hub.client(board).holding)
+            return await self._start(
+                session, HopSpec(scenario, msg.seconds, command), address, frames
+            )
         finally:
             self._starting = False
 
+    async def _fresh_frame(self, board: str) -> TelemetryFrame:
+        """The next frame of ``board`` (``HopRunError`` if none comes within a second)."""
+        try:
+            return await self._runtime.hub.client(board).next_frame(_FRESH_FRAME_S)
+        except DriverError as err:
+            raise HopRunError(f"{board} sends no telemetry: it must be online to hop") from err
+
     async def _start(
-        self, session: Session, spec: HopSpec, address: tuple[str, int]
+        self,
+        session: Session,
+        spec: HopSpec,
+        address: tuple[str, int],
+        frames: dict[str, TelemetryFrame],
     ) -> dict[str, Any]:
         runtime, hub = self._runtime, self._runtime.hub
-        self._start_ended = None
+        self._check_start()  # a STOP while the frames came
         if runtime.flows is not None:
             for board in _BOARDS:
                 runtime.flows.set_goal(board, None)
         end_jog(runtime, list(_BOARDS), "the hop run took over")
         for board in _BOARDS:
-            latest = hub.client(board).latest
-            assert latest is not None  # checked by start
-            if latest.telemetry.faults & _STOP_BIT:
+            if frames[board].telemetry.faults & _STOP_BIT:
                 # The last run's STOP (or anyone's): pressing Start again means to go on.
                 await hub.clear_faults(board)
                 self._check_start()  # a STOP meanwhile stands, though the clear wiped its bit
-            latest = hub.client(board).latest
-            assert latest is not None  # checked by start
-            config = await hub.write_config(board, hop_board_config(latest.telemetry.position))
+            # Disarmed, the rotor stays where the frame had it.
+            position = frames[board].telemetry.position
+            config = await hub.write_config(board, hop_board_config(position))
             runtime.broadcast({"type": "config", "board": board, "config": config_to_json(config)})
             self._check_start()
         boards = HopBoards(
@@ -197,18 +203,17 @@ class HopPanel:
                 with contextlib.suppress(ConsoleError):
                     await self._stop_boards()
                 raise
-            lost = run.ended  # a STOP while it started
+            code, lost = "HOP_ENDED", run.ended  # a STOP while it started
             if self._closing:
-                lost = "the console is stopping"
+                code, lost = "STOPPING", "the console is stopping"
             elif lost is None and not runtime.control.is_operator(session.id):
-                lost = "control changed while starting"
+                code, lost = "NOT_OPERATOR", "control changed while starting"
             if lost is not None:
                 run.end(lost)
                 try:
                     await self._stop_boards()
                 finally:
                     await run.report()
-                code = "STOPPING" if self._closing else "HOP_ENDED"
                 raise ConsoleError(code, f"{lost}: the hop run did not start; boards stopped")
         finally:
             self._pending = None
@@ -326,6 +331,24 @@ class HopPanel:
         if failed:
             raise ConsoleError("STOP_FAILED", f"STOP not acknowledged: {'; '.join(failed)}")
         return list(_BOARDS)
+
+
+def _check_board(board: str, frame: TelemetryFrame, held_here: bool) -> None:
+    """Refuse a board that is armed or has a latched fault other than Emerg. Stop."""
+    if frame.telemetry.armed or held_here:
+        # The controller must MOVE it, and a board refuses MOVE from a host that is not its
+        # holder: it is not taken over behind the operator's back.
+        held = "by this console (MOVE or the jog)" if held_here else "by another host"
+        raise HopRunError(
+            f"{board} is armed {held}: STOP it first "
+            "(Start then clears the STOP, and the hop controller MOVEs it)"
+        )
+    other = frame.telemetry.faults & ~_STOP_BIT
+    if other:
+        raise HopRunError(
+            f"{board} has latched faults {', '.join(fault_names(other))}: "
+            "find the cause and clear them first"
+        )
 
 
 def _empty() -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""Motion capture for the hop panel: the embedded emulator's stream, and the console's socket.
+"""Motion capture for the hop panel: the embedded emulator's stream (the socket that receives
+it is ``console.hop_setup.open_mocap_socket``).
 
 With the embedded emulator (``jimi console`` without ``--boards``) the console provides the
 motion capture itself: ``embed_mocap`` pumps a ``sim.mocap.MocapSender`` from the emulator's
@@ -95,19 +96,3 @@ def embed_mocap(server: EmulatorServer, seed: int = 0) -> EmbeddedMocap:
 
     emulator.step = step_and_capture  # type: ignore[method-assign]
     return EmbeddedMocap(address, sender, twin_address, twin_sender)
-
-
-def open_mocap_socket(address: tuple[str, int], user: str = "the console") -> socket.socket:
-    """A non-blocking UDP socket bound to ``address``; ``ConsoleError`` (naming ``user``, who
-    wanted it) if it cannot be."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(address)
-    except OSError as err:
-        sock.close()
-        raise ConsoleError(
-            "MOCAP_UNAVAILABLE",
-            f"{user} cannot listen for motion capture on {address[0]}:{address[1]}: {err}",
-        ) from err
-    sock.setblocking(False)
-    return sock

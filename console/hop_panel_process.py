@@ -37,7 +37,7 @@ from typing import Any, Final
 from console.boards import BoardEndpoint
 from console.emulator_process import end_child, first_message
 from console.hop_panel_run import Columns, HopSpec, empty_columns
-from console.hop_run import HopRunError
+from console.hop_setup import HopRunError
 from drivers.client import ClientOptions
 
 #: How long the child may take to build the controller, reach the boards and MOVE them [s].
@@ -139,9 +139,8 @@ def _child(conn: Connection, spec: HopSpec, boards: HopBoards) -> None:
 
 async def _hop(conn: Connection, spec: HopSpec, boards: HopBoards) -> None:
     # Imported here, in the child only: the console's process never builds a controller.
-    from console.hop_panel_mocap import open_mocap_socket
     from console.hop_panel_run import PanelHop
-    from console.hop_run import hop_controller, hop_params
+    from console.hop_setup import hop_controller, hop_params, open_mocap_socket
     from drivers.client import BoardClient, BoardNetwork, stop_boards
 
     loop = asyncio.get_running_loop()

@@ -16,7 +16,7 @@ from typing import Final
 
 from backend.balance.controller import ControlOutput, HopController
 from backend.balance.state import MocapSample
-from console.hop_run import HopRunError, joint_sample
+from console.hop_setup import HopRunError, joint_sample
 from drivers.client import BoardClient, TelemetryFrame, monotonic_us
 from drivers.messages import InputMode
 from sim.mocap import MocapError, decode_mocap

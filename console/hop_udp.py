@@ -21,15 +21,8 @@ from backend.balance.controller import HopController
 from backend.balance.gait import GaitParams, HopCommand
 from backend.balance.metrics import HopRecorder
 from backend.balance.state import Phase
-from console.hop_run import (
-    FALLEN_HIP_Z_M,
-    HopRunError,
-    PlantTruth,
-    check_run,
-    hop_board_config,
-    hop_controller,
-    hop_params,
-)
+from console.hop_run import FALLEN_HIP_Z_M, PlantTruth
+from console.hop_setup import HopRunError, check_run, hop_board_config, hop_controller, hop_params
 from console.hop_tick import HopTick
 from drivers.client import BoardClient, BoardNetwork, TelemetryFrame, stop_boards
 from drivers.messages import Fault

@@ -15,7 +15,7 @@ import threading
 from dataclasses import dataclass
 from typing import Final
 
-from console.hop_panel_mocap import open_mocap_socket
+from console.hop_setup import open_mocap_socket
 from console.twin_pose import BodyPose
 from sim.mocap import MocapError, decode_mocap
 

@@ -23,7 +23,7 @@ from console.boards import BoardEndpoint
 from console.cli import UsageError, build_parser
 from console.errors import ConsoleError
 from console.hop_panel_mocap import embed_mocap
-from console.hop_run import hop_params
+from console.hop_setup import hop_params
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from sim.server import EmulatorServer

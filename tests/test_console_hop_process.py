@@ -153,9 +153,7 @@ def test_start_refuses_boards_the_console_holds_and_moves_nothing(tmp_path: Path
         assert knee.armed and not knee.faults and not hip.armed  # the refusal changed nothing
         assert not _controllers()
         assert operator.request("stop", board="Knee", timeout=5)["ok"]
-        # The STOP's acknowledgement may pass a frame still saying armed: as a page would,
-        # Start once the telemetry shows the board disarmed.
-        operator.board_state(lambda s: not s["frame"]["armed"], board="Knee", timeout=5.0)
+        # At once: Start judges a frame from after its request, not one queued before the STOP.
         started = operator.request("hop_start", seconds=30, timeout=20)
         assert started["ok"], started["error"]  # after the STOP, Start clears it and goes
         assert operator.request("hop_stop", timeout=15)["ok"]
@@ -258,7 +256,7 @@ def test_a_controller_that_cannot_start_moves_nothing(tmp_path: Path) -> None:
         assert not any(fw.armed for fw in emu.emulator.firmwares)
         _wait_for(lambda: not _controllers(), 5.0, "the failed controller's process lingers")
         started = operator.request("hop_start", seconds=30, timeout=20)
-        assert started["ok"], started  # the address is free again: the panel was left intact
+        assert started["ok"], started["error"]  # the address is free again: nothing was left
         assert operator.request("hop_stop", timeout=15)["ok"]
 
 

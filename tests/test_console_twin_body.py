@@ -18,7 +18,7 @@ from backend.balance.state import MocapSample
 from backend.robot import Mount, Scenario, jimi_description
 from console.boards import BoardEndpoint
 from console.hop_panel_mocap import embed_mocap
-from console.hop_run import hop_params
+from console.hop_setup import hop_params
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
 from console.twin_body import MocapBody

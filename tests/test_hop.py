@@ -26,16 +26,8 @@ from backend.balance.metrics import STROKE_LIMIT_M, HopRecorder
 from backend.balance.state import Phase
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, JOINT_TORQUE_LIMIT_NM, motor_current_step
 from console.cli import main as jimi
-from console.hop_run import (
-    HopRunError,
-    PlantTruth,
-    Push,
-    hop_board_config,
-    hop_params,
-    run_jump,
-    run_local,
-    tumbled,
-)
+from console.hop_run import PlantTruth, Push, run_jump, run_local, tumbled
+from console.hop_setup import HopRunError, hop_board_config, hop_params
 from drivers.client import TelemetryFrame
 from drivers.messages import COUNTS_PER_RAD, Command, InputMode
 from sim.emulator import Emulator, LocalHost
@@ -356,7 +348,7 @@ def test_hop_over_udp_ticks_on_both_boards() -> None:
 
 
 async def test_the_tick_waits_for_a_fresh_frame_of_each_board() -> None:
-    from console.hop_run import hop_controller, hop_params
+    from console.hop_setup import hop_controller, hop_params
     from console.hop_tick import STALE_US, HopTick
     from drivers.client import BoardNetwork, monotonic_us
     from tests.test_recording import _frame

@@ -14,7 +14,8 @@ from backend.balance.controller import ControlOutput, HopController
 from backend.balance.errors import BalanceError
 from backend.balance.gait import GaitParams, HopCommand
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S
-from console.hop_run import hop_controller, hop_params, run_local
+from console.hop_run import run_local
+from console.hop_setup import hop_controller, hop_params
 from sim.jimi_sea_plant import JimiSeaPlant
 from sim.motors import PANEL, TABLE, Motor
 

@@ -15,15 +15,8 @@ from backend.balance.gait import HopCommand
 from backend.balance.metrics import HopRecorder
 from backend.hyposea import JOINT_SPEED_LIMIT_RAD_S, HypoSeaParams, rotor_joint_speed_rad_s
 from console.cli import main as jimi
-from console.hop_run import (
-    HopRunError,
-    _local_loop,
-    hop_board_config,
-    hop_controller,
-    hop_params,
-    run_jump,
-    run_local,
-)
+from console.hop_run import _local_loop, run_jump, run_local
+from console.hop_setup import HopRunError, hop_board_config, hop_controller, hop_params
 from drivers.client import connect
 from drivers.errors import BoardRefused
 from drivers.messages import BoardConfig, Command, ErrorCode, Fault, InputMode, MsgType, Request
