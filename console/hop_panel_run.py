@@ -194,9 +194,6 @@ class PanelHop:
             return
         if not self._tick.offer(frame):
             return
-        if not all(c.holding for c in self._clients):
-            self.end("a board is no longer held by the controller")
-            return
         try:
             out, knee, hip = self._tick.tick()
             self._observe(out, knee, hip)
