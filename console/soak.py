@@ -22,6 +22,10 @@ firmware every 2 ms, so every figure is the board's own:
   detected late because it was starved);
 - ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
   drops stale ones; ``firmware.rx_stale`` counts those drops);
+- ``refused``: what the console or the board refused of the script's requests (none
+  should be); ``unanswered``: requests none of whose tries the link let through both ways,
+  beside ``unanswered_bound``, the expected number at that loss, and the console's own
+  ``board_requests`` counters (requests, re-sent tries, timeouts);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
   STOP sent to board disarmed).
 """
@@ -34,6 +38,7 @@ import math
 import os
 import threading
 import time
+import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +48,13 @@ from typing import Any
 from backend.child_process import ChildProcess, ChildProcessStartError
 from console.errors import ConsoleError
 from console.serve import start_console_process
-from console.soak_trips import TripForensics, classify_trip, link_trip_bound, overlapping
+from console.soak_trips import (
+    TripForensics,
+    classify_trip,
+    link_trip_bound,
+    overlapping,
+    unanswered_bound,
+)
 from drivers.client import ClientOptions
 from drivers.messages import Fault
 from drivers.protocol import seq_newer
@@ -153,6 +164,10 @@ class Operator:
         self._id = 0
         self.reply_ms: list[float] = []
         self.refused: list[str] = []
+        self.unanswered: list[str] = []
+        """Requests the console's tries to the board all went unanswered (``BOARD_TIMEOUT``):
+        the link lost every try or its answer, which 5 % loss does now and then."""
+        self._failed: list[str] = self.refused
 
     def close(self) -> None:
         """Leave (as a closed tab does)."""
@@ -173,10 +188,19 @@ class Operator:
             if msg.get("type") == "reply" and msg.get("id") == rid:
                 self.reply_ms.append((time.perf_counter() - sent) * 1e3)
                 if not msg["ok"]:
-                    self.refused.append(f"{kind}: {msg['error']['message']}")
+                    error = msg["error"]
+                    unanswered = error.get("code") == "BOARD_TIMEOUT"
+                    self._failed = self.unanswered if unanswered else self.refused
+                    self._failed.append(f"{kind}: {error['message']}")
                 return msg
+        self._failed = self.refused
         self.refused.append(f"{kind}: no reply within {timeout_s} s")
         return {"ok": False}
+
+    def annotate(self, text: str) -> None:
+        """Add ``text`` to the newest failure kept (what the board said, for the report)."""
+        if self._failed:
+            self._failed[-1] += text
 
 
 def _wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
@@ -207,11 +231,23 @@ def _fds(pid: int) -> int:
 
 
 def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
+    """The console's process and the URL of its page (with the token)."""
     try:
-        proc, page = start_console_process([("127.0.0.1", port)], audit, _START_TIMEOUT_S)
+        return start_console_process([("127.0.0.1", port)], audit, _START_TIMEOUT_S)
     except ChildProcessStartError as err:
         raise SoakError(str(err)) from err
-    return proc, requests_url(page)
+
+
+def board_counters(page: str, board: str) -> dict[str, int]:
+    """The console's request counters of ``board`` (``/api/boards``): requests, the re-sends
+    among their tries, and those no try of which was answered."""
+    base, _, token = page.partition("/?token=")
+    # No proxy: the console is on loopback, whatever the environment says.
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    with opener.open(f"{base}/api/boards?token={token}", timeout=10) as reply:
+        boards = json.load(reply)["boards"]
+    counters = next(b["counters"] for b in boards if b["name"] == board)
+    return {key: int(counters[key]) for key in ("requests", "retries", "timeouts")}
 
 
 def requests_url(page: str) -> str:
@@ -250,11 +286,11 @@ class Soak:
             name, host, port = server.endpoints[0]
             fw = server.firmware(name)
             with LinkProcess(self.spec, [(host, port)], trace=_TRACE) as link:
-                proc, url = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
+                proc, page = _start_console(link.endpoints[0][1], self.flash_dir / "audit.log")
                 monitor = Monitor(fw)
                 monitor.start()
                 try:
-                    return self._run(server, fw, link, proc, url, monitor)
+                    return self._run(server, fw, link, proc, page, monitor)
                 finally:
                     monitor.close()
                     proc.end(grace_s=10.0)
@@ -265,9 +301,10 @@ class Soak:
         fw: Firmware,
         link: LinkProcess,
         proc: ChildProcess,
-        url: str,
+        page: str,
         monitor: Monitor,
     ) -> dict[str, Any]:
+        url = requests_url(page)
         first, second = Operator(url), Operator(url)
         try:
             time.sleep(1.0)  # the console's start-up, before the first figures
@@ -296,6 +333,8 @@ class Soak:
         self._explain(fw, link, server, monitor)
         causes = [t.cause for t in self.held_trips]
         counters = fw.counters()
+        asked = board_counters(page, fw.name)
+        unanswered = first.unanswered + second.unanswered
         stalls = server.stalls()
         timeout_ms = fw.config.watchdog_ms
         return {
@@ -336,6 +375,12 @@ class Soak:
             },
             "refused": (first.refused + second.refused)[:20],
             "refused_count": len(first.refused) + len(second.refused),
+            "unanswered": unanswered[:20],
+            "unanswered_count": len(unanswered),
+            "unanswered_bound": unanswered_bound(
+                self.spec, ClientOptions().retries + 1, asked["requests"]
+            ),
+            "board_requests": asked,
             "firmware": {
                 "commands_applied": counters.commands_applied,
                 "rx_stale": counters.rx_stale,
@@ -399,7 +444,7 @@ class Soak:
         op.request("clear_faults", board=board)
         if not op.request("move", board=board).get("ok"):
             # Which fault, for the report.
-            op.refused[-1] += f" (board faults 0x{fw.faults:02x})"
+            op.annotate(f" (board faults 0x{fw.faults:02x})")
             return None
         if not _wait_for(lambda: fw.armed, 1.0):
             return None

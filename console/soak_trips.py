@@ -135,6 +135,19 @@ def _uniform_in(low: float, high: float, a: float, b: float) -> float:
     return max(0.0, min(b, high) - max(a, low)) / (high - low)
 
 
+def unanswered_bound(spec: LinkSpec, tries: int, requests: int) -> float:
+    """The expected number of ``requests`` whose ``tries`` all go unanswered on the link alone.
+
+    A try is answered when its datagram and the board's answer both cross, each lost with
+    ``spec.loss`` on its own; the answer to any try ends the wait, so only a request whose
+    every try failed is unanswered. A reordered datagram of the last try is counted as lost
+    (conservative: it may come after the wait), and duplicates, which only help, are left out.
+    """
+    through = 1.0 - spec.loss
+    last = through * (1.0 - spec.reorder)
+    return requests * (1.0 - through**2) ** (tries - 1) * (1.0 - last**2)
+
+
 def link_trip_bound(spec: LinkSpec, period_s: float, timeout_s: float, duration_s: float) -> float:
     """An upper bound on the expected number of watchdog trips the link alone causes.
 

@@ -3,8 +3,10 @@ the cause a soak gives each trip, and the bound on trips the link alone can caus
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import itertools
+import math
 import random
 import socket
 import sys
@@ -13,7 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from console.soak_trips import classify_trip, link_trip_bound
+from console.soak_trips import classify_trip, link_trip_bound, unanswered_bound
+from drivers.client import BoardNetwork, ClientOptions
+from drivers.errors import BoardTimeout
 from drivers.messages import Command, Heartbeat, MsgType, Packet
 from drivers.protocol import encode
 from sim.errors import SimError
@@ -239,3 +243,39 @@ def test_one_overlong_step_is_a_stall_too(tmp_path: Path) -> None:
     assert slowed
     long = [s for s in stalls if s.overrun and s.late_ns >= 75 * MS]
     assert long and long[0].deadline_ns <= slowed[0] <= long[0].end_ns, stalls
+
+
+async def test_unanswered_bound_is_what_the_real_client_sees_through_the_link(
+    tmp_path: Path,
+) -> None:
+    """The driver's tries against the emulator through a link losing 30 % each way: the share
+    of requests none of whose two tries got its answer is the bound's (0.51^2 = 0.26)."""
+    spec = LinkSpec(loss=0.3, delay_s=0.001, seed=3)
+    tries, requests = 2, 400
+    options = ClientOptions(request_timeout_s=0.02, retries=tries - 1, backlog_wait_s=0.02)
+    with (
+        EmulatorServer("bench", port=0, flash_dir=tmp_path) as server,
+        LossyLink(spec, [(h, p) for _, h, p in server.endpoints]) as link,
+    ):
+        async with await BoardNetwork.open("127.0.0.1") as network:
+            client = network.board(*link.endpoints[0], name="Bench", options=options)
+            client.start()
+
+            async def ask() -> bool:
+                try:
+                    await client.request_info()
+                except BoardTimeout:
+                    return False
+                return True
+
+            answered = []
+            for _ in range(requests // 50):  # 50 in flight at a time, each its own id
+                answered += await asyncio.gather(*(ask() for _ in range(50)))
+            counters = client.counters()
+    unanswered = answered.count(False)
+    expected = unanswered_bound(spec, tries, requests)
+    assert expected == pytest.approx(requests * 0.51**2)
+    assert counters.timeouts == unanswered
+    # Binomial spread: 104 +- 8.8; four standard deviations either way.
+    sd = math.sqrt(expected * (1 - expected / requests))
+    assert abs(unanswered - expected) < 4 * sd, (unanswered, expected)
