@@ -198,10 +198,20 @@ class HopPanel:
             try:
                 # The child builds the controller, reaches the boards and MOVEs them.
                 await run.start()
-            except ConsoleError:
+            except ConsoleError as err:
                 # It may have MOVEd them before it failed (killed, say): leave neither armed.
                 with contextlib.suppress(ConsoleError):
                     await self._stop_boards()
+                # Ended from here (a STOP, the console stopping) before it held the boards:
+                # that is why it failed, and what the page is told.
+                if self._closing:
+                    raise ConsoleError(
+                        "STOPPING", "the console is stopping: no hop run starts"
+                    ) from err
+                if run.ended is not None:
+                    raise ConsoleError(
+                        "HOP_ENDED", f"{run.ended}: the hop run did not start; boards stopped"
+                    ) from err
                 raise
             code, lost = "HOP_ENDED", run.ended  # a STOP while it started
             if self._closing:

@@ -178,6 +178,24 @@ def test_a_stop_while_start_writes_the_config_ends_the_start(tmp_path: Path) -> 
         assert not any(fw.armed for fw in emu.emulator.firmwares)
 
 
+def test_a_stop_while_the_controller_starts_ends_the_start(tmp_path: Path) -> None:
+    with hop_console(tmp_path / "flash") as (server, emu):
+        operator = _operator(server)
+        operator.send_raw(json.dumps({"type": "hop_start", "id": "go", "seconds": 30}))
+        # The STOP comes while the controller's process imports (it takes most of a second),
+        # before it holds the boards: the start ends, as a STOP ends a run.
+        _wait_for(lambda: bool(_controllers()), 20.0, "the controller never started")
+        operator.send_raw(json.dumps({"type": "stop", "board": None, "id": "halt"}))
+        reply = operator.wait(lambda m: m["type"] == "reply" and m["id"] == "go", timeout=20)
+        assert not reply["ok"] and reply["error"]["code"] == "HOP_ENDED", reply
+        assert "STOP" in reply["error"]["message"], reply
+        _wait_for(lambda: not _controllers(), 10.0, "the ended controller's process lingers")
+        assert not any(fw.armed for fw in emu.emulator.firmwares)
+        started = operator.request("hop_start", seconds=30, timeout=20)
+        assert started["ok"], started["error"]  # nothing was left behind
+        assert operator.request("hop_stop", timeout=15)["ok"]
+
+
 @pytest.mark.parametrize("when", ["spawned", "moved"])
 def test_a_console_that_stops_while_its_controller_starts_leaves_nothing_armed(
     tmp_path: Path, when: str
