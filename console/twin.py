@@ -1,11 +1,13 @@
 """The 3D twin of JIMI: a viser server drawing the robot from the boards' latest telemetry.
 
 ``Twin`` runs viser on 127.0.0.1 (its own thread and port) and one update thread that, about
-60 times a second, reads the newest Knee and Hip frames (and the newest motion-capture body
-pose, console/twin_body.py, when it has one), computes a ``TwinState``
-(console/twin_pose.py) and moves the scene: the measured robot, the commanded pose as a
-translucent ghost, the ground reaction force as an arrow at the foot, the centre of mass as a
-ball and the foot's trail over the last seconds. Every solid is a part of the shared robot
+60 times a second while a browser shows the twin (twice a second while none does), reads the
+newest Knee and Hip frames (and the newest motion-capture body pose, console/twin_body.py,
+when it has one), computes a ``TwinState`` (console/twin_pose.py) and moves the scene: the
+measured robot, the commanded pose as a translucent ghost, the ground reaction force as an
+arrow at the foot, the centre of mass as a ball and the foot's trail over the last seconds.
+A reader of the scene (``snapshot``) brings it up to the newest frames first, so what it
+reads is current whatever the rate. Every solid is a part of the shared robot
 description (backend/robot/description.py), in its link's frame, so the drawing cannot drift
 from the models. The browser reaches viser through the console (console/twin_bridge.py).
 
@@ -65,7 +67,11 @@ class TwinOptions:
     mount: Mount = Mount.FREE
     """How the robot is mounted (decides where the body is drawn)."""
     rate_hz: float = 60.0
-    """Scene updates per second (viser applies the newest per browser frame)."""
+    """Scene updates per second while a browser shows the twin (viser applies the newest per
+    browser frame)."""
+    idle_rate_hz: float = 2.0
+    """Scene updates per second while no browser shows it: moving viser's scene costs about
+    0.5 ms, a quarter of the console's CPU at 60 Hz, for nobody."""
     trail_s: float = 3.0
     """Length of the foot's trail."""
 
@@ -73,6 +79,12 @@ class TwinOptions:
         if not 1.0 <= self.rate_hz <= 240.0:
             raise ConsoleError(
                 "BAD_SETTING", f"twin rate_hz must be in [1, 240], got {self.rate_hz}"
+            )
+        if not 0.1 <= self.idle_rate_hz <= self.rate_hz:
+            raise ConsoleError(
+                "BAD_SETTING",
+                f"twin idle_rate_hz must be in [0.1, rate_hz = {self.rate_hz:g}], "
+                f"got {self.idle_rate_hz}",
             )
         if not 0.1 <= self.trail_s <= 60.0:
             raise ConsoleError(
@@ -107,8 +119,14 @@ class Twin:
         self._stop = threading.Event()
         # Held while the scene moves, so a reader sees handles and ``latest`` of one update.
         self._lock = threading.Lock()
-        self._trail: deque[tuple[float, float, float]] = deque(
-            maxlen=max(2, round(self.options.trail_s * self.options.rate_hz))
+        # Held from reading the frames to the scene moved: the thread and a reader both update.
+        self._update_lock = threading.Lock()
+        self._shown: tuple[int, int, int] | None = None
+        """Sequence numbers (and capture time) of the frames the scene shows."""
+        # Foot positions with their time: a trail drawn at one rate and read at another
+        # still spans ``trail_s`` (the bound only caps a reader asking very often).
+        self._trail: deque[tuple[float, float, float, float]] = deque(
+            maxlen=max(2, round(self.options.trail_s * 240.0))
         )
         self.latest: TwinState | None = None
         """The state the scene shows now (None before both boards have sent a frame)."""
@@ -194,31 +212,51 @@ class Twin:
             "/trail", points=np.zeros((1, 2, 3)), colors=TRAIL_RGB, thickness=0.006
         )
 
+    @property
+    def viewers(self) -> int:
+        """Browsers showing the twin now (viser counts one once its client has sent its
+        camera)."""
+        return 0 if self._server is None else len(self._server.get_clients())
+
     def _run(self) -> None:
-        period = 1.0 / self.options.rate_hz
-        next_at = time.monotonic()
-        seen: tuple[int, int, int] | None = None
+        period, idle_period = 1.0 / self.options.rate_hz, 1.0 / self.options.idle_rate_hz
+        next_at = last = time.monotonic()
         while not self._stop.is_set():
+            now = time.monotonic()
+            if self.viewers or now - last >= idle_period:
+                last = now
+                self.refresh()
+            next_at = max(next_at + period, time.monotonic())
+            self._stop.wait(next_at - time.monotonic())
+
+    def refresh(self) -> bool:
+        """Move the scene to the newest frames unless it shows them already (True if it
+        moved). A bad frame is counted in ``errors`` and logged, never raised."""
+        with self._update_lock:
             knee, hip = self._source()
             body = self._body() if self._body is not None else None
             at = body.capture_time_us if body is not None else -1
-            if knee is not None and hip is not None and (knee.seq, hip.seq, at) != seen:
-                seen = (knee.seq, hip.seq, at)
-                try:
-                    self.show(self.model.state(knee, hip, body.pose if body else None))
-                except Exception:  # one bad frame must not end the twin
-                    self.errors += 1
-                    _log.exception("twin update failed")
-            next_at = max(next_at + period, time.monotonic())
-            self._stop.wait(next_at - time.monotonic())
+            if knee is None or hip is None or (knee.seq, hip.seq, at) == self._shown:
+                return False
+            self._shown = (knee.seq, hip.seq, at)
+            try:
+                self.show(self.model.state(knee, hip, body.pose if body else None))
+            except Exception:  # one bad frame must not end the twin
+                self.errors += 1
+                _log.exception("twin update failed")
+                return False
+            return True
 
     def show(self, state: TwinState) -> None:
         """Move the scene to ``state`` (in one atomic viser update)."""
         server = self.server
         assert self.robot is not None and self.ghost is not None
         foot = state.world_p_foot
-        self._trail.append((float(foot[0]), float(foot[1]), float(foot[2])))
-        trail = np.asarray(self._trail)
+        now = time.monotonic()
+        self._trail.append((now, float(foot[0]), float(foot[1]), float(foot[2])))
+        while now - self._trail[0][0] > self.options.trail_s:
+            self._trail.popleft()
+        trail = np.asarray(self._trail)[:, 1:]
         contact = foot - np.array([0.0, 0.0, self.model.description.foot_radius_m])
         with self._lock, server.atomic():
             _pose(self.robot, state.body, state.measured)
@@ -233,8 +271,11 @@ class Twin:
             self.updates += 1
 
     def snapshot(self) -> tuple[TwinState | None, dict[str, dict[str, list[float]]]]:
-        """The shown state and, read back from viser's scene handles, each link frame's
-        ``position`` and ``wxyz`` relative to its parent (``jimi/thigh``, ``ghost/body``, ...)."""
+        """The shown state, brought up to the newest frames first, and, read back from
+        viser's scene handles, each link frame's ``position`` and ``wxyz`` relative to its
+        parent (``jimi/thigh``, ``ghost/body``, ...)."""
+        if self._server is not None:
+            self.refresh()
         links: dict[str, dict[str, list[float]]] = {}
         with self._lock:
             for prefix, robot in (("jimi", self.robot), ("ghost", self.ghost)):

@@ -114,6 +114,7 @@ def twin_json(twin: Twin, body: MocapBody | None = None) -> dict[str, Any]:
         "viser_port": twin.port,
         "updates": twin.updates,
         "errors": twin.errors,
+        "viewers": twin.viewers,
         "links": links,
         **({} if state is None else state_json(state)),
     }

@@ -8,6 +8,7 @@ had when the boards stamped the frames the twin drew.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import threading
 import time
@@ -213,6 +214,27 @@ def test_a_bad_frame_never_ends_the_twin() -> None:
         TwinOptions(rate_hz=0)
 
 
+def test_unwatched_the_twin_moves_twice_a_second_and_a_reader_sees_the_newest() -> None:
+    knee = frame("Knee", twin_pos=140_000)
+    hip = frame("Hip", twin_pos=-60_000)
+    seq = itertools.count(1)
+    # Every read of the source is a newer pair of frames, as from boards at 2 kHz.
+    source = lambda: (knee, dataclasses.replace(hip, seq=next(seq)))  # noqa: E731
+    with Twin(source, TwinOptions(mount=Mount.STAND)) as twin:
+        assert twin.viewers == 0
+        time.sleep(2.1)
+        # No browser: the thread moves the scene at the idle rate (2 Hz), not at 60 Hz.
+        assert 2 <= twin.updates <= 6, twin.updates
+        before = twin.updates
+        state, links = twin.snapshot()
+        # A reader brings the scene to the newest frames first and reads that back.
+        assert twin.updates == before + 1
+        assert state is not None and state.measured.hip_rad == pytest.approx(-0.6)
+        assert links["jimi/thigh"]["wxyz"] == pytest.approx([math.cos(-0.3), 0, math.sin(-0.3), 0])
+    with pytest.raises(ConsoleError, match="idle_rate_hz"):
+        TwinOptions(rate_hz=30, idle_rate_hz=60)
+
+
 @needs_chromium
 async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> None:
     from playwright.async_api import async_playwright, expect
@@ -284,6 +306,12 @@ async def test_twin_follows_the_emulator(tmp_path: Path, artifacts: Path) -> Non
             await expect(page.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
             # The scene tree lists the last node once viser has replayed the whole scene.
             await expect(page.get_by_text("/trail", exact=True)).to_be_visible(timeout=30_000)
+            # Watched, the scene moves at its full rate (60 Hz; unwatched 2 Hz), on its own.
+            shown = twin_state(server)
+            assert shown["viewers"] >= 1, shown["viewers"]
+            await page.wait_for_timeout(1000)
+            moved = twin_state(server)["updates"] - shown["updates"]
+            assert moved > 10, moved
             await page.wait_for_timeout(1000)
             await page.screenshot(path=str(artifacts / "twin.png"), timeout=60_000)
 
