@@ -20,18 +20,16 @@ its report says; null when it runs inside the console's process).
 
 from __future__ import annotations
 
-import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
 from typing import Any, Final
 
-from websockets.sync.client import ClientConnection, connect
-
 from bench.embedded import emulator_pid, start_embedded_console
 from bench.wire import cpu_seconds
-from console.telemetry_wire import ack_bytes, decode_frame
+from console.errors import ConsoleError
+from console.page_client import PageClient, ws_url
 from drivers.errors import DriverError
 
 #: The scenarios the hop panel runs (the console's twin mount decides which controller).
@@ -44,56 +42,12 @@ REPORT_GRACE_S: Final = 30.0
 BETWEEN_RUNS_S: Final = 1.0
 
 
-class _Page:
-    """The console's websocket as a page uses it: requests with ids, binary frames acked."""
-
-    def __init__(self, url: str) -> None:
-        base, token = url.split("/?token=", 1)
-        self.ws: ClientConnection = connect(
-            f"{base.replace('http://', 'ws://', 1)}/ws?token={token}", proxy=None, open_timeout=10
-        )
-        self._layouts: dict[str, dict[str, Any]] = {}
-        self._next = 0
-
-    def next_json(self, timeout_s: float) -> dict[str, Any] | None:
-        """The next JSON message within ``timeout_s`` (binary frames are acked and skipped)."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                data = self.ws.recv(timeout=left)
-            except TimeoutError:
-                return None
-            if isinstance(data, bytes):
-                # Unacknowledged frames would make the console hold back the next ones.
-                self.ws.send(ack_bytes(decode_frame(data, self._layouts).seq))
-                continue
-            msg: dict[str, Any] = json.loads(data)
-            if msg.get("type") == "layout":
-                self._layouts[msg["kind"]] = msg
-            return msg
-        return None
-
-    def wait(self, kind: str, timeout_s: float, rid: int | None = None) -> dict[str, Any]:
-        """The next message of ``kind`` (and request id ``rid``), or ``DriverError``."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self.next_json(left)
-            if msg is not None and msg.get("type") == kind and (rid is None or msg["id"] == rid):
-                return msg
-        raise DriverError(f"the console sent no {kind!r} message within {timeout_s:g} s")
-
-    def request(self, kind: str, timeout_s: float, **fields: Any) -> dict[str, Any]:
-        """Send a request; its reply (``DriverError`` if refused or late)."""
-        self._next += 1
-        self.ws.send(json.dumps({"type": kind, "id": self._next, **fields}))
-        reply = self.wait("reply", timeout_s, rid=self._next)
-        if not reply.get("ok"):
-            raise DriverError(f"{kind} refused: {reply.get('error')}")
-        return reply
-
-    def close(self) -> None:
-        """Close the websocket."""
-        self.ws.close()
+def _ask(page: PageClient, kind: str, timeout: float, **fields: Any) -> dict[str, Any]:
+    """Send a request; its reply (``ConsoleError`` if refused or late)."""
+    reply = page.request(kind, timeout, **fields)
+    if not reply.get("ok"):
+        raise ConsoleError("REFUSED", f"{kind} refused: {reply.get('error')}")
+    return reply
 
 
 def _median(values: list[float | None]) -> float | None:
@@ -140,21 +94,23 @@ def run_hop_panel_bench(
     with tempfile.TemporaryDirectory(prefix="jimi-bench-hop-panel-") as work:
         child, url = start_embedded_console(scenario, Path(work))
         try:
-            page = _Page(url)
+            page = PageClient(ws_url(url))
             try:
                 time.sleep(SETTLE_S)
-                page.request("take_control", 5.0)
+                _ask(page, "take_control", 5.0)
                 emulator = emulator_pid(child.pid)
                 cpu = {"console": 0.0, "emulator": 0.0}
                 own_cpu_s = own_wall_s = 0.0
                 busy_s = 0.0
                 for _ in range(runs):
                     began = time.monotonic()
-                    page.request("hop_start", 60.0, seconds=seconds)
+                    _ask(page, "hop_start", 60.0, seconds=seconds)
                     start_s = time.monotonic() - began
                     c0 = _cpu(child.pid), _cpu(emulator)
                     w0 = time.monotonic()
-                    done = page.wait("hop_report", seconds + REPORT_GRACE_S)
+                    done = page.wait(
+                        lambda m: m.get("type") == "hop_report", seconds + REPORT_GRACE_S
+                    )
                     busy_s += time.monotonic() - w0
                     c1 = _cpu(child.pid), _cpu(emulator)
                     cpu["console"] += c1[0] - c0[0]

@@ -47,6 +47,7 @@ from typing import Any
 
 from backend.child_process import ChildProcess, ChildProcessStartError
 from console.errors import ConsoleError
+from console.page_client import PageClient, ws_url
 from console.serve import start_console_process
 from console.soak_trips import (
     TripForensics,
@@ -145,23 +146,13 @@ class Monitor:
             last_seq = seq
 
 
-class Operator:
-    """A browser stand-in on the console's websocket (every wait bounded)."""
+class Operator(PageClient):
+    """A browser stand-in on the console's websocket (requests only), keeping what was
+    refused and how long each reply took."""
 
     def __init__(self, url: str) -> None:
-        from websockets.sync.client import connect
-
-        # The console prints its URL before it listens: retry a refused connection briefly.
-        deadline = time.monotonic() + 20.0
-        while True:
-            try:
-                self.ws = connect(url, proxy=None, open_timeout=10)
-                break
-            except ConnectionRefusedError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.1)
-        self._id = 0
+        # The console prints its URL before it listens: a refused connection is retried.
+        super().__init__(url, retry_refused_s=20.0)
         self.reply_ms: list[float] = []
         self.refused: list[str] = []
         self.unanswered: list[str] = []
@@ -169,33 +160,23 @@ class Operator:
         the link lost every try or its answer, which 5 % loss does now and then."""
         self._failed: list[str] = self.refused
 
-    def close(self) -> None:
-        """Leave (as a closed tab does)."""
-        self.ws.close()
-
-    def request(self, kind: str, timeout_s: float = 5.0, **fields: Any) -> dict[str, Any]:
-        """Send a request and return its reply; a refusal is kept in ``refused``."""
-        self._id += 1
-        rid = self._id
+    def request(self, kind: str, timeout: float = 5.0, **fields: Any) -> dict[str, Any]:
+        """Send a request and return its reply (``{"ok": False}`` when none came); a refusal
+        is kept in ``refused``, a board that never answered in ``unanswered``."""
         sent = time.perf_counter()
-        self.ws.send(json.dumps({"type": kind, "id": rid, **fields}))
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                msg: dict[str, Any] = json.loads(self.ws.recv(timeout=left))
-            except TimeoutError:
-                break
-            if msg.get("type") == "reply" and msg.get("id") == rid:
-                self.reply_ms.append((time.perf_counter() - sent) * 1e3)
-                if not msg["ok"]:
-                    error = msg["error"]
-                    unanswered = error.get("code") == "BOARD_TIMEOUT"
-                    self._failed = self.unanswered if unanswered else self.refused
-                    self._failed.append(f"{kind}: {error['message']}")
-                return msg
-        self._failed = self.refused
-        self.refused.append(f"{kind}: no reply within {timeout_s} s")
-        return {"ok": False}
+        try:
+            msg = super().request(kind, timeout, **fields)
+        except ConsoleError:
+            self._failed = self.refused
+            self.refused.append(f"{kind}: no reply within {timeout:g} s")
+            return {"ok": False}
+        self.reply_ms.append((time.perf_counter() - sent) * 1e3)
+        if not msg["ok"]:
+            error = msg["error"]
+            unanswered = error.get("code") == "BOARD_TIMEOUT"
+            self._failed = self.unanswered if unanswered else self.refused
+            self._failed.append(f"{kind}: {error['message']}")
+        return msg
 
     def annotate(self, text: str) -> None:
         """Add ``text`` to the newest failure kept (what the board said, for the report)."""
@@ -250,13 +231,6 @@ def board_counters(page: str, board: str) -> dict[str, int]:
     return {key: int(counters[key]) for key in ("requests", "retries", "timeouts")}
 
 
-def requests_url(page: str) -> str:
-    """The websocket URL for requests only (``telemetry=off``: an operator reads replies, not
-    the binary telemetry frames) of the console whose page is at ``page``."""
-    host_port, _, token = page.partition("/?token=")
-    return f"ws://{host_port.removeprefix('http://')}/ws?token={token}&telemetry=off"
-
-
 class Soak:
     """One soak run (see the module docstring); ``run`` returns the report."""
 
@@ -304,7 +278,7 @@ class Soak:
         page: str,
         monitor: Monitor,
     ) -> dict[str, Any]:
-        url = requests_url(page)
+        url = ws_url(page, telemetry=False)  # replies only, no binary telemetry
         first, second = Operator(url), Operator(url)
         try:
             time.sleep(1.0)  # the console's start-up, before the first figures

@@ -1,27 +1,24 @@
 """Shared by the console tests: a real emulator and a real console server on loopback.
 
 Each test gets its own emulator (ephemeral UDP ports, flash in tmp_path) and its own
-uvicorn on 127.0.0.1:0; both stop when the test ends. ``WsClient`` is a blocking websocket
-client whose every wait is bounded; it decodes the binary telemetry frames and acks them.
+uvicorn on 127.0.0.1:0; both stop when the test ends. ``WsClient`` is the console's own
+page client (every wait bounded, binary telemetry frames decoded and acked) with the session
+of its welcome.
 """
 
 from __future__ import annotations
 
-import json
 import socket
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from websockets.sync.client import connect
-
 from console.boards import BoardEndpoint
 from console.observer import emulator_truth
+from console.page_client import PageClient
 from console.runtime import ConsoleSettings
 from console.serve import ConsoleServer
-from console.telemetry_wire import Frame, ack_bytes, decode_frame
 from drivers.messages import Message, MsgType, Packet, Request
 from drivers.protocol import decode, encode
 from sim.link import LinkSpec, LossyLink
@@ -76,72 +73,14 @@ def linked_console(
                 yield server, emu, link
 
 
-class WsClient:
-    """A browser stand-in on the console's websocket."""
+class WsClient(PageClient):
+    """A browser stand-in on the console's websocket (console/page_client.py), with the
+    session the console's welcome gave it."""
 
     def __init__(self, server: ConsoleServer, token: str = TOKEN) -> None:
-        self.ws = connect(
-            f"ws://{server.host}:{server.port}/ws?token={token}", proxy=None, open_timeout=5
-        )
-        self._next_id = 0
-        self.layouts: dict[str, dict[str, Any]] = {}
-        """The latest ``layout`` message of each binary frame kind."""
-        self.last_frame: Frame | None = None
-        """The header and message of the last binary frame read."""
+        super().__init__(f"ws://{server.host}:{server.port}/ws?token={token}", open_timeout=5)
         self.welcome = self.wait(lambda m: m["type"] == "welcome")
         self.session: str = self.welcome["session"]
-
-    def close(self) -> None:
-        """Close the socket (the server sees the browser leave)."""
-        self.ws.close()
-
-    def send_raw(self, data: str | bytes) -> None:
-        """Send a frame as is."""
-        self.ws.send(data)
-
-    def wait(
-        self, predicate: Callable[[dict[str, Any]], bool], timeout: float = 3.0
-    ) -> dict[str, Any]:
-        """The next message matching ``predicate`` (others are skipped); fails after timeout."""
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError("no matching websocket message in time")
-            try:
-                msg = self._receive(left)
-            except TimeoutError:
-                continue
-            if predicate(msg):
-                return msg
-
-    def drain(self) -> None:
-        """Read (and acknowledge) everything already queued."""
-        while True:
-            try:
-                self._receive(0)
-            except TimeoutError:
-                return
-
-    def _receive(self, timeout: float) -> dict[str, Any]:
-        """The next message; a binary frame decoded as the page does, and acknowledged."""
-        data = self.ws.recv(timeout=timeout)
-        if isinstance(data, bytes):
-            frame = decode_frame(data, self.layouts)
-            self.ws.send(ack_bytes(frame.seq))
-            self.last_frame = frame
-            return frame.message
-        msg: dict[str, Any] = json.loads(data)
-        if msg["type"] == "layout":
-            self.layouts[msg["kind"]] = msg
-        return msg
-
-    def request(self, kind: str, timeout: float = 3.0, **fields: Any) -> dict[str, Any]:
-        """Send a request and return its reply."""
-        self._next_id += 1
-        rid = self._next_id
-        self.ws.send(json.dumps({"type": kind, "id": rid, **fields}))
-        return self.wait(lambda m: m["type"] == "reply" and m["id"] == rid, timeout)
 
     def board_state(
         self,

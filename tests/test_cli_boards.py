@@ -13,8 +13,9 @@ import pytest
 from backend.child_process import ChildProcess
 from console.boards import BoardEndpoint
 from console.cli import UsageError, build_parser, parse_board
+from console.page_client import ws_url
 from console.serve import announced_url
-from console.soak import Operator, requests_url
+from console.soak import Operator
 from drivers.messages import Fault
 from sim.server import EmulatorServer
 
@@ -57,7 +58,7 @@ def test_console_stop_reaches_the_stop_port_of_an_emulated_board(tmp_path: Path)
             f"{host}:{port}/{stop_port}", "--port", "0", "--state-dir", str(tmp_path),
         ]  # fmt: skip
         with ChildProcess(cmd, name="the console", env=env) as proc:
-            op = Operator(requests_url(proc.ready(announced_url, 30.0)))
+            op = Operator(ws_url(proc.ready(announced_url, 30.0), telemetry=False))
             try:
                 assert op.request("take_control")["ok"]
                 assert op.request("move", board=name)["ok"]

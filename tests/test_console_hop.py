@@ -79,7 +79,7 @@ def plot_samples(client: WsClient, seconds: float, enough: int = 10**9) -> dict[
             msg = client.wait(
                 lambda m: m["type"] == "hop", timeout=max(end - time.monotonic(), 0.05)
             )
-        except AssertionError:
+        except ConsoleError:  # NO_MESSAGE: none in the time left
             break
         for key, values in msg.get("plot", {}).items():
             got.setdefault(key, []).extend(values)

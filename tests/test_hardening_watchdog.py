@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pytest
-from websockets.sync.client import ClientConnection, connect
 
+from console.page_client import PageClient
 from drivers.client import BoardClient, BoardNetwork, ClientOptions
 from drivers.messages import BoardConfig, Fault, Heartbeat, Packet
 from drivers.protocol import encode
@@ -145,25 +145,18 @@ with ConsoleServer(ConsoleSettings(endpoints, sys.argv[1]), port=0) as server:
 """
 
 
-def _operate(port: int, names: list[str]) -> ClientConnection:
+def _operate(port: int, names: list[str]) -> PageClient:
     """Take control of a console on ``port`` and MOVE every board, over its websocket (left
     open: an operator who leaves releases the boards)."""
     # Requests only: no binary telemetry frames among the replies.
-    ws = connect(
-        f"ws://127.0.0.1:{port}/ws?token={TOKEN}&telemetry=off", proxy=None, open_timeout=10
-    )
-    requests: list[dict[str, object]] = [{"type": "take_control"}]
+    page = PageClient(f"ws://127.0.0.1:{port}/ws?token={TOKEN}&telemetry=off")
+    requests: list[tuple[str, dict[str, str]]] = [("take_control", {})]
     for name in names:
-        requests += [{"type": "clear_faults", "board": name}, {"type": "move", "board": name}]
-    for rid, request in enumerate(requests, start=1):
-        ws.send(json.dumps({**request, "id": rid}))
-        deadline = time.monotonic() + 5
-        while True:
-            msg = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
-            if msg["type"] == "reply" and msg["id"] == rid:
-                assert msg["ok"], json.dumps(msg)
-                break
-    return ws
+        requests += [("clear_faults", {"board": name}), ("move", {"board": name})]
+    for kind, fields in requests:
+        reply = page.request(kind, 5.0, **fields)
+        assert reply["ok"], json.dumps(reply)
+    return page
 
 
 @contextmanager
