@@ -109,7 +109,9 @@ def run_hop_panel_bench(
                     c0 = _cpu(child.pid), _cpu(emulator)
                     w0 = time.monotonic()
                     done = page.wait(
-                        lambda m: m.get("type") == "hop_report", seconds + REPORT_GRACE_S
+                        lambda m: m.get("type") == "hop_report",
+                        seconds + REPORT_GRACE_S,
+                        "hop_report",
                     )
                     busy_s += time.monotonic() - w0
                     c1 = _cpu(child.pid), _cpu(emulator)

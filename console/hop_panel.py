@@ -210,7 +210,8 @@ class HopPanel:
                     ) from err
                 if run.ended is not None:
                     raise ConsoleError(
-                        "HOP_ENDED", f"{run.ended}: the hop run did not start; boards stopped"
+                        "HOP_ENDED",
+                        f"{run.ended}: the hop run did not start ({err}); boards stopped",
                     ) from err
                 raise
             code, lost = "HOP_ENDED", run.ended  # a STOP while it started

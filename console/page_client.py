@@ -1,9 +1,10 @@
 """A program on the console's websocket as a page is: requests with ids and their replies,
 binary telemetry frames decoded and acknowledged as the page acknowledges them.
 
-The soak's scripted operators (console/soak.py), the benchmarks that drive a console and the
-tests all talk to the console through this one client, so they speak the protocol of
-docs/console-api.md the same way. Every wait is bounded.
+The soak's scripted operators (console/soak.py), the hop-panel benchmark and the tests that
+drive a console as an operator talk to it through this one client, so they speak the
+protocol of docs/console-api.md the same way (the tests and the benchmark of the binary
+frames themselves read them raw). Every wait is bounded.
 """
 
 from __future__ import annotations
@@ -78,9 +79,11 @@ class PageClient:
             self.layouts[msg["kind"]] = msg
         return msg
 
-    def wait(self, predicate: Match, timeout: float = 3.0) -> dict[str, Any]:
+    def wait(
+        self, predicate: Match, timeout: float = 3.0, what: str = "matching message"
+    ) -> dict[str, Any]:
         """The next message matching ``predicate`` (others are read and skipped);
-        ``ConsoleError`` ``NO_MESSAGE`` if none comes in ``timeout`` s."""
+        ``ConsoleError`` ``NO_MESSAGE`` naming ``what`` if none comes in ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while (left := deadline - time.monotonic()) > 0:
             try:
@@ -89,7 +92,7 @@ class PageClient:
                 break
             if predicate(msg):
                 return msg
-        raise ConsoleError("NO_MESSAGE", f"no matching message from the console in {timeout:g} s")
+        raise ConsoleError("NO_MESSAGE", f"no {what} from the console in {timeout:g} s")
 
     def drain(self) -> None:
         """Read (and acknowledge) everything already queued."""
@@ -109,4 +112,8 @@ class PageClient:
         """Send a request and return its reply, refused or not (``ConsoleError``
         ``NO_MESSAGE`` if none comes in ``timeout`` s)."""
         rid = self.send_request(kind, **fields)
-        return self.wait(lambda m: m.get("type") == "reply" and m.get("id") == rid, timeout)
+        return self.wait(
+            lambda m: m.get("type") == "reply" and m.get("id") == rid,
+            timeout,
+            f"reply to {kind!r} (id {rid})",
+        )

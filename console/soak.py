@@ -22,10 +22,13 @@ firmware every 2 ms, so every figure is the board's own:
   detected late because it was starved);
 - ``stale_commands_applied``: times the applied command's seq went backwards (the firmware
   drops stale ones; ``firmware.rx_stale`` counts those drops);
-- ``refused``: what the console or the board refused of the script's requests (none
-  should be); ``unanswered``: requests none of whose tries the link let through both ways,
-  beside ``unanswered_bound``, the expected number at that loss, and the console's own
-  ``board_requests`` counters (requests, re-sent tries, timeouts);
+- ``refused``: the script's requests the console or the board refused, or that got no reply
+  on the websocket (none should); ``unanswered``: those the console answered with
+  ``BOARD_TIMEOUT``, no try answered by the board (the link lost each, or a stall of this
+  host's made them late), beside ``unanswered_expected``, the number the link's loss and
+  delay alone make on average, and the console's own ``board_requests`` counters (requests,
+  re-sent tries, timeouts). A STOP none of whose copies was answered is ``STOP_FAILED``, in
+  ``refused`` (about 1e-5 of them at 5 % loss);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
   STOP sent to board disarmed).
 """
@@ -54,7 +57,7 @@ from console.soak_trips import (
     classify_trip,
     link_trip_bound,
     overlapping,
-    unanswered_bound,
+    unanswered_expected,
 )
 from drivers.client import ClientOptions
 from drivers.messages import Fault
@@ -65,7 +68,9 @@ from sim.link_process import LinkProcess
 from sim.server import EmulatorServer
 
 #: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
-HEARTBEAT_FRACTION = ClientOptions().hold_heartbeat_fraction
+#: The console's board clients (it runs with the driver's defaults).
+_CLIENT = ClientOptions()
+HEARTBEAT_FRACTION = _CLIENT.hold_heartbeat_fraction
 _WATCHDOG = int(Fault.WATCHDOG)
 #: Host-to-board datagrams the link keeps for explaining trips (minutes of the soak's traffic).
 _TRACE = 50_000
@@ -157,7 +162,8 @@ class Operator(PageClient):
         self.refused: list[str] = []
         self.unanswered: list[str] = []
         """Requests the console's tries to the board all went unanswered (``BOARD_TIMEOUT``):
-        the link lost every try or its answer, which 5 % loss does now and then."""
+        the link lost or delayed every try or its answer (5 % loss does now and then), or a
+        stall of the console's host kept it from reading them in time."""
         self._failed: list[str] = self.refused
 
     def request(self, kind: str, timeout: float = 5.0, **fields: Any) -> dict[str, Any]:
@@ -222,13 +228,21 @@ def _start_console(port: int, audit: Path) -> tuple[ChildProcess, str]:
 def board_counters(page: str, board: str) -> dict[str, int]:
     """The console's request counters of ``board`` (``/api/boards``): requests, the re-sends
     among their tries, and those no try of which was answered."""
+    url = ws_url(page)  # checks the page's form
     base, _, token = page.partition("/?token=")
     # No proxy: the console is on loopback, whatever the environment says.
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
-    with opener.open(f"{base}/api/boards?token={token}", timeout=10) as reply:
-        boards = json.load(reply)["boards"]
-    counters = next(b["counters"] for b in boards if b["name"] == board)
-    return {key: int(counters[key]) for key in ("requests", "retries", "timeouts")}
+    try:
+        with opener.open(f"{base}/api/boards?token={token}", timeout=10) as reply:
+            boards = json.load(reply)["boards"]
+    except (OSError, ValueError, KeyError) as err:
+        raise SoakError(f"the console's /api/boards ({url}) did not answer: {err}") from err
+    for entry in boards:
+        if entry.get("name") == board:
+            counters = entry["counters"]
+            return {key: int(counters[key]) for key in ("requests", "retries", "timeouts")}
+    names = ", ".join(str(b.get("name")) for b in boards)
+    raise SoakError(f"the console has no board {board!r} (it has {names})")
 
 
 class Soak:
@@ -351,8 +365,8 @@ class Soak:
             "refused_count": len(first.refused) + len(second.refused),
             "unanswered": unanswered[:20],
             "unanswered_count": len(unanswered),
-            "unanswered_bound": unanswered_bound(
-                self.spec, ClientOptions().retries + 1, asked["requests"]
+            "unanswered_expected": unanswered_expected(
+                self.spec, _CLIENT.retries + 1, _CLIENT.request_timeout_s, asked["requests"]
             ),
             "board_requests": asked,
             "firmware": {

@@ -135,17 +135,54 @@ def _uniform_in(low: float, high: float, a: float, b: float) -> float:
     return max(0.0, min(b, high) - max(a, low)) / (high - low)
 
 
-def unanswered_bound(spec: LinkSpec, tries: int, requests: int) -> float:
-    """The expected number of ``requests`` whose ``tries`` all go unanswered on the link alone.
+def _sum_of_uniforms_cdf(low: float, high: float, s: float) -> float:
+    """P(U1 + U2 <= s) for U1, U2 independent and uniform on [low, high]."""
+    width = high - low
+    if width <= 0:
+        return 1.0 if s >= 2 * low else 0.0
+    if s <= 2 * low:
+        return 0.0
+    if s >= 2 * high:
+        return 1.0
+    if s <= low + high:
+        return (s - 2 * low) ** 2 / (2 * width**2)
+    return 1.0 - (2 * high - s) ** 2 / (2 * width**2)
 
-    A try is answered when its datagram and the board's answer both cross, each lost with
-    ``spec.loss`` on its own; the answer to any try ends the wait, so only a request whose
-    every try failed is unanswered. A reordered datagram of the last try is counted as lost
-    (conservative: it may come after the wait), and duplicates, which only help, are left out.
+
+def round_trip_within(spec: LinkSpec, window_s: float) -> float:
+    """P(a request and its answer both cross the link, the answer within ``window_s`` of the
+    request): each way lost with ``spec.loss``, corrupted (and so dropped by its CRC) with
+    ``spec.corrupt``, delayed uniformly in delay +- jitter, and ``spec.reorder`` of them held
+    back by delay + 2 jitter + 1 ms more, as ``sim.link`` does. The board's and the host's
+    own time are left out."""
+    low = max(0.0, spec.delay_s - spec.jitter_s)
+    high = spec.delay_s + spec.jitter_s
+    extra = spec.delay_s + 2 * spec.jitter_s + 1e-3
+    r = spec.reorder
+    within = sum(
+        weight * _sum_of_uniforms_cdf(low, high, window_s - held * extra)
+        for held, weight in ((0, (1 - r) ** 2), (1, 2 * r * (1 - r)), (2, r**2))
+    )
+    crosses = (1.0 - spec.loss) * (1.0 - spec.corrupt)
+    return crosses**2 * within
+
+
+def unanswered_expected(
+    spec: LinkSpec, tries: int, request_timeout_s: float, requests: int
+) -> float:
+    """The expected number of ``requests`` none of whose ``tries`` the link answers in time.
+
+    The driver (``drivers.client``) sends try k at k timeouts and waits until the last try's
+    timeout for an answer to any of them, so try k is answered when its round trip ends
+    within (tries - k) timeouts (``round_trip_within``), each try on its own datagrams.
+    Duplicates (each copy may arrive) and the driver's backlog wait (more time while its
+    socket holds unread datagrams) are left out: both only help. A host or board that stalls
+    makes more.
     """
-    through = 1.0 - spec.loss
-    last = through * (1.0 - spec.reorder)
-    return requests * (1.0 - through**2) ** (tries - 1) * (1.0 - last**2)
+    unanswered = 1.0
+    for k in range(tries):
+        unanswered *= 1.0 - round_trip_within(spec, (tries - k) * request_timeout_s)
+    return requests * unanswered
 
 
 def link_trip_bound(spec: LinkSpec, period_s: float, timeout_s: float, duration_s: float) -> float:

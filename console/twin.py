@@ -70,8 +70,8 @@ class TwinOptions:
     """Scene updates per second while a browser shows the twin (viser applies the newest per
     browser frame)."""
     idle_rate_hz: float = 2.0
-    """Scene updates per second while no browser shows it: moving viser's scene costs about
-    0.5 ms, a quarter of the console's CPU at 60 Hz, for nobody."""
+    """Scene updates per second while no browser shows it (at most ``rate_hz``): moving
+    viser's scene costs about 0.5 ms, a quarter of a headless console's CPU at 60 Hz."""
     trail_s: float = 3.0
     """Length of the foot's trail."""
 
@@ -80,11 +80,9 @@ class TwinOptions:
             raise ConsoleError(
                 "BAD_SETTING", f"twin rate_hz must be in [1, 240], got {self.rate_hz}"
             )
-        if not 0.1 <= self.idle_rate_hz <= self.rate_hz:
+        if not 0.1 <= self.idle_rate_hz <= 240.0:
             raise ConsoleError(
-                "BAD_SETTING",
-                f"twin idle_rate_hz must be in [0.1, rate_hz = {self.rate_hz:g}], "
-                f"got {self.idle_rate_hz}",
+                "BAD_SETTING", f"twin idle_rate_hz must be in [0.1, 240], got {self.idle_rate_hz}"
             )
         if not 0.1 <= self.trail_s <= 60.0:
             raise ConsoleError(
@@ -216,10 +214,12 @@ class Twin:
     def viewers(self) -> int:
         """Browsers showing the twin now (viser counts one once its client has sent its
         camera)."""
-        return 0 if self._server is None else len(self._server.get_clients())
+        server = self._server  # once: ``stop`` may clear it meanwhile
+        return 0 if server is None else len(server.get_clients())
 
     def _run(self) -> None:
-        period, idle_period = 1.0 / self.options.rate_hz, 1.0 / self.options.idle_rate_hz
+        rate, idle = self.options.rate_hz, self.options.idle_rate_hz
+        period, idle_period = 1.0 / rate, 1.0 / min(idle, rate)
         next_at = last = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
@@ -233,6 +233,8 @@ class Twin:
         """Move the scene to the newest frames unless it shows them already (True if it
         moved). A bad frame is counted in ``errors`` and logged, never raised."""
         with self._update_lock:
+            if self._server is None:
+                return False  # stopped (a reader racing ``stop``)
             knee, hip = self._source()
             body = self._body() if self._body is not None else None
             at = body.capture_time_us if body is not None else -1

@@ -146,9 +146,12 @@ def twin_router(service: TwinService) -> APIRouter:
     @router.get("/api/twin")
     async def api_twin() -> Response:
         """The twin's scene state (404 when this console has none)."""
-        if service.twin is None:
+        twin = service.twin
+        if twin is None:
             return _no_twin()
-        return JSONResponse(twin_json(service.twin, service.body))
+        # Off the loop: the read brings the scene to the newest frames first (about 0.5 ms,
+        # and a wait while the twin's thread moves it).
+        return JSONResponse(await asyncio.to_thread(twin_json, twin, service.body))
 
     @router.get("/twin")
     async def twin_slash() -> RedirectResponse:

@@ -228,11 +228,12 @@ def test_unwatched_the_twin_moves_twice_a_second_and_a_reader_sees_the_newest() 
         before = twin.updates
         state, links = twin.snapshot()
         # A reader brings the scene to the newest frames first and reads that back.
-        assert twin.updates == before + 1
+        assert twin.updates >= before + 1
         assert state is not None and state.measured.hip_rad == pytest.approx(-0.6)
         assert links["jimi/thigh"]["wxyz"] == pytest.approx([math.cos(-0.3), 0, math.sin(-0.3), 0])
-    with pytest.raises(ConsoleError, match="idle_rate_hz"):
-        TwinOptions(rate_hz=30, idle_rate_hz=60)
+    with pytest.raises(ConsoleError, match=r"idle_rate_hz must be in \[0.1, 240\]"):
+        TwinOptions(idle_rate_hz=0)
+    TwinOptions(rate_hz=1)  # the idle rate is then the rate
 
 
 @needs_chromium

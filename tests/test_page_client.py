@@ -35,7 +35,7 @@ def test_requests_frames_and_bounded_waits(tmp_path: Path) -> None:
             assert reply["ok"] and reply["request"] == "take_control"
             refused = page.request("move", board="Nowhere")
             assert not refused["ok"] and refused["error"]["code"]  # a refusal is a reply
-            with pytest.raises(ConsoleError, match="no matching message") as err:
+            with pytest.raises(ConsoleError, match="no matching message from the console") as err:
                 page.wait(lambda m: m["type"] == "no such message", timeout=0.2)
             assert err.value.code == "NO_MESSAGE"
             assert welcome["session"]

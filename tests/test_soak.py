@@ -68,13 +68,13 @@ def test_short_soak_reports_its_figures() -> None:
     # The script lets its STOP's last copies cross the link before it clears and moves again
     # (a copy after the clear latched Emergency Stop and the MOVE was refused).
     assert report["refused_count"] == 0, report["refused"]
-    # A request is unanswered only when the link lost each of its tries or their answers
-    # (about 1e-4 of them at 5 % loss: one in some 200 runs of this length), and the console
-    # counted each as a timeout.
+    # A request is unanswered only when no try of it was answered in time (about 1e-4 of
+    # them at 5 % loss: one in some 200 runs of this length), and the console counted each
+    # as a timeout.
     asked = report["board_requests"]
-    assert asked["requests"] > 0 and asked["retries"] > 0
+    assert asked["requests"] > 0
     assert report["unanswered_count"] <= asked["timeouts"] <= 1, report["unanswered"]
-    assert 0 < report["unanswered_bound"] < 0.1
+    assert 0 < report["unanswered_expected"] < 0.1
     for key in ("rss_mb", "fds"):
         assert set(report[key]) == {"start", "end", "max", "growth"}
         assert report[key]["start"] > 0

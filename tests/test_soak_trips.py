@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from console.soak_trips import classify_trip, link_trip_bound, unanswered_bound
+from console.soak_trips import classify_trip, link_trip_bound, unanswered_expected
 from drivers.client import BoardNetwork, ClientOptions
 from drivers.errors import BoardTimeout
 from drivers.messages import Command, Heartbeat, MsgType, Packet
@@ -245,14 +245,15 @@ def test_one_overlong_step_is_a_stall_too(tmp_path: Path) -> None:
     assert long and long[0].deadline_ns <= slowed[0] <= long[0].end_ns, stalls
 
 
-async def test_unanswered_bound_is_what_the_real_client_sees_through_the_link(
+async def test_unanswered_expected_is_what_the_real_client_sees_through_the_link(
     tmp_path: Path,
 ) -> None:
     """The driver's tries against the emulator through a link losing 30 % each way: the share
-    of requests none of whose two tries got its answer is the bound's (0.51^2 = 0.26)."""
+    of requests none of whose two tries got its answer is the formula's (0.51^2 = 0.26). The
+    tries' timeouts are long beside the link's 1 ms, so a loaded machine changes nothing."""
     spec = LinkSpec(loss=0.3, delay_s=0.001, seed=3)
     tries, requests = 2, 400
-    options = ClientOptions(request_timeout_s=0.02, retries=tries - 1, backlog_wait_s=0.02)
+    options = ClientOptions(request_timeout_s=0.2, retries=tries - 1, backlog_wait_s=0.5)
     with (
         EmulatorServer("bench", port=0, flash_dir=tmp_path) as server,
         LossyLink(spec, [(h, p) for _, h, p in server.endpoints]) as link,
@@ -268,14 +269,48 @@ async def test_unanswered_bound_is_what_the_real_client_sees_through_the_link(
                     return False
                 return True
 
-            answered = []
-            for _ in range(requests // 50):  # 50 in flight at a time, each its own id
-                answered += await asyncio.gather(*(ask() for _ in range(50)))
+            # All in flight at once, each its own request id: one wait of two timeouts.
+            answered = await asyncio.gather(*(ask() for _ in range(requests)))
             counters = client.counters()
     unanswered = answered.count(False)
-    expected = unanswered_bound(spec, tries, requests)
+    expected = unanswered_expected(spec, tries, options.request_timeout_s, requests)
     assert expected == pytest.approx(requests * 0.51**2)
     assert counters.timeouts == unanswered
     # Binomial spread: 104 +- 8.8; four standard deviations either way.
     sd = math.sqrt(expected * (1 - expected / requests))
     assert abs(unanswered - expected) < 4 * sd, (unanswered, expected)
+
+
+def test_unanswered_expected_counts_answers_too_late_for_the_wait() -> None:
+    """Against a simulation of the link's own draws (loss, corruption, delay +- jitter, the
+    reordered ones held back) and the driver's schedule (try k at k timeouts, every answer
+    in time until the last try's timeout): round trips near the timeout leave requests
+    unanswered that no datagram lost."""
+    spec = LinkSpec(loss=0.1, delay_s=0.012, jitter_s=0.008, reorder=0.1, corrupt=0.05)
+    tries, timeout_s, requests = 3, 0.02, 40_000
+    rng = random.Random(7)
+    extra = spec.delay_s + 2 * spec.jitter_s + 1e-3
+
+    def one_way() -> float | None:
+        if rng.random() < spec.loss or rng.random() < spec.corrupt:
+            return None
+        delay = spec.delay_s + rng.uniform(-spec.jitter_s, spec.jitter_s)
+        return delay + (extra if rng.random() < spec.reorder else 0.0)
+
+    unanswered = 0
+    for _ in range(requests):
+        answered = False
+        for k in range(tries):
+            there, back = one_way(), one_way()
+            if there is not None and back is not None and there + back <= (tries - k) * timeout_s:
+                answered = True
+        unanswered += not answered
+    expected = unanswered_expected(spec, tries, timeout_s, requests)
+    sd = math.sqrt(expected * (1 - expected / requests))
+    assert abs(unanswered - expected) < 4 * sd, (unanswered, expected)
+    # Losses alone would leave far fewer: the late answers are most of them here.
+    lost_only = requests * (1 - ((1 - spec.loss) * (1 - spec.corrupt)) ** 2) ** tries
+    assert expected > 2 * lost_only
+    # The soak's link and the console's tries: about one in 10,000 requests.
+    soak = LinkSpec.parse("loss=5%,delay=20ms±10ms,dup=1%,reorder=1%")
+    assert 5e-5 < unanswered_expected(soak, 4, 0.1, 1) < 2e-4
