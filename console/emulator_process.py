@@ -18,21 +18,18 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import signal
-from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from multiprocessing.process import BaseProcess
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final
+from typing import Final
 
 from backend.observer import ObserverParams
+from console.child_pipe import end_child, first_message
 from console.errors import ConsoleError
 
 #: How long the emulator may take to start (imports of MuJoCo and pinocchio included) [s].
 START_TIMEOUT_S: Final = 60.0
-#: How long the child may take to stop its boards and exit before it is terminated [s].
-STOP_TIMEOUT_S: Final = 10.0
 #: How often the child looks at its pipe for a stop, or for the console's end [s].
 WATCH_PERIOD_S: Final = 0.2
 
@@ -42,44 +39,6 @@ class EmulatorProcessError(ConsoleError):
 
     def __init__(self, message: str) -> None:
         super().__init__("EMULATOR_PROCESS", message)
-
-
-def first_message(
-    process: BaseProcess,
-    conn: Connection,
-    what: str,
-    timeout_s: float,
-    error: Callable[[str], ConsoleError] = EmulatorProcessError,
-) -> Any:
-    """The started ``process``'s first message; ``error`` (the child ended) if it sends none
-    in ``timeout_s`` or sends ``{"error": ...}``."""
-    try:
-        ready = conn.poll(timeout_s)
-        first = conn.recv() if ready else None
-    except (EOFError, OSError):
-        process.join(1.0)  # reaped, so that its exit code is known
-        first = {"error": f"it exited (code {process.exitcode}) before it said it was ready"}
-    if first is None:
-        end_child(process, conn, timeout_s=0.0)  # never told to stop: no wait for it
-        raise error(f"{what} did not start in {timeout_s:g} s")
-    if isinstance(first, dict) and "error" in first:
-        end_child(process, conn)
-        raise error(f"{what} failed to start: {first['error']}")
-    return first
-
-
-def end_child(process: BaseProcess, conn: Connection, timeout_s: float = STOP_TIMEOUT_S) -> None:
-    """Wait up to ``timeout_s`` for ``process`` to exit, terminate it if it has not (kill it
-    if that does not end it either), and close ``conn`` (idempotent)."""
-    if process.pid is not None:
-        process.join(timeout_s)
-        if process.is_alive():
-            process.terminate()
-            process.join(5.0)
-        if process.is_alive():  # SIGTERM handled by a loop that does not run
-            process.kill()
-            process.join(1.0)
-    conn.close()
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,7 +160,9 @@ class EmulatorProcess:
         if self._ready is not None:
             return self._ready
         self.start()
-        first = first_message(self._process, self._conn, "the emulator", START_TIMEOUT_S)
+        first = first_message(
+            self._process, self._conn, "the emulator", START_TIMEOUT_S, EmulatorProcessError
+        )
         if not isinstance(first, EmulatorReady):
             self.close()
             raise EmulatorProcessError(f"the emulator sent {first!r} instead of its boards")

@@ -11,7 +11,15 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Final
 
-from drivers.messages import CONFIG_LIMITS, COUNTS_PER_RAD, Fault, InputMode, MotorState
+from drivers.client import TelemetryFrame
+from drivers.messages import (
+    CONFIG_LIMITS,
+    COUNTS_PER_RAD,
+    PWM_FULL_SCALE,
+    Fault,
+    InputMode,
+    MotorState,
+)
 
 #: The panel's labels of the config fields (units come from CONFIG_LIMITS).
 CONFIG_LABELS: Final = MappingProxyType(
@@ -147,3 +155,10 @@ def schema_json() -> dict[str, Any]:
         "motor_state_bits": [{"name": s.name, "bit": int(s)} for s in MotorState if s.name],
         "config_file": {"format": CONFIG_FILE_FORMAT, "version": CONFIG_FILE_VERSION},
     }
+
+
+def electrical_power_w(frame: TelemetryFrame) -> float:
+    """Power into the motor's terminals, v_a * i with v_a = duty * V_supply (the seed's P_s),
+    from one telemetry frame [W]."""
+    t = frame.telemetry
+    return (t.pwm / PWM_FULL_SCALE) * t.v_supply_v * t.current_a

@@ -17,9 +17,10 @@ from typing import Any, Final
 from backend.dataflow import Flow, FlowFault, FlowStats, Graph, Kind, Source, every, on
 from backend.observer import Estimate, ObserverParams, PowerTerms, power_terms
 from console.boards import BoardHub
+from console.fields import electrical_power_w
 from console.observer import DeflectionServo, ObserverStage, estimate_json, power_json
 from drivers.client import TelemetryFrame
-from drivers.messages import COUNTS_PER_RAD, PWM_FULL_SCALE, InputMode
+from drivers.messages import COUNTS_PER_RAD, InputMode
 
 #: Period of the torque Mode's deflection servo [s] (setpoints to the board at 100 Hz).
 _SERVO_PERIOD_S: Final = 0.01
@@ -39,12 +40,6 @@ def _deflection_rad(frame: TelemetryFrame) -> float:
 
 def _joint_torque_nm(frame: TelemetryFrame) -> float:
     return frame.telemetry.torque_mnm / 1000.0
-
-
-def _electrical_power_w(frame: TelemetryFrame) -> float:
-    # Power into the motor terminals, v_a * i, with v_a = duty * V_supply (seed's P_s).
-    t = frame.telemetry
-    return (t.pwm / PWM_FULL_SCALE) * t.v_supply_v * t.current_a
 
 
 def _latency_us(frame: TelemetryFrame) -> float:
@@ -69,7 +64,7 @@ DERIVED: Final = (
     DerivedFlow("joint_angle_rad", "q_l joint", "rad", _joint_angle_rad),
     DerivedFlow("deflection_rad", "q_e spring", "rad", _deflection_rad),
     DerivedFlow("joint_torque_nm", "τ motor at joint", "Nm", _joint_torque_nm),
-    DerivedFlow("electrical_power_w", "P v_a·i", "W", _electrical_power_w),
+    DerivedFlow("electrical_power_w", "P v_a·i", "W", electrical_power_w),
     DerivedFlow("latency_us", "board→host latency", "µs", _latency_us),
 )
 

@@ -35,7 +35,7 @@ from multiprocessing.connection import Connection
 from typing import Any, Final
 
 from console.boards import BoardEndpoint
-from console.emulator_process import end_child, first_message
+from console.child_pipe import end_child, first_message
 from console.hop_panel_run import Columns, HopSpec, empty_columns
 from console.hop_setup import HopRunError
 from drivers.client import ClientOptions

@@ -27,8 +27,7 @@ from backend.balance.metrics import HopRecorder
 from backend.balance.state import Phase
 from backend.hyposea import HypoSeaParams, spring_energy, spring_torque
 from backend.robot.scenario import Mount
-from console.fields import fault_names
-from console.flows import _electrical_power_w
+from console.fields import electrical_power_w, fault_names
 from console.hop_tick import HopTick
 from drivers.client import BoardClient, TelemetryFrame
 from drivers.messages import COUNTS_PER_RAD
@@ -233,7 +232,7 @@ class PanelHop:
         p_rotor = sea.k_t_nm_per_a * sum(
             f.telemetry.current_a * f.telemetry.velocity / COUNTS_PER_RAD for f in (knee, hip)
         )
-        p_elec = _electrical_power_w(knee) + _electrical_power_w(hip)
+        p_elec = electrical_power_w(knee) + electrical_power_w(hip)
         if stance and self._phase is Phase.FLIGHT:  # a touchdown closes the previous hop
             done = self._energy.close(t)
             if done is not None:

@@ -18,7 +18,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from console.emulator_process import START_TIMEOUT_S, end_child, first_message
+from console.child_pipe import end_child, first_message
+from console.emulator_process import START_TIMEOUT_S
 from console.errors import ConsoleError
 
 #: Copy period of the instruments [s].
