@@ -515,7 +515,7 @@ def cmd_hop(args: Any) -> int:
     every = {1000: 1, 500: 2}.get(args.control_hz)
     if every is None:
         raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
-    push = None if args.push == 0.0 else Push(args.push_at, args.push)
+    push = None if args.push == 0.0 else Push(args.push_at, args.push, args.push_s)
     motor = _motor(args.motor)
     if args.transport == "udp":
         if push is not None:
@@ -593,6 +593,9 @@ def register(subparsers: Any) -> None:
     hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
     hop.add_argument("--push", type=float, default=0.0, help="push the body by this [N s]")
     hop.add_argument("--push-at", type=float, default=10.0, help="when to push [s]")
+    hop.add_argument(
+        "--push-s", type=float, default=0.1, help="how long the push lasts [s] (0.001-1)"
+    )
     hop.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     hop.add_argument("--json", action="store_true", help="print the report as JSON")
     hop.set_defaults(run=cmd_hop)

@@ -381,6 +381,7 @@ async def test_the_tick_waits_for_a_fresh_frame_of_each_board() -> None:
         (["hop", "--control-hz", "300", "--transport", "local"], "--control-hz"),
         (["hop", "--push", "2", "--transport", "udp"], "--push needs --transport local"),
         (["hop", "--push", "500", "--transport", "local"], "push impulse"),
+        (["hop", "--push", "2", "--push-s", "3", "--transport", "local"], "push duration"),
         (["jump", "--transport", "udp"], "in-process only"),
     ],
 )
