@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
-from drivers.client import TelemetryFrame
 from drivers.messages import (
     CONFIG_LIMITS,
     COUNTS_PER_RAD,
@@ -20,6 +19,9 @@ from drivers.messages import (
     InputMode,
     MotorState,
 )
+
+if TYPE_CHECKING:  # the frame's type only: this module stays free of the client
+    from drivers.client import TelemetryFrame
 
 #: The panel's labels of the config fields (units come from CONFIG_LIMITS).
 CONFIG_LABELS: Final = MappingProxyType(

@@ -14,6 +14,7 @@ capture sent over loopback UDP.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from collections.abc import Callable, Iterable
@@ -66,6 +67,9 @@ FALLEN_HIP_Z_M: Final = 0.3
 _POSITION: Final = int(InputMode.POSITION)
 #: A jump that ends in hopping goes on hopping this long after the jump's 2 s [s].
 JUMP_HOP_S: Final = 2.0
+#: ``jimi hop``'s push defaults: when it begins and how long it lasts [s].
+_PUSH_AT_S: Final = 10.0
+_PUSH_S: Final = 0.1
 
 
 def tumbled(pitch_rad: npt.ArrayLike) -> bool:
@@ -515,11 +519,9 @@ def cmd_hop(args: Any) -> int:
     every = {1000: 1, 500: 2}.get(args.control_hz)
     if every is None:
         raise HopRunError(f"--control-hz must be 1000 or 500, got {args.control_hz!r}")
-    push = None if args.push == 0.0 else Push(args.push_at, args.push, args.push_s)
+    push = _push(args)
     motor = _motor(args.motor)
     if args.transport == "udp":
-        if push is not None:
-            raise HopRunError("--push needs --transport local (the push acts on the plant)")
         if motor is not PANEL:
             raise HopRunError(f"--motor {motor.name} needs --transport local")
         from console.hop_udp import run_udp  # the child process only when asked for
@@ -567,6 +569,24 @@ def cmd_jump(args: Any) -> int:
     return 0
 
 
+def _push(args: argparse.Namespace) -> Push | None:
+    """The push ``--push``, ``--push-at`` and ``--push-s`` ask for (None without ``--push``);
+    a push that would not fit in the run is refused, as are its timing options without it."""
+    if args.push == 0.0:
+        if args.push_at != _PUSH_AT_S or args.push_s != _PUSH_S:
+            raise HopRunError("--push-at and --push-s need --push N_S (the push's impulse)")
+        return None
+    if args.transport == "udp":
+        raise HopRunError("--push needs --transport local (the push acts on the plant)")
+    push = Push(args.push_at, args.push, args.push_s)
+    if push.at_s + push.duration_s > args.seconds:
+        raise HopRunError(
+            f"the push ends at {push.at_s + push.duration_s:g} s, after the run's "
+            f"--seconds {args.seconds:g}: push earlier or run longer"
+        )
+    return push
+
+
 def _motor(name: str) -> Motor:
     try:
         return motors.motor(name)
@@ -592,9 +612,9 @@ def register(subparsers: Any) -> None:
     hop.add_argument("--control-hz", type=int, default=1000, help="controller rate: 1000 or 500")
     hop.add_argument("--seed", type=int, default=0, help="motion-capture latency and noise seed")
     hop.add_argument("--push", type=float, default=0.0, help="push the body by this [N s]")
-    hop.add_argument("--push-at", type=float, default=10.0, help="when to push [s]")
+    hop.add_argument("--push-at", type=float, default=_PUSH_AT_S, help="when to push [s]")
     hop.add_argument(
-        "--push-s", type=float, default=0.1, help="how long the push lasts [s] (0.001-1)"
+        "--push-s", type=float, default=_PUSH_S, help="how long the push lasts [s] (0.001-1)"
     )
     hop.add_argument("--motor", default=PANEL.name, help=_MOTOR_HELP)
     hop.add_argument("--json", action="store_true", help="print the report as JSON")

@@ -25,8 +25,9 @@ firmware every 2 ms, so every figure is the board's own:
 - ``refused``: the script's requests the console or the board refused, or that got no reply
   on the websocket (none should); ``unanswered``: those the console answered with
   ``BOARD_TIMEOUT``, no try answered by the board (the link lost each, or a stall of this
-  host's made them late), beside ``unanswered_expected``, the number the link's loss and
-  delay alone make on average, and the console's own ``board_requests`` counters (requests,
+  host's made them late), beside ``unanswered_expected``, about the number the link's loss
+  and delay alone make (a little above: duplicates and the driver's backlog wait, which help,
+  are left out, and so are blackouts), and the console's own ``board_requests`` counters (requests,
   re-sent tries, timeouts). A STOP none of whose copies was answered is ``STOP_FAILED``, in
   ``refused`` (about 1e-5 of them at 5 % loss);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,

@@ -135,6 +135,22 @@ def _uniform_in(low: float, high: float, a: float, b: float) -> float:
     return max(0.0, min(b, high) - max(a, low)) / (high - low)
 
 
+def _one_way(spec: LinkSpec) -> tuple[float, float, float]:
+    """The link's delay of one datagram, ``max(0, delay + U(-jitter, jitter))`` as
+    ``sim.link`` draws it: (the share delayed by exactly 0, then the uniform rest's bounds).
+    A jitter above the delay clips that share at 0."""
+    low, high = spec.delay_s - spec.jitter_s, spec.delay_s + spec.jitter_s
+    if low >= 0.0 or high <= 0.0:
+        return (0.0, max(0.0, low), max(0.0, high))
+    return (-low / (high - low), 0.0, high)
+
+
+def _delay_in(spec: LinkSpec, a: float, b: float) -> float:
+    """P(a < D <= b) for the link's delay D of one datagram (reordering aside)."""
+    at_zero, low, high = _one_way(spec)
+    return at_zero * (1.0 if a < 0.0 <= b else 0.0) + (1.0 - at_zero) * _uniform_in(low, high, a, b)
+
+
 def _sum_of_uniforms_cdf(low: float, high: float, s: float) -> float:
     """P(U1 + U2 <= s) for U1, U2 independent and uniform on [low, high]."""
     width = high - low
@@ -152,15 +168,23 @@ def _sum_of_uniforms_cdf(low: float, high: float, s: float) -> float:
 def round_trip_within(spec: LinkSpec, window_s: float) -> float:
     """P(a request and its answer both cross the link, the answer within ``window_s`` of the
     request): each way lost with ``spec.loss``, corrupted (and so dropped by its CRC) with
-    ``spec.corrupt``, delayed uniformly in delay +- jitter, and ``spec.reorder`` of them held
-    back by delay + 2 jitter + 1 ms more, as ``sim.link`` does. The board's and the host's
-    own time are left out."""
-    low = max(0.0, spec.delay_s - spec.jitter_s)
-    high = spec.delay_s + spec.jitter_s
+    ``spec.corrupt``, delayed by max(0, delay + uniform(-jitter, jitter)), and
+    ``spec.reorder`` of them held back by delay + 2 jitter + 1 ms more, as ``sim.link`` does.
+    The board's and the host's own time are left out."""
+    at_zero, low, high = _one_way(spec)
+    rest = 1.0 - at_zero
+
+    def two_ways(s: float) -> float:
+        # Each way at 0 or in the uniform rest (a jitter above the delay clips some at 0).
+        if s < 0.0:
+            return 0.0
+        one = _uniform_in(low, high, -math.inf, s)
+        return at_zero**2 + 2 * at_zero * rest * one + rest**2 * _sum_of_uniforms_cdf(low, high, s)
+
     extra = spec.delay_s + 2 * spec.jitter_s + 1e-3
     r = spec.reorder
     within = sum(
-        weight * _sum_of_uniforms_cdf(low, high, window_s - held * extra)
+        weight * two_ways(window_s - held * extra)
         for held, weight in ((0, (1 - r) ** 2), (1, 2 * r * (1 - r)), (2, r**2))
     )
     crosses = (1.0 - spec.loss) * (1.0 - spec.corrupt)
@@ -188,9 +212,10 @@ def unanswered_expected(
 def link_trip_bound(spec: LinkSpec, period_s: float, timeout_s: float, duration_s: float) -> float:
     """An upper bound on the expected number of watchdog trips the link alone causes.
 
-    Heartbeats every ``period_s``, each lost with ``spec.loss`` and otherwise delayed uniformly
-    in delay +- jitter; a reordered one is counted as lost (conservative: it may arrive too
-    late or behind a newer one). If the board trips at some time t in a period, no feed
+    Heartbeats every ``period_s``, each lost with ``spec.loss`` (or corrupted, with
+    ``spec.corrupt``) and otherwise delayed by max(0, delay + uniform(-jitter, jitter)); a
+    reordered one is counted as lost (conservative: it may arrive too late or behind a
+    newer one). If the board trips at some time t in a period, no feed
     arrived in (t - timeout, t], so none in the shorter window of timeout - period ending
     at the period's start: the bound is the number of periods times the largest probability
     of that window staying empty, over the heartbeats' phase. Commands, which also feed the
@@ -199,16 +224,15 @@ def link_trip_bound(spec: LinkSpec, period_s: float, timeout_s: float, duration_
     window = timeout_s - period_s
     if window <= 0:
         return math.inf
-    low = max(0.0, spec.delay_s - spec.jitter_s)
-    high = spec.delay_s + spec.jitter_s
-    arrive = (1.0 - spec.loss) * (1.0 - spec.reorder)
+    high = max(0.0, spec.delay_s + spec.jitter_s)
+    arrive = (1.0 - spec.loss) * (1.0 - spec.corrupt) * (1.0 - spec.reorder)
     worst = 0.0
     for k in range(_PHASES):
         # s: how long before the window's end a heartbeat was sent.
         s = period_s * k / _PHASES
         empty = 1.0
         while s <= window + high:
-            empty *= 1.0 - arrive * _uniform_in(low, high, s - window, s)
+            empty *= 1.0 - arrive * _delay_in(spec, s - window, s)
             s += period_s
         worst = max(worst, empty)
     return duration_s / period_s * worst

@@ -143,9 +143,10 @@ class Twin:
     @property
     def port(self) -> int:
         """viser's port on 127.0.0.1."""
-        if self._server is None:
+        server = self._server  # once: ``stop`` may clear it meanwhile
+        if server is None:
             raise ConsoleError("TWIN_STOPPED", "the twin is not running")
-        return self._server.get_port()
+        return server.get_port()
 
     @property
     def server(self) -> viser.ViserServer:
@@ -178,10 +179,12 @@ class Twin:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        if self._server is not None:
+        # Taken from a reader that may be moving the scene (``refresh``) only between moves.
+        with self._update_lock:
+            server, self._server = self._server, None
+        if server is not None:
             with contextlib.redirect_stdout(io.StringIO()):
-                self._server.stop()
-            self._server = None
+                server.stop()
 
     def __enter__(self) -> Twin:
         self.start()

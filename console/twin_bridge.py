@@ -149,9 +149,12 @@ def twin_router(service: TwinService) -> APIRouter:
         twin = service.twin
         if twin is None:
             return _no_twin()
-        # Off the loop: the read brings the scene to the newest frames first (about 0.5 ms,
-        # and a wait while the twin's thread moves it).
-        return JSONResponse(await asyncio.to_thread(twin_json, twin, service.body))
+        try:
+            # Off the loop: the read brings the scene to the newest frames first (about
+            # 0.5 ms, and a wait while the twin's thread moves it).
+            return JSONResponse(await asyncio.to_thread(twin_json, twin, service.body))
+        except ConsoleError as err:  # TWIN_STOPPED: the console is stopping
+            return JSONResponse({"error": err.to_json()}, status_code=503)
 
     @router.get("/twin")
     async def twin_slash() -> RedirectResponse:

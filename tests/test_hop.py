@@ -382,6 +382,11 @@ async def test_the_tick_waits_for_a_fresh_frame_of_each_board() -> None:
         (["hop", "--push", "2", "--transport", "udp"], "--push needs --transport local"),
         (["hop", "--push", "500", "--transport", "local"], "push impulse"),
         (["hop", "--push", "2", "--push-s", "3", "--transport", "local"], "push duration"),
+        (["hop", "--push-s", "0.3", "--transport", "local"], "need --push N_S"),
+        (
+            ["hop", "--seconds", "5", "--push", "2", "--push-at", "4.95", "--transport", "local"],
+            "after the run's --seconds 5",
+        ),
         (["jump", "--transport", "udp"], "in-process only"),
     ],
 )

@@ -250,7 +250,8 @@ async def test_unanswered_expected_is_what_the_real_client_sees_through_the_link
 ) -> None:
     """The driver's tries against the emulator through a link losing 30 % each way: the share
     of requests none of whose two tries got its answer is the formula's (0.51^2 = 0.26). The
-    tries' timeouts are long beside the link's 1 ms, so a loaded machine changes nothing."""
+    tries' timeouts are long beside the link's 1 ms, so that a loaded machine's stalls do
+    not make more."""
     spec = LinkSpec(loss=0.3, delay_s=0.001, seed=3)
     tries, requests = 2, 400
     options = ClientOptions(request_timeout_s=0.2, retries=tries - 1, backlog_wait_s=0.5)
@@ -269,8 +270,11 @@ async def test_unanswered_expected_is_what_the_real_client_sees_through_the_link
                     return False
                 return True
 
-            # All in flight at once, each its own request id: one wait of two timeouts.
-            answered = await asyncio.gather(*(ask() for _ in range(requests)))
+            # 100 in flight at a time, each its own request id: well within the sockets'
+            # buffers, which a burst of all of them could overflow on a loaded machine.
+            answered = []
+            for _ in range(requests // 100):
+                answered += await asyncio.gather(*(ask() for _ in range(100)))
             counters = client.counters()
     unanswered = answered.count(False)
     expected = unanswered_expected(spec, tries, options.request_timeout_s, requests)
@@ -281,12 +285,19 @@ async def test_unanswered_expected_is_what_the_real_client_sees_through_the_link
     assert abs(unanswered - expected) < 4 * sd, (unanswered, expected)
 
 
-def test_unanswered_expected_counts_answers_too_late_for_the_wait() -> None:
-    """Against a simulation of the link's own draws (loss, corruption, delay +- jitter, the
-    reordered ones held back) and the driver's schedule (try k at k timeouts, every answer
-    in time until the last try's timeout): round trips near the timeout leave requests
-    unanswered that no datagram lost."""
-    spec = LinkSpec(loss=0.1, delay_s=0.012, jitter_s=0.008, reorder=0.1, corrupt=0.05)
+@pytest.mark.parametrize(
+    "spec",
+    [
+        LinkSpec(loss=0.1, delay_s=0.012, jitter_s=0.008, reorder=0.1, corrupt=0.05),
+        # A jitter above the delay: the link clips a share of the delays at 0.
+        LinkSpec(loss=0.1, delay_s=0.004, jitter_s=0.02, reorder=0.1, corrupt=0.05),
+    ],
+)
+def test_unanswered_expected_counts_answers_too_late_for_the_wait(spec: LinkSpec) -> None:
+    """Against a simulation of the link's own draws (loss, corruption, max(0, delay +-
+    jitter), the reordered ones held back) and the driver's schedule (try k at k timeouts,
+    every answer in time until the last try's timeout): round trips near the timeout leave
+    requests unanswered that no datagram lost."""
     tries, timeout_s, requests = 3, 0.02, 40_000
     rng = random.Random(7)
     extra = spec.delay_s + 2 * spec.jitter_s + 1e-3
@@ -294,7 +305,7 @@ def test_unanswered_expected_counts_answers_too_late_for_the_wait() -> None:
     def one_way() -> float | None:
         if rng.random() < spec.loss or rng.random() < spec.corrupt:
             return None
-        delay = spec.delay_s + rng.uniform(-spec.jitter_s, spec.jitter_s)
+        delay = max(0.0, spec.delay_s + rng.uniform(-spec.jitter_s, spec.jitter_s))
         return delay + (extra if rng.random() < spec.reorder else 0.0)
 
     unanswered = 0
@@ -311,6 +322,9 @@ def test_unanswered_expected_counts_answers_too_late_for_the_wait() -> None:
     # Losses alone would leave far fewer: the late answers are most of them here.
     lost_only = requests * (1 - ((1 - spec.loss) * (1 - spec.corrupt)) ** 2) ** tries
     assert expected > 2 * lost_only
-    # The soak's link and the console's tries: about one in 10,000 requests.
+
+
+def test_the_soak_link_leaves_about_one_request_in_ten_thousand_unanswered() -> None:
+    """The soak's link and the console's tries (4 of 100 ms)."""
     soak = LinkSpec.parse("loss=5%,delay=20ms±10ms,dup=1%,reorder=1%")
     assert 5e-5 < unanswered_expected(soak, 4, 0.1, 1) < 2e-4
