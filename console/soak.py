@@ -24,12 +24,12 @@ firmware every 2 ms, so every figure is the board's own:
   drops stale ones; ``firmware.rx_stale`` counts those drops);
 - ``refused``: the script's requests the console or the board refused, or that got no reply
   on the websocket (none should); ``unanswered``: those the console answered with
-  ``BOARD_TIMEOUT``, no try answered by the board (the link lost each, or a stall of this
-  host's made them late), beside ``unanswered_expected``, about the number the link's loss
-  and delay alone make (a little above: duplicates and the driver's backlog wait, which help,
-  are left out, and so are blackouts), and the console's own ``board_requests`` counters (requests,
-  re-sent tries, timeouts). A STOP none of whose copies was answered is ``STOP_FAILED``, in
-  ``refused`` (about 1e-5 of them at 5 % loss);
+  ``BOARD_TIMEOUT``, no try answered by the board (the link lost each, or a stall of the
+  console made them late), beside ``unanswered_expected``, about the number the link's loss
+  and delay alone make (a little above: duplicates and the driver's backlog wait, which
+  help, are left out, and so are blackouts), and the console's own ``board_requests``
+  counters (requests, re-sent tries, timeouts). A STOP none of whose copies was answered is
+  ``STOP_FAILED``, in ``refused`` (about 1e-5 of them at 5 % loss);
 - memory (RSS) and file descriptors of the console process, and latencies (websocket reply,
   STOP sent to board disarmed).
 """
@@ -68,9 +68,9 @@ from sim.link import LinkSpec
 from sim.link_process import LinkProcess
 from sim.server import EmulatorServer
 
-#: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
 #: The console's board clients (it runs with the driver's defaults).
 _CLIENT = ClientOptions()
+#: The console's holding heartbeat, as a fraction of the board's watchdog timeout.
 HEARTBEAT_FRACTION = _CLIENT.hold_heartbeat_fraction
 _WATCHDOG = int(Fault.WATCHDOG)
 #: Host-to-board datagrams the link keeps for explaining trips (minutes of the soak's traffic).
