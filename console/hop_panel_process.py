@@ -36,9 +36,9 @@ from typing import Any, Final
 
 from console.boards import BoardEndpoint
 from console.child_pipe import end_child, first_message
-from console.hop_panel_run import Columns, HopSpec, empty_columns
-from console.hop_setup import HopRunError
-from drivers.client import ClientOptions
+from console.hop_panel_run import Columns, HopSpec, PanelHop, empty_columns
+from console.hop_setup import HopRunError, hop_controller, hop_params, open_mocap_socket
+from drivers.client import BoardClient, BoardNetwork, ClientOptions, stop_boards
 
 #: How long the child may take to build the controller, reach the boards and MOVE them [s].
 START_TIMEOUT_S: Final = 60.0
@@ -88,9 +88,9 @@ class HopStarted:
 class HopProgress:
     """The child's answer to a ``poll``: what its run gathered since the last."""
 
-    plot: dict[str, list[float]]
+    plot: Columns
     """Plot samples (``PLOT_COLUMNS``) since the last answer."""
-    energy: dict[str, list[float]]
+    energy: Columns
     """Per-hop energies (``ENERGY_COLUMNS``) since the last answer."""
     counters: dict[str, Any]
     """The run's counters now (``PanelHop.counters_json``)."""
@@ -111,9 +111,9 @@ class HopEnded:
 class HopFinished:
     """The child's last message: its last samples and its report."""
 
-    plot: dict[str, list[float]]
+    plot: Columns
     """The plot samples not yet sent."""
-    energy: dict[str, list[float]]
+    energy: Columns
     """The per-hop energies not yet sent."""
     counters: dict[str, Any]
     """The run's final counters."""
@@ -138,11 +138,6 @@ def _child(conn: Connection, spec: HopSpec, boards: HopBoards) -> None:
 
 
 async def _hop(conn: Connection, spec: HopSpec, boards: HopBoards) -> None:
-    # Imported here, in the child only: the console's process never builds a controller.
-    from console.hop_panel_run import PanelHop
-    from console.hop_setup import hop_controller, hop_params, open_mocap_socket
-    from drivers.client import BoardClient, BoardNetwork, stop_boards
-
     loop = asyncio.get_running_loop()
     run: PanelHop | None = None
     asked_end: str | None = None

@@ -45,6 +45,7 @@ PLOT_COLUMNS: Final = ("t", "grf_x", "grf_z", "grf_z_des", "com_x", "com_z", "co
 ENERGY_COLUMNS: Final = ("hop", "t", "rotor_j", "spring_j", "electrical_j")
 
 
+#: Named columns of samples (a plot's or the per-hop energies).
 Columns = dict[str, list[float]]
 
 
@@ -290,7 +291,7 @@ class PanelHop:
             "ended": self.ended,
         }
 
-    def take_plot(self) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    def take_plot(self) -> tuple[Columns, Columns]:
         """The plot samples and per-hop energies gathered since the last call."""
         plot, energy = self.plot, self.energy
         self.plot, self.energy = empty_columns()
